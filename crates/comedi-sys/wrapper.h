@@ -1,0 +1,2 @@
+/* Input of scripts/gen-comedi-bindings.sh: everything selfsense-comedi-sys binds. */
+#include <comedilib.h>

@@ -1,0 +1,1 @@
+//! The Comedi DAQ backend of selfsense (work in progress).
