@@ -1,0 +1,172 @@
+//! The per-tick telemetry frame: one fixed-size `Copy` value per channel and tick, pushed by
+//! the real-time loop into a wait-free ring and written by the recorder.
+//!
+//! The recording columns (CSV, SI units, one row per tick and channel) are exactly
+//! [`COLUMNS`]; [`Frame::NAN_TRUTH`] marks the truth columns of a bench run, which has no
+//! simulated truth.
+#![forbid(unsafe_code)]
+
+use serde::{Deserialize, Serialize};
+
+/// What a channel is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+#[repr(u8)]
+pub enum Mode {
+    /// Output held at 0 V (ramped there), observer running.
+    #[default]
+    Off = 0,
+    /// Free observation: the voltage follows the open-loop command, the observer estimates.
+    Observe = 1,
+    /// Displacement control on y_hat.
+    Control = 2,
+    /// Fault: output ramped to 0 V and held until cleared.
+    Fault = 3,
+}
+
+impl Mode {
+    /// The name used in recordings and on the CLI.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Mode::Off => "off",
+            Mode::Observe => "observe",
+            Mode::Control => "control",
+            Mode::Fault => "fault",
+        }
+    }
+
+    /// Parses [`Mode::as_str`]'s names.
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "off" => Some(Mode::Off),
+            "observe" => Some(Mode::Observe),
+            "control" => Some(Mode::Control),
+            "fault" => Some(Mode::Fault),
+            _ => None,
+        }
+    }
+}
+
+/// Event bits carried in [`Frame::events`].
+pub mod events {
+    /// The output stage clamped the voltage to the hard limit.
+    pub const CLAMPED: u32 = 1 << 0;
+    /// The output stage limited the slew.
+    pub const SLEW_LIMITED: u32 = 1 << 1;
+    /// The controller or observer produced NaN or infinity; the output went to the safe state.
+    pub const NON_FINITE: u32 = 1 << 2;
+    /// The estimator is in contact (force terms in y_hat).
+    pub const CONTACT: u32 = 1 << 3;
+    /// The observer bridges over a charge-amplifier reset or a railed sample.
+    pub const BRIDGING: u32 = 1 << 4;
+    /// U_o was at the op-amp rail.
+    pub const UO_AT_RAIL: u32 = 1 << 5;
+    /// The charge-amplifier reset relay is closed.
+    pub const RESET_RELAY: u32 = 1 << 6;
+    /// The HAL read failed this tick (the previous input was reused).
+    pub const IO_READ_ERROR: u32 = 1 << 7;
+    /// The HAL write failed this tick.
+    pub const IO_WRITE_ERROR: u32 = 1 << 8;
+    /// This tick overran its period.
+    pub const OVERRUN: u32 = 1 << 9;
+    /// The mode changed at this tick.
+    pub const MODE_CHANGE: u32 = 1 << 10;
+    /// The force limit was exceeded.
+    pub const FORCE_LIMIT: u32 = 1 << 11;
+    /// The output is ramping to 0 V (stop or fault).
+    pub const RAMPING_DOWN: u32 = 1 << 12;
+}
+
+/// One channel's record of one tick. `Copy`, fixed size, no heap.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Tick number since the loop started.
+    pub tick: u64,
+    /// Time since the loop started, seconds (tick times the period).
+    pub t_s: f64,
+    /// Actuator channel.
+    pub channel: u8,
+    /// The channel's mode during this tick.
+    pub mode: Mode,
+    /// Displacement reference, metres (NaN outside control).
+    pub y_ref_m: f64,
+    /// Voltage held on the piezo over the interval that ended at this tick's sample: the
+    /// observer's input on this row. Volts.
+    pub u_v: f64,
+    /// Charge-amplifier output sampled at this tick, volts.
+    pub uo_v: f64,
+    /// Complete observer's displacement estimate, metres.
+    pub y_hat_m: f64,
+    /// Force estimate, newtons.
+    pub f_hat_n: f64,
+    /// Quasi-static observer's estimate (Eq. 4), metres.
+    pub y_hat_qs_m: f64,
+    /// True displacement (simulated plant only; NaN on the bench), metres.
+    pub y_true_m: f64,
+    /// True force (simulated plant only; NaN on the bench), newtons.
+    pub f_true_n: f64,
+    /// Frames dropped by the ring since the previous frame that got through.
+    pub dropped: u32,
+    /// Event bits, see [`events`].
+    pub events: u32,
+}
+
+impl Frame {
+    /// The value of the truth columns on a bench (no simulated truth).
+    pub const NAN_TRUTH: f64 = f64::NAN;
+
+    /// A frame of zeros (truth NaN), for preallocation.
+    pub const EMPTY: Frame = Frame {
+        tick: 0,
+        t_s: 0.0,
+        channel: 0,
+        mode: Mode::Off,
+        y_ref_m: f64::NAN,
+        u_v: 0.0,
+        uo_v: 0.0,
+        y_hat_m: 0.0,
+        f_hat_n: 0.0,
+        y_hat_qs_m: 0.0,
+        y_true_m: f64::NAN,
+        f_true_n: f64::NAN,
+        dropped: 0,
+        events: 0,
+    };
+}
+
+/// The recording's columns, in order (CSV header).
+pub const COLUMNS: [&str; 14] = [
+    "tick",
+    "t_s",
+    "channel",
+    "mode",
+    "y_ref_m",
+    "u_v",
+    "uo_v",
+    "y_hat_m",
+    "f_hat_n",
+    "y_hat_qs_m",
+    "y_true_m",
+    "f_true_n",
+    "dropped",
+    "events",
+];
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn modes_round_trip_by_name() {
+        for m in [Mode::Off, Mode::Observe, Mode::Control, Mode::Fault] {
+            assert_eq!(Mode::parse(m.as_str()), Some(m));
+        }
+        assert_eq!(Mode::parse("Control"), None);
+    }
+
+    #[test]
+    fn frame_stays_small() {
+        // The ring carries 20k frames per second per channel: keep the frame to two cache lines.
+        assert!(core::mem::size_of::<Frame>() <= 128);
+    }
+}
