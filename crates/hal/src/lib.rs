@@ -111,6 +111,22 @@ pub trait Daq: ErrorType {
         let mut scratch = Inputs::default();
         self.exchange(&Outputs::default(), &mut scratch)
     }
+
+    /// The true displacement (m) and force (N) of `channel` at the last sample, where the
+    /// backend knows them (the simulated plant); `None` on real hardware. RT-safe: yes.
+    fn truth(&self, channel: usize) -> Option<Truth> {
+        let _ = channel;
+        None
+    }
+}
+
+/// Ground truth of one channel, known only to a simulated backend.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Truth {
+    /// Tip displacement, metres.
+    pub y_m: f64,
+    /// Tip force, newtons (positive when the tip presses the object).
+    pub f_n: f64,
 }
 
 impl<T: ErrorType + ?Sized> ErrorType for &mut T {
@@ -128,5 +144,9 @@ impl<T: Daq + ?Sized> Daq for &mut T {
 
     fn safe_state(&mut self) -> Result<(), Self::Error> {
         T::safe_state(self)
+    }
+
+    fn truth(&self, channel: usize) -> Option<Truth> {
+        T::truth(self, channel)
     }
 }
