@@ -1,0 +1,36 @@
+//! Cost of one `exchange` of the simulated plant (one tick, default parameters).
+
+use criterion::{black_box, criterion_main, Criterion};
+use selfsense_hal::{Daq, Inputs, Outputs};
+use selfsense_plant::{PlantParams, SimulatedPlant};
+
+fn exchange(c: &mut Criterion) {
+    for channels in [1usize, 2] {
+        let params = vec![PlantParams::default(); channels];
+        let mut plant = SimulatedPlant::new(20_000.0, &params).expect("default parameters");
+        let mut inputs = Inputs::default();
+        let mut outputs = Outputs::default();
+        let mut k = 0u64;
+        c.bench_function(&format!("exchange_{channels}ch_default"), |b| {
+            b.iter(|| {
+                // A 50 Hz triangle of +/-100 V keeps the plays and the slew busy.
+                k += 1;
+                let phase = (k % 400) as f64 / 400.0;
+                let u = 100.0 * (4.0 * (phase - 0.5).abs() - 1.0);
+                for ch in 0..channels {
+                    outputs.u_volts[ch] = u;
+                }
+                let r = plant.exchange(black_box(&outputs), &mut inputs);
+                black_box((r, inputs.uo_volts[0]))
+            })
+        });
+    }
+}
+
+// The macro generates an undocumented function.
+#[allow(missing_docs)]
+mod group {
+    criterion::criterion_group!(benches, super::exchange);
+}
+use group::benches;
+criterion_main!(benches);

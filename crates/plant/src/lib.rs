@@ -1,0 +1,337 @@
+//! The simulated bench of selfsense: a piezoelectric cantilever, its charge amplifier,
+//! the HV amplifier and the DAQ, behind [`selfsense_hal::Daq`].
+//!
+//! The plant is the truth the observer is tested against, so it is deliberately richer
+//! than the observer's model (MODEL.md section 6): a finer Prandtl-Ishlinskii
+//! hysteresis, an actuator creep the observer does not model, a slightly different
+//! resonance, a contact with an object that can move, a charge amplifier with leakage,
+//! dielectric absorption, rails and a reset relay, an HV amplifier with gain, limit and
+//! slew, and 16-bit converters with noise. It integrates its continuous-time parts
+//! exactly for inputs linear over each sub-step (four per tick by default), not with the
+//! observer's Tustin or ZOH filters. Every number comes from [`PlantParams`] (the
+//! experiment file's `[plant]` table) and the noise from its seed: the same parameters
+//! give bit-identical runs.
+//!
+//! # The model
+//! Per channel, with U the HV amplifier's output (the voltage on the piezo):
+//!
+//! ```text
+//! PI_true(U)  = d_p U - hysteresis_true(U)          (true Prandtl-Ishlinskii, metres)
+//! y_qs_free   = PI_true(U) + creep_true(U)          (quasi-static free displacement)
+//! y_free      = D_true(s) PI_true(U) + creep_true(U)
+//! contact     : y_free beyond y_c  ->  y = (y_free + s_p k y_c) / (1 + s_p k),
+//!               F = k (y - y_c);  else F = 0, y = y_free
+//! U_eq        = y_qs_free / d_p
+//! q           = (C_r - C H_true(s)) U_eq + beta F + L + Q_DA      (+ charge noise)
+//! L           = (1 / R_fp) integral U dt,   Q_DA = k_DA / (1 + tau_DA s) U
+//! U_o         = (C_r U - q) / C + reset offset, clipped at the rails
+//! ```
+//!
+//! In the linear free case (no hysteresis, creep, leakage or absorption) this is
+//! `U_o = H_true(s) U` and `y = d_p D_true(s) U`.
+//!
+//! # Timing (docs/observer-spec.md)
+//! Exchange number k (k = 0 first) happens at `t_k = k Ts`. It (1) advances the plant
+//! from `t_{k-1}` to `t_k` with the DAC value latched at exchange k - 1 (nothing at
+//! k = 0: the plant starts at rest), (2) samples U_o at `t_k` through the ADC, (3) latches
+//! the new outputs: `u_volts` (volts wanted at the piezo) are divided by the nominal HV
+//! gain, quantised by the DAC, multiplied by the true HV gain and limited; the HV
+//! output slews there over the following interval. The reset relay bits are latched at
+//! the same time. [`SimulatedPlant::truth`] then describes the plant at `t_k`.
+//!
+//! # Example
+//! ```
+//! use selfsense_hal::{Daq, Inputs, Outputs};
+//! use selfsense_plant::{PlantParams, SimulatedPlant};
+//!
+//! let mut plant = SimulatedPlant::new(20_000.0, &[PlantParams::default()]).unwrap();
+//! let mut out = Outputs::default();
+//! let mut inp = Inputs::default();
+//! out.u_volts[0] = 20.0;
+//! for _ in 0..2_000 {
+//!     plant.exchange(&out, &mut inp).unwrap();
+//! }
+//! let truth = plant.truth(0).unwrap();
+//! // About d_p U = 13.8 um, less the hysteresis.
+//! assert!(truth.y_m > 12e-6 && truth.y_m < 14e-6);
+//! ```
+#![forbid(unsafe_code)]
+
+mod channel;
+mod lti;
+mod params;
+mod rng;
+
+use selfsense_hal::{Daq, ErrorKind, ErrorType, Inputs, Outputs, MAX_CHANNELS};
+
+use channel::Channel;
+pub use params::{
+    ChargeAmpParams, Contact, ContactSide, CreepParams, DaqParams, FaultInjection, FaultWindow,
+    HvAmpParams, HysteresisParams, MechanicsParams, NoiseBurst, PlantParams, Rail, RailFault,
+    TfParams,
+};
+
+/// Building or reconfiguring the plant failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlantError {
+    /// A parameter is out of its domain. `key` is its path inside the `[plant]` table
+    /// (prefixed with `channels[i].` when the plant has several channels).
+    #[error("invalid plant parameter `{key}`: {reason}")]
+    Invalid {
+        /// Path of the offending key, e.g. `hysteresis.thresholds_v[3]`.
+        key: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The number of channels is not 1 to [`MAX_CHANNELS`].
+    #[error("the simulated plant serves 1 to {max} channels, {given} were given", max = MAX_CHANNELS)]
+    ChannelCount {
+        /// How many parameter sets were given.
+        given: usize,
+    },
+    /// The sample rate is not positive and finite.
+    #[error("the sample rate must be positive and finite, is {hz} Hz")]
+    SampleRate {
+        /// The rate given, Hz.
+        hz: f64,
+    },
+    /// A channel index beyond the plant's channels.
+    #[error("plant channel {channel} does not exist (the plant has {channels})")]
+    NoSuchChannel {
+        /// The index asked for.
+        channel: usize,
+        /// How many channels the plant has.
+        channels: usize,
+    },
+}
+
+/// An [`SimulatedPlant::exchange`] failure (an injected fault). `Copy`, no allocation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ExchangeError {
+    /// The ADC read of `channel` failed at `tick`; its input was left unchanged.
+    #[error("simulated ADC read error on channel {channel} at tick {tick}")]
+    AdcRead {
+        /// Channel index.
+        channel: u8,
+        /// Exchange tick.
+        tick: u64,
+    },
+    /// The DAC write of `channel` failed at `tick`; the DAC holds its previous code.
+    #[error("simulated DAC write error on channel {channel} at tick {tick}")]
+    DacWrite {
+        /// Channel index.
+        channel: u8,
+        /// Exchange tick.
+        tick: u64,
+    },
+}
+
+impl selfsense_hal::Error for ExchangeError {
+    fn kind(&self) -> ErrorKind {
+        match self {
+            Self::AdcRead { .. } => ErrorKind::Read,
+            Self::DacWrite { .. } => ErrorKind::Write,
+        }
+    }
+}
+
+/// What really happened on one channel at the last exchange's sample instant `t_k`,
+/// for the recorder and the tests. SI units.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Truth {
+    /// Channel index.
+    pub channel: u8,
+    /// Exchange tick k.
+    pub tick: u64,
+    /// Time `t_k = k Ts`, seconds.
+    pub t_s: f64,
+    /// Tip displacement y, metres.
+    pub y_m: f64,
+    /// Force of the tip on the object along +y, newtons (0 when free).
+    pub f_n: f64,
+    /// Whether the tip touches the object.
+    pub in_contact: bool,
+    /// Free displacement y_free (what y would be without the object), metres.
+    pub y_free_m: f64,
+    /// Quasi-static free displacement (without D_true's dynamics), metres.
+    pub y_qs_free_m: f64,
+    /// The true hysteresis deviation `d_p U - PI_true(U)`, metres.
+    pub hysteresis_m: f64,
+    /// The true creep displacement, metres.
+    pub creep_m: f64,
+    /// Voltage on the piezo U at `t_k`, volts.
+    pub u_piezo_v: f64,
+    /// Where the HV amplifier heads after this exchange's write, volts.
+    pub u_target_v: f64,
+    /// The charge q of the model (noise-free), coulombs.
+    pub charge_c: f64,
+    /// The leakage charge L, coulombs.
+    pub leakage_c: f64,
+    /// The dielectric-absorption charge Q_DA, coulombs.
+    pub q_da_c: f64,
+    /// The charge the resets have dumped, coulombs (U_o is short of `-this / C`).
+    pub reset_offset_c: f64,
+    /// U_o before the rails, with the reset offset, noise-free, volts.
+    pub uo_unclipped_v: f64,
+    /// U_o after rails and reset, noise-free, volts.
+    pub uo_v: f64,
+    /// What the ADC returned (noise, quantisation, faults), volts.
+    pub uo_sampled_v: f64,
+    /// Whether the reset relay was closed over the past interval.
+    pub reset_closed: bool,
+    /// Whether U_o is at a rail.
+    pub uo_at_rail: bool,
+}
+
+/// The simulated bench: 1 to [`MAX_CHANNELS`] independent actuators behind one DAQ.
+#[derive(Debug, Clone)]
+pub struct SimulatedPlant {
+    channels: Vec<Channel>,
+    ts_s: f64,
+    tick: u64,
+}
+
+impl SimulatedPlant {
+    /// A plant ticking at `sample_rate_hz`, one channel per parameter set, at rest.
+    /// Validates every parameter set (errors name `channels[i].<key>` when there are
+    /// several). RT-safe: no (allocates).
+    pub fn new(sample_rate_hz: f64, channels: &[PlantParams]) -> Result<Self, PlantError> {
+        if !(sample_rate_hz.is_finite() && sample_rate_hz > 0.0) {
+            return Err(PlantError::SampleRate { hz: sample_rate_hz });
+        }
+        if channels.is_empty() || channels.len() > MAX_CHANNELS {
+            return Err(PlantError::ChannelCount {
+                given: channels.len(),
+            });
+        }
+        let ts_s = 1.0 / sample_rate_hz;
+        let several = channels.len() > 1;
+        let mut built = Vec::with_capacity(channels.len());
+        for (i, p) in channels.iter().enumerate() {
+            let mut ch = Channel::new(p, ts_s, i).map_err(|e| match e {
+                PlantError::Invalid { key, reason } if several => PlantError::Invalid {
+                    key: format!("channels[{i}].{key}"),
+                    reason,
+                },
+                other => other,
+            })?;
+            ch.set_index(i as u8);
+            built.push(ch);
+        }
+        Ok(Self {
+            channels: built,
+            ts_s,
+            tick: 0,
+        })
+    }
+
+    /// The tick period, seconds.
+    pub fn period_s(&self) -> f64 {
+        self.ts_s
+    }
+
+    /// The number of exchanges done so far (the next exchange is this tick).
+    pub fn ticks_done(&self) -> u64 {
+        self.tick
+    }
+
+    /// The truth of `channel` at the last exchange's sample instant (at rest before the
+    /// first exchange). RT-safe: yes.
+    pub fn truth(&self, channel: usize) -> Option<&Truth> {
+        self.channels.get(channel).map(Channel::truth)
+    }
+
+    /// The parameters `channel` was built from (with the faults set since).
+    pub fn params(&self, channel: usize) -> Option<&PlantParams> {
+        self.channels.get(channel).map(Channel::params)
+    }
+
+    /// Puts an object at the tip of `channel` (or removes it with `None`); it acts from
+    /// the next exchange's sample on. Callable between any two exchanges: an experiment
+    /// moves `y_c` over time to push a force sensor against the tip. RT-safe: yes
+    /// (allocates only to report an error).
+    pub fn set_contact(
+        &mut self,
+        channel: usize,
+        contact: Option<Contact>,
+    ) -> Result<(), PlantError> {
+        let n = self.channels.len();
+        let ch = self
+            .channels
+            .get_mut(channel)
+            .ok_or(PlantError::NoSuchChannel {
+                channel,
+                channels: n,
+            })?;
+        if let Some(c) = &contact {
+            c.validate("contact")?;
+        }
+        ch.set_contact(contact);
+        Ok(())
+    }
+
+    /// Replaces the fault injection of `channel` (tick windows count from the first
+    /// exchange). RT-safe: yes (allocates only to report an error).
+    pub fn set_faults(&mut self, channel: usize, faults: FaultInjection) -> Result<(), PlantError> {
+        let n = self.channels.len();
+        let mut probe = PlantParams::linear_noiseless();
+        probe.faults = faults;
+        probe.validate()?;
+        self.channels
+            .get_mut(channel)
+            .ok_or(PlantError::NoSuchChannel {
+                channel,
+                channels: n,
+            })?
+            .set_faults(faults);
+        Ok(())
+    }
+
+    /// Back to rest at t = 0 with the noise restarted from the seeds; parameters,
+    /// contacts and faults are kept.
+    pub fn reset(&mut self) {
+        for (i, ch) in self.channels.iter_mut().enumerate() {
+            ch.reset(i);
+        }
+        self.tick = 0;
+    }
+}
+
+impl ErrorType for SimulatedPlant {
+    type Error = ExchangeError;
+}
+
+impl Daq for SimulatedPlant {
+    fn channels(&self) -> usize {
+        self.channels.len()
+    }
+
+    /// Advances the plant one tick, samples, then latches `outputs` (see the crate
+    /// docs for the timing). All channels are always advanced, sampled and written; the
+    /// first injected fault, if any, is returned at the end. Inputs beyond
+    /// [`Daq::channels`] are left as they are. RT-safe: yes.
+    fn exchange(&mut self, outputs: &Outputs, inputs: &mut Inputs) -> Result<(), ExchangeError> {
+        let tick = self.tick;
+        let mut first_error = None;
+        for (i, ch) in self.channels.iter_mut().enumerate() {
+            if tick > 0 {
+                ch.advance();
+            }
+            match ch.sample(tick, self.ts_s) {
+                Ok(v) => inputs.uo_volts[i] = v,
+                Err(e) => {
+                    first_error.get_or_insert(e);
+                }
+            }
+            let relay = outputs.reset_relays & (1u8 << i) != 0;
+            if let Err(e) = ch.latch(outputs.u_volts[i], relay, tick) {
+                first_error.get_or_insert(e);
+            }
+        }
+        self.tick += 1;
+        match first_error {
+            None => Ok(()),
+            Some(e) => Err(e),
+        }
+    }
+}
