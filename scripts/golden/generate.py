@@ -352,6 +352,15 @@ def mp_roots(a):
     return np.array([complex(v) for v in r])
 
 
+def cascade_impulse(f, method, wp, Ts):
+    """python-control: sample the cascade state space, unit-pulse response."""
+    sysc = cascade_ss(f["gain"], f["num_factors"], f["den_factors"])
+    kw = {"prewarp_frequency": wp} if method == "tustin-prewarp" else {}
+    sysd = ct.sample_system(sysc, Ts, method="zoh" if method == "zoh" else "tustin", **kw)
+    r = ct.impulse_response(sysd, T=np.arange(N_FILTER) * Ts)
+    return np.squeeze(r.outputs) * Ts  # python-control's discrete impulse has area 1
+
+
 def filters_section(cfgd) -> tuple[dict, dict]:
     par, flt = cfgd["par"], cfgd["filters"]
     Ts = par["Ts"]
@@ -424,6 +433,8 @@ def filters_section(cfgd) -> tuple[dict, dict]:
                 "f64_lfilter_step_err": max_rel_err(ys, ysm),
                 "f64_fr_err": float(np.max(np.abs(hf - h)) / np.max(np.abs(h))),
                 "control_vs_exact_step_err": max_rel_err(sig.lfilter(bc, ac, stp), ysm),
+                # python-control on a well-conditioned realisation (cascade of sections)
+                "control_cascade_ss_impulse_err": max_rel_err(cascade_impulse(f, method, PREWARP_ALL, Ts), yim),
             }
         out[name] = entry
     out["accuracy"] = accuracy
