@@ -87,7 +87,11 @@ mod tests {
         for [chan, range, aref, flags, packed, packed_flags, chan_of, range_of, aref_of] in
             vectors()
         {
-            assert_eq!(cr_pack(chan, range, aref), packed, "CR_PACK({chan},{range},{aref})");
+            assert_eq!(
+                cr_pack(chan, range, aref),
+                packed,
+                "CR_PACK({chan},{range},{aref})"
+            );
             assert_eq!(
                 cr_pack_flags(chan, range, aref, flags),
                 packed_flags,
