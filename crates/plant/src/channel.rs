@@ -4,7 +4,7 @@
 use crate::lti::{FirstOrderFoh, FohBlock};
 use crate::params::{Contact, ContactSide, PlantParams, Rail};
 use crate::rng::Rng;
-use crate::{ExchangeError, PlantError, Truth};
+use crate::{ChannelTruth, ExchangeError, PlantError};
 
 /// A uniform converter: `2^bits` codes over `[min, max)`, step `(max - min) / 2^bits`.
 #[derive(Debug, Clone, Copy)]
@@ -126,7 +126,7 @@ pub(crate) struct Channel {
     contact: Option<Contact>,
     rng: Rng,
     held_sample_v: f64,
-    truth: Truth,
+    truth: ChannelTruth,
 }
 
 /// What a failed build of one channel says; the caller adds the channel to the key.
@@ -195,7 +195,7 @@ impl Channel {
             contact: params.contact,
             rng: Rng::new(seed),
             held_sample_v: 0.0,
-            truth: Truth::default(),
+            truth: ChannelTruth::default(),
             params: params.clone(),
         };
         // The DAC sits at the code of 0 V until the first write.
@@ -208,7 +208,7 @@ impl Channel {
         &self.params
     }
 
-    pub(crate) fn truth(&self) -> &Truth {
+    pub(crate) fn truth(&self) -> &ChannelTruth {
         &self.truth
     }
 
@@ -455,9 +455,9 @@ impl Channel {
         self.held_sample_v = 0.0;
         let seed = self.params.seed ^ (index as u64).wrapping_mul(0xd1b5_4a32_d192_ed03);
         self.rng = Rng::new(seed);
-        self.truth = Truth {
+        self.truth = ChannelTruth {
             channel: index as u8,
-            ..Truth::default()
+            ..ChannelTruth::default()
         };
         self.update_truth(0, 0.0);
     }

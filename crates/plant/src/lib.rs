@@ -51,9 +51,9 @@
 //! for _ in 0..2_000 {
 //!     plant.exchange(&out, &mut inp).unwrap();
 //! }
-//! let truth = plant.truth(0).unwrap();
-//! // About d_p U = 13.8 um, less the hysteresis.
-//! assert!(truth.y_m > 12e-6 && truth.y_m < 14e-6);
+//! let truth = plant.channel_truth(0).unwrap();
+//! // d_p U = 13.8 um less the hysteresis of the first loading (about 12 % at 20 V).
+//! assert!(truth.y_m > 11.5e-6 && truth.y_m < 12.5e-6);
 //! ```
 #![forbid(unsafe_code)]
 
@@ -62,7 +62,7 @@ mod lti;
 mod params;
 mod rng;
 
-use selfsense_hal::{Daq, ErrorKind, ErrorType, Inputs, Outputs, MAX_CHANNELS};
+use selfsense_hal::{Daq, ErrorKind, ErrorType, Inputs, Outputs, Truth, MAX_CHANNELS};
 
 use channel::Channel;
 pub use params::{
@@ -136,9 +136,9 @@ impl selfsense_hal::Error for ExchangeError {
 }
 
 /// What really happened on one channel at the last exchange's sample instant `t_k`,
-/// for the recorder and the tests. SI units.
+/// for the recorder and the tests (a superset of the HAL's [`Truth`]). SI units.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Truth {
+pub struct ChannelTruth {
     /// Channel index.
     pub channel: u8,
     /// Exchange tick k.
@@ -235,9 +235,10 @@ impl SimulatedPlant {
         self.tick
     }
 
-    /// The truth of `channel` at the last exchange's sample instant (at rest before the
-    /// first exchange). RT-safe: yes.
-    pub fn truth(&self, channel: usize) -> Option<&Truth> {
+    /// Everything the plant knows about `channel` at the last exchange's sample instant
+    /// (at rest before the first exchange); [`Daq::truth`] gives the y and F part of it.
+    /// RT-safe: yes.
+    pub fn channel_truth(&self, channel: usize) -> Option<&ChannelTruth> {
         self.channels.get(channel).map(Channel::truth)
     }
 
@@ -333,5 +334,14 @@ impl Daq for SimulatedPlant {
             None => Ok(()),
             Some(e) => Err(e),
         }
+    }
+
+    /// The true y and F of `channel` at the last sample (F along +y: positive when the
+    /// tip presses an object on its +y side). RT-safe: yes.
+    fn truth(&self, channel: usize) -> Option<Truth> {
+        self.channels.get(channel).map(|c| Truth {
+            y_m: c.truth().y_m,
+            f_n: c.truth().f_n,
+        })
     }
 }

@@ -316,9 +316,15 @@ impl Contact {
     }
 
     /// Checks that the contact can be simulated; `key` prefixes the message.
+    /// Allocates only to report an error.
     pub fn validate(&self, key: &str) -> Result<(), PlantError> {
-        finite(&format!("{key}.y_c_m"), self.y_c_m)?;
-        non_negative(&format!("{key}.k_env_n_per_m"), self.k_env_n_per_m)
+        if !self.y_c_m.is_finite() {
+            finite(&format!("{key}.y_c_m"), self.y_c_m)?;
+        }
+        if !(self.k_env_n_per_m.is_finite() && self.k_env_n_per_m >= 0.0) {
+            non_negative(&format!("{key}.k_env_n_per_m"), self.k_env_n_per_m)?;
+        }
+        Ok(())
     }
 }
 

@@ -1,0 +1,100 @@
+//! `exchange` must not allocate: a counting global allocator watches 100k ticks of a
+//! busy two-channel plant (hysteresis, creep, contact moving, resets, every fault).
+//!
+//! This file is its own test binary with a single test, so no other test thread can
+//! allocate while it counts. The allocator is the only `unsafe` of the crate (test-only).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use selfsense_hal::{Daq, Inputs, Outputs};
+use selfsense_plant::{
+    Contact, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
+};
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards every call unchanged to the system allocator, which upholds the
+// GlobalAlloc contract; the counter is a relaxed atomic and cannot fail.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: same layout as our caller gave, under the same contract.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: `ptr` came from `System.alloc` with this layout (via `alloc` above).
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        // SAFETY: `ptr` came from `System` with `layout`; the caller's contract holds.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn exchange_does_not_allocate() {
+    let mut a = PlantParams::default();
+    a.faults.adc_read_error = Some(FaultWindow {
+        start_tick: 1000,
+        ticks: Some(3),
+        repeat_every_ticks: Some(10_000),
+    });
+    a.faults.dac_write_error = Some(FaultWindow::ticks(5000, 2));
+    a.faults.uo_stuck = Some(FaultWindow::ticks(7000, 100));
+    a.faults.uo_at_rail = Some(RailFault {
+        window: FaultWindow::ticks(9000, 100),
+        rail: Rail::Positive,
+    });
+    a.faults.noise_burst = Some(NoiseBurst {
+        window: FaultWindow::ticks(11_000, 1000),
+        rms_v: 0.01,
+    });
+    a.charge_amp.charge_noise_c_rms = 1e-12;
+    a.hv_amp.bandwidth_hz = Some(20_000.0);
+    let b = PlantParams::default();
+    let mut plant = SimulatedPlant::new(20_000.0, &[a, b]).expect("valid parameters");
+    let mut out = Outputs::default();
+    let mut inp = Inputs::default();
+    let mut errors = 0u32;
+    let mut sum = 0.0;
+
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    for k in 0..100_000u64 {
+        let phase = (k % 2000) as f64 / 2000.0;
+        let u = 120.0 * (4.0 * (phase - 0.5).abs() - 1.0);
+        out.u_volts[0] = u;
+        out.u_volts[1] = -u;
+        out.reset_relays = if k % 20_000 < 20 { 0b11 } else { 0 };
+        if k % 100 == 0 {
+            let y_c = 20e-6 - 30e-6 * (k as f64 / 100_000.0);
+            plant
+                .set_contact(0, Some(Contact::new(y_c, 500.0)))
+                .expect("valid contact");
+        }
+        if plant.exchange(&out, &mut inp).is_err() {
+            errors += 1;
+        }
+        let t = plant.channel_truth(0).expect("channel 0");
+        sum += inp.uo_volts[0] + t.f_n + plant.truth(1).expect("channel 1").y_m;
+    }
+    let after = ALLOCATIONS.load(Ordering::Relaxed);
+
+    assert_eq!(
+        after - before,
+        0,
+        "exchange allocated {} times",
+        after - before
+    );
+    // The faults did fire (30 read errors, 2 write errors), and the run did something.
+    assert_eq!(errors, 32);
+    assert!(sum.is_finite() && sum != 0.0);
+}
