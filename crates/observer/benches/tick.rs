@@ -1,0 +1,32 @@
+//! One tick of the complete observer.
+use criterion::{black_box, criterion_main, Criterion};
+use selfsense_observer::{CompleteObserver, DynamicsForm, ObserverParams};
+
+fn tick(c: &mut Criterion) {
+    for (name, form) in [
+        ("loop", DynamicsForm::Loop),
+        ("rational", DynamicsForm::Rational),
+    ] {
+        let mut p = ObserverParams::paper_defaults(50e-6);
+        p.dynamics_form = form;
+        let mut obs = CompleteObserver::new(&p).expect("paper defaults are valid");
+        let mut k = 0_u64;
+        c.bench_function(&format!("observer_tick_{name}"), |b| {
+            b.iter(|| {
+                k += 1;
+                // A 50 Hz triangle of +/-100 V keeps the plays busy.
+                let phase = (k % 400) as f64 / 400.0;
+                let u = 100.0 * (4.0 * (phase - 0.5).abs() - 1.0);
+                let uo = -0.19 * u;
+                black_box(obs.step(black_box(u), black_box(uo), false))
+            })
+        });
+    }
+}
+
+#[allow(missing_docs)] // criterion_group! defines an undocumented public function
+mod group {
+    criterion::criterion_group!(benches, super::tick);
+}
+use group::benches;
+criterion_main!(benches);

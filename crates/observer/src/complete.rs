@@ -1,0 +1,180 @@
+//! The complete observer: static observer, contact estimator, dynamics observer, and the
+//! charge-amplifier reset bridge (observer-spec.md steps 1-11).
+
+use crate::filters::{non_negative, positive};
+use crate::{
+    ContactEstimator, ContactMode, DynamicsObserver, ForceCorrection, ObserverError,
+    ObserverParams, StaticEstimate, StaticObserver,
+};
+
+/// What the observer reports each tick. `Copy`, for telemetry frames.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Estimate {
+    /// The complete displacement estimate `y_hat`, m.
+    pub y_hat_m: f64,
+    /// The force estimate `F_hat = F_s`, N (shown free or in contact).
+    pub f_hat_n: f64,
+    /// The quasi-static estimate of Eq. 4 (`y_s_free`), m.
+    pub y_hat_qs_m: f64,
+    /// The static observer's free displacement, m.
+    pub y_s_free_m: f64,
+    /// The static observer's force, N.
+    pub f_s_n: f64,
+    /// The contact weight `c` in [0, 1] used this tick.
+    pub contact_weight: f64,
+    /// The contact state (detected or declared) the weight is heading to.
+    pub in_contact: bool,
+    /// True when this tick's charge came from the model (reset relay, settling, rail).
+    pub bridging: bool,
+    /// True when `|U_o| >= rail_v` (or `U_o` is not finite) this tick.
+    pub uo_at_rail: bool,
+}
+
+/// The complete observer of MODEL.md section 3, one [`step`](Self::step) per tick.
+///
+/// Per tick: the [`StaticObserver`] turns the charge into `y_s_free` and `F_s`; the
+/// [`ContactEstimator`] gives the contact weight `c`; the [`DynamicsObserver`] filters
+/// `x = y_s_free - c (beta/alpha) F_s` (corrected) or `x = y_s_free` (paper); then
+/// `y_hat = Delta x - c s_p F_s`.
+///
+/// While the reset relay is closed, for `reset_settle_s` after it opens, and on samples at
+/// the rails, `U_o` carries no information: the observer bridges with the model's charge
+/// (force held at its last value), then re-baselines the charge so that it continues from
+/// the bridged value: `y_hat` and `F_hat` do not jump.
+///
+/// Construction allocates; [`step`](Self::step), [`set_contact_mode`](Self::set_contact_mode)
+/// and [`reset`](Self::reset) are RT-safe (no allocation, no lock, no system call).
+#[derive(Debug, Clone)]
+pub struct CompleteObserver {
+    statics: StaticObserver,
+    dynamics: DynamicsObserver,
+    contact: ContactEstimator,
+    correction: ForceCorrection,
+    beta_over_alpha: f64,
+    s_p: f64,
+    rail_v: f64,
+    settle_ticks: u32,
+    settle_left: u32,
+    was_bridging: bool,
+    last_fs: f64,
+    last_static: StaticEstimate,
+}
+
+impl CompleteObserver {
+    /// Builds the observer; validates every parameter (finiteness, signs) and the stability
+    /// of every discretised filter, Delta included. The error names the parameter.
+    pub fn new(p: &ObserverParams) -> Result<Self, ObserverError> {
+        let ts = positive("ts_s", p.ts_s)?;
+        let s_p = non_negative("s_p_m_per_n", p.s_p_m_per_n)?;
+        let rail_v = positive("rail_v", p.rail_v)?;
+        let settle = non_negative("reset_settle_s", p.reset_settle_s)?;
+        let settle_ticks = (settle / ts).round();
+        if settle_ticks > f64::from(u32::MAX / 2) {
+            return Err(ObserverError::InvalidParameter {
+                name: "reset_settle_s",
+                value: settle,
+                reason: "is too many ticks",
+            });
+        }
+        let statics = StaticObserver::new(p)?;
+        let dynamics = DynamicsObserver::new(p)?;
+        let contact = ContactEstimator::new(&p.contact, ts)?;
+        Ok(Self {
+            statics,
+            dynamics,
+            contact,
+            correction: p.force_correction,
+            beta_over_alpha: p.beta_c_per_n / p.alpha_c_per_m,
+            s_p,
+            rail_v,
+            settle_ticks: settle_ticks as u32,
+            settle_left: 0,
+            was_bridging: false,
+            last_fs: 0.0,
+            last_static: StaticEstimate::default(),
+        })
+    }
+
+    /// One tick (RT-safe: yes). `u_v`: the voltage held on the piezo over the interval that
+    /// ended at this sample; `uo_v`: the sampled charge-amplifier output; `resetting`: the
+    /// reset relay is closed.
+    #[inline]
+    pub fn step(&mut self, u_v: f64, uo_v: f64, resetting: bool) -> Estimate {
+        let uo_at_rail = uo_v.is_nan() || uo_v.abs() >= self.rail_v;
+        let bridging = if resetting {
+            self.settle_left = self.settle_ticks;
+            true
+        } else if self.settle_left > 0 {
+            self.settle_left -= 1;
+            true
+        } else {
+            uo_at_rail
+        };
+        let s = if bridging {
+            self.statics.step_bridged(u_v, self.last_fs)
+        } else if self.was_bridging {
+            self.statics.step_rebaselined(u_v, uo_v, self.last_fs)
+        } else {
+            self.statics.step(u_v, uo_v)
+        };
+        self.was_bridging = bridging;
+        self.last_fs = s.f_s_n;
+        self.last_static = s;
+
+        let (c, in_contact) = self.contact.step(s.f_s_n);
+        let x = match self.correction {
+            ForceCorrection::Corrected => s.y_s_free_m - c * self.beta_over_alpha * s.f_s_n,
+            ForceCorrection::Paper => s.y_s_free_m,
+        };
+        let yd = self.dynamics.step(x);
+        Estimate {
+            y_hat_m: yd - c * self.s_p * s.f_s_n,
+            f_hat_n: s.f_s_n,
+            y_hat_qs_m: s.y_s_free_m,
+            y_s_free_m: s.y_s_free_m,
+            f_s_n: s.f_s_n,
+            contact_weight: c,
+            in_contact,
+            bridging,
+            uo_at_rail,
+        }
+    }
+
+    /// Declares free motion or contact, or returns to automatic detection; the weight
+    /// ramps from where it is. RT-safe: yes.
+    pub fn set_contact_mode(&mut self, m: ContactMode) {
+        self.contact.set_mode(m);
+    }
+
+    /// The contact mode.
+    pub fn contact_mode(&self) -> ContactMode {
+        self.contact.mode()
+    }
+
+    /// Back to rest: every filter, play, sum, offset and the contact state as constructed.
+    /// RT-safe: yes.
+    pub fn reset(&mut self) {
+        self.statics.reset();
+        self.dynamics.reset();
+        self.contact.reset();
+        self.settle_left = 0;
+        self.was_bridging = false;
+        self.last_fs = 0.0;
+        self.last_static = StaticEstimate::default();
+    }
+
+    /// The static observer's intermediate values of the last tick (charges, leakage).
+    pub fn last_static(&self) -> &StaticEstimate {
+        &self.last_static
+    }
+
+    /// The static observer (for its offset and leakage).
+    pub fn static_observer(&self) -> &StaticObserver {
+        &self.statics
+    }
+
+    /// The dynamics observer (for its discrete Delta).
+    pub fn dynamics_observer(&self) -> &DynamicsObserver {
+        &self.dynamics
+    }
+}

@@ -1,0 +1,175 @@
+//! The observer's parameters, in SI, as plain Rust (the config crate maps the TOML onto them).
+
+use selfsense_dsp::{ContinuousTf, Discretisation};
+
+/// A continuous transfer function and how it is discretised.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterSpec {
+    /// The continuous transfer function.
+    pub tf: ContinuousTf,
+    /// Zero-order hold, Tustin or prewarped Tustin.
+    pub method: Discretisation,
+}
+
+/// Which form of the complete estimate (MODEL.md section 3, observer-spec.md step 9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ForceCorrection {
+    /// `y_hat = Delta * (y_s_free - c (beta/alpha) F_s) - c s_p F_s`: the force's own charge
+    /// is taken out of the displacement channel.
+    Corrected,
+    /// The paper's literal form, `y_hat = Delta * y_s_free - c s_p F_s`: biased by about
+    /// `Delta(0) beta / alpha` = 0.04 um per mN under load. Kept for comparison.
+    Paper,
+}
+
+/// How the dynamics observer Delta is realised (both are the same discrete filter).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DynamicsForm {
+    /// The inverse multiplicative loop of Fig. 5, its algebraic loop solved each tick.
+    Loop,
+    /// The equivalent rational filter `d_p Dd(z) / (G3 - (C/alpha) Hd(z))` in sections.
+    Rational,
+}
+
+/// Free motion, contact, or automatic detection from `F_s`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ContactMode {
+    /// Detect contact from the low-passed `|F_s|` (threshold with hysteresis, debounced).
+    Auto,
+    /// Declared free: `y_hat = Delta * y_s_free`.
+    Free,
+    /// Declared contact: the force terms enter `y_hat`.
+    Contact,
+}
+
+/// Contact detection and blending.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactParams {
+    /// The initial mode.
+    pub mode: ContactMode,
+    /// Auto mode turns contact on when `|F_s_lp|` exceeds this, N.
+    pub on_threshold_n: f64,
+    /// Auto mode turns contact off when `|F_s_lp|` falls below this, N (at most `on`).
+    pub off_threshold_n: f64,
+    /// How long a condition must hold before the state changes, s.
+    pub debounce_s: f64,
+    /// Corner of the first-order low-pass on `F_s` used for detection only, Hz.
+    pub detect_lowpass_hz: f64,
+    /// Time the contact weight takes to ramp between 0 and 1, s (0: a step).
+    pub blend_s: f64,
+}
+
+/// Everything the complete observer needs, in SI units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObserverParams {
+    /// Tick period, s.
+    pub ts_s: f64,
+    /// Piezoelectric coefficient d_p, m/V.
+    pub d_p_m_per_v: f64,
+    /// Piezoelectric compliance s_p, m/N.
+    pub s_p_m_per_n: f64,
+    /// Displacement-charge coefficient alpha = (C_r - C H(0)) / d_p, C/m.
+    pub alpha_c_per_m: f64,
+    /// Force-charge coefficient beta, C/N.
+    pub beta_c_per_n: f64,
+    /// Normalised mechanical dynamics D(s) (D(0) close to 1).
+    pub dynamics: FilterSpec,
+    /// Feedback capacitor C of the charge amplifier, F.
+    pub c_feedback_f: f64,
+    /// Reference capacitor C_r, F.
+    pub c_reference_f: f64,
+    /// Leakage resistance R_fp of the piezo, ohm.
+    pub r_leak_ohm: f64,
+    /// Dielectric absorption gain k_DA, C/V.
+    pub k_da_c_per_v: f64,
+    /// Dielectric absorption time constant tau_DA, s.
+    pub tau_da_s: f64,
+    /// Charge-amplifier output rails: samples with `|U_o| >= rail_v` carry no information, V.
+    pub rail_v: f64,
+    /// H(s) = U_o / U of the charge amplifier (dimensionless).
+    pub charge_amp: FilterSpec,
+    /// Thresholds of the Prandtl-Ishlinskii plays (strictly increasing, first 0), V.
+    pub hysteresis_thresholds_v: Vec<f64>,
+    /// Weights of the plays, C/V (the r = 0 play carries the linear part).
+    pub hysteresis_weights_c_per_v: Vec<f64>,
+    /// Actuator creep beyond dielectric absorption and H's slow dynamics, C/V (None: none).
+    pub creep: Option<FilterSpec>,
+    /// Corrected or paper form of the estimate.
+    pub force_correction: ForceCorrection,
+    /// Loop or rational realisation of Delta.
+    pub dynamics_form: DynamicsForm,
+    /// Contact detection and blending.
+    pub contact: ContactParams,
+    /// How long the observer keeps bridging after the reset relay opens, s.
+    pub reset_settle_s: f64,
+}
+
+impl ObserverParams {
+    /// The values of `config/paper-actuator.toml` (the paper's actuator with the corrections
+    /// of MODEL.md), at tick period `ts_s`.
+    pub fn paper_defaults(ts_s: f64) -> Self {
+        let mut weights = vec![1.466855e-10; 15];
+        weights[0] = 1.505971e-8;
+        Self {
+            ts_s,
+            d_p_m_per_v: 0.690e-6,
+            s_p_m_per_n: 1.2858e-3,
+            alpha_c_per_m: 2.48019e-2,
+            beta_c_per_n: 1.03e-6,
+            dynamics: FilterSpec {
+                tf: ContinuousTf {
+                    gain: 5.752e-3,
+                    num: vec![vec![1.0, 3.06e4], vec![1.0, -1.95e4, 3.07e8]],
+                    den: vec![vec![1.0, 3976.0], vec![1.0, 54.37, 1.36e7]],
+                },
+                method: Discretisation::TustinPrewarp {
+                    prewarp_rad_s: 3688.0,
+                },
+            },
+            c_feedback_f: 47e-9,
+            c_reference_f: 8.2e-9,
+            r_leak_ohm: 4.35e11,
+            k_da_c_per_v: -6.94e-10,
+            tau_da_s: 60.0,
+            rail_v: 10.0,
+            charge_amp: FilterSpec {
+                tf: ContinuousTf {
+                    gain: -0.158,
+                    num: vec![vec![1.0, 5.9e4], vec![1.0, 236.0], vec![1.0, 13.7]],
+                    den: vec![vec![1.0, 5.5e4], vec![1.0, 224.0], vec![1.0, 12.9]],
+                },
+                method: Discretisation::Tustin,
+            },
+            hysteresis_thresholds_v: (0..15).map(|i| 10.0 * i as f64).collect(),
+            hysteresis_weights_c_per_v: weights,
+            creep: None,
+            force_correction: ForceCorrection::Corrected,
+            dynamics_form: DynamicsForm::Loop,
+            contact: ContactParams {
+                mode: ContactMode::Auto,
+                on_threshold_n: 0.2e-3,
+                off_threshold_n: 0.1e-3,
+                debounce_s: 5e-3,
+                detect_lowpass_hz: 50.0,
+                blend_s: 20e-3,
+            },
+            reset_settle_s: 1e-3,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_defaults_weights_sum_to_alpha_dp() {
+        // config/paper-actuator.toml: the weights sum to alpha * d_p = 1.71133e-8 C/V.
+        let p = ObserverParams::paper_defaults(50e-6);
+        let sum: f64 = p.hysteresis_weights_c_per_v.iter().sum();
+        let adp = p.alpha_c_per_m * p.d_p_m_per_v;
+        assert!((sum - adp).abs() < 1e-6 * adp, "{sum} vs {adp}");
+        assert_eq!(p.hysteresis_thresholds_v.len(), 15);
+        assert_eq!(p.hysteresis_thresholds_v[14], 140.0);
+    }
+}

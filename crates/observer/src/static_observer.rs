@@ -1,0 +1,267 @@
+//! The static observer (observer-spec.md steps 1-7) and the quasi-static observer of
+//! Section II (Eq. 4).
+
+use selfsense_dsp::{CompensatedSum, ContinuousTf, Discretisation, PrandtlIshlinskii, SosFilter};
+
+use crate::filters::{build, build_tf, finite, non_zero, positive};
+use crate::{ObserverError, ObserverParams};
+
+/// The charge side shared by both observers: measured charge, leakage, dielectric
+/// absorption.
+#[derive(Debug, Clone)]
+struct ChargeChannel {
+    c_r: f64,
+    c: f64,
+    /// `Ts / R_fp`.
+    leak_gain: f64,
+    leakage: CompensatedSum,
+    da: SosFilter,
+    q_off: f64,
+}
+
+impl ChargeChannel {
+    fn new(p: &ObserverParams) -> Result<Self, ObserverError> {
+        let ts = positive("ts_s", p.ts_s)?;
+        let c_r = finite("c_reference_f", p.c_reference_f)?;
+        let c = positive("c_feedback_f", p.c_feedback_f)?;
+        let r = positive("r_leak_ohm", p.r_leak_ohm)?;
+        let k_da = finite("k_da_c_per_v", p.k_da_c_per_v)?;
+        let tau = positive("tau_da_s", p.tau_da_s)?;
+        let da_tf = ContinuousTf::new(k_da, Vec::new(), vec![vec![tau, 1.0]]).map_err(|e| {
+            ObserverError::Filter {
+                name: "dielectric_absorption",
+                source: e,
+            }
+        })?;
+        let (_, da) = build_tf("dielectric_absorption", &da_tf, Discretisation::Zoh, ts)?;
+        Ok(Self {
+            c_r,
+            c,
+            leak_gain: ts / r,
+            leakage: CompensatedSum::new(),
+            da,
+            q_off: 0.0,
+        })
+    }
+
+    /// Steps 2-3: advances leakage and absorption with `u`, returns `(L, Q_DA)`.
+    #[inline]
+    fn advance(&mut self, u: f64) -> (f64, f64) {
+        self.leakage.add(u);
+        (self.leak_gain * self.leakage.value(), self.da.step(u))
+    }
+
+    /// Step 1 without the offset.
+    #[inline]
+    fn raw_charge(&self, u: f64, uo: f64) -> f64 {
+        self.c_r * u - self.c * uo
+    }
+
+    fn reset(&mut self) {
+        self.leakage.reset();
+        self.da.reset();
+        self.q_off = 0.0;
+    }
+}
+
+/// The quasi-static observer of Section II, Eq. 4:
+/// `y_s = ((C_r U - C U_o) - Q_DA - L) / alpha`, the displacement without the mechanical
+/// dynamics and without the force. Users compare the complete observer against it (Fig. 9);
+/// [`CompleteObserver`](crate::CompleteObserver) also reports it as `y_hat_qs_m`.
+/// Construction allocates; [`step`](Self::step) is RT-safe.
+#[derive(Debug, Clone)]
+pub struct QuasiStaticObserver {
+    charge: ChargeChannel,
+    alpha: f64,
+}
+
+impl QuasiStaticObserver {
+    /// From the observer parameters (uses the charge amplifier, leakage, absorption and
+    /// alpha only).
+    pub fn new(p: &ObserverParams) -> Result<Self, ObserverError> {
+        Ok(Self {
+            charge: ChargeChannel::new(p)?,
+            alpha: non_zero("alpha_c_per_m", p.alpha_c_per_m)?,
+        })
+    }
+
+    /// One tick: `u_v` held over the past interval, `uo_v` sampled now; returns `y_s`, m.
+    /// RT-safe: yes.
+    #[inline]
+    pub fn step(&mut self, u_v: f64, uo_v: f64) -> f64 {
+        let (l, qda) = self.charge.advance(u_v);
+        let q = self.charge.raw_charge(u_v, uo_v) + self.charge.q_off;
+        (q - qda - l) / self.alpha
+    }
+
+    /// The leakage charge `L = (Ts / R_fp) sum U` so far, C.
+    pub fn leakage_c(&self) -> f64 {
+        self.charge.leak_gain * self.charge.leakage.value()
+    }
+
+    /// Back to rest.
+    pub fn reset(&mut self) {
+        self.charge.reset();
+    }
+}
+
+/// Everything the static observer computes in one tick (observer-spec.md steps 1-7).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StaticEstimate {
+    /// The charge used this tick, measured (with the re-baseline offset) or modelled, C.
+    pub q_c: f64,
+    /// Leakage `L`, C.
+    pub leakage_c: f64,
+    /// Dielectric absorption `Q_DA`, C.
+    pub q_da_c: f64,
+    /// Creep charge `Q_cr = Q_DA - C (Hd(U) - H(0) U) + CR(U)`, C.
+    pub q_cr_c: f64,
+    /// Hysteresis charge `Gamma(U)`, C.
+    pub q_hys_c: f64,
+    /// Free displacement `y_s_free = (q - Q_DA - L) / alpha`, m.
+    pub y_s_free_m: f64,
+    /// Static force `F_s = (q - Q_cr - Q_hys - L) / beta`, N.
+    pub f_s_n: f64,
+}
+
+/// The static displacement and force observer (observer-spec.md steps 1-7).
+///
+/// One measured charge carries the free displacement and the force: `y_s_free` takes the
+/// free part from the measurement, `F_s` takes it from the model (Prandtl-Ishlinskii plus
+/// creep). Construction allocates; every `step*` method is RT-safe.
+#[derive(Debug, Clone)]
+pub struct StaticObserver {
+    charge: ChargeChannel,
+    inv_alpha: f64,
+    beta: f64,
+    inv_beta: f64,
+    /// C, the feedback capacitor (for `C (Hd - H(0))`).
+    c: f64,
+    h0: f64,
+    hd: SosFilter,
+    creep: Option<SosFilter>,
+    hysteresis: PrandtlIshlinskii,
+}
+
+/// The model parts of one tick.
+#[derive(Debug, Clone, Copy)]
+struct Parts {
+    l: f64,
+    qda: f64,
+    qcr: f64,
+    g: f64,
+}
+
+impl StaticObserver {
+    /// From the observer parameters. Validates every value it uses and the stability of
+    /// `Hd`, the absorption and the creep after discretisation.
+    pub fn new(p: &ObserverParams) -> Result<Self, ObserverError> {
+        let charge = ChargeChannel::new(p)?;
+        let alpha = non_zero("alpha_c_per_m", p.alpha_c_per_m)?;
+        let beta = non_zero("beta_c_per_n", p.beta_c_per_n)?;
+        let (_, hd) = build("charge_amp", &p.charge_amp, p.ts_s)?;
+        let h0 = finite("charge_amp (H(0))", p.charge_amp.tf.dc_gain())?;
+        let creep = match &p.creep {
+            Some(spec) if spec.tf.gain != 0.0 => Some(build("creep", spec, p.ts_s)?.1),
+            _ => None,
+        };
+        let hysteresis =
+            PrandtlIshlinskii::new(&p.hysteresis_thresholds_v, &p.hysteresis_weights_c_per_v)
+                .map_err(ObserverError::Hysteresis)?;
+        Ok(Self {
+            c: charge.c,
+            charge,
+            inv_alpha: 1.0 / alpha,
+            beta,
+            inv_beta: 1.0 / beta,
+            h0,
+            hd,
+            creep,
+            hysteresis,
+        })
+    }
+
+    /// Steps 2, 3, 5, 6: the model parts, advanced with `u`.
+    #[inline]
+    fn advance(&mut self, u: f64) -> Parts {
+        let (l, qda) = self.charge.advance(u);
+        let g = self.hysteresis.step(u);
+        let hd = self.hd.step(u);
+        let cr = match &mut self.creep {
+            Some(f) => f.step(u),
+            None => 0.0,
+        };
+        let qcr = qda - self.c * (hd - self.h0 * u) + cr;
+        Parts { l, qda, qcr, g }
+    }
+
+    /// Steps 4 and 7 from the charge `q`.
+    #[inline]
+    fn finish(&self, q: f64, m: Parts) -> StaticEstimate {
+        StaticEstimate {
+            q_c: q,
+            leakage_c: m.l,
+            q_da_c: m.qda,
+            q_cr_c: m.qcr,
+            q_hys_c: m.g,
+            y_s_free_m: (q - m.qda - m.l) * self.inv_alpha,
+            f_s_n: (q - m.qcr - m.g - m.l) * self.inv_beta,
+        }
+    }
+
+    /// The model's charge for a held force: `Gamma + Q_cr + L + beta F_hold`.
+    #[inline]
+    fn model_charge(&self, m: Parts, f_hold_n: f64) -> f64 {
+        m.g + m.qcr + m.l + self.beta * f_hold_n
+    }
+
+    /// One tick from the measurement: `u_v` held over the past interval, `uo_v` sampled now.
+    /// RT-safe: yes.
+    #[inline]
+    pub fn step(&mut self, u_v: f64, uo_v: f64) -> StaticEstimate {
+        let m = self.advance(u_v);
+        let q = self.charge.raw_charge(u_v, uo_v) + self.charge.q_off;
+        self.finish(q, m)
+    }
+
+    /// One tick while `U_o` carries no information (reset relay, settling, rail): the
+    /// charge is the model's, with the force held at `f_hold_n`. RT-safe: yes.
+    #[inline]
+    pub fn step_bridged(&mut self, u_v: f64, f_hold_n: f64) -> StaticEstimate {
+        let m = self.advance(u_v);
+        let q = self.model_charge(m, f_hold_n);
+        self.finish(q, m)
+    }
+
+    /// The first tick after a bridge: sets the charge offset so that this tick's measured
+    /// charge equals the model's (with the force held at `f_hold_n`), then proceeds as
+    /// [`step`](Self::step). `q` continues from the bridged sequence, so neither `y_s_free`
+    /// nor `F_s` jumps. RT-safe: yes.
+    #[inline]
+    pub fn step_rebaselined(&mut self, u_v: f64, uo_v: f64, f_hold_n: f64) -> StaticEstimate {
+        let m = self.advance(u_v);
+        let q_model = self.model_charge(m, f_hold_n);
+        self.charge.q_off = q_model - self.charge.raw_charge(u_v, uo_v);
+        self.finish(q_model, m)
+    }
+
+    /// The charge offset `q_off` added to the measurement since the last re-baseline, C.
+    pub fn charge_offset_c(&self) -> f64 {
+        self.charge.q_off
+    }
+
+    /// The leakage charge `L = (Ts / R_fp) sum U` so far, C.
+    pub fn leakage_c(&self) -> f64 {
+        self.charge.leak_gain * self.charge.leakage.value()
+    }
+
+    /// Back to rest: every filter, play, sum and the charge offset to 0.
+    pub fn reset(&mut self) {
+        self.charge.reset();
+        self.hd.reset();
+        if let Some(f) = &mut self.creep {
+            f.reset();
+        }
+        self.hysteresis.reset();
+    }
+}
