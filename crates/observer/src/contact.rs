@@ -157,3 +157,83 @@ impl ContactEstimator {
         };
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TS: f64 = 50e-6;
+
+    fn params(mode: ContactMode) -> ContactParams {
+        ContactParams {
+            mode,
+            on_threshold_n: 0.2e-3,
+            off_threshold_n: 0.1e-3,
+            debounce_s: 5e-3,
+            detect_lowpass_hz: 50.0,
+            blend_s: 20e-3,
+        }
+    }
+
+    #[test]
+    fn switches_after_the_low_pass_crossing_plus_the_debounce() {
+        let mut c = ContactEstimator::new(&params(ContactMode::Auto), TS).unwrap();
+        // A 1 mN step: the ZOH low-pass 1 - p^(k+1) crosses 0.2 mN at tick
+        // ceil(ln 0.8 / ln p) - 1, p = exp(-2 pi 50 Ts); then 100 ticks of debounce.
+        let p = (-2.0 * std::f64::consts::PI * 50.0 * TS).exp();
+        let cross = (0.8_f64.ln() / p.ln()).ceil() as usize - 1;
+        let on: Vec<bool> = (0..400).map(|_| c.step(1e-3).1).collect();
+        let first = on.iter().position(|b| *b).unwrap();
+        assert_eq!(first, cross + 99);
+        // The weight starts ramping on that tick.
+        assert!((c.weight() - (400 - first) as f64 / 400.0).abs() < 1e-12);
+        // A dip shorter than the debounce does not switch off.
+        for _ in 0..50 {
+            c.step(0.0);
+        }
+        let back = (0..50_000).map(|_| c.step(0.0).1).position(|b| !b).unwrap();
+        // Off: the low-pass, at about 1 mN, falls below 0.1 mN (ln 10 / (2 pi 50) = 7.3 ms)
+        // then 100 ticks more. It had already spent 50 ticks falling.
+        let fall = (0.1_f64.ln() / p.ln()).ceil() as usize;
+        assert!(
+            (fall + 99 - 50 - 2..=fall + 99 - 50 + 2).contains(&back),
+            "{back} vs {fall}"
+        );
+    }
+
+    #[test]
+    fn noise_bursts_shorter_than_the_debounce_are_ignored() {
+        let mut q = params(ContactMode::Auto);
+        q.detect_lowpass_hz = 9000.0; // nearly no filtering: the debounce alone decides
+        let mut c = ContactEstimator::new(&q, TS).unwrap();
+        for _ in 0..20 {
+            for _ in 0..90 {
+                assert!(!c.step(1e-3).1);
+            }
+            for _ in 0..10 {
+                assert!(!c.step(0.0).1);
+            }
+        }
+        assert_eq!(c.weight(), 0.0);
+    }
+
+    #[test]
+    fn declared_contact_starts_at_full_weight_and_blend_zero_steps() {
+        let c = ContactEstimator::new(&params(ContactMode::Contact), TS).unwrap();
+        assert_eq!(c.weight(), 1.0);
+        let mut q = params(ContactMode::Free);
+        q.blend_s = 0.0;
+        let mut c = ContactEstimator::new(&q, TS).unwrap();
+        assert_eq!(c.step(1.0), (0.0, false));
+        c.set_mode(ContactMode::Contact);
+        assert_eq!(c.step(0.0), (1.0, true));
+    }
+
+    #[test]
+    fn rejects_inverted_thresholds() {
+        let mut q = params(ContactMode::Auto);
+        q.off_threshold_n = 1e-3;
+        let e = ContactEstimator::new(&q, TS).unwrap_err();
+        assert!(e.to_string().contains("contact.off_threshold_n"), "{e}");
+    }
+}
