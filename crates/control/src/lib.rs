@@ -1,0 +1,228 @@
+//! The controllers of selfsense and the output stage every voltage passes before the DAC.
+//!
+//! - [`Controller`]: the trait the loop drives, one call per tick. Implementations:
+//!   [`HinfController`] (the paper's K(s), Eq. 40, MODEL.md section 4), [`PidController`]
+//!   and [`StateSpaceController`]. [`build_controller`] makes one from a [`ControllerSpec`]
+//!   (which `crates/config` fills from the TOML).
+//! - [`OutputStage`]: THE one place every output voltage goes through: clamp to +/-u_max,
+//!   slew limit, non-finite input latched and ramped to 0, ramp-down on stop.
+//!
+//! All in SI: the error is in metres, the output in volts.
+//!
+//! # Timing
+//!
+//! The controller called at tick k computes the voltage written at tick k+1
+//! (`docs/observer-spec.md`). Its `applied_v` argument is what the output stage let
+//! through for the controller's previous output, which the controllers use against windup.
+//!
+//! ```
+//! use selfsense_control::{build_controller, ControllerSpec, OutputLimits, OutputStage};
+//! let ts = 50e-6;
+//! let spec = ControllerSpec::Pid {
+//!     kp_v_per_m: 0.0, ki_v_per_m_s: 1e8, kd_v_s_per_m: 0.0, derivative_filter_hz: 1000.0,
+//! };
+//! let mut k = build_controller(&spec, ts)?;
+//! let mut stage = OutputStage::new(
+//!     &OutputLimits { u_max_v: 150.0, slew_v_per_s: 2e5, ramp_down_v_per_s: 2e3 }, ts)?;
+//! let limits = stage.limits();
+//! let mut applied = 0.0;
+//! for _ in 0..100 {
+//!     let wanted = k.step(1e-6, applied, &limits); // 1 um of error
+//!     applied = stage.apply(wanted);
+//! }
+//! // ki * e * t = 1e8 * 1e-6 * 100 * 50e-6 = 0.5 V (Tustin: half a tick less).
+//! assert!((applied - 0.4975).abs() < 1e-12);
+//! # Ok::<(), selfsense_control::ControlError>(())
+//! ```
+//!
+//! # Real-time safety
+//!
+//! Construction allocates and may fail; [`Controller::step`], [`OutputStage::apply`] and
+//! the other per-tick methods marked "RT-safe: yes" never allocate, lock, log or make a
+//! system call, and never panic, whatever their inputs (NaN and infinities included).
+#![forbid(unsafe_code)]
+
+mod error;
+mod hinf;
+mod integrator;
+mod linalg;
+mod output;
+mod pid;
+mod state_space;
+
+pub use error::ControlError;
+pub use hinf::{HinfController, INTEGRATOR_SPLIT_RAD_S};
+pub use output::{OutputEvents, OutputLimits, OutputStage};
+pub use pid::{PidController, PidParams};
+pub use selfsense_dsp::{ContinuousTf, Discretisation};
+pub use state_space::StateSpaceController;
+
+/// A feedback controller: displacement error in metres in, wanted voltage out, one call per
+/// tick.
+///
+/// Implementations promise, for every method marked RT-safe: no allocation, no lock, no
+/// system call, bounded work, no panic on any input. A non-finite error makes `step` return
+/// NaN without touching the state (the [`OutputStage`] then latches its non-finite event
+/// and ramps to 0); if the state itself overflows, the controller re-bases on `applied_v`
+/// and returns NaN.
+pub trait Controller: Send {
+    /// One tick (RT-safe: yes): `error_m = y_ref - y_hat`, in metres -> wanted voltage
+    /// (before the output stage). `applied_v` is what the output stage actually let
+    /// through for this controller's previous output (for anti-windup / tracking);
+    /// `limits` is the voltage range the output stage enforces.
+    fn step(&mut self, error_m: f64, applied_v: f64, limits: &VoltageLimits) -> f64;
+    /// Bumpless start (RT-safe: yes): from now on, with zero error, the output stays at
+    /// `u_now_v` (the voltage being applied when control takes over).
+    fn bumpless_start(&mut self, u_now_v: f64);
+    /// Back to rest: every state 0, output 0 for a zero error (RT-safe: yes).
+    fn reset(&mut self);
+    /// A short name for logs and telemetry ("hinf", "pid", "state-space").
+    fn name(&self) -> &'static str;
+}
+
+/// The voltage range a controller may ask for (the output stage's clamp).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoltageLimits {
+    /// The lowest voltage, V.
+    pub u_min_v: f64,
+    /// The highest voltage, V.
+    pub u_max_v: f64,
+}
+
+impl VoltageLimits {
+    /// `[-u_max_v, u_max_v]`.
+    pub const fn symmetric(u_max_v: f64) -> Self {
+        Self {
+            u_min_v: -u_max_v,
+            u_max_v,
+        }
+    }
+
+    /// The range as `(lo, hi)` with `lo <= hi`, whatever the fields hold: NaN bounds count
+    /// as 0, swapped bounds are put in order. RT-safe: yes.
+    #[inline]
+    pub fn ordered(&self) -> (f64, f64) {
+        let lo = if self.u_min_v.is_nan() {
+            0.0
+        } else {
+            self.u_min_v
+        };
+        let hi = if self.u_max_v.is_nan() {
+            0.0
+        } else {
+            self.u_max_v
+        };
+        if lo <= hi {
+            (lo, hi)
+        } else {
+            (hi, lo)
+        }
+    }
+
+    /// `v` clamped into the range (NaN stays NaN). RT-safe: yes.
+    #[inline]
+    pub fn clamp(&self, v: f64) -> f64 {
+        let (lo, hi) = self.ordered();
+        v.clamp(lo, hi)
+    }
+}
+
+/// Which controller to build, with its parameters in SI (error in metres, output in volts).
+#[derive(Debug, Clone, PartialEq)]
+pub enum ControllerSpec {
+    /// A transfer function K(s) in V/m (the config's V/um gain times 1e6), realised by
+    /// [`HinfController`].
+    Hinf {
+        /// K(s), V/m.
+        tf_v_per_m: ContinuousTf,
+        /// How to discretise it (`TustinPrewarp { 3688 }` for the paper's K).
+        method: Discretisation,
+    },
+    /// Parallel PID with a filtered derivative, [`PidController`].
+    Pid {
+        /// Proportional gain, V/m.
+        kp_v_per_m: f64,
+        /// Integral gain, V/(m s).
+        ki_v_per_m_s: f64,
+        /// Derivative gain, V s/m.
+        kd_v_s_per_m: f64,
+        /// Corner of the derivative's first-order filter, Hz.
+        derivative_filter_hz: f64,
+    },
+    /// A continuous SISO state space, error (m) -> V: `x' = a x + b e`, `u = c x + d e`,
+    /// realised by [`StateSpaceController`].
+    StateSpace {
+        /// The n x n state matrix, row by row.
+        a: Vec<Vec<f64>>,
+        /// The input column, length n.
+        b: Vec<f64>,
+        /// The output row, length n.
+        c: Vec<f64>,
+        /// The direct feedthrough.
+        d: f64,
+        /// How to discretise it.
+        method: Discretisation,
+    },
+}
+
+/// Builds the controller `spec` describes, for sample period `ts_s`. RT-safe: no
+/// (allocates; call it before the loop starts, or off the loop for a swap).
+pub fn build_controller(
+    spec: &ControllerSpec,
+    ts_s: f64,
+) -> Result<Box<dyn Controller>, ControlError> {
+    Ok(match spec {
+        ControllerSpec::Hinf { tf_v_per_m, method } => {
+            Box::new(HinfController::new(tf_v_per_m, *method, ts_s)?)
+        }
+        ControllerSpec::Pid {
+            kp_v_per_m,
+            ki_v_per_m_s,
+            kd_v_s_per_m,
+            derivative_filter_hz,
+        } => Box::new(PidController::new(
+            &PidParams {
+                kp_v_per_m: *kp_v_per_m,
+                ki_v_per_m_s: *ki_v_per_m_s,
+                kd_v_s_per_m: *kd_v_s_per_m,
+                derivative_filter_hz: *derivative_filter_hz,
+            },
+            ts_s,
+        )?),
+        ControllerSpec::StateSpace { a, b, c, d, method } => {
+            Box::new(StateSpaceController::new(a, b, c, *d, *method, ts_s)?)
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ordered_limits_never_panic_in_clamp() {
+        for l in [
+            VoltageLimits::symmetric(150.0),
+            VoltageLimits {
+                u_min_v: 5.0,
+                u_max_v: -5.0,
+            },
+            VoltageLimits {
+                u_min_v: f64::NAN,
+                u_max_v: 3.0,
+            },
+        ] {
+            let (lo, hi) = l.ordered();
+            assert!(lo <= hi);
+            assert!(l.clamp(1e9) <= hi);
+        }
+        assert_eq!(
+            VoltageLimits {
+                u_min_v: 5.0,
+                u_max_v: -5.0
+            }
+            .ordered(),
+            (-5.0, 5.0)
+        );
+    }
+}

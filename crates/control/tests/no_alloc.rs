@@ -1,0 +1,130 @@
+//! 100,000 ticks of each controller and the output stage allocate nothing.
+//!
+//! Own test binary (`harness = false`) so that no test-runner thread allocates while the
+//! counter is armed.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use selfsense_control::{
+    build_controller, ContinuousTf, Controller, ControllerSpec, Discretisation, OutputLimits,
+    OutputStage,
+};
+
+struct Counting;
+
+static ARMED: AtomicBool = AtomicBool::new(false);
+static COUNT: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards every call to the system allocator unchanged; only counts.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if ARMED.load(Ordering::Relaxed) {
+            COUNT.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        if ARMED.load(Ordering::Relaxed) {
+            COUNT.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if ARMED.load(Ordering::Relaxed) {
+            COUNT.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn specs() -> Vec<ControllerSpec> {
+    vec![
+        ControllerSpec::Hinf {
+            tf_v_per_m: ContinuousTf::new(
+                163.0e6,
+                vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
+                vec![
+                    vec![1.0, 5e4],
+                    vec![1.0, 4137.0],
+                    vec![1.0, 0.001],
+                    vec![1.0, 519.0, 1.4e7],
+                ],
+            )
+            .expect("paper K"),
+            method: Discretisation::TustinPrewarp {
+                prewarp_rad_s: 3688.0,
+            },
+        },
+        ControllerSpec::Pid {
+            kp_v_per_m: 1e5,
+            ki_v_per_m_s: 1e8,
+            kd_v_s_per_m: 10.0,
+            derivative_filter_hz: 2000.0,
+        },
+        ControllerSpec::StateSpace {
+            a: vec![vec![0.0, 1.0], vec![-9e6, -300.0]],
+            b: vec![0.0, 1.0],
+            c: vec![9e12, 0.0],
+            d: 1e5,
+            method: Discretisation::Zoh,
+        },
+    ]
+}
+
+fn main() {
+    // The counter works: a Vec allocated while armed is seen.
+    ARMED.store(true, Ordering::SeqCst);
+    let v = std::hint::black_box(vec![1_u8; 16]);
+    ARMED.store(false, Ordering::SeqCst);
+    drop(v);
+    assert!(
+        COUNT.load(Ordering::SeqCst) >= 1,
+        "the counting allocator is not in use"
+    );
+
+    let ts = 50e-6;
+    let mut all = 0;
+    for spec in specs() {
+        let mut k: Box<dyn Controller> = build_controller(&spec, ts).expect("controller");
+        let mut stage = OutputStage::new(&OutputLimits::paper_defaults(), ts).expect("stage");
+        let limits = stage.limits();
+        let mut applied = 0.0;
+        COUNT.store(0, Ordering::SeqCst);
+        ARMED.store(true, Ordering::SeqCst);
+        for i in 0..100_000_u32 {
+            // Steps, saturation, a NaN, a bumpless restart and a ramp-down on the way.
+            let e = match i {
+                0..=19_999 => 1e-6,
+                20_000..=39_999 => 500e-6,
+                40_000 => f64::NAN,
+                _ => -2e-6,
+            };
+            if i == 50_000 {
+                stage.resume();
+                k.bumpless_start(stage.last_v());
+            }
+            if i == 90_000 {
+                stage.ramp_to_zero();
+            }
+            let wanted = k.step(e, applied, &limits);
+            applied = stage.apply(wanted);
+        }
+        ARMED.store(false, Ordering::SeqCst);
+        let n = COUNT.load(Ordering::SeqCst);
+        println!(
+            "{}: {n} allocations in 100000 ticks (last output {applied} V)",
+            k.name()
+        );
+        assert!(stage.events().non_finite_input && applied.is_finite());
+        all += n;
+    }
+    assert_eq!(all, 0, "the tick allocated");
+    println!("no_alloc: ok");
+}
