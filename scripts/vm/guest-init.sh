@@ -63,7 +63,7 @@ else
 fi
 
 step "cyclictest (period $PERIOD_US us, $CT_LOOPS loops, SCHED_FIFO 80, one thread per CPU)"
-cyclictest -m -S -p 80 -i "$PERIOD_US" -l "$CT_LOOPS" -q > /tmp/ct.txt 2>&1 || bad "cyclictest"
+cyclictest -m -S -d 0 -p 80 -i "$PERIOD_US" -l "$CT_LOOPS" -q > /tmp/ct.txt 2>&1 || bad "cyclictest"
 sed 's/^/@@CT /' /tmp/ct.txt
 
 echo "@@DONE fail=$FAIL guest_uptime=$(cut -d' ' -f1 /proc/uptime)s"

@@ -390,6 +390,40 @@ fn main() -> ExitCode {
         "periodic loop: every tick reads back the previous tick's writes",
     );
 
+    // I/O errors in the tick: another handle locks the AO subdevice, so the writes fail in
+    // the kernel. Each failed tick is an event; the third in a row (io_error_limit = 3) is
+    // fatal, and then the backend tries the safe state (which the lock also refuses).
+    match RawDevice::open(&device, "device") {
+        Ok(mut locker) => {
+            c.check(
+                locker.lock(1).is_ok(),
+                "a second handle locks the AO subdevice",
+            );
+            outputs.u_volts[..2].copy_from_slice(&[30.0, 30.0]);
+            for k in 1..=3u32 {
+                match daq.exchange(&outputs, &mut inputs) {
+                    Ok(()) => c.check(false, &format!("locked tick {k} must fail")),
+                    Err(e) => {
+                        println!("@@INFO locked tick {k}: {e} (kind {:?})", e.kind);
+                        c.check(
+                            e.consecutive == k && e.is_fatal() == (k == 3),
+                            &format!(
+                                "locked tick {k}: failure {k} in a row, fatal only at the limit"
+                            ),
+                        );
+                    }
+                }
+            }
+            c.check(locker.unlock(1).is_ok(), "unlock");
+            c.check(
+                daq.exchange(&outputs, &mut inputs).is_ok(),
+                "the tick after the unlock succeeds",
+            );
+            c.check(daq.io_errors_total() == 3, "three failed ticks counted");
+        }
+        Err(e) => c.check(false, &format!("second handle: {e}")),
+    }
+
     // Stop: dropping the backend writes the 0 V code.
     drop(daq);
     let after: Vec<Option<u32>> = (0..2)

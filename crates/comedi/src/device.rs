@@ -16,6 +16,7 @@ use crate::insn::{InsnPlan, Slot};
 use crate::report::{
     list_ranges, CalibrationStatus, ProbeReport, RangeInfo, SubdeviceInfo, SubdeviceKind,
 };
+use crate::tick::{build_plans, fill_outputs, read_inputs, Relay};
 
 fn comedi_message() -> String {
     // SAFETY: comedi_errno reads comedilib's error state; comedi_strerror returns a pointer
@@ -298,6 +299,27 @@ impl RawDevice {
         }
     }
 
+    /// `comedi_lock`: reserves subdevice `s` for this handle; instructions on it from other
+    /// handles then fail (the VM test uses it to make a tick's I/O fail for real).
+    pub fn lock(&mut self, s: u32) -> std::io::Result<()> {
+        // SAFETY: valid open handle; comedilib checks the index.
+        if unsafe { sys::comedi_lock(self.raw(), s) } < 0 {
+            Err(std::io::Error::other(comedi_message()))
+        } else {
+            Ok(())
+        }
+    }
+
+    /// `comedi_unlock`.
+    pub fn unlock(&mut self, s: u32) -> std::io::Result<()> {
+        // SAFETY: valid open handle; comedilib checks the index.
+        if unsafe { sys::comedi_unlock(self.raw(), s) } < 0 {
+            Err(std::io::Error::other(comedi_message()))
+        } else {
+            Ok(())
+        }
+    }
+
     fn first_of(&self, kind: SubdeviceKind) -> Option<u32> {
         (0..self.n_subdevices()).find(|&s| self.subdevice_kind(s) == Some(kind))
     }
@@ -552,13 +574,6 @@ fn conversion(
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct Relay {
-    /// Actuator channel (bit of `Outputs::reset_relays`).
-    channel: u8,
-    active_low: bool,
-}
-
 /// The Comedi backend: a [`selfsense_hal::Daq`] over one comedilib device.
 ///
 /// Everything is resolved by [`ComediDaq::open`]: subdevices, channels, ranges, references,
@@ -747,23 +762,16 @@ impl ComediDaq {
         let writes: Vec<Slot> = ao
             .iter()
             .map(|r| Slot::write(r.subdevice, r.channel, r.range, r.aref))
-            .chain(dos.iter().map(|&(s, c, _, _)| Slot::write(s, c, 0, 0)))
             .collect();
-        let plan = InsnPlan::new(&reads, &writes);
-        let mut safe = InsnPlan::new(&[], &writes);
-        for (i, s) in scaling.iter().enumerate() {
-            safe.set_word(i, s.zero_code);
-        }
-        for (k, &(_, _, _, active_low)) in dos.iter().enumerate() {
-            safe.set_word(ao.len() + k, u32::from(active_low));
-        }
-        let relays = dos
+        let relays: Box<[Relay]> = dos
             .iter()
-            .map(|&(_, _, channel, active_low)| Relay {
+            .map(|&(s, c, channel, active_low)| Relay {
+                slot: Slot::write(s, c, 0, 0),
                 channel,
                 active_low,
             })
             .collect();
+        let (plan, safe) = build_plans(&reads, &writes, &relays, &scaling);
 
         let mut daq = Self {
             dev,
@@ -863,26 +871,13 @@ impl Daq for ComediDaq {
 
     fn exchange(&mut self, outputs: &Outputs, inputs: &mut Inputs) -> Result<(), ComediError> {
         let n = self.scaling.len();
-        for (i, s) in self.scaling.iter().enumerate() {
-            self.plan.set_word(n + i, s.ao_code(outputs.u_volts[i]));
-        }
-        for (k, r) in self.relays.iter().enumerate() {
-            let closed = (outputs.reset_relays >> r.channel) & 1 == 1;
-            self.plan
-                .set_word(2 * n + k, u32::from(closed != r.active_low));
-        }
+        fill_outputs(&mut self.plan, &self.scaling, &self.relays, outputs);
         let mut list = self.plan.as_insnlist();
         // SAFETY: valid handle; `list` points into `self.plan`, alive and not otherwise
         // borrowed during the call; each instruction has n = 1 and its own data word.
         let rc = unsafe { sys::comedi_do_insnlist(self.dev.raw(), &mut list) };
         if rc == self.plan.len() as i32 {
-            let mut sat = 0u8;
-            for (i, s) in self.scaling.iter().enumerate() {
-                let code = self.plan.word(i);
-                inputs.uo_volts[i] = s.uo_volts(code);
-                sat |= u8::from(s.ai_saturated(code)) << i;
-            }
-            self.saturated = sat;
+            self.saturated = read_inputs(&self.plan, &self.scaling, inputs);
             self.errors.success();
             Ok(())
         } else {

@@ -55,6 +55,7 @@ pub mod convert;
 pub mod error;
 pub mod insn;
 pub mod report;
+mod tick;
 
 #[cfg(feature = "hardware")]
 mod device;
