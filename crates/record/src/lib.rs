@@ -1,0 +1,49 @@
+//! Recordings of selfsense: the crash-tolerant CSV writer with its JSON sidecar
+//! ([`CsvRecorder`]), streaming readers with located errors ([`RecordingReader`],
+//! [`ColumnReader`], [`ReplayInput`]), the per-experiment metrics of `summary.json`
+//! ([`metrics`]) and PNG plots ([`plot`]).
+//!
+//! # Recording format
+//! `<name>.csv`: header line = the telemetry `COLUMNS`
+//! (`tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events`),
+//! then one `\n`-terminated row per frame (per tick and channel), SI units. Integers in decimal,
+//! `mode` by name, floats in the shortest form that reads back bit-exactly (`5.123e-6`),
+//! non-finite as `nan`/`inf`/`-inf`. `<name>.meta.json`: [`RecordingMeta`].
+//!
+//! ```
+//! use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};
+//! use selfsense_telemetry::Frame;
+//!
+//! let dir = tempfile::tempdir().unwrap();
+//! let info = RecordingInfo {
+//!     experiment: "doc".into(),
+//!     software_version: "0.1.0".into(),
+//!     sample_rate_hz: 20_000.0,
+//!     channels: vec![0],
+//!     config: String::new(),
+//! };
+//! let mut rec = CsvRecorder::create(dir.path(), "recording", &info, RecorderOptions::ATOMIC).unwrap();
+//! let frame = Frame { tick: 1, t_s: 5e-5, y_hat_m: 1.234e-6, ..Frame::EMPTY };
+//! rec.write_frame(&frame).unwrap();
+//! let done = rec.finish().unwrap();
+//! let back: Vec<Frame> = RecordingReader::open(&done.csv_path).unwrap()
+//!     .collect::<Result<_, _>>().unwrap();
+//! assert_eq!(back[0].y_hat_m.to_bits(), frame.y_hat_m.to_bits());
+//! ```
+#![forbid(unsafe_code)]
+
+pub mod format;
+pub mod meta;
+pub mod metrics;
+pub mod plot;
+pub mod reader;
+pub mod writer;
+
+pub use meta::{meta_path_for, MetaError, RecordingInfo, RecordingMeta, FORMAT_CSV};
+pub use metrics::{summarize_recording, Metrics, MetricsSpec, StepWindow, Summary, Window};
+pub use plot::{plot_recording, plot_recording_with, PlotError, PlotOptions};
+pub use reader::{
+    ColumnReader, ColumnSpec, ReadError, RecordingReader, ReplayInput, ReplayRow, NAN_COLUMNS,
+    TRUNCATED_WARNING,
+};
+pub use writer::{CsvRecorder, FinishedRecording, RecordError, RecorderOptions, RecorderStatus};
