@@ -1,0 +1,46 @@
+//! The control-socket protocol of selfsense.
+//!
+//! Line-delimited JSON over a Unix socket: each message is one JSON object on one line, and
+//! every message carries `"v": 1` ([`PROTOCOL_VERSION`]). The CLI sends [`request::Request`]s,
+//! the daemon answers each with a [`response::ServerMessage::Response`] and, after `watch`,
+//! streams [`response::ServerMessage::Frame`]s.
+//!
+//! - [`units`]: values as users type them (`"5um"`, `"100 ms"`), to SI with the expected
+//!   dimension. The CLI and the daemon share it.
+//! - [`request`]: commands and their decoder, whose errors name the field, the value and what
+//!   is allowed.
+//! - [`response`], [`status`]: results, errors and the status payload.
+//! - [`reader`]: a line reader with a length limit ([`MAX_LINE_BYTES`]) for untrusted peers.
+//! - [`table`]: reference tables from a file, parsed off the RT thread.
+//!
+//! There is no request that changes a limit: the hard voltage limit is set by the config file
+//! alone.
+//!
+//! ```
+//! use selfsense_proto::{request::{Command, Request}, response::{Payload, ServerMessage}};
+//! let line = Request::new(Command::Status).with_id(1).encode_line();
+//! assert_eq!(line, "{\"v\":1,\"id\":1,\"cmd\":\"status\"}\n");
+//! let req = Request::decode(line.trim_end().as_bytes()).unwrap();
+//! let reply = ServerMessage::ok(req.id, Payload::Ack).encode_line();
+//! assert_eq!(reply, "{\"v\":1,\"id\":1,\"result\":{\"kind\":\"ack\"}}\n");
+//! ```
+#![forbid(unsafe_code)]
+
+pub mod error;
+pub mod reader;
+pub mod request;
+pub mod response;
+pub mod status;
+pub mod table;
+pub mod units;
+
+pub use error::{DecodeError, ErrorBody, ErrorCode};
+pub use request::{Command, Request};
+pub use response::{Payload, ServerMessage};
+
+/// The protocol version this crate speaks, sent as `"v"` in every message.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The longest line accepted from a peer, bytes (64 KiB). A longer line is answered with
+/// `line-too-long` and the connection is closed.
+pub const MAX_LINE_BYTES: usize = 64 * 1024;

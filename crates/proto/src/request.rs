@@ -1,0 +1,949 @@
+//! Requests from a client (the CLI) to the daemon, one JSON object per line.
+//!
+//! Every request has `"v": 1` and a `"cmd"`; `"id"` (a non-negative integer) is optional and
+//! echoed in the response. Values with units are strings (`"5um"`, `"100 ms"`); fields whose
+//! name carries a unit (`rate_hz`) are plain numbers. `channel` is optional: absent means all
+//! channels.
+//!
+//! | cmd | fields |
+//! |---|---|
+//! | `status` | |
+//! | `mode` | `mode`: `observe`, `control` or `off`; `channel`? |
+//! | `ref` | `ref`: a value (`"5um"`), or `{"waveform": "step", "to", "at"?}`, `{"waveform": "ramp", "to", "rate" or "duration"}`, `{"waveform": "sine", "amplitude", "frequency", "offset"?, "cycles"?}`, `{"waveform": "file", "path"}`; `channel`? |
+//! | `record-start` | `format`: `csv` or `hdf5`; `path`? |
+//! | `record-stop` | |
+//! | `reset-charge-amp` | `channel`? |
+//! | `limits` | (read only: no request can change a limit) |
+//! | `watch` | `rate_hz`: 1 to 50, or 0 to stop |
+//! | `shutdown` | |
+//!
+//! ```
+//! use selfsense_proto::request::{Command, Request, Waveform, Signal};
+//! let r = Request::decode(br#"{"v":1,"id":4,"cmd":"ref","channel":0,"ref":"5 um"}"#).unwrap();
+//! assert_eq!(r.id, Some(4));
+//! let Command::Ref(reference) = r.command else { panic!() };
+//! assert_eq!(reference.waveform, Waveform::Hold { signal: Signal::Displacement, value: 5e-6 });
+//!
+//! let e = Request::decode(br#"{"v":1,"cmd":"ref","ref":5}"#).unwrap_err();
+//! assert_eq!(e.error.message, "reference '5' has no unit: write e.g. 5um");
+//! ```
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+use crate::error::{DecodeError, ErrorCode};
+use crate::units::{self, clip, Dimension, Quantity, UnitError};
+use crate::PROTOCOL_VERSION;
+
+/// The commands this version knows, as spelled in `cmd`.
+pub const COMMANDS: &[&str] = &[
+    "status",
+    "mode",
+    "ref",
+    "record-start",
+    "record-stop",
+    "reset-charge-amp",
+    "limits",
+    "watch",
+    "shutdown",
+];
+
+/// The highest `watch` rate, Hz.
+pub const MAX_WATCH_HZ: f64 = 50.0;
+/// The lowest non-zero `watch` rate, Hz.
+pub const MIN_WATCH_HZ: f64 = 1.0;
+/// The longest path accepted in a request, bytes.
+pub const MAX_PATH_BYTES: usize = 4096;
+
+/// What a channel does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Mode {
+    /// Estimate y and F; the voltage follows an open-loop (voltage) reference.
+    Observe,
+    /// Closed loop on the estimated displacement.
+    Control,
+    /// Outputs at 0 V.
+    Off,
+}
+
+impl Mode {
+    fn parse(s: &str) -> Option<Mode> {
+        match s {
+            "observe" => Some(Mode::Observe),
+            "control" => Some(Mode::Control),
+            "off" => Some(Mode::Off),
+            _ => None,
+        }
+    }
+
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Mode::Observe => "observe",
+            Mode::Control => "control",
+            Mode::Off => "off",
+        }
+    }
+}
+
+/// Recording file format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RecordFormat {
+    /// Comma-separated text.
+    Csv,
+    /// HDF5.
+    Hdf5,
+}
+
+impl RecordFormat {
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RecordFormat::Csv => "csv",
+            RecordFormat::Hdf5 => "hdf5",
+        }
+    }
+}
+
+/// What a reference sets: the dimension of its levels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Signal {
+    /// Displacement reference y_r, m (control mode).
+    Displacement,
+    /// Piezo voltage U, V (open loop, observe mode).
+    Voltage,
+    /// Force, N.
+    Force,
+}
+
+impl Signal {
+    /// The dimension of this signal's levels.
+    pub fn dimension(self) -> Dimension {
+        match self {
+            Signal::Displacement => Dimension::Length,
+            Signal::Voltage => Dimension::Voltage,
+            Signal::Force => Dimension::Force,
+        }
+    }
+
+    /// The signal whose levels have dimension `d`.
+    pub fn from_dimension(d: Dimension) -> Option<Signal> {
+        match d {
+            Dimension::Length => Some(Signal::Displacement),
+            Dimension::Voltage => Some(Signal::Voltage),
+            Dimension::Force => Some(Signal::Force),
+            _ => None,
+        }
+    }
+}
+
+const LEVELS: [Dimension; 3] = [Dimension::Length, Dimension::Voltage, Dimension::Force];
+
+/// How fast a ramp goes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum RampPace {
+    /// Rate, SI unit of the signal per second (> 0).
+    RatePerS(f64),
+    /// Duration, s (>= 0).
+    DurationS(f64),
+}
+
+/// A reference waveform. Levels are SI in the unit of `signal`; times start when the daemon
+/// applies the command.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Waveform {
+    /// Hold a constant value from now on.
+    Hold {
+        /// What the value sets.
+        signal: Signal,
+        /// The value.
+        value: f64,
+    },
+    /// Jump to `to` after `at_s`.
+    Step {
+        /// What the level sets.
+        signal: Signal,
+        /// The level after the step.
+        to: f64,
+        /// Delay before the step, s (>= 0).
+        at_s: f64,
+    },
+    /// Ramp from the current reference to `to`.
+    Ramp {
+        /// What the level sets.
+        signal: Signal,
+        /// The final level.
+        to: f64,
+        /// Rate or duration.
+        pace: RampPace,
+    },
+    /// `offset + amplitude * sin(2 pi frequency t)`, then `offset` after `cycles` periods.
+    Sine {
+        /// What the levels set.
+        signal: Signal,
+        /// Amplitude (>= 0).
+        amplitude: f64,
+        /// Frequency, Hz (> 0).
+        frequency_hz: f64,
+        /// Offset (0 when not given).
+        offset: f64,
+        /// Number of periods, forever when `None` (> 0).
+        cycles: Option<f64>,
+    },
+    /// A table of (time, value) read from a file by the daemon, off the RT thread (see
+    /// [`crate::table::WaveformTable`]).
+    File {
+        /// Path of the file, as the daemon sees it (the CLI sends an absolute path).
+        path: String,
+    },
+}
+
+impl Waveform {
+    /// What the waveform sets; `None` for a file until it is read.
+    pub fn signal(&self) -> Option<Signal> {
+        match self {
+            Waveform::Hold { signal, .. }
+            | Waveform::Step { signal, .. }
+            | Waveform::Ramp { signal, .. }
+            | Waveform::Sine { signal, .. } => Some(*signal),
+            Waveform::File { .. } => None,
+        }
+    }
+}
+
+/// A `ref` request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference {
+    /// The channel, all when `None`.
+    pub channel: Option<u8>,
+    /// The waveform.
+    pub waveform: Waveform,
+}
+
+/// A command. New commands (e.g. `fault-inject`) are added as variants, with a name in
+/// [`COMMANDS`] and a decoder arm.
+#[non_exhaustive]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// Report the status.
+    Status,
+    /// Set the mode of a channel (all when `channel` is `None`).
+    Mode {
+        /// The new mode.
+        mode: Mode,
+        /// The channel, all when `None`.
+        channel: Option<u8>,
+    },
+    /// Set a reference.
+    Ref(Reference),
+    /// Start recording.
+    RecordStart {
+        /// Output file; the daemon chooses one when `None`.
+        path: Option<String>,
+        /// File format.
+        format: RecordFormat,
+    },
+    /// Stop recording.
+    RecordStop,
+    /// Discharge the charge amplifier's feedback capacitor.
+    ResetChargeAmp {
+        /// The channel, all when `None`.
+        channel: Option<u8>,
+    },
+    /// Read the limits.
+    Limits,
+    /// Stream frames at `rate_hz` (0 stops).
+    Watch {
+        /// Frame rate, Hz: 0, or [`MIN_WATCH_HZ`] to [`MAX_WATCH_HZ`].
+        rate_hz: f64,
+    },
+    /// Ramp the outputs down and stop the daemon.
+    Shutdown,
+}
+
+impl Command {
+    /// The wire name of the command (`cmd`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Command::Status => "status",
+            Command::Mode { .. } => "mode",
+            Command::Ref(_) => "ref",
+            Command::RecordStart { .. } => "record-start",
+            Command::RecordStop => "record-stop",
+            Command::ResetChargeAmp { .. } => "reset-charge-amp",
+            Command::Limits => "limits",
+            Command::Watch { .. } => "watch",
+            Command::Shutdown => "shutdown",
+        }
+    }
+}
+
+/// One request line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Request {
+    /// Echoed in the response.
+    pub id: Option<u64>,
+    /// What to do.
+    pub command: Command,
+}
+
+impl Request {
+    /// A request without id.
+    pub fn new(command: Command) -> Self {
+        Self { id: None, command }
+    }
+
+    /// Set the id.
+    pub fn with_id(mut self, id: u64) -> Self {
+        self.id = Some(id);
+        self
+    }
+
+    /// Decode one line (without its `\n`). Never panics; every error says which field, which
+    /// value and what is allowed.
+    pub fn decode(line: &[u8]) -> Result<Request, DecodeError> {
+        let text = std::str::from_utf8(line).map_err(|e| {
+            DecodeError::new(
+                None,
+                ErrorCode::BadJson,
+                format!("request is not UTF-8 (invalid byte at {})", e.valid_up_to()),
+            )
+        })?;
+        let value: Value = serde_json::from_str(text).map_err(|e| {
+            DecodeError::new(None, ErrorCode::BadJson, format!("malformed JSON: {e}"))
+        })?;
+        Self::from_value(&value)
+    }
+
+    /// Decode a parsed JSON value.
+    pub fn from_value(value: &Value) -> Result<Request, DecodeError> {
+        let Value::Object(map) = value else {
+            return Err(DecodeError::new(
+                None,
+                ErrorCode::BadJson,
+                format!(
+                    "a request must be a JSON object like {{\"v\":1,\"cmd\":\"status\"}}, got {}",
+                    describe(value)
+                ),
+            ));
+        };
+        let id = match map.get("id") {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(v.as_u64().ok_or_else(|| {
+                DecodeError::new(
+                    None,
+                    ErrorCode::BadField,
+                    format!(
+                        "field 'id' must be a non-negative integer, got {}",
+                        describe(v)
+                    ),
+                )
+            })?),
+        };
+        let err = |code, msg: String| DecodeError::new(id, code, msg);
+        match map.get("v") {
+            None => {
+                return Err(err(
+                    ErrorCode::BadVersion,
+                    format!(
+                        "field 'v' (protocol version) is missing: write \"v\":{PROTOCOL_VERSION}"
+                    ),
+                ))
+            }
+            Some(v) if v.as_u64() == Some(u64::from(PROTOCOL_VERSION)) => {}
+            Some(v) => {
+                return Err(err(
+                    ErrorCode::BadVersion,
+                    format!(
+                    "protocol version {} is not supported: this daemon speaks v {PROTOCOL_VERSION}",
+                    clip(&v.to_string())
+                ),
+                ))
+            }
+        }
+        let cmd = match map.get("cmd") {
+            None => {
+                return Err(err(
+                    ErrorCode::MissingField,
+                    format!(
+                        "field 'cmd' is missing: commands are {}",
+                        COMMANDS.join(", ")
+                    ),
+                ))
+            }
+            Some(Value::String(s)) => s.as_str(),
+            Some(v) => {
+                return Err(err(
+                    ErrorCode::BadField,
+                    format!("field 'cmd' must be a string, got {}", describe(v)),
+                ))
+            }
+        };
+        let f = Fields { cmd, map, id };
+        let command = match cmd {
+            "status" => f.only(&[]).map(|()| Command::Status),
+            "mode" => f.only(&["mode", "channel"]).and_then(|()| {
+                let s = f.req_str("mode")?;
+                let mode = Mode::parse(s).ok_or_else(|| {
+                    f.bad_value(format!(
+                        "mode '{}' is not a mode: use observe, control or off",
+                        clip(s)
+                    ))
+                })?;
+                Ok(Command::Mode {
+                    mode,
+                    channel: f.channel()?,
+                })
+            }),
+            "ref" => f.only(&["ref", "channel"]).and_then(|()| {
+                Ok(Command::Ref(Reference {
+                    channel: f.channel()?,
+                    waveform: f.waveform()?,
+                }))
+            }),
+            "record-start" => f.only(&["path", "format"]).and_then(|()| {
+                let s = f.req_str("format")?;
+                let format = match s {
+                    "csv" => RecordFormat::Csv,
+                    "hdf5" => RecordFormat::Hdf5,
+                    _ => {
+                        return Err(f.bad_value(format!(
+                            "format '{}' is not a record format: use csv or hdf5",
+                            clip(s)
+                        )))
+                    }
+                };
+                let path = match f.opt("path") {
+                    None => None,
+                    Some(_) => Some(f.path("path")?),
+                };
+                Ok(Command::RecordStart { path, format })
+            }),
+            "record-stop" => f.only(&[]).map(|()| Command::RecordStop),
+            "reset-charge-amp" => f.only(&["channel"]).and_then(|()| {
+                Ok(Command::ResetChargeAmp {
+                    channel: f.channel()?,
+                })
+            }),
+            "limits" => f.only(&[]).map(|()| Command::Limits),
+            "watch" => f.only(&["rate_hz"]).and_then(|()| {
+                let v = f.req("rate_hz")?;
+                let rate = v.as_f64().ok_or_else(|| f.bad_type("rate_hz", "a number", v))?;
+                if rate == 0.0 || (MIN_WATCH_HZ..=MAX_WATCH_HZ).contains(&rate) {
+                    Ok(Command::Watch { rate_hz: rate })
+                } else {
+                    Err(f.bad_value(format!(
+                        "rate_hz {rate} is out of range: use {MIN_WATCH_HZ} to {MAX_WATCH_HZ} Hz, or 0 to stop watching"
+                    )))
+                }
+            }),
+            "shutdown" => f.only(&[]).map(|()| Command::Shutdown),
+            other => Err(err(
+                ErrorCode::UnknownCommand,
+                format!(
+                    "unknown command '{}': commands are {}",
+                    clip(other),
+                    COMMANDS.join(", ")
+                ),
+            )),
+        }?;
+        Ok(Request { id, command })
+    }
+
+    /// The JSON object of this request (the inverse of [`Request::from_value`]).
+    pub fn to_value(&self) -> Value {
+        let mut m = Map::new();
+        m.insert("v".into(), Value::from(PROTOCOL_VERSION));
+        if let Some(id) = self.id {
+            m.insert("id".into(), Value::from(id));
+        }
+        m.insert("cmd".into(), Value::from(self.command.name()));
+        let channel = |m: &mut Map<String, Value>, c: &Option<u8>| {
+            if let Some(c) = c {
+                m.insert("channel".into(), Value::from(*c));
+            }
+        };
+        match &self.command {
+            Command::Status | Command::RecordStop | Command::Limits | Command::Shutdown => {}
+            Command::Mode { mode, channel: c } => {
+                m.insert("mode".into(), Value::from(mode.as_str()));
+                channel(&mut m, c);
+            }
+            Command::Ref(r) => {
+                m.insert("ref".into(), waveform_value(&r.waveform));
+                channel(&mut m, &r.channel);
+            }
+            Command::RecordStart { path, format } => {
+                m.insert("format".into(), Value::from(format.as_str()));
+                if let Some(p) = path {
+                    m.insert("path".into(), Value::from(p.as_str()));
+                }
+            }
+            Command::ResetChargeAmp { channel: c } => channel(&mut m, c),
+            Command::Watch { rate_hz } => {
+                m.insert("rate_hz".into(), Value::from(*rate_hz));
+            }
+        }
+        Value::Object(m)
+    }
+
+    /// The request as one line of JSON, ending in `\n`.
+    pub fn encode_line(&self) -> String {
+        // `v`, `id`, `cmd` first, for people reading a capture; then the rest.
+        let value = self.to_value();
+        let mut s = String::from("{");
+        if let Value::Object(map) = &value {
+            let head = ["v", "id", "cmd"];
+            let fields = head
+                .iter()
+                .filter_map(|k| map.get_key_value(*k))
+                .chain(map.iter().filter(|(k, _)| !head.contains(&k.as_str())));
+            for (i, (k, v)) in fields.enumerate() {
+                if i > 0 {
+                    s.push(',');
+                }
+                s.push_str(&Value::from(k.as_str()).to_string());
+                s.push(':');
+                s.push_str(&v.to_string());
+            }
+        }
+        s.push_str("}\n");
+        s
+    }
+}
+
+fn q(value: f64, d: Dimension) -> Value {
+    Value::from(Quantity::new(value, d).to_string())
+}
+
+fn waveform_value(w: &Waveform) -> Value {
+    let mut m = Map::new();
+    match w {
+        Waveform::Hold { signal, value } => return q(*value, signal.dimension()),
+        Waveform::Step { signal, to, at_s } => {
+            m.insert("waveform".into(), "step".into());
+            m.insert("to".into(), q(*to, signal.dimension()));
+            m.insert("at".into(), q(*at_s, Dimension::Time));
+        }
+        Waveform::Ramp { signal, to, pace } => {
+            m.insert("waveform".into(), "ramp".into());
+            m.insert("to".into(), q(*to, signal.dimension()));
+            match pace {
+                RampPace::RatePerS(r) => {
+                    let d = signal.dimension().rate().unwrap_or(Dimension::LengthRate);
+                    m.insert("rate".into(), q(*r, d));
+                }
+                RampPace::DurationS(t) => {
+                    m.insert("duration".into(), q(*t, Dimension::Time));
+                }
+            }
+        }
+        Waveform::Sine {
+            signal,
+            amplitude,
+            frequency_hz,
+            offset,
+            cycles,
+        } => {
+            m.insert("waveform".into(), "sine".into());
+            m.insert("amplitude".into(), q(*amplitude, signal.dimension()));
+            m.insert("frequency".into(), q(*frequency_hz, Dimension::Frequency));
+            m.insert("offset".into(), q(*offset, signal.dimension()));
+            if let Some(c) = cycles {
+                m.insert("cycles".into(), Value::from(*c));
+            }
+        }
+        Waveform::File { path } => {
+            m.insert("waveform".into(), "file".into());
+            m.insert("path".into(), Value::from(path.as_str()));
+        }
+    }
+    Value::Object(m)
+}
+
+/// "a number (5)", "a string (\"x\")", "an object", ...
+fn describe(v: &Value) -> String {
+    match v {
+        Value::Null => "null".into(),
+        Value::Bool(b) => format!("a boolean ({b})"),
+        Value::Number(n) => format!("a number ({})", clip(&n.to_string())),
+        Value::String(s) => format!("a string ('{}')", clip(s)),
+        Value::Array(_) => "an array".into(),
+        Value::Object(_) => "an object".into(),
+    }
+}
+
+struct Fields<'a> {
+    cmd: &'a str,
+    map: &'a Map<String, Value>,
+    id: Option<u64>,
+}
+
+impl<'a> Fields<'a> {
+    fn err(&self, code: ErrorCode, msg: String) -> DecodeError {
+        DecodeError::new(self.id, code, msg)
+    }
+
+    fn bad_value(&self, msg: String) -> DecodeError {
+        self.err(ErrorCode::BadValue, msg)
+    }
+
+    fn bad_type(&self, field: &str, wanted: &str, got: &Value) -> DecodeError {
+        self.err(
+            ErrorCode::BadField,
+            format!(
+                "field '{field}' of '{}' must be {wanted}, got {}",
+                self.cmd,
+                describe(got)
+            ),
+        )
+    }
+
+    fn unit(&self, e: UnitError) -> DecodeError {
+        self.bad_value(e.to_string())
+    }
+
+    /// Reject fields other than `v`, `id`, `cmd` and `allowed`.
+    fn only(&self, allowed: &[&str]) -> Result<(), DecodeError> {
+        for key in self.map.keys() {
+            let k = key.as_str();
+            if k == "v" || k == "id" || k == "cmd" || allowed.contains(&k) {
+                continue;
+            }
+            let takes = if allowed.is_empty() {
+                String::from("it takes no fields besides v, id, cmd")
+            } else {
+                format!("allowed fields are v, id, cmd, {}", allowed.join(", "))
+            };
+            let extra = if self.cmd == "limits" {
+                " (limits are read only: the hard limit is set in the config file alone)"
+            } else {
+                ""
+            };
+            return Err(self.err(
+                ErrorCode::UnknownField,
+                format!(
+                    "unknown field '{}' for command '{}': {takes}{extra}",
+                    clip(k),
+                    self.cmd
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn opt(&self, name: &str) -> Option<&'a Value> {
+        match self.map.get(name) {
+            None | Some(Value::Null) => None,
+            Some(v) => Some(v),
+        }
+    }
+
+    fn req(&self, name: &str) -> Result<&'a Value, DecodeError> {
+        self.opt(name).ok_or_else(|| {
+            self.err(
+                ErrorCode::MissingField,
+                format!("command '{}' needs field '{name}'", self.cmd),
+            )
+        })
+    }
+
+    fn req_str(&self, name: &str) -> Result<&'a str, DecodeError> {
+        let v = self.req(name)?;
+        v.as_str().ok_or_else(|| self.bad_type(name, "a string", v))
+    }
+
+    fn path(&self, name: &str) -> Result<String, DecodeError> {
+        let v = self.req(name)?;
+        let p = v
+            .as_str()
+            .ok_or_else(|| self.bad_type(name, "a string", v))?;
+        if p.is_empty() {
+            return Err(self.bad_value(format!("{name} is empty: give a file path")));
+        }
+        if p.len() > MAX_PATH_BYTES {
+            return Err(self.bad_value(format!(
+                "{name} is {} bytes long: at most {MAX_PATH_BYTES} are allowed",
+                p.len()
+            )));
+        }
+        if p.contains('\0') {
+            return Err(self.bad_value(format!("{name} contains a NUL character")));
+        }
+        Ok(p.to_string())
+    }
+
+    fn channel(&self) -> Result<Option<u8>, DecodeError> {
+        let Some(v) = self.opt("channel") else {
+            return Ok(None);
+        };
+        match v.as_u64() {
+            Some(c) if c <= u64::from(u8::MAX) => Ok(Some(c as u8)),
+            Some(c) => Err(self.bad_value(format!("channel {c} is out of range: 0 to 255"))),
+            None => Err(self.bad_type("channel", "a non-negative integer", v)),
+        }
+    }
+
+    /// A quantity field of the `ref` object.
+    fn quantity(
+        &self,
+        obj: &Map<String, Value>,
+        name: &str,
+        label: &str,
+        allowed: &[Dimension],
+    ) -> Result<Option<Quantity>, DecodeError> {
+        match obj.get(name) {
+            None | Some(Value::Null) => Ok(None),
+            Some(v) => self.quantity_value(v, label, allowed).map(Some),
+        }
+    }
+
+    fn quantity_value(
+        &self,
+        v: &Value,
+        label: &str,
+        allowed: &[Dimension],
+    ) -> Result<Quantity, DecodeError> {
+        match v {
+            Value::String(s) => units::parse_one_of(label, s, allowed).map_err(|e| self.unit(e)),
+            // A bare number: the unit is missing; say so in the user's words.
+            Value::Number(n) => {
+                let text = clip(&n.to_string());
+                let unit = allowed.first().map(|d| d.example_unit()).unwrap_or("um");
+                Err(self.unit(UnitError::MissingUnit {
+                    field: label.to_string(),
+                    text,
+                    unit,
+                }))
+            }
+            other => Err(self.err(
+                ErrorCode::BadField,
+                format!(
+                    "{label} must be a value with a unit such as \"{}\", got {}",
+                    allowed.first().map(|d| d.example()).unwrap_or("5um"),
+                    describe(other)
+                ),
+            )),
+        }
+    }
+
+    fn req_quantity(
+        &self,
+        obj: &Map<String, Value>,
+        name: &str,
+        label: &str,
+        allowed: &[Dimension],
+    ) -> Result<Quantity, DecodeError> {
+        self.quantity(obj, name, label, allowed)?.ok_or_else(|| {
+            self.err(
+                ErrorCode::MissingField,
+                format!(
+                    "{label} is missing: write e.g. \"{name}\": \"{}\"",
+                    allowed.first().map(|d| d.example()).unwrap_or("5um")
+                ),
+            )
+        })
+    }
+
+    fn waveform(&self) -> Result<Waveform, DecodeError> {
+        let v = self.req("ref")?;
+        let obj = match v {
+            Value::Object(o) => o,
+            Value::String(_) | Value::Number(_) => {
+                let qv = self.quantity_value(v, "reference", &LEVELS)?;
+                return Ok(Waveform::Hold {
+                    signal: level_signal(qv.dimension),
+                    value: qv.value,
+                });
+            }
+            other => {
+                return Err(self.err(
+                    ErrorCode::BadField,
+                    format!(
+                        "field 'ref' must be a value such as \"5um\" or an object such as \
+                         {{\"waveform\":\"step\",\"to\":\"5um\"}}, got {}",
+                        describe(other)
+                    ),
+                ))
+            }
+        };
+        let kind = match obj.get("waveform") {
+            Some(Value::String(s)) => s.as_str(),
+            None | Some(Value::Null) => {
+                return Err(self.err(
+                    ErrorCode::MissingField,
+                    "ref.waveform is missing: use step, ramp, sine or file".into(),
+                ))
+            }
+            Some(other) => {
+                return Err(self.err(
+                    ErrorCode::BadField,
+                    format!("ref.waveform must be a string, got {}", describe(other)),
+                ))
+            }
+        };
+        let allowed: &[&str] = match kind {
+            "step" => &["to", "at"],
+            "ramp" => &["to", "rate", "duration"],
+            "sine" => &["amplitude", "frequency", "offset", "cycles"],
+            "file" => &["path"],
+            other => {
+                return Err(self.bad_value(format!(
+                    "ref.waveform '{}' is not a waveform: use step, ramp, sine or file",
+                    clip(other)
+                )))
+            }
+        };
+        for k in obj.keys() {
+            if k != "waveform" && !allowed.contains(&k.as_str()) {
+                return Err(self.err(
+                    ErrorCode::UnknownField,
+                    format!(
+                        "unknown field '{}' in a {kind} reference: allowed fields are waveform, {}",
+                        clip(k),
+                        allowed.join(", ")
+                    ),
+                ));
+            }
+        }
+        match kind {
+            "step" => {
+                let to = self.req_quantity(obj, "to", "ref.to", &LEVELS)?;
+                let at_s = self
+                    .quantity(obj, "at", "ref.at", &[Dimension::Time])?
+                    .map_or(0.0, |q| q.value);
+                if at_s < 0.0 {
+                    return Err(self.bad_value(format!(
+                        "ref.at is {at_s} s: a step cannot be in the past (use 0 or more)"
+                    )));
+                }
+                Ok(Waveform::Step {
+                    signal: level_signal(to.dimension),
+                    to: to.value,
+                    at_s,
+                })
+            }
+            "ramp" => {
+                let to = self.req_quantity(obj, "to", "ref.to", &LEVELS)?;
+                let signal = level_signal(to.dimension);
+                let rate_dim = to.dimension.rate().unwrap_or(Dimension::LengthRate);
+                let rate = self.quantity(obj, "rate", "ref.rate", &[rate_dim])?;
+                let duration =
+                    self.quantity(obj, "duration", "ref.duration", &[Dimension::Time])?;
+                let pace = match (rate, duration) {
+                    (Some(r), None) if r.value > 0.0 => RampPace::RatePerS(r.value),
+                    (Some(r), None) => {
+                        return Err(self.bad_value(format!(
+                            "ref.rate is {} {}: a ramp rate must be above 0 (the direction comes from ref.to)",
+                            r.value,
+                            rate_dim.si_unit()
+                        )))
+                    }
+                    (None, Some(d)) if d.value >= 0.0 => RampPace::DurationS(d.value),
+                    (None, Some(d)) => {
+                        return Err(self.bad_value(format!(
+                            "ref.duration is {} s: a duration must be 0 or more",
+                            d.value
+                        )))
+                    }
+                    (Some(_), Some(_)) => {
+                        return Err(self.bad_value(
+                            "a ramp takes either ref.rate or ref.duration, not both".into(),
+                        ))
+                    }
+                    (None, None) => {
+                        return Err(self.err(
+                            ErrorCode::MissingField,
+                            format!(
+                                "a ramp needs ref.rate (e.g. \"{}\") or ref.duration (e.g. \"2s\")",
+                                rate_dim.example()
+                            ),
+                        ))
+                    }
+                };
+                Ok(Waveform::Ramp {
+                    signal,
+                    to: to.value,
+                    pace,
+                })
+            }
+            "sine" => {
+                let amplitude = self.req_quantity(obj, "amplitude", "ref.amplitude", &LEVELS)?;
+                let signal = level_signal(amplitude.dimension);
+                if amplitude.value < 0.0 {
+                    return Err(self.bad_value(format!(
+                        "ref.amplitude is {} {}: an amplitude must be 0 or more",
+                        amplitude.value,
+                        amplitude.dimension.si_unit()
+                    )));
+                }
+                let frequency_hz = self
+                    .req_quantity(obj, "frequency", "ref.frequency", &[Dimension::Frequency])?
+                    .value;
+                if frequency_hz <= 0.0 {
+                    return Err(self.bad_value(format!(
+                        "ref.frequency is {frequency_hz} Hz: a frequency must be above 0"
+                    )));
+                }
+                let offset = self
+                    .quantity(obj, "offset", "ref.offset", &[amplitude.dimension])?
+                    .map_or(0.0, |q| q.value);
+                let cycles = match obj.get("cycles") {
+                    None | Some(Value::Null) => None,
+                    Some(v) => match v.as_f64() {
+                        Some(c) if c > 0.0 && c.is_finite() => Some(c),
+                        Some(c) => {
+                            return Err(self.bad_value(format!(
+                                "ref.cycles is {c}: the number of periods must be above 0 (leave it out to run forever)"
+                            )))
+                        }
+                        None => {
+                            return Err(self.err(
+                                ErrorCode::BadField,
+                                format!("ref.cycles must be a number, got {}", describe(v)),
+                            ))
+                        }
+                    },
+                };
+                Ok(Waveform::Sine {
+                    signal,
+                    amplitude: amplitude.value,
+                    frequency_hz,
+                    offset,
+                    cycles,
+                })
+            }
+            _ => {
+                let p = match obj.get("path") {
+                    Some(Value::String(p)) => p,
+                    None | Some(Value::Null) => {
+                        return Err(self.err(
+                            ErrorCode::MissingField,
+                            "a file reference needs ref.path".into(),
+                        ))
+                    }
+                    Some(other) => {
+                        return Err(self.err(
+                            ErrorCode::BadField,
+                            format!("ref.path must be a string, got {}", describe(other)),
+                        ))
+                    }
+                };
+                if p.is_empty() || p.len() > MAX_PATH_BYTES || p.contains('\0') {
+                    return Err(self.bad_value(format!(
+                        "ref.path must be a non-empty path of at most {MAX_PATH_BYTES} bytes without NUL"
+                    )));
+                }
+                Ok(Waveform::File { path: p.clone() })
+            }
+        }
+    }
+}
+
+fn level_signal(d: Dimension) -> Signal {
+    // Only called with dimensions from LEVELS.
+    Signal::from_dimension(d).unwrap_or(Signal::Displacement)
+}

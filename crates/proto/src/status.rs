@@ -1,0 +1,225 @@
+//! The payloads the daemon reports: status, limits, loop timing, watch frames.
+//!
+//! All values are SI, with the unit in the field name (`y_hat_m`, `f_hat_n`, `u_v`).
+//! A non-finite float (an estimator that diverged) is sent as JSON `null` and read back as NaN.
+
+use serde::{Deserialize, Serialize};
+
+use crate::request::Mode;
+
+/// Serde helpers: floats that may be NaN travel as `null`.
+pub(crate) mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+/// The loop's lifecycle (ros2_control's states).
+///
+/// `configured`: the plan is validated and the hardware opened, outputs held at 0 V.
+/// `inactive`: the RT thread runs and observes, outputs at 0 V. `active`: the loop drives the
+/// outputs. `fault`: the loop stopped driving, the outputs ramped to 0 V; `reason` says why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(tag = "state", rename_all = "kebab-case")]
+pub enum LoopState {
+    /// Plan validated, hardware opened, loop not started.
+    Configured,
+    /// Loop running, outputs at 0 V.
+    Inactive,
+    /// Loop running and driving the outputs.
+    Active,
+    /// Loop stopped after a fault.
+    Fault {
+        /// What happened, e.g. "5 consecutive overruns (limit 3)".
+        reason: String,
+    },
+}
+
+/// The observer's contact state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContactState {
+    /// Free motion: y_hat = Delta * y_s_free.
+    Free,
+    /// In contact: the force terms enter y_hat.
+    Contact,
+}
+
+/// One channel in a status report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelStatus {
+    /// Channel index.
+    pub channel: u8,
+    /// What the channel does.
+    pub mode: Mode,
+    /// The estimator's contact state.
+    pub contact: ContactState,
+    /// Contact weight c in [0, 1] (ramps during the blend).
+    #[serde(with = "nan_as_null")]
+    pub contact_weight: f64,
+    /// Displacement reference, m; `None` when not in control mode.
+    pub y_ref_m: Option<f64>,
+    /// Estimated displacement, m.
+    #[serde(with = "nan_as_null")]
+    pub y_hat_m: f64,
+    /// Estimated force, N.
+    #[serde(with = "nan_as_null")]
+    pub f_hat_n: f64,
+    /// Voltage on the piezo U, V.
+    #[serde(with = "nan_as_null")]
+    pub u_v: f64,
+    /// Charge-amplifier output U_o, V.
+    #[serde(with = "nan_as_null")]
+    pub uo_v: f64,
+}
+
+/// Summary of one latency histogram, nanoseconds. Percentiles are the upper edge of their
+/// histogram bucket (relative resolution better than 1 %), never above `max_ns`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct LatencySummary {
+    /// Number of samples.
+    pub count: u64,
+    /// Smallest sample (0 when `count` is 0).
+    pub min_ns: u64,
+    /// Median.
+    pub p50_ns: u64,
+    /// 99th percentile.
+    pub p99_ns: u64,
+    /// 99.9th percentile.
+    pub p999_ns: u64,
+    /// 99.99th percentile.
+    pub p9999_ns: u64,
+    /// Largest sample.
+    pub max_ns: u64,
+    /// Mean.
+    #[serde(with = "nan_as_null")]
+    pub mean_ns: f64,
+}
+
+/// Timing of the real-time loop, as `selfsense status` and the end-of-run report show it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct LoopTiming {
+    /// The tick period, ns.
+    pub period_ns: u64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that ended after the next deadline.
+    pub overruns: u64,
+    /// Periods skipped because of overruns (never caught up).
+    pub skipped_periods: u64,
+    /// Overruns in a row right now.
+    pub consecutive_overruns: u64,
+    /// The longest run of consecutive overruns seen.
+    pub max_consecutive_overruns: u64,
+    /// Wake-up lateness: actual wake time minus deadline.
+    pub wake_lateness: LatencySummary,
+    /// Compute time of a tick: end of the tick minus wake time.
+    pub compute: LatencySummary,
+}
+
+/// What the real-time thread was granted at start-up.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct RealtimeGrant {
+    /// The kernel is PREEMPT_RT.
+    pub preempt_rt: bool,
+    /// SCHED_FIFO priority granted, if any.
+    pub sched_fifo_priority: Option<u8>,
+    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` succeeded.
+    pub memory_locked: bool,
+    /// CPUs the thread is pinned to, if pinned.
+    pub cpus: Option<Vec<usize>>,
+    /// KiB of stack pre-faulted.
+    pub stack_prefaulted_kib: usize,
+    /// One sentence per thing asked for and refused.
+    pub refusals: Vec<String>,
+}
+
+/// Recorder state.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RecordingInfo {
+    /// File being written.
+    pub path: String,
+    /// Its format.
+    pub format: crate::request::RecordFormat,
+}
+
+/// The answer to `status`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StatusReport {
+    /// Lifecycle state.
+    pub loop_state: LoopState,
+    /// Loop rate, Hz.
+    pub sample_rate_hz: f64,
+    /// One entry per channel.
+    pub channels: Vec<ChannelStatus>,
+    /// Loop timing, when the loop has run.
+    pub timing: Option<LoopTiming>,
+    /// Real-time grants of the loop thread, when it was started.
+    pub realtime: Option<RealtimeGrant>,
+    /// The recorder, when recording.
+    pub recording: Option<RecordingInfo>,
+    /// Telemetry frames dropped because the ring was full.
+    pub telemetry_dropped: u64,
+}
+
+/// The answer to `limits` (read only: the hard limit is set by the config file alone).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Limits {
+    /// Hard limit of |U| at the piezo, V.
+    pub u_max_v: f64,
+    /// Slew limit of U, V/s.
+    pub slew_v_per_s: f64,
+    /// Lowest displacement reference accepted, m.
+    pub y_ref_min_m: f64,
+    /// Highest displacement reference accepted, m.
+    pub y_ref_max_m: f64,
+    /// Ramp-down rate on stop or fault, V/s.
+    pub ramp_down_v_per_s: f64,
+}
+
+/// One channel of a watch frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ChannelFrame {
+    /// Channel index.
+    pub channel: u8,
+    /// Displacement reference, m; `None` when not controlling.
+    pub y_ref_m: Option<f64>,
+    /// Estimated displacement, m.
+    #[serde(with = "nan_as_null")]
+    pub y_hat_m: f64,
+    /// Estimated force, N.
+    #[serde(with = "nan_as_null")]
+    pub f_hat_n: f64,
+    /// Voltage on the piezo, V.
+    #[serde(with = "nan_as_null")]
+    pub u_v: f64,
+    /// Charge-amplifier output, V.
+    #[serde(with = "nan_as_null")]
+    pub uo_v: f64,
+    /// Contact state.
+    pub contact: ContactState,
+}
+
+/// A frame streamed to a `watch` subscriber (decimated from the loop's telemetry).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Tick index of the sample.
+    pub tick: u64,
+    /// Loop time of the sample, s.
+    #[serde(with = "nan_as_null")]
+    pub t_s: f64,
+    /// One entry per channel.
+    pub channels: Vec<ChannelFrame>,
+    /// Telemetry frames dropped since the previous frame sent to this subscriber.
+    pub dropped: u64,
+}
