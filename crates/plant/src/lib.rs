@@ -275,9 +275,7 @@ impl SimulatedPlant {
     /// exchange). RT-safe: yes (allocates only to report an error).
     pub fn set_faults(&mut self, channel: usize, faults: FaultInjection) -> Result<(), PlantError> {
         let n = self.channels.len();
-        let mut probe = PlantParams::linear_noiseless();
-        probe.faults = faults;
-        probe.validate()?;
+        faults.validate("faults")?;
         self.channels
             .get_mut(channel)
             .ok_or(PlantError::NoSuchChannel {

@@ -392,28 +392,21 @@ impl FaultWindow {
         }
     }
 
-    fn validate(&self, key: &str) -> Result<(), PlantError> {
+    /// What is wrong with the window, if anything: (field, reason). No allocation.
+    fn check(&self) -> Result<(), (&'static str, &'static str)> {
         if self.ticks == Some(0) {
-            return Err(invalid(&format!("{key}.ticks"), "must be at least 1"));
+            return Err(("ticks", "must be at least 1"));
         }
-        if let Some(period) = self.repeat_every_ticks {
-            match self.ticks {
-                None => {
-                    return Err(invalid(
-                        &format!("{key}.repeat_every_ticks"),
-                        "a persistent fault cannot repeat: give `ticks`",
-                    ))
-                }
-                Some(n) if period < n => {
-                    return Err(invalid(
-                        &format!("{key}.repeat_every_ticks"),
-                        "must be at least `ticks`",
-                    ))
-                }
-                _ => {}
+        match (self.repeat_every_ticks, self.ticks) {
+            (Some(_), None) => Err((
+                "repeat_every_ticks",
+                "a persistent fault cannot repeat: give `ticks`",
+            )),
+            (Some(period), Some(n)) if period < n => {
+                Err(("repeat_every_ticks", "must be at least `ticks`"))
             }
+            _ => Ok(()),
         }
-        Ok(())
     }
 }
 
@@ -464,22 +457,25 @@ pub struct FaultInjection {
 }
 
 impl FaultInjection {
-    fn validate(&self, key: &str) -> Result<(), PlantError> {
-        if let Some(w) = &self.adc_read_error {
-            w.validate(&format!("{key}.adc_read_error"))?;
+    /// Checks every window; `key` prefixes the message (`faults` in a `[plant]` table).
+    /// Allocates only to report an error.
+    pub fn validate(&self, key: &str) -> Result<(), PlantError> {
+        let windows = [
+            ("adc_read_error", self.adc_read_error),
+            ("dac_write_error", self.dac_write_error),
+            ("uo_stuck", self.uo_stuck),
+            ("uo_at_rail.window", self.uo_at_rail.map(|f| f.window)),
+            ("noise_burst.window", self.noise_burst.map(|f| f.window)),
+        ];
+        for (name, window) in windows {
+            if let Some(Err((field, reason))) = window.map(|w| w.check()) {
+                return Err(invalid(&format!("{key}.{name}.{field}"), reason));
+            }
         }
-        if let Some(w) = &self.dac_write_error {
-            w.validate(&format!("{key}.dac_write_error"))?;
-        }
-        if let Some(w) = &self.uo_stuck {
-            w.validate(&format!("{key}.uo_stuck"))?;
-        }
-        if let Some(f) = &self.uo_at_rail {
-            f.window.validate(&format!("{key}.uo_at_rail.window"))?;
-        }
-        if let Some(f) = &self.noise_burst {
-            f.window.validate(&format!("{key}.noise_burst.window"))?;
-            non_negative(&format!("{key}.noise_burst.rms_v"), f.rms_v)?;
+        if let Some(b) = &self.noise_burst {
+            if !(b.rms_v.is_finite() && b.rms_v >= 0.0) {
+                non_negative(&format!("{key}.noise_burst.rms_v"), b.rms_v)?;
+            }
         }
         Ok(())
     }

@@ -80,6 +80,14 @@ fn exchange_does_not_allocate() {
                 .set_contact(0, Some(Contact::new(y_c, 500.0)))
                 .expect("valid contact");
         }
+        if k == 60_000 {
+            let mut faults = plant.params(1).expect("channel 1").faults;
+            faults.noise_burst = Some(NoiseBurst {
+                window: FaultWindow::ticks(60_000, 500),
+                rms_v: 0.02,
+            });
+            plant.set_faults(1, faults).expect("valid faults");
+        }
         if plant.exchange(&out, &mut inp).is_err() {
             errors += 1;
         }

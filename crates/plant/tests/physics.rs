@@ -200,12 +200,18 @@ fn lag_after_ramp(tau: f64, t_r: f64, t: f64) -> f64 {
     1.0 - (tau / t_r) * (t_r / tau).exp_m1() * (-t / tau).exp()
 }
 
-/// A plant ticking at 1 kHz, one sub-step per tick, with the HV slew set so that a 50 V
-/// step is an exact 1 ms ramp: the input of the slow blocks is then known exactly.
+/// Tick rate of the slow tests: the integration is exact, so 100 Hz gives the physics of
+/// 20 kHz at 1/200 of the cost.
+const SLOW_FS: f64 = 100.0;
+/// The HV ramp of a 50 V step in the slow tests: exactly one tick.
+const SLOW_RAMP_S: f64 = 1.0 / SLOW_FS;
+
+/// A plant ticking at `SLOW_FS`, one sub-step per tick, with the HV slew set so that a
+/// 50 V step is an exact one-tick ramp: the input of the slow blocks is known exactly.
 fn slow_plant(mut params: PlantParams) -> SimulatedPlant {
     params.substeps_per_tick = 1;
-    params.hv_amp.slew_v_per_s = 5e4;
-    SimulatedPlant::new(1000.0, &[params]).unwrap()
+    params.hv_amp.slew_v_per_s = 50.0 / SLOW_RAMP_S;
+    SimulatedPlant::new(SLOW_FS, &[params]).unwrap()
 }
 
 /// 50 V as the DAC really produces it (exactly representable: 8192 codes above 0 V).
@@ -225,13 +231,13 @@ fn creep_adds_its_fractions_with_their_time_constants() {
     let mut p = slow_plant(params);
     let mut done = 0usize;
     for t_s in [1.0, 2.0, 25.0, 60.0] {
-        let target = (t_s * 1000.0) as usize + 1;
+        let target = (t_s * SLOW_FS) as usize + 1;
         let t = hold(&mut p, U50, target - done);
         done = target;
         let expected: f64 = f
             .iter()
             .zip(&tau)
-            .map(|(f, tau)| d_p * U50 * f * lag_after_ramp(*tau, 1e-3, t.t_s))
+            .map(|(f, tau)| d_p * U50 * f * lag_after_ramp(*tau, SLOW_RAMP_S, t.t_s))
             .sum();
         assert!(
             (t.creep_m - expected).abs() < 1e-9 * expected,
@@ -376,28 +382,24 @@ fn leakage_drifts_u_o_at_u_over_r_fp_c() {
 #[test]
 fn leakage_over_600_s_at_100_v_is_2_9_v() {
     // MODEL.md: about 2.9 V over 600 s at 100 V. The plant integrates exactly, so a
-    // 1 kHz tick gives the same physics as 20 kHz at a twentieth of the cost.
+    // 100 Hz tick gives the physics of 20 kHz at 1/200 of the cost.
     let mut params = PlantParams::linear_noiseless();
     params.charge_amp.r_leak_ohm = 4.35e11;
     params.charge_amp.rail_v = 30.0;
     params.daq.adc_min_v = -30.0;
     params.daq.adc_max_v = 30.0;
     params.substeps_per_tick = 1;
-    // 100 V in exactly one 1 ms sub-step: the integral of U is U (t - 0.5 ms).
-    params.hv_amp.slew_v_per_s = 1e5;
-    let fs = 1000.0;
-    let mut p = SimulatedPlant::new(fs, &[params]).unwrap();
+    // 100 V in exactly one 10 ms sub-step: the integral of U is U (t - 5 ms).
+    params.hv_amp.slew_v_per_s = 100.0 / SLOW_RAMP_S;
+    let mut p = SimulatedPlant::new(SLOW_FS, &[params]).unwrap();
     let u = dac_volts_at_piezo(100.0);
-    let t0 = hold(&mut p, 100.0, 3001);
-    let t = hold(&mut p, 100.0, 600_000);
+    let t0 = hold(&mut p, 100.0, 301);
+    let t = hold(&mut p, 100.0, 60_000);
     let drift = t.uo_v - t0.uo_v;
     let expected = -u * 600.0 / (4.35e11 * 47e-9);
     assert!((expected + 2.934).abs() < 1e-3);
-    assert!(
-        (drift - expected).abs() < 1e-6,
-        "drift {drift} vs {expected}"
-    );
-    assert!(rel(t.leakage_c, u * (t.t_s - 0.5e-3) / 4.35e11) < 1e-12);
+    assert!((drift - expected).abs() < 1e-6, "drift {drift} vs {expected}");
+    assert!(rel(t.leakage_c, u * (t.t_s - 0.5 * SLOW_RAMP_S) / 4.35e11) < 1e-12);
 }
 
 #[test]
@@ -411,10 +413,10 @@ fn dielectric_absorption_is_a_first_order_lag_of_tau_da() {
     let mut p = slow_plant(params);
     let mut done = 0usize;
     for t_s in [5.0, 30.0, 60.0, 180.0] {
-        let target = (t_s * 1000.0) as usize + 1;
+        let target = (t_s * SLOW_FS) as usize + 1;
         let t = hold(&mut p, U50, target - done);
         done = target;
-        let q_da = k_da * U50 * lag_after_ramp(tau, 1e-3, t.t_s);
+        let q_da = k_da * U50 * lag_after_ramp(tau, SLOW_RAMP_S, t.t_s);
         assert!(
             rel(t.q_da_c, q_da) < 1e-9,
             "t = {t_s}: Q_DA {} vs {q_da}",
