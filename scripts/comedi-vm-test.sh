@@ -27,7 +27,7 @@
 #   BUILD=1              build the examples (cargo, release); 0: use PROBE_BIN/LOOPBACK_BIN
 #   PROBE_BIN, LOOPBACK_BIN                 prebuilt examples (default: target/release/examples)
 #   SELFSENSED_BIN, SELFSENSE_BIN, DAEMON_CONFIG   the daemon, the CLI, its config (optional)
-#   CACHE=/var/cache/selfsense-vm   where the kernel package is kept between runs
+#   CACHE=/var/cache/selfsense-vm   kernel package and its unpacked kernel and comedi modules
 #   KEEP=0               keep the work directory
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -106,18 +106,29 @@ if ! ls "$CACHE/${KPKG}"_*.deb >/dev/null 2>&1; then
 	log "downloading $KPKG"
 	(cd "$CACHE" && apt-get download -qq -o APT::Sandbox::User=root "$KPKG") || verdict FAIL "apt-get download $KPKG failed"
 fi
-dpkg-deb -x "$(ls "$CACHE/${KPKG}"_*.deb | tail -1)" "$W/kx"
-grep -q '^CONFIG_PREEMPT_RT=y' "$W/kx/boot/config-$KVER" || verdict FAIL "$KPKG is not a PREEMPT_RT kernel"
-KIMG=$W/kx/boot/vmlinuz-$KVER
-# Boot the uncompressed vmlinux through QEMU's PVH entry: saves the in-guest decompression
-# (seconds under TCG). The bzImage payload is one xz stream.
-off=$(LC_ALL=C grep -obUaP '\xfd7zXZ\x00' "$KIMG" | head -1 | cut -d: -f1)
-if [ -n "$off" ] && { tail -c +$((off + 1)) "$KIMG" | xz -dc >"$W/vmlinux" 2>/dev/null || true; } &&
-	[ "$(head -c4 "$W/vmlinux" | od -An -tx1 | tr -d ' ')" = 7f454c46 ]; then
-	KIMG=$W/vmlinux
-else
-	log "no vmlinux extracted, booting the bzImage"
+# Unpack only what the guest needs (kernel, config, the comedi modules), once per kernel.
+KX=$CACHE/$KVER
+if [ ! -f "$KX/.complete" ]; then
+	rm -rf "$KX" && mkdir -p "$KX"
+	dpkg-deb --fsys-tarfile "$(ls "$CACHE/${KPKG}"_*.deb | tail -1)" |
+		tar -x -C "$KX" --wildcards "./boot/vmlinuz-$KVER" "./boot/config-$KVER" \
+			"./lib/modules/$KVER/kernel/drivers/comedi/*" "./lib/modules/$KVER/modules.*" ||
+		verdict FAIL "cannot unpack $KPKG"
+	# Boot the uncompressed vmlinux through QEMU's PVH entry: saves the in-guest
+	# decompression (seconds under TCG). The bzImage payload is one xz stream.
+	KZ=$KX/boot/vmlinuz-$KVER
+	off=$(LC_ALL=C grep -obUaP '\xfd7zXZ\x00' "$KZ" | head -1 | cut -d: -f1)
+	if [ -n "$off" ] && { tail -c +$((off + 1)) "$KZ" | xz -dc >"$KX/vmlinux" 2>/dev/null || true; } &&
+		[ "$(head -c4 "$KX/vmlinux" | od -An -tx1 | tr -d ' ')" = 7f454c46 ]; then
+		:
+	else
+		rm -f "$KX/vmlinux"
+	fi
+	touch "$KX/.complete"
 fi
+grep -q '^CONFIG_PREEMPT_RT=y' "$KX/boot/config-$KVER" || verdict FAIL "$KPKG is not a PREEMPT_RT kernel"
+KIMG=$KX/vmlinux
+[ -f "$KIMG" ] || { KIMG=$KX/boot/vmlinuz-$KVER; log "no vmlinux extracted, booting the bzImage"; }
 log "kernel $KVER"
 
 # ------------------------------------------------------------------ initramfs
@@ -144,7 +155,7 @@ printf 'root:x:0:0:root:/:/bin/sh\nselfsense:x:990:990:selfsense:/var/lib/selfse
 printf 'root:x:0:\nselfsense:x:990:\n' >"$R/etc/group"
 install -m644 "$ROOT/systemd/99-selfsense-comedi.rules" "$R/etc/99-selfsense-comedi.rules"
 
-MODSRC=$W/kx/lib/modules/$KVER
+MODSRC=$KX/lib/modules/$KVER
 mods=""
 add_mod() {
 	local f d

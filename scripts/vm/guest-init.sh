@@ -38,6 +38,14 @@ else
 	bad "probe exited non-zero"
 fi
 
+# A node without a board (legacy minor 1) is refused with the reason.
+if selfsense-comedi-probe /dev/comedi1 > /tmp/unattached.txt 2>&1; then
+	bad "probe of the unattached /dev/comedi1 succeeded"
+else
+	cat /tmp/unattached.txt
+	grep -q 'no board attached' /tmp/unattached.txt || bad "unattached device message"
+fi
+
 step "permissions (non-root service user)"
 # As loaded, the node is root-only: the user is told which key and what to do.
 if su -s /bin/sh selfsense -c "selfsense-comedi-probe $DEV" > /tmp/perm.txt 2>&1; then
