@@ -138,7 +138,7 @@ cp /bin/busybox "$R/bin/busybox"
 for a in $("$R/bin/busybox" --list); do [ -e "$R/bin/$a" ] || ln -s busybox "$R/bin/$a"; done
 copy_bin() { # host-path guest-path: the program and the shared objects ldd lists
 	install -D -m755 "$1" "$R$2"
-	ldd "$1" | awk '/=> \//{ print $3 } /^[ \t]*\/[^ ]+ \(/{ print $1 }' | while read -r lib; do
+	{ ldd "$1" 2>/dev/null || true; } | awk '/=> \//{ print $3 } /^[ \t]*\/[^ ]+ \(/{ print $1 }' | while read -r lib; do
 		[ -e "$R$lib" ] || install -D -m755 "$(readlink -f "$lib")" "$R$lib"
 	done
 }

@@ -123,6 +123,27 @@ def hinf_mixed(g, k, w1, w2):
     return float(mm[j]), float(ww[j])
 
 
+def step_metrics(g, k):
+    """Step of the continuous loop (per um): overshoot %, 2 % settling s, static error, peak |U|."""
+    t_cl = ct.feedback(ct.series(ct.ss(k), ct.ss(g)), 1)
+    u_cl = ct.feedback(ct.ss(k), ct.ss(g))
+    slowest = float(np.min(-np.real(ct.poles(t_cl))))
+    horizon = min(max(12.0 / slowest, 1e-3), 100.0)
+    t = np.linspace(0.0, horizon, 400001)
+    y = np.asarray(ct.step_response(t_cl, T=t).outputs).reshape(-1)
+    u = np.asarray(ct.step_response(u_cl, T=t).outputs).reshape(-1)
+    yf = float(np.real(t_cl(0)))
+    out = np.nonzero(np.abs(y - yf) > 0.02 * abs(yf))[0]
+    settling = float(t[min(out[-1] + 1, len(t) - 1)]) if len(out) else 0.0
+    return {
+        "overshoot_pct": float(max(0.0, 100.0 * (y.max() - yf) / abs(yf))),
+        "settling_time_s": settling,
+        "static_error": 1.0 - yf,
+        "peak_u_v_per_um": float(np.abs(u).max()),
+        "time_step_s": float(t[1] - t[0]),
+    }
+
+
 def ss_dict(sys):
     sys = ct.ss(sys)
     return {
@@ -170,6 +191,7 @@ def solve(name, plant, w1d, w2d):
             achieved_norm_w_rad_s=w_peak,
             closed_loop_poles=roots_list(cl_poles),
             closed_loop_stable=bool(np.all(np.real(cl_poles) < 0)),
+            step=step_metrics(g, k) if tag == "ref" else None,
             freq={
                 "s_mag": np.abs(s).tolist(),
                 "ks_mag": np.abs(ks).tolist(),
