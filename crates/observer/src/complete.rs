@@ -58,6 +58,7 @@ pub struct CompleteObserver {
     was_bridging: bool,
     last_fs: f64,
     last_static: StaticEstimate,
+    last_x: f64,
 }
 
 impl CompleteObserver {
@@ -92,6 +93,7 @@ impl CompleteObserver {
             was_bridging: false,
             last_fs: 0.0,
             last_static: StaticEstimate::default(),
+            last_x: 0.0,
         })
     }
 
@@ -126,6 +128,7 @@ impl CompleteObserver {
             ForceCorrection::Corrected => s.y_s_free_m - c * self.beta_over_alpha * s.f_s_n,
             ForceCorrection::Paper => s.y_s_free_m,
         };
+        self.last_x = x;
         let yd = self.dynamics.step(x);
         Estimate {
             y_hat_m: yd - c * self.s_p * s.f_s_n,
@@ -161,11 +164,17 @@ impl CompleteObserver {
         self.was_bridging = false;
         self.last_fs = 0.0;
         self.last_static = StaticEstimate::default();
+        self.last_x = 0.0;
     }
 
     /// The static observer's intermediate values of the last tick (charges, leakage).
     pub fn last_static(&self) -> &StaticEstimate {
         &self.last_static
+    }
+
+    /// The dynamics observer's input `x` of the last tick (observer-spec.md step 9), m.
+    pub fn last_dynamics_input_m(&self) -> f64 {
+        self.last_x
     }
 
     /// The static observer (for its offset and leakage).
