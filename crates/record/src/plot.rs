@@ -1,7 +1,7 @@
 //! PNG plots of a recording, min/max-decimated per pixel column so that an hour at 20 kHz
 //! plots in two streaming passes with memory bounded by the image width.
 //!
-//! For each channel: `ch<N>_displacement.png` (y_ref, y_true, y_hat, y_hat_qs in um),
+//! For each channel: `ch<N>_displacement.png` (y_ref, y_true, y_hat, y_hat_qs in µm),
 //! `ch<N>_force.png` (F_true, F_hat in mN), `ch<N>_voltage.png` (U in V), against time in
 //! seconds. Series that are NaN throughout (no truth on the bench, no reference outside
 //! control) are left out. The title is the sidecar's experiment name (or the file name).
@@ -264,7 +264,7 @@ pub fn plot_recording_with(
     for (ci, ch) in channels.iter().enumerate() {
         let s = &data[ci];
         let panels: [(&str, &str, f64, &[usize]); 3] = [
-            ("displacement", "displacement [um]", 1e6, &[0, 1, 2, 3]),
+            ("displacement", "displacement [µm]", 1e6, &[0, 1, 2, 3]),
             ("force", "force [mN]", 1e3, &[4, 5]),
             ("voltage", "voltage U [V]", 1.0, &[6]),
         ];
@@ -297,7 +297,7 @@ pub fn plot_recording_with(
 fn colour(name: &str) -> RGBColor {
     match name {
         "y_ref" | "U" => RGBColor(0, 0, 0),
-        "y_true" | "F_true" => RGBColor(31, 119, 180),
+        "y_true" | "F_true" => RGBColor(120, 170, 230),
         "y_hat" | "F_hat" => RGBColor(214, 39, 40),
         _ => RGBColor(44, 160, 44),
     }
@@ -346,11 +346,17 @@ fn draw(
         .map_err(|x| e(&x))?;
     for (name, pts) in series {
         let c = colour(name);
+        // Truth and reference wide underneath, estimates narrow on top: overlaps stay visible.
+        let w = match *name {
+            "y_true" | "F_true" => 4,
+            "y_ref" => 3,
+            _ => 2,
+        };
         chart
-            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))
+            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(w)))
             .map_err(|x| e(&x))?
             .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(2)));
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(w)));
     }
     if !series.is_empty() {
         chart
