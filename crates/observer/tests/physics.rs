@@ -4,10 +4,10 @@
 mod common;
 
 use common::{d0, linear, ChargeAmp};
-use selfsense_dsp::PrandtlIshlinskii;
+use selfsense_dsp::{ContinuousTf, Discretisation, PrandtlIshlinskii};
 use selfsense_observer::{
-    CompleteObserver, ContactMode, Estimate, ForceCorrection, ObserverParams, QuasiStaticObserver,
-    StaticObserver,
+    CompleteObserver, ContactMode, Estimate, FilterSpec, ForceCorrection, ObserverParams,
+    QuasiStaticObserver, StaticObserver,
 };
 
 const TS: f64 = 50e-6;
@@ -340,4 +340,52 @@ fn declared_mode_switch_ramps_the_weight() {
     assert!(e[0].in_contact);
     assert!(!e[599].in_contact);
     assert!(e[599].contact_weight < 1.0);
+}
+
+#[test]
+fn actuator_creep_in_the_model_removes_its_force_bias() {
+    // An actuator creep of Eq. 30 form, 5 % of d_p with a 50 ms time constant, in the
+    // plant's quasi-static free displacement: y_qs_free = d_p U + k_c / (1 + tau_c s) U.
+    // The observer's creep operator is that creep in charge units, alpha k_c / (1 + tau_c s).
+    let k_c = 0.05 * 0.690e-6;
+    let tau_c = 0.05;
+    let run = |with_creep: bool| {
+        let mut p = linear(TS);
+        if with_creep {
+            p.creep = Some(FilterSpec {
+                tf: ContinuousTf::new(p.alpha_c_per_m * k_c, vec![], vec![vec![tau_c, 1.0]])
+                    .unwrap(),
+                method: Discretisation::Zoh,
+            });
+        }
+        let mut obs = StaticObserver::new(&p).unwrap();
+        let mut amp = ChargeAmp::new(&p);
+        let a = (-TS / tau_c).exp();
+        let mut creep_m = 0.0;
+        let mut e = Default::default();
+        for k in 0..20_000 {
+            let u = if k == 0 { 0.0 } else { 20.0 };
+            creep_m = a * creep_m + (1.0 - a) * k_c * u;
+            let u_eq = u + creep_m / p.d_p_m_per_v;
+            e = obs.step(u, amp.uo(u, u_eq, 0.0));
+        }
+        (p, e)
+    };
+    let (p, with) = run(true);
+    let (_, without) = run(false);
+    let bias = p.alpha_c_per_m * k_c * 20.0 / p.beta_c_per_n;
+    eprintln!(
+        "creep: F_s = {:e} N with the creep operator, {:e} N without (+alpha k_c U / beta = {bias:e})",
+        with.f_s_n, without.f_s_n
+    );
+    assert!(with.f_s_n.abs() < 1e-6, "{}", with.f_s_n);
+    assert!(
+        (without.f_s_n - bias).abs() < 1e-3 * bias,
+        "{}",
+        without.f_s_n
+    );
+    // y_s_free takes the creep from the measurement, with or without the operator.
+    let want = (p.d_p_m_per_v + k_c) * 20.0;
+    assert!((with.y_s_free_m - want).abs() < 1e-5 * want);
+    assert_eq!(with.y_s_free_m, without.y_s_free_m);
 }
