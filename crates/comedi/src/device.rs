@@ -1011,3 +1011,96 @@ pub mod reference {
         unsafe { sys::comedi_from_physical(volts, &p) }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A software-calibration file in comedilib's format (as `comedi_soft_calibrate` writes
+    /// it): subdevice 0 has a linear `to_phys` only (comedilib derives `from_phys`), subdevice
+    /// 1 a quadratic `from_phys` and a linear `to_phys`, both for channel 0 and range 0 only.
+    const CAL_FILE: &str = r#"{
+        driver_name => "comedi_test",
+        board_name => "comedi_test",
+        calibrations => [
+            {
+                subdevice => 0,
+                channels => [0],
+                ranges => [0],
+                arefs => [],
+                caldacs => [],
+                softcal_to_phys => { expansion_origin => 32767.5, coefficients => [0.0021, 3.05e-4] }
+            },
+            {
+                subdevice => 1,
+                channels => [0],
+                ranges => [0],
+                arefs => [],
+                caldacs => [],
+                softcal_to_phys => { expansion_origin => 32768, coefficients => [-0.002, 3.0518e-4] },
+                softcal_from_phys => { expansion_origin => 0.001, coefficients => [32767.9, 3276.1, -0.75] }
+            }
+        ]
+    }
+    "#;
+
+    #[test]
+    fn softcal_converters_come_from_comedilibs_parser() {
+        let path =
+            std::env::temp_dir().join(format!("selfsense-softcal-{}.txt", std::process::id()));
+        std::fs::write(&path, CAL_FILE).expect("write calibration file");
+        let cal = SoftCal::parse(&path);
+        let _ = std::fs::remove_file(&path);
+        let cal = cal.expect("comedilib parses the file");
+
+        let ai = cal
+            .converter(0, 0, 0, true)
+            .expect("to_phys of subdevice 0");
+        assert_eq!(ai.order, 1);
+        assert_eq!(ai.expansion_origin, 32767.5);
+        assert_eq!(&ai.coefficients[..2], &[0.0021, 3.05e-4]);
+        // comedilib inverts a linear to_phys itself: x = origin + (y - c0) / c1.
+        let ai_inv = cal.converter(0, 0, 0, false).expect("derived from_phys");
+        assert_eq!(ai_inv.order, 1);
+        assert_eq!(ai_inv.expansion_origin, 0.0021);
+        assert_eq!(ai_inv.coefficients[0], 32767.5);
+        assert_eq!(ai_inv.coefficients[1], 1.0 / 3.05e-4);
+
+        let ao = cal
+            .converter(1, 0, 0, false)
+            .expect("from_phys of subdevice 1");
+        assert_eq!(ao.order, 2);
+        assert_eq!(ao.expansion_origin, 0.001);
+        assert_eq!(&ao.coefficients[..3], &[32767.9, 3276.1, -0.75]);
+
+        // Not in the file: no converter, so open falls back to the linear range.
+        assert!(cal.converter(0, 1, 0, true).is_none());
+        assert!(cal.converter(0, 0, 1, true).is_none());
+        assert!(cal.converter(2, 0, 0, true).is_none());
+
+        // And the tick evaluates them as comedilib does.
+        for code in (0..=65535).step_by(257) {
+            let ours = Conversion::Polynomial(ai).to_volts(code);
+            assert_eq!(ours.to_bits(), reference::to_physical(code, &ai).to_bits());
+        }
+        for k in -100..=100 {
+            let v = f64::from(k) * 0.099;
+            assert_eq!(
+                Conversion::Polynomial(ao).from_volts(v, 65535, 0),
+                reference::from_physical(v, &ao),
+                "{v} V"
+            );
+        }
+    }
+
+    #[test]
+    fn an_unreadable_calibration_file_gives_none() {
+        assert!(SoftCal::parse(Path::new("/nonexistent/selfsense.cal")).is_none());
+        let path =
+            std::env::temp_dir().join(format!("selfsense-badcal-{}.txt", std::process::id()));
+        std::fs::write(&path, "{ this is not a calibration }").expect("write");
+        let cal = SoftCal::parse(&path);
+        let _ = std::fs::remove_file(&path);
+        assert!(cal.is_none());
+    }
+}
