@@ -94,69 +94,61 @@ pub(crate) fn build_tf(
     Ok((zpk, sos))
 }
 
-/// Second-order sections of `zpk`: poles grouped as conjugate pairs (real poles in pairs,
-/// in order), groups nearest the unit circle first; each complex zero pair goes to the free
-/// two-pole group nearest to it, then each real zero to the nearest group with room.
+/// Second-order sections of `zpk`, paired for precision near z = 1 (the slow poles of a
+/// 20 kHz filter sit at 1 - 6.7e-4):
+/// - complex poles in their conjugate pairs; real poles sorted by their distance from 1 and
+///   paired closest with farthest, so that no section holds two poles near 1 (its
+///   `1 + a1 + a2 = (1 - p1)(1 - p2)` would lose digits);
+/// - each complex zero pair goes to the free two-pole group with the nearest pole, then
+///   each real zero (those nearest 1 first) to the group with room and the nearest pole, so
+///   that near-cancelling poles and zeros share a section.
 ///
 /// `SosFilter::from_zpk` pairs greedily and can strand a complex zero pair (it fails on the
 /// paper's D(s): `NonCausal { zeros: 3, poles: 3 }`), hence this pairing, which always
 /// succeeds when there are no more zeros than poles.
 pub(crate) fn sections(zpk: &DiscreteZpk) -> Result<SosFilter, DspError> {
+    let non_causal = || DspError::NonCausal {
+        zeros: zpk.zeros.len(),
+        poles: zpk.poles.len(),
+    };
     if zpk.zeros.len() > zpk.poles.len() {
-        return Err(DspError::NonCausal {
-            zeros: zpk.zeros.len(),
-            poles: zpk.poles.len(),
-        });
+        return Err(non_causal());
     }
     if !zpk.gain.is_finite() || zpk.poles.iter().chain(&zpk.zeros).any(|r| !r.is_finite()) {
         return Err(DspError::NotFinite("discrete pole, zero or gain"));
     }
-    let (pole_pairs, pole_reals) = split(&zpk.poles);
+    let from_one = |r: &Complex| (*r - Complex::real(1.0)).abs();
+    let (pole_pairs, mut pole_reals) = split(&zpk.poles);
+    pole_reals.sort_by(|a, b| from_one(a).total_cmp(&from_one(b)));
     let mut groups: Vec<Vec<Complex>> = pole_pairs.iter().map(|p| vec![p[0], p[1]]).collect();
-    for ch in pole_reals.chunks(2) {
-        groups.push(ch.to_vec());
+    let n = pole_reals.len();
+    for i in 0..n / 2 {
+        groups.push(vec![pole_reals[i], pole_reals[n - 1 - i]]);
+    }
+    if n % 2 == 1 {
+        groups.push(vec![pole_reals[n / 2]]);
     }
     let max_abs = |g: &[Complex]| g.iter().map(|c| c.abs()).fold(0.0, f64::max);
     groups.sort_by(|a, b| max_abs(b).total_cmp(&max_abs(a)));
-    let centre =
-        |g: &[Complex]| g.iter().fold(Complex::default(), |a, p| a + *p) * (1.0 / g.len() as f64);
+    let nearest = |g: &[Complex], z: Complex| {
+        g.iter()
+            .map(|p| (*p - z).abs())
+            .fold(f64::INFINITY, f64::min)
+    };
     let mut zeros: Vec<Vec<Complex>> = vec![Vec::new(); groups.len()];
-    let (zero_pairs, zero_reals) = split(&zpk.zeros);
+    let (zero_pairs, mut zero_reals) = split(&zpk.zeros);
     for zp in &zero_pairs {
         let best = (0..groups.len())
             .filter(|&i| groups[i].len() == 2 && zeros[i].is_empty())
-            .min_by(|&i, &j| {
-                (centre(&groups[i]) - zp[0])
-                    .abs()
-                    .total_cmp(&(centre(&groups[j]) - zp[0]).abs())
-            });
-        match best {
-            Some(i) => zeros[i].extend_from_slice(zp),
-            None => {
-                return Err(DspError::NonCausal {
-                    zeros: zpk.zeros.len(),
-                    poles: zpk.poles.len(),
-                })
-            }
-        }
+            .min_by(|&i, &j| nearest(&groups[i], zp[0]).total_cmp(&nearest(&groups[j], zp[0])));
+        zeros[best.ok_or_else(non_causal)?].extend_from_slice(zp);
     }
+    zero_reals.sort_by(|a, b| from_one(a).total_cmp(&from_one(b)));
     for zr in &zero_reals {
         let best = (0..groups.len())
             .filter(|&i| zeros[i].len() < groups[i].len())
-            .min_by(|&i, &j| {
-                (centre(&groups[i]) - *zr)
-                    .abs()
-                    .total_cmp(&(centre(&groups[j]) - *zr).abs())
-            });
-        match best {
-            Some(i) => zeros[i].push(*zr),
-            None => {
-                return Err(DspError::NonCausal {
-                    zeros: zpk.zeros.len(),
-                    poles: zpk.poles.len(),
-                })
-            }
-        }
+            .min_by(|&i, &j| nearest(&groups[i], *zr).total_cmp(&nearest(&groups[j], *zr)));
+        zeros[best.ok_or_else(non_causal)?].push(*zr);
     }
     let biquads = groups
         .iter()

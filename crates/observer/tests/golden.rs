@@ -2,9 +2,13 @@
 //! `scripts/golden/generate.py` in 60-digit arithmetic from the same config, sharing no code
 //! with the Rust crates.
 //!
-//! Tolerances (docs/golden.md, "How to compare"): observer arrays within
-//! `1e-9 * meta.scale[key]` (F_s and y_hat are small differences of charges: their natural
-//! scale is max|q| / beta and max|q| / alpha); filter responses within `1e-9 * max|golden|`.
+//! Tolerances (docs/golden.md, "How to compare"): observer arrays against
+//! `meta.scale[key]` (F_s and y_hat are small differences of charges: their natural scale is
+//! max|q| / beta and max|q| / alpha); filter responses against `max|golden|`. The docs ask
+//! for 1e-9; these tests hold 1e-11: the Rust observer lands within 3e-13 of the 60-digit
+//! values in both forms (the float64 floor the generator reports is 6e-12), so 1e-11 still
+//! leaves a margin of 30 and catches a realisation that loses digits (a direct-form order-6
+//! Delta lands at 1e-9 to 2.5e-8).
 
 use std::path::PathBuf;
 
@@ -104,7 +108,7 @@ fn check_observer(file: &str) {
         let worst = run_observer(file, form);
         eprintln!("{file} ({form:?}): {worst:?}");
         for (key, err) in worst {
-            assert!(err <= 1e-9, "{file} ({form:?}) {key}: {err:e} of scale");
+            assert!(err <= 1e-11, "{file} ({form:?}) {key}: {err:e} of scale");
         }
     }
 }
@@ -161,7 +165,7 @@ fn golden_delta_step_both_forms() {
             .map(|w| (obs.step(1.0) - w).abs())
             .fold(0.0_f64, f64::max);
         eprintln!("delta step ({form:?}): max err / peak = {:e}", worst / peak);
-        assert!(worst <= 1e-9 * peak, "{form:?}: {worst:e} vs peak {peak:e}");
+        assert!(worst <= 1e-11 * peak, "{form:?}: {worst:e} vs peak {peak:e}");
     }
     // The discrete DC gain.
     let obs = DynamicsObserver::new(&p).unwrap();
