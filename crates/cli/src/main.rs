@@ -1,0 +1,81 @@
+//! `selfsense`: the command line of the selfsense self-sensing piezo controller.
+//!
+//! Exit codes: 0 success, 1 an error (the message says what and where), 2 bad arguments.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+mod report;
+mod simulate;
+
+/// Self-sensing control of piezoelectric cantilevers: offline tools and the daemon's CLI.
+#[derive(Debug, Parser)]
+#[command(name = "selfsense", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run an experiment file on the simulated plant (virtual clock, as fast as the CPU
+    /// allows) and write DIR/recording.csv, its .meta.json and DIR/summary.json.
+    Simulate {
+        /// The experiment file (experiments/*.toml).
+        experiment: PathBuf,
+        /// Output directory (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also draw the PNG plots into DIR.
+        #[arg(long)]
+        plot: bool,
+    },
+    /// Draw a recording to PNG files (displacement, force, voltage).
+    Plot {
+        /// A directory holding recording.csv, or a recording .csv file.
+        recording: PathBuf,
+        /// Where to write the PNGs (default: next to the recording).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Cmd::Simulate {
+            experiment,
+            out,
+            plot,
+        } => simulate::run(&experiment, &out, plot).map(|_| ()),
+        Cmd::Plot { recording, out } => {
+            let csv = if recording.is_dir() {
+                recording.join("recording.csv")
+            } else {
+                recording.clone()
+            };
+            let dir = out.unwrap_or_else(|| {
+                csv.parent()
+                    .map(|p| p.to_path_buf())
+                    .unwrap_or_else(|| PathBuf::from("."))
+            });
+            for png in selfsense_record::plot_recording(&csv, &dir)? {
+                println!("{}", png.display());
+            }
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,687 @@
+//! selfsense configuration: the actuator model file (observer, controller, limits of one
+//! piezo cantilever, see `config/paper-actuator.toml`) parsed from TOML and validated into an
+//! [`ActuatorPlan`] before anything touches hardware.
+//!
+//! Two stages, as in ripgrep's argument handling: [`RawActuator`] is what the file says
+//! (serde, unknown keys refused), [`ActuatorPlan`] is what the loop can run (SI units, every
+//! filter discretised and checked stable by building it once). Every error names the file and
+//! the key path (`piezo.dynamics.den[1]`), and says what was expected.
+//!
+//! Command-line overrides (`--set observer.contact.mode=free`) are applied to the parsed TOML
+//! tree before validation, so they get exactly the same checks.
+#![forbid(unsafe_code)]
+
+use std::path::{Path, PathBuf};
+
+use selfsense_control::{ControllerSpec, OutputLimits};
+use selfsense_dsp::{ContinuousTf, Discretisation};
+use selfsense_observer::{
+    ContactMode, ContactParams, DynamicsForm, FilterSpec, ForceCorrection, ObserverParams,
+};
+use serde::Deserialize;
+
+/// An error in a configuration file, with where it is.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML is malformed or a key is unknown, missing or of the wrong type.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (with line, column and key).
+        message: String,
+    },
+    /// A value is out of its allowed range or inconsistent with another.
+    #[error("{path}: {key}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The key path, e.g. `piezo.d_p_um_per_v`.
+        key: String,
+        /// What is wrong and what is allowed.
+        message: String,
+    },
+    /// A `--set key=value` override is malformed.
+    #[error("override `{text}`: {message}")]
+    Override {
+        /// The override as given.
+        text: String,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// A transfer function as written in a config file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFilter {
+    /// Leading gain.
+    pub gain: f64,
+    /// Numerator factors, highest power first.
+    #[serde(default)]
+    pub num: Vec<Vec<f64>>,
+    /// Denominator factors, highest power first.
+    #[serde(default)]
+    pub den: Vec<Vec<f64>>,
+    /// `zoh`, `tustin` or `tustin-prewarp`.
+    pub discretisation: String,
+    /// Prewarp frequency, rad/s (with `tustin-prewarp` only).
+    pub prewarp_rad_s: Option<f64>,
+}
+
+/// `[piezo]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPiezo {
+    /// d_p, um/V.
+    pub d_p_um_per_v: f64,
+    /// s_p, um/mN.
+    pub s_p_um_per_mn: f64,
+    /// alpha, C/m.
+    pub alpha_c_per_m: f64,
+    /// beta, nC/mN.
+    pub beta_nc_per_mn: f64,
+    /// D(s).
+    pub dynamics: RawFilter,
+}
+
+/// `[charge_amp]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawChargeAmp {
+    /// C, farads.
+    pub c_feedback_f: f64,
+    /// C_r, farads.
+    pub c_reference_f: f64,
+    /// R_fp, ohms.
+    pub r_leak_ohm: f64,
+    /// k_DA, C/V.
+    pub k_da_c_per_v: f64,
+    /// tau_DA, seconds.
+    pub tau_da_s: f64,
+    /// Op-amp rail, volts.
+    pub rail_v: f64,
+    /// H(s).
+    pub transfer: RawFilter,
+}
+
+/// `[hysteresis]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawHysteresis {
+    /// Play thresholds, volts, increasing, the first 0.
+    pub thresholds_v: Vec<f64>,
+    /// One weight per play, C/V.
+    pub weights_c_per_v: Vec<f64>,
+}
+
+/// `[observer.contact]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawContact {
+    /// `auto`, `free` or `contact`.
+    pub mode: String,
+    /// mN.
+    pub on_threshold_mn: f64,
+    /// mN.
+    pub off_threshold_mn: f64,
+    /// ms.
+    pub debounce_ms: f64,
+    /// Hz.
+    pub detect_lowpass_hz: f64,
+    /// ms.
+    pub blend_ms: f64,
+}
+
+/// `[observer]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawObserver {
+    /// `corrected` or `paper`.
+    pub force_correction: String,
+    /// `loop` or `rational`.
+    pub dynamics: String,
+    /// Contact detection.
+    pub contact: RawContact,
+    /// Bridge after a charge-amplifier reset, ms (default 1).
+    #[serde(default = "default_settle_ms")]
+    pub reset_settle_ms: f64,
+}
+
+fn default_settle_ms() -> f64 {
+    1.0
+}
+
+/// `[controller]`, by `kind`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "kind", deny_unknown_fields)]
+pub enum RawController {
+    /// An H-infinity (or any) transfer function K(s), error in um to volts.
+    #[serde(rename = "hinf")]
+    Hinf {
+        /// Leading gain, V/um.
+        gain_v_per_um: f64,
+        /// Numerator factors.
+        #[serde(default)]
+        num: Vec<Vec<f64>>,
+        /// Denominator factors.
+        #[serde(default)]
+        den: Vec<Vec<f64>>,
+        /// Discretisation method.
+        discretisation: String,
+        /// Prewarp frequency, rad/s.
+        prewarp_rad_s: Option<f64>,
+    },
+    /// A parallel PID with a filtered derivative, error in um.
+    #[serde(rename = "pid")]
+    Pid {
+        /// V/um.
+        kp_v_per_um: f64,
+        /// V/(um s).
+        ki_v_per_um_s: f64,
+        /// V s/um.
+        #[serde(default)]
+        kd_v_s_per_um: f64,
+        /// Derivative filter corner, Hz.
+        #[serde(default = "default_dfilter")]
+        derivative_filter_hz: f64,
+    },
+    /// A continuous state space, error in um to volts.
+    #[serde(rename = "state-space")]
+    StateSpace {
+        /// A, rows.
+        a: Vec<Vec<f64>>,
+        /// B.
+        b: Vec<f64>,
+        /// C.
+        c: Vec<f64>,
+        /// D.
+        d: f64,
+        /// Discretisation method.
+        discretisation: String,
+        /// Prewarp frequency, rad/s.
+        prewarp_rad_s: Option<f64>,
+    },
+}
+
+fn default_dfilter() -> f64 {
+    1000.0
+}
+
+/// `[limits]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLimits {
+    /// Hard |U| limit, volts.
+    pub u_max_v: f64,
+    /// V/s.
+    pub slew_v_per_s: f64,
+    /// um.
+    pub y_ref_min_um: f64,
+    /// um.
+    pub y_ref_max_um: f64,
+    /// V/s.
+    pub ramp_down_v_per_s: f64,
+}
+
+/// The actuator model file, as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawActuator {
+    /// Loop rate, Hz.
+    pub sample_rate_hz: f64,
+    /// `[piezo]`.
+    pub piezo: RawPiezo,
+    /// `[charge_amp]`.
+    pub charge_amp: RawChargeAmp,
+    /// `[hysteresis]`.
+    pub hysteresis: RawHysteresis,
+    /// `[creep]`, optional.
+    pub creep: Option<RawFilter>,
+    /// `[observer]`.
+    pub observer: RawObserver,
+    /// `[controller]`.
+    pub controller: RawController,
+    /// `[limits]`.
+    pub limits: RawLimits,
+}
+
+/// A validated actuator: what one channel of the loop runs. SI units throughout.
+#[derive(Debug, Clone)]
+pub struct ActuatorPlan {
+    /// Where it was loaded from.
+    pub source: PathBuf,
+    /// The file's text after overrides (recorded in each recording's metadata).
+    pub text: String,
+    /// Sample period, seconds.
+    pub ts_s: f64,
+    /// The observer.
+    pub observer: ObserverParams,
+    /// The controller.
+    pub controller: ControllerSpec,
+    /// The output stage.
+    pub output: OutputLimits,
+    /// Allowed references, metres.
+    pub y_ref_min_m: f64,
+    /// Allowed references, metres.
+    pub y_ref_max_m: f64,
+}
+
+/// Reads, overrides and validates an actuator model file.
+pub fn load_actuator(path: &Path, overrides: &[String]) -> Result<ActuatorPlan, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    parse_actuator(path, &text, overrides)
+}
+
+/// Parses, overrides and validates an actuator model from text (`path` is for messages).
+pub fn parse_actuator(
+    path: &Path,
+    text: &str,
+    overrides: &[String],
+) -> Result<ActuatorPlan, ConfigError> {
+    let mut tree: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        path: path.to_owned(),
+        message: e.to_string(),
+    })?;
+    for o in overrides {
+        apply_override(&mut tree, o)?;
+    }
+    let effective = if overrides.is_empty() {
+        text.to_owned()
+    } else {
+        toml::to_string(&tree).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?
+    };
+    let raw: RawActuator =
+        RawActuator::deserialize(toml::Value::Table(tree)).map_err(|e| ConfigError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+    validate(path, &raw, effective)
+}
+
+/// Applies `a.b.c=value` to a TOML tree; `value` is parsed as TOML (a number, a string in
+/// quotes or bare, an array, a boolean). The key must already exist (no typo can slip in
+/// as a new key), except inside tables that allow optional keys.
+pub fn apply_override(tree: &mut toml::Table, text: &str) -> Result<(), ConfigError> {
+    let err = |message: &str| ConfigError::Override {
+        text: text.to_owned(),
+        message: message.to_owned(),
+    };
+    let (key, value) = text
+        .split_once('=')
+        .ok_or_else(|| err("expected key=value, e.g. piezo.s_p_um_per_mn=1.30"))?;
+    let key = key.trim();
+    let value = value.trim();
+    if key.is_empty() {
+        return Err(err("empty key"));
+    }
+    let parsed: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {value}")) {
+        Ok(mut t) => t.remove("v").ok_or_else(|| err("no value"))?,
+        Err(_) => toml::Value::String(value.to_owned()),
+    };
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut table = tree;
+    for (i, part) in parts.iter().enumerate() {
+        if i + 1 == parts.len() {
+            if !table.contains_key(*part) {
+                return Err(err(&format!("no key `{key}` in the file")));
+            }
+            table.insert((*part).to_owned(), parsed);
+            return Ok(());
+        }
+        table = match table.get_mut(*part) {
+            Some(toml::Value::Table(t)) => t,
+            _ => return Err(err(&format!("`{}` is not a table", parts[..=i].join(".")))),
+        };
+    }
+    Err(err("empty key"))
+}
+
+struct Checker<'a> {
+    path: &'a Path,
+}
+
+impl Checker<'_> {
+    fn invalid(&self, key: &str, message: impl Into<String>) -> ConfigError {
+        ConfigError::Invalid {
+            path: self.path.to_owned(),
+            key: key.to_owned(),
+            message: message.into(),
+        }
+    }
+
+    fn positive(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.invalid(key, format!("must be a positive finite number, got {v}")))
+        }
+    }
+
+    fn finite(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.invalid(key, format!("must be a finite number, got {v}")))
+        }
+    }
+
+    fn method(&self, key: &str, name: &str, w: Option<f64>) -> Result<Discretisation, ConfigError> {
+        Discretisation::parse(name, w).map_err(|e| self.invalid(key, e.to_string()))
+    }
+
+    fn filter(&self, key: &str, f: &RawFilter, scale: f64) -> Result<FilterSpec, ConfigError> {
+        let tf = ContinuousTf::new(f.gain * scale, f.num.clone(), f.den.clone())
+            .map_err(|e| self.invalid(key, e.to_string()))?;
+        let method = self.method(
+            &format!("{key}.discretisation"),
+            &f.discretisation,
+            f.prewarp_rad_s,
+        )?;
+        Ok(FilterSpec { tf, method })
+    }
+}
+
+fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan, ConfigError> {
+    let c = Checker { path };
+    let rate = c.positive("sample_rate_hz", raw.sample_rate_hz)?;
+    if !(100.0..=200_000.0).contains(&rate) {
+        return Err(c.invalid(
+            "sample_rate_hz",
+            format!("{rate} Hz is outside 100 Hz to 200 kHz"),
+        ));
+    }
+    let ts_s = 1.0 / rate;
+    let p = &raw.piezo;
+    let ca = &raw.charge_amp;
+    let dynamics = c.filter("piezo.dynamics", &p.dynamics, 1.0)?;
+    let d0 = dynamics.tf.dc_gain();
+    if !(0.9..=1.1).contains(&d0) {
+        return Err(c.invalid(
+            "piezo.dynamics",
+            format!("D(s) must be normalised, D(0) = 1 (the gain is d_p); got D(0) = {d0:.5}"),
+        ));
+    }
+    let charge_amp = c.filter("charge_amp.transfer", &ca.transfer, 1.0)?;
+    let creep = match &raw.creep {
+        Some(f) => Some(c.filter("creep", f, 1.0)?),
+        None => None,
+    };
+    let h = &raw.hysteresis;
+    if h.thresholds_v.len() != h.weights_c_per_v.len() {
+        return Err(c.invalid(
+            "hysteresis",
+            format!(
+                "{} thresholds but {} weights: give one weight per threshold",
+                h.thresholds_v.len(),
+                h.weights_c_per_v.len()
+            ),
+        ));
+    }
+    for (i, w) in h.weights_c_per_v.iter().enumerate() {
+        c.finite(&format!("hysteresis.weights_c_per_v[{i}]"), *w)?;
+    }
+    let o = &raw.observer;
+    let force_correction = match o.force_correction.as_str() {
+        "corrected" => ForceCorrection::Corrected,
+        "paper" => ForceCorrection::Paper,
+        other => {
+            return Err(c.invalid(
+                "observer.force_correction",
+                format!("\"{other}\": use \"corrected\" or \"paper\""),
+            ))
+        }
+    };
+    let dynamics_form = match o.dynamics.as_str() {
+        "loop" => DynamicsForm::Loop,
+        "rational" => DynamicsForm::Rational,
+        other => {
+            return Err(c.invalid(
+                "observer.dynamics",
+                format!("\"{other}\": use \"loop\" or \"rational\""),
+            ))
+        }
+    };
+    let ct = &o.contact;
+    let mode = parse_contact_mode(&ct.mode).ok_or_else(|| {
+        c.invalid(
+            "observer.contact.mode",
+            format!("\"{}\": use \"auto\", \"free\" or \"contact\"", ct.mode),
+        )
+    })?;
+    let on = c.positive("observer.contact.on_threshold_mn", ct.on_threshold_mn)? * 1e-3;
+    let off = c.positive("observer.contact.off_threshold_mn", ct.off_threshold_mn)? * 1e-3;
+    if off >= on {
+        return Err(c.invalid(
+            "observer.contact.off_threshold_mn",
+            format!(
+                "must be below on_threshold_mn ({} mN) for hysteresis, got {} mN",
+                ct.on_threshold_mn, ct.off_threshold_mn
+            ),
+        ));
+    }
+    let observer = ObserverParams {
+        ts_s,
+        d_p_m_per_v: c.positive("piezo.d_p_um_per_v", p.d_p_um_per_v)? * 1e-6,
+        s_p_m_per_n: c.positive("piezo.s_p_um_per_mn", p.s_p_um_per_mn)? * 1e-6 / 1e-3,
+        alpha_c_per_m: c.positive("piezo.alpha_c_per_m", p.alpha_c_per_m)?,
+        beta_c_per_n: c.positive("piezo.beta_nc_per_mn", p.beta_nc_per_mn)? * 1e-9 / 1e-3,
+        dynamics,
+        c_feedback_f: c.positive("charge_amp.c_feedback_f", ca.c_feedback_f)?,
+        c_reference_f: c.positive("charge_amp.c_reference_f", ca.c_reference_f)?,
+        r_leak_ohm: c.positive("charge_amp.r_leak_ohm", ca.r_leak_ohm)?,
+        k_da_c_per_v: c.finite("charge_amp.k_da_c_per_v", ca.k_da_c_per_v)?,
+        tau_da_s: c.positive("charge_amp.tau_da_s", ca.tau_da_s)?,
+        rail_v: c.positive("charge_amp.rail_v", ca.rail_v)?,
+        charge_amp,
+        hysteresis_thresholds_v: h.thresholds_v.clone(),
+        hysteresis_weights_c_per_v: h.weights_c_per_v.clone(),
+        creep,
+        force_correction,
+        dynamics_form,
+        contact: ContactParams {
+            mode,
+            on_threshold_n: on,
+            off_threshold_n: off,
+            debounce_s: c.positive("observer.contact.debounce_ms", ct.debounce_ms)? * 1e-3,
+            detect_lowpass_hz: c
+                .positive("observer.contact.detect_lowpass_hz", ct.detect_lowpass_hz)?,
+            blend_s: c.positive("observer.contact.blend_ms", ct.blend_ms)? * 1e-3,
+        },
+        reset_settle_s: c.positive("observer.reset_settle_ms", o.reset_settle_ms)? * 1e-3,
+    };
+    // Building the observer discretises and checks every filter once.
+    selfsense_observer::CompleteObserver::new(&observer)
+        .map_err(|e| c.invalid("observer model", e.to_string()))?;
+
+    let controller = match &raw.controller {
+        RawController::Hinf {
+            gain_v_per_um,
+            num,
+            den,
+            discretisation,
+            prewarp_rad_s,
+        } => {
+            let tf = ContinuousTf::new(
+                c.finite("controller.gain_v_per_um", *gain_v_per_um)? * 1e6,
+                num.clone(),
+                den.clone(),
+            )
+            .map_err(|e| c.invalid("controller", e.to_string()))?;
+            ControllerSpec::Hinf {
+                tf_v_per_m: tf,
+                method: c.method("controller.discretisation", discretisation, *prewarp_rad_s)?,
+            }
+        }
+        RawController::Pid {
+            kp_v_per_um,
+            ki_v_per_um_s,
+            kd_v_s_per_um,
+            derivative_filter_hz,
+        } => ControllerSpec::Pid {
+            kp_v_per_m: c.finite("controller.kp_v_per_um", *kp_v_per_um)? * 1e6,
+            ki_v_per_m_s: c.finite("controller.ki_v_per_um_s", *ki_v_per_um_s)? * 1e6,
+            kd_v_s_per_m: c.finite("controller.kd_v_s_per_um", *kd_v_s_per_um)? * 1e6,
+            derivative_filter_hz: c
+                .positive("controller.derivative_filter_hz", *derivative_filter_hz)?,
+        },
+        RawController::StateSpace {
+            a,
+            b,
+            c: cc,
+            d,
+            discretisation,
+            prewarp_rad_s,
+        } => {
+            let n = a.len();
+            if a.iter().any(|r| r.len() != n) || b.len() != n || cc.len() != n {
+                return Err(c.invalid(
+                    "controller",
+                    format!("state space dimensions: a must be {n}x{n}, b and c of length {n}"),
+                ));
+            }
+            ControllerSpec::StateSpace {
+                a: a.clone(),
+                b: b.iter().map(|v| v * 1e6).collect(),
+                c: cc.clone(),
+                d: d * 1e6,
+                method: c.method("controller.discretisation", discretisation, *prewarp_rad_s)?,
+            }
+        }
+    };
+    selfsense_control::build_controller(&controller, ts_s)
+        .map_err(|e| c.invalid("controller", e.to_string()))?;
+
+    let l = &raw.limits;
+    let output = OutputLimits {
+        u_max_v: c.positive("limits.u_max_v", l.u_max_v)?,
+        slew_v_per_s: c.positive("limits.slew_v_per_s", l.slew_v_per_s)?,
+        ramp_down_v_per_s: c.positive("limits.ramp_down_v_per_s", l.ramp_down_v_per_s)?,
+    };
+    if output.u_max_v > 250.0 {
+        return Err(c.invalid(
+            "limits.u_max_v",
+            format!(
+                "{} V exceeds 250 V, beyond any HV amplifier this tool drives",
+                output.u_max_v
+            ),
+        ));
+    }
+    selfsense_control::OutputStage::new(&output, ts_s)
+        .map_err(|e| c.invalid("limits", e.to_string()))?;
+    let (lo, hi) = (
+        c.finite("limits.y_ref_min_um", l.y_ref_min_um)? * 1e-6,
+        c.finite("limits.y_ref_max_um", l.y_ref_max_um)? * 1e-6,
+    );
+    if lo >= hi {
+        return Err(c.invalid("limits.y_ref_max_um", "must be above y_ref_min_um"));
+    }
+    Ok(ActuatorPlan {
+        source: path.to_owned(),
+        text,
+        ts_s,
+        observer,
+        controller,
+        output,
+        y_ref_min_m: lo,
+        y_ref_max_m: hi,
+    })
+}
+
+/// `auto`, `free`, `contact`.
+pub fn parse_contact_mode(s: &str) -> Option<ContactMode> {
+    match s {
+        "auto" => Some(ContactMode::Auto),
+        "free" => Some(ContactMode::Free),
+        "contact" => Some(ContactMode::Contact),
+        _ => None,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const PAPER: &str = include_str!("../../../config/paper-actuator.toml");
+
+    fn p() -> &'static Path {
+        Path::new("paper-actuator.toml")
+    }
+
+    #[test]
+    fn the_shipped_paper_config_loads_in_si() {
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        assert!((plan.ts_s - 50e-6).abs() < 1e-18);
+        assert!((plan.observer.d_p_m_per_v - 0.690e-6).abs() < 1e-18);
+        assert!((plan.observer.s_p_m_per_n - 1.2858e-3).abs() < 1e-15);
+        assert!((plan.observer.beta_c_per_n - 1.03e-6).abs() < 1e-18);
+        // alpha = (C_r - C H(0)) / d_p (MODEL.md section 2).
+        let o = &plan.observer;
+        let alpha = (o.c_reference_f - o.c_feedback_f * o.charge_amp.tf.dc_gain()) / o.d_p_m_per_v;
+        assert!((alpha - o.alpha_c_per_m).abs() < 1e-6 * alpha, "{alpha}");
+        // The PI weights carry the linear part: they sum to alpha d_p.
+        let sum: f64 = o.hysteresis_weights_c_per_v.iter().sum();
+        assert!(
+            (sum - o.alpha_c_per_m * o.d_p_m_per_v).abs() < 1e-4 * sum,
+            "{sum}"
+        );
+        assert_eq!(plan.output.u_max_v, 150.0);
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        let bad = PAPER.replace("d_p_um_per_v = 0.690", "d_p_um_per_v = -0.690");
+        let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
+        assert!(e.contains("piezo.d_p_um_per_v"), "{e}");
+        let bad = PAPER.replace("rail_v = 10.0", "rail_v = 10.0\nrails = 3");
+        let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
+        assert!(e.contains("rails"), "{e}");
+        let bad = PAPER.replace(
+            "discretisation = \"tustin\"",
+            "discretisation = \"bilinear\"",
+        );
+        let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
+        assert!(
+            e.contains("charge_amp.transfer.discretisation") && e.contains("bilinear"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn unstable_dynamics_are_refused() {
+        // A pole in the right half plane: s^2 - 54.37 s + 1.36e7.
+        let bad = PAPER.replace("[1.0, 54.37, 1.36e7]", "[1.0, -54.37, 1.36e7]");
+        let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
+        assert!(e.contains("observer model"), "{e}");
+    }
+
+    #[test]
+    fn overrides_apply_and_are_checked() {
+        let plan = parse_actuator(p(), PAPER, &["piezo.s_p_um_per_mn=1.30".into()]).unwrap();
+        assert!((plan.observer.s_p_m_per_n - 1.30e-3).abs() < 1e-15);
+        let plan = parse_actuator(p(), PAPER, &["observer.contact.mode=free".into()]).unwrap();
+        assert_eq!(plan.observer.contact.mode, ContactMode::Free);
+        let e = parse_actuator(p(), PAPER, &["piezo.s_p=1.3".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no key `piezo.s_p`"), "{e}");
+        let e = parse_actuator(p(), PAPER, &["limits.u_max_v=400".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("limits.u_max_v"), "{e}");
+    }
+}

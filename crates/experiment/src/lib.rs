@@ -1,0 +1,472 @@
+//! Experiments: a TOML scenario (duration, mode schedule, voltage or reference waveform,
+//! contact schedule, plant overrides, seed) run on the simulated plant by the very per-tick
+//! code of the daemon ([`selfsense_engine::Engine`]), on a virtual clock, as fast as the CPU
+//! allows.
+//!
+//! ```toml
+//! name = "fig9-step-20v"
+//! model = "../config/paper-actuator.toml"   # relative to this file
+//! duration_s = 0.2
+//! seed = 9
+//! [[mode]]
+//! at_s = 0.0
+//! mode = "observe"
+//! [voltage_v]                 # open-loop voltage (observe mode), volts
+//! kind = "steps"
+//! points = [[0.0, 0.0], [0.01, 20.0]]
+//! ```
+//!
+//! Waveforms (`[voltage_v]`, `[reference_um]`, `[contact].position_um`) are `kind = "steps"`
+//! or `"linear"` with `points = [[t_s, value], ...]`, `"sine"` with `amplitude`,
+//! `frequency_hz`, `offset`, `cycles`, or `"table"` with `file` (a CSV with columns `t_s` and
+//! `value`, piecewise linear). Values are in the unit the section's name says.
+#![forbid(unsafe_code)]
+
+use std::path::{Path, PathBuf};
+
+use selfsense_config::{load_actuator, ActuatorPlan, ConfigError};
+use selfsense_engine::{
+    Command, Engine, EngineError, EngineOptions, Table, Waveform, WaveformError,
+};
+use selfsense_plant::{Contact, PlantParams, SimulatedPlant};
+use selfsense_telemetry::{Frame, Mode};
+use serde::Deserialize;
+
+/// Why an experiment could not be loaded or run.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Malformed TOML, an unknown or missing key.
+    #[error("{path}: {message}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// What and where.
+        message: String,
+    },
+    /// A value is invalid.
+    #[error("{path}: {key}: {message}")]
+    Invalid {
+        /// The file.
+        path: PathBuf,
+        /// The key path.
+        key: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The actuator model named by `model`.
+    #[error("model: {0}")]
+    Model(#[from] ConfigError),
+    /// The plant.
+    #[error("plant: {0}")]
+    Plant(String),
+    /// The engine.
+    #[error("engine: {0}")]
+    Engine(#[from] EngineError),
+    /// The frame sink (the recorder) failed.
+    #[error("recording: {0}")]
+    Sink(String),
+}
+
+/// A waveform as written in an experiment file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawWaveform {
+    /// `steps`, `linear`, `sine` or `table`.
+    pub kind: String,
+    /// `[[t_s, value], ...]` for steps and linear.
+    #[serde(default)]
+    pub points: Vec<[f64; 2]>,
+    /// Sine amplitude.
+    pub amplitude: Option<f64>,
+    /// Sine frequency, Hz.
+    pub frequency_hz: Option<f64>,
+    /// Sine offset.
+    #[serde(default)]
+    pub offset: f64,
+    /// Sine periods (forever if absent).
+    pub cycles: Option<f64>,
+    /// Table file (CSV with `t_s,value`), relative to the experiment file.
+    pub file: Option<PathBuf>,
+}
+
+/// One entry of the mode schedule.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawModeChange {
+    /// When, seconds.
+    pub at_s: f64,
+    /// `off`, `observe` or `control`.
+    pub mode: String,
+}
+
+/// The object at the tip.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawContact {
+    /// Stiffness of the object (a force sensor's probe), N/m.
+    pub k_env_n_per_m: f64,
+    /// Position of its surface over time, um (an object far away never touches).
+    pub position_um: RawWaveform,
+}
+
+/// A step to evaluate (overshoot, settling, static error).
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawStep {
+    /// Window start (the step instant), s.
+    pub t_start_s: f64,
+    /// Window end, s.
+    pub t_end_s: f64,
+    /// Level before, um.
+    pub from_um: f64,
+    /// Level after, um.
+    pub to_um: f64,
+}
+
+/// An estimation-error window.
+#[derive(Debug, Clone, Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawWindow {
+    /// A name for the summary.
+    pub name: String,
+    /// Start, s.
+    pub t_start_s: f64,
+    /// End, s.
+    pub t_end_s: f64,
+}
+
+/// `[metrics]`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawMetrics {
+    /// Steps.
+    #[serde(default)]
+    pub step: Vec<RawStep>,
+    /// Error windows.
+    #[serde(default)]
+    pub window: Vec<RawWindow>,
+}
+
+/// An experiment file as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawExperiment {
+    /// Name (after the paper's figure it reproduces).
+    pub name: String,
+    /// What it shows.
+    #[serde(default)]
+    pub description: String,
+    /// The actuator model file, relative to the experiment file.
+    pub model: PathBuf,
+    /// `--set`-style overrides of the model.
+    #[serde(default)]
+    pub model_overrides: Vec<String>,
+    /// Duration, s.
+    pub duration_s: f64,
+    /// Noise seed of the plant.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Mode schedule.
+    #[serde(default)]
+    pub mode: Vec<RawModeChange>,
+    /// Open-loop voltage in observe mode, V.
+    pub voltage_v: Option<RawWaveform>,
+    /// Displacement reference in control mode, um.
+    pub reference_um: Option<RawWaveform>,
+    /// Contact schedule.
+    pub contact: Option<RawContact>,
+    /// Plant truth overrides (`selfsense_plant::PlantParams`).
+    #[serde(default)]
+    pub plant: Option<toml::Table>,
+    /// Metrics.
+    #[serde(default)]
+    pub metrics: RawMetrics,
+}
+
+/// A loaded, validated experiment.
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    /// Where it came from.
+    pub path: PathBuf,
+    /// The file text (recorded in the metadata).
+    pub text: String,
+    /// The raw file.
+    pub raw: RawExperiment,
+    /// The actuator.
+    pub plan: ActuatorPlan,
+    /// The plant truth.
+    pub plant: PlantParams,
+    /// Mode schedule in ticks.
+    schedule: Vec<(u64, Mode)>,
+    voltage: Option<Waveform>,
+    reference: Option<Waveform>,
+    contact: Option<(f64, Waveform)>,
+    /// Ticks to run.
+    pub ticks: u64,
+}
+
+impl Experiment {
+    /// Loads and validates an experiment file and its model.
+    pub fn load(path: &Path) -> Result<Self, ExperimentError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ExperimentError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(path, &text)
+    }
+
+    /// Parses and validates an experiment (`path` locates relative files and names errors).
+    pub fn parse(path: &Path, text: &str) -> Result<Self, ExperimentError> {
+        let raw: RawExperiment = toml::from_str(text).map_err(|e| ExperimentError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+        let invalid = |key: &str, message: String| ExperimentError::Invalid {
+            path: path.to_owned(),
+            key: key.to_owned(),
+            message,
+        };
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let plan = load_actuator(&dir.join(&raw.model), &raw.model_overrides)?;
+        if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= 7200.0) {
+            return Err(invalid(
+                "duration_s",
+                format!("{} s: must be positive and at most 2 hours", raw.duration_s),
+            ));
+        }
+        let mut plant = match &raw.plant {
+            Some(t) => PlantParams::deserialize(toml::Value::Table(t.clone()))
+                .map_err(|e| invalid("plant", e.to_string()))?,
+            None => PlantParams::default(),
+        };
+        if let Some(seed) = raw.seed {
+            plant.seed = seed;
+        }
+        plant
+            .validate()
+            .map_err(|e| invalid("plant", e.to_string()))?;
+        let ts = plan.ts_s;
+        let mut schedule = Vec::new();
+        for (i, m) in raw.mode.iter().enumerate() {
+            let mode = match Mode::parse(&m.mode) {
+                Some(Mode::Fault) | None => {
+                    return Err(invalid(
+                        &format!("mode[{i}].mode"),
+                        format!("\"{}\": use \"off\", \"observe\" or \"control\"", m.mode),
+                    ))
+                }
+                Some(mode) => mode,
+            };
+            if !(m.at_s.is_finite() && m.at_s >= 0.0) {
+                return Err(invalid(
+                    &format!("mode[{i}].at_s"),
+                    format!("{} must be >= 0", m.at_s),
+                ));
+            }
+            schedule.push(((m.at_s / ts).round() as u64, mode));
+        }
+        schedule.sort_by_key(|(t, _)| *t);
+        let voltage = match &raw.voltage_v {
+            Some(w) => {
+                let w = waveform(dir, w, 1.0).map_err(|e| invalid("voltage_v", e))?;
+                let (lo, hi) = w.bounds();
+                if lo.abs().max(hi.abs()) > plan.output.u_max_v {
+                    return Err(invalid(
+                        "voltage_v",
+                        format!(
+                            "reaches {:.1} V, beyond the model's limit u_max_v = {} V",
+                            lo.abs().max(hi.abs()),
+                            plan.output.u_max_v
+                        ),
+                    ));
+                }
+                Some(w)
+            }
+            None => None,
+        };
+        let reference = match &raw.reference_um {
+            Some(w) => {
+                let w = waveform(dir, w, 1e-6).map_err(|e| invalid("reference_um", e))?;
+                let (lo, hi) = w.bounds();
+                if lo < plan.y_ref_min_m || hi > plan.y_ref_max_m {
+                    return Err(invalid(
+                        "reference_um",
+                        format!(
+                            "spans {:.3} to {:.3} um, outside the model's range {} to {} um",
+                            lo * 1e6,
+                            hi * 1e6,
+                            plan.y_ref_min_m * 1e6,
+                            plan.y_ref_max_m * 1e6
+                        ),
+                    ));
+                }
+                Some(w)
+            }
+            None => None,
+        };
+        let contact = match &raw.contact {
+            Some(c) => {
+                if !(c.k_env_n_per_m.is_finite() && c.k_env_n_per_m >= 0.0) {
+                    return Err(invalid("contact.k_env_n_per_m", "must be >= 0".into()));
+                }
+                Some((
+                    c.k_env_n_per_m,
+                    waveform(dir, &c.position_um, 1e-6)
+                        .map_err(|e| invalid("contact.position_um", e))?,
+                ))
+            }
+            None => None,
+        };
+        Ok(Self {
+            path: path.to_owned(),
+            text: text.to_owned(),
+            ticks: (raw.duration_s / ts).round() as u64,
+            raw,
+            plan,
+            plant,
+            schedule,
+            voltage,
+            reference,
+            contact,
+        })
+    }
+
+    /// Runs the experiment, handing every frame to `sink` in tick order.
+    pub fn run(
+        &self,
+        sink: &mut dyn FnMut(&Frame) -> Result<(), String>,
+    ) -> Result<RunStats, ExperimentError> {
+        let rate = 1.0 / self.plan.ts_s;
+        let plant = SimulatedPlant::new(rate, std::slice::from_ref(&self.plant))
+            .map_err(|e| ExperimentError::Plant(e.to_string()))?;
+        let mut engine = Engine::new(
+            plant,
+            std::slice::from_ref(&self.plan),
+            EngineOptions::default(),
+        )?;
+        let mut next_mode = 0;
+        let mut contact = self.contact.clone();
+        let mut peak_u = 0.0_f64;
+        let start = std::time::Instant::now();
+        for k in 0..self.ticks {
+            while next_mode < self.schedule.len() && self.schedule[next_mode].0 <= k {
+                let mode = self.schedule[next_mode].1;
+                engine.apply(Command::SetMode {
+                    channel: None,
+                    mode,
+                });
+                // A waveform in the file starts with the mode that uses it, at its own t = 0
+                // measured from the start of the experiment.
+                next_mode += 1;
+            }
+            if k == 0 {
+                if let Some(v) = &self.voltage {
+                    engine.apply(Command::SetVoltage {
+                        channel: 0,
+                        wave: Box::new(v.clone()),
+                    });
+                }
+                if let Some(r) = &self.reference {
+                    engine.apply(Command::SetReference {
+                        channel: 0,
+                        wave: Box::new(r.clone()),
+                    });
+                }
+            }
+            if let Some((k_env, pos)) = contact.as_mut() {
+                let y_c = pos.eval(k as f64 * self.plan.ts_s);
+                engine
+                    .daq_mut()
+                    .set_contact(0, Some(Contact::new(y_c, *k_env)))
+                    .map_err(|e| ExperimentError::Plant(e.to_string()))?;
+            }
+            let frames = engine.tick();
+            for f in frames {
+                peak_u = peak_u.max(f.u_v.abs());
+                sink(f).map_err(ExperimentError::Sink)?;
+            }
+        }
+        Ok(RunStats {
+            ticks: self.ticks,
+            wall_s: start.elapsed().as_secs_f64(),
+            peak_u_v: peak_u,
+        })
+    }
+}
+
+/// What a run measured about itself.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct RunStats {
+    /// Ticks run.
+    pub ticks: u64,
+    /// Wall time, s.
+    pub wall_s: f64,
+    /// Peak |U|, V.
+    pub peak_u_v: f64,
+}
+
+fn waveform(dir: &Path, w: &RawWaveform, scale: f64) -> Result<Waveform, String> {
+    let points = |pts: &[[f64; 2]]| -> Result<Table, String> {
+        Table::new(pts.iter().map(|p| (p[0], p[1] * scale)).collect())
+            .map_err(|e: WaveformError| e.to_string())
+    };
+    match w.kind.as_str() {
+        "steps" => Ok(Waveform::Steps(points(&w.points)?)),
+        "linear" => Ok(Waveform::Linear(points(&w.points)?)),
+        "sine" => {
+            let a = w.amplitude.ok_or("sine needs amplitude")?;
+            let f = w.frequency_hz.ok_or("sine needs frequency_hz")?;
+            Waveform::sine(a * scale, f, w.offset * scale, w.cycles).map_err(|e| e.to_string())
+        }
+        "table" => {
+            let file = w.file.as_ref().ok_or("table needs file")?;
+            let path = dir.join(file);
+            let text = std::fs::read_to_string(&path)
+                .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+            let mut pts = Vec::new();
+            for (i, line) in text.lines().enumerate() {
+                let line = line.trim();
+                if i == 0 {
+                    if line != "t_s,value" {
+                        return Err(format!(
+                            "{}: line 1: header must be `t_s,value`, found `{line}`",
+                            path.display()
+                        ));
+                    }
+                    continue;
+                }
+                if line.is_empty() {
+                    continue;
+                }
+                let mut cells = line.split(',');
+                let mut cell = |name: &str| -> Result<f64, String> {
+                    cells
+                        .next()
+                        .and_then(|c| c.trim().parse::<f64>().ok())
+                        .ok_or_else(|| {
+                            format!(
+                                "{}: line {}: column {name}: not a number",
+                                path.display(),
+                                i + 1
+                            )
+                        })
+                };
+                let t = cell("t_s")?;
+                let v = cell("value")?;
+                pts.push([t, v]);
+            }
+            Ok(Waveform::Linear(points(&pts)?))
+        }
+        other => Err(format!(
+            "kind \"{other}\": use \"steps\", \"linear\", \"sine\" or \"table\""
+        )),
+    }
+}
