@@ -68,8 +68,11 @@ pub use state_space::StateSpaceController;
 pub trait Controller: Send {
     /// One tick (RT-safe: yes): `error_m = y_ref - y_hat`, in metres -> wanted voltage
     /// (before the output stage). `applied_v` is what the output stage actually let
-    /// through for this controller's previous output (for anti-windup / tracking);
-    /// `limits` is the voltage range the output stage enforces.
+    /// through for this controller's previous output (for anti-windup / tracking): pass
+    /// the value [`OutputStage::apply`] returned, not a DAC-quantised read-back (a
+    /// controller re-bases whenever `applied_v` differs from its last output, and a
+    /// quantised value would then hold its integrator on the DAC grid). `limits` is the
+    /// voltage range the output stage enforces.
     fn step(&mut self, error_m: f64, applied_v: f64, limits: &VoltageLimits) -> f64;
     /// Bumpless start (RT-safe: yes): from now on, with zero error, the output stays at
     /// `u_now_v` (the voltage being applied when control takes over).
@@ -165,6 +168,33 @@ pub enum ControllerSpec {
     },
 }
 
+impl ControllerSpec {
+    /// The paper's controller (Eq. 40) as `config/paper-actuator.toml` gives it, in V/m
+    /// (163 V/um = 163e6 V/m), Tustin prewarped at the plant resonance, 3688 rad/s:
+    ///
+    /// `K(s) = 163e6 (s+8e4)(s+3876)(s^2+54 s+1.36e7) / ((s+5e4)(s+4137)(s+0.001)(s^2+519 s+1.4e7))`
+    ///
+    /// (the zero at -3876 is probably the plant pole -3976 misprinted; MODEL.md ships the
+    /// printed value).
+    pub fn paper_defaults() -> Self {
+        Self::Hinf {
+            tf_v_per_m: ContinuousTf {
+                gain: 163.0e6,
+                num: vec![vec![1.0, 8.0e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
+                den: vec![
+                    vec![1.0, 5.0e4],
+                    vec![1.0, 4137.0],
+                    vec![1.0, 0.001],
+                    vec![1.0, 519.0, 1.4e7],
+                ],
+            },
+            method: Discretisation::TustinPrewarp {
+                prewarp_rad_s: 3688.0,
+            },
+        }
+    }
+}
+
 /// Builds the controller `spec` describes, for sample period `ts_s`. RT-safe: no
 /// (allocates; call it before the loop starts, or off the loop for a swap).
 pub fn build_controller(
@@ -198,6 +228,22 @@ pub fn build_controller(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn paper_defaults_build_the_split_hinf() {
+        let mut k = build_controller(&ControllerSpec::paper_defaults(), 50e-6).unwrap();
+        assert_eq!(k.name(), "hinf");
+        let l = VoltageLimits::symmetric(150.0);
+        k.bumpless_start(10.0);
+        // Zero error: the integrator leaks 5e-8 of 10 V per tick, nothing else moves.
+        let u = k.step(0.0, 10.0, &l);
+        assert!((u - 10.0).abs() < 1e-6, "{u}");
+        // 1 um of error: the first tick adds the cascade's feedthrough, which under Tustin
+        // is K(s) at s = c = 3688 / tan(3688 Ts/2) = 39886.59 rad/s: K(c) * 1 um =
+        // 5.355036e-3 V (numpy), less the leak of 10 V (5e-7 V).
+        let u1 = k.step(1e-6, u, &l) - u;
+        assert!((u1 - (5.355036e-3 - 5e-7)).abs() < 1e-8, "{u1}");
+    }
 
     #[test]
     fn ordered_limits_never_panic_in_clamp() {

@@ -10,7 +10,7 @@
 //!
 //! Reference numbers come from an independent simulation of the same loop in scipy
 //! (`scipy.signal.cont2discrete` ZOH of `tf2ss(d_p D)`, `zpk2sos` of the bilinear-mapped K,
-//! `sosfilt`), run while writing these tests:
+//! `sosfilt`): `python3 crates/control/scripts/closed_loop_reference.py` prints them.
 //!
 //! | step | method | overshoot | 2 % settling | static error at 0.5 s | peak U per um |
 //! |---|---|---|---|---|---|
@@ -105,6 +105,14 @@ struct Loop<C: Controller> {
     w_held: f64,
     /// The voltage computed last tick, written at this tick.
     w_next: f64,
+    /// When set, the controller sees the estimate of a perfect-model observer with the
+    /// observer spec's timing instead of the sampled displacement: `G_d` (ZOH) run on
+    /// `u[k] = w[k-1]`, which lags the sample by the state part of one tick.
+    observer: Option<SosFilter>,
+    /// When set, the controller is told its own last output as `applied_v` (it does not
+    /// see what the output stage did): a controller without tracking.
+    blind: bool,
+    last_wanted: f64,
 }
 
 /// One tick's signals.
@@ -127,18 +135,42 @@ impl<C: Controller> Loop<C> {
             limits,
             w_held: 0.0,
             w_next: 0.0,
+            observer: None,
+            blind: false,
+            last_wanted: 0.0,
         }
+    }
+
+    fn with_stage(mut self, l: OutputLimits) -> Self {
+        self.stage = OutputStage::new(&l, TS).unwrap();
+        self.limits = self.stage.limits();
+        self
+    }
+
+    fn with_observer_timing(mut self) -> Self {
+        self.observer = Some(plant_zoh());
+        self
     }
 
     /// One tick with reference `r_m`.
     fn tick(&mut self, r_m: f64) -> Sample {
         // exchange(): sample, then write the voltage computed last tick.
         let y = self.plant.peek() + self.plant.feedthrough() * self.w_held;
+        let y_hat = match &mut self.observer {
+            Some(o) => o.step(self.w_held),
+            None => y,
+        };
         let w = self.w_next;
         self.plant.commit(w);
         self.w_held = w;
         // Observer (perfect here) -> controller -> output stage: the voltage of tick k+1.
-        let wanted = self.k.step(r_m - y, self.w_next, &self.limits);
+        let applied = if self.blind {
+            self.last_wanted
+        } else {
+            self.w_next
+        };
+        let wanted = self.k.step(r_m - y_hat, applied, &self.limits);
+        self.last_wanted = wanted;
         self.w_next = self.stage.apply(wanted);
         Sample { y_m: y, w_v: w }
     }
@@ -191,8 +223,9 @@ fn paper_k_meets_the_section_iv_b_specs() {
     for r in [1e-6, 5e-6] {
         let m = step(PREWARP, r);
         println!("tustin-prewarp, {} um: {m:?}", r * 1e6);
-        // No overshoot: below 0.01 % of the step (scipy: 4.75e-7).
+        // No overshoot: below 0.01 % of the step; the same 4.754e-7 as scipy to 1 %.
         assert!(m.overshoot < 1e-4, "{m:?}");
+        assert!((m.overshoot - 4.754e-7).abs() < 0.01 * 4.754e-7, "{m:?}");
         // Settling under 100 ms (scipy: 22.70 ms).
         assert!(m.settling_s < 0.1, "{m:?}");
         assert!((m.settling_s - 0.0227).abs() < 0.2e-3, "{m:?}");
@@ -210,6 +243,23 @@ fn paper_k_meets_the_section_iv_b_specs() {
 }
 
 #[test]
+fn paper_k_with_the_observer_timing() {
+    // The engine feeds the observer's y_hat, which (observer spec) runs the discretised
+    // model on u[k] = w[k-1]: with a perfect model the loop sees one more tick of lag.
+    for r in [1e-6, 5e-6] {
+        let mut l =
+            Loop::new(HinfController::new(&paper_k(), PREWARP, TS).unwrap()).with_observer_timing();
+        let s = l.run(r, (0.6 / TS) as usize);
+        let m = metrics(&s, r);
+        println!("observer timing, {} um: {m:?}", r * 1e6);
+        assert!(m.overshoot < 1e-4, "{m:?}");
+        assert!(m.settling_s < 0.1, "{m:?}");
+        assert!(m.static_error < 1e-4, "{m:?}");
+        assert!(m.peak_v_per_um <= 5.0, "{m:?}");
+    }
+}
+
+#[test]
 fn plain_tustin_overshoots_more_than_prewarped() {
     // MODEL.md: plain Tustin moves the notch by ~10 rad/s off the plant's mode. In closed
     // loop the residual mode shows as overshoot (scipy: 4.24e-4 against 4.75e-7).
@@ -217,7 +267,7 @@ fn plain_tustin_overshoots_more_than_prewarped() {
     let warped = step(PREWARP, 1e-6);
     println!("plain tustin, 1 um: {plain:?}");
     assert!(
-        plain.overshoot > 3e-4 && plain.overshoot < 6e-4,
+        (plain.overshoot - 4.2414e-4).abs() < 0.01 * 4.2414e-4,
         "{plain:?}"
     );
     assert!(warped.overshoot < plain.overshoot / 100.0);
@@ -401,4 +451,33 @@ fn pid_and_state_space_integral_control_follow_the_first_order_law() {
         // The same discrete integrator, ki Ts/2 (1 + z^-1)/(1 - z^-1), by another road.
         assert!((a[i].y_m - b[i].y_m).abs() < 1e-9 * r, "t={t}");
     }
+}
+
+#[test]
+fn tracking_the_slew_limited_voltage_avoids_overshoot() {
+    // A slow output stage (1000 V/s, 0.05 V per tick) against a 20 um step: the paper's K
+    // asks for 163e6 V/m * 20 um = 3260 V/s at first, so the stage slew-limits the rise.
+    let slow = OutputLimits {
+        u_max_v: 150.0,
+        slew_v_per_s: 1000.0,
+        ramp_down_v_per_s: 1000.0,
+    };
+    let r = 20e-6;
+    let n = (0.6 / TS) as usize;
+    let run = |blind: bool| {
+        let mut l =
+            Loop::new(HinfController::new(&paper_k(), PREWARP, TS).unwrap()).with_stage(slow);
+        l.blind = blind;
+        let s = l.run(r, n);
+        assert!(l.stage.events().slew_limited);
+        metrics(&s, r)
+    };
+    let tracked = run(false);
+    let blind = run(true);
+    println!("slew-limited 20 um step: tracking {tracked:?}; blind {blind:?}");
+    // Measured: 0.089 % overshoot with tracking (settling 36.9 ms); 60.6 % without (the
+    // integrator runs ahead of the slew-limited voltage, peak 2.32 V/um, 86 ms).
+    assert!(tracked.overshoot < 2e-3, "{tracked:?}");
+    assert!(tracked.settling_s < 0.05, "{tracked:?}");
+    assert!(blind.overshoot > 0.3, "{blind:?}");
 }
