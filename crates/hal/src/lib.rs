@@ -13,8 +13,9 @@
 //! stage; a backend must still make an out-of-range code impossible.
 //!
 //! # For users of the trait
-//! Call [`Daq::exchange`] once per tick: it writes the outputs computed by the
-//! previous tick and samples the inputs that this tick's observer will use.
+//! Call [`Daq::exchange`] once per tick, at the tick instant: it samples the inputs that
+//! this tick's observer will use, then writes the outputs the previous tick computed, as
+//! one transaction (see `docs/observer-spec.md` for the indexing).
 //! Call [`Daq::safe_state`] to put every output at 0 V at the piezo.
 //!
 //! # For implementers
@@ -101,8 +102,8 @@ pub trait Daq: ErrorType {
     /// How many actuator channels this backend serves (1 to [`MAX_CHANNELS`]).
     fn channels(&self) -> usize;
 
-    /// Writes `outputs` (held until the next call) and then samples `inputs`,
-    /// as one transaction. RT-safe: yes.
+    /// Samples `inputs`, then writes `outputs` (held until the next call), as one
+    /// transaction. RT-safe: yes.
     fn exchange(&mut self, outputs: &Outputs, inputs: &mut Inputs) -> Result<(), Self::Error>;
 
     /// Puts every output into its safe state: 0 V at each piezo, relays open.
