@@ -167,6 +167,13 @@ impl CompleteObserver {
         self.last_x = 0.0;
     }
 
+    /// True when every internal state is finite. A non-finite `u_v` (which the output stage
+    /// never lets through) would poison the filters until [`reset`](Self::reset); the engine
+    /// can check this off the tick. RT-safe: yes.
+    pub fn is_finite(&self) -> bool {
+        self.statics.is_finite() && self.dynamics.is_finite() && self.last_x.is_finite()
+    }
+
     /// The static observer's intermediate values of the last tick (charges, leakage).
     pub fn last_static(&self) -> &StaticEstimate {
         &self.last_static

@@ -98,6 +98,11 @@ impl DynamicsObserver {
         self.g3
     }
 
+    /// True when every internal state is finite.
+    pub fn is_finite(&self) -> bool {
+        self.g1.is_finite() && self.g2.is_finite() && self.rational.is_finite()
+    }
+
     /// Back to rest.
     pub fn reset(&mut self) {
         self.g1.reset();

@@ -255,6 +255,19 @@ impl StaticObserver {
         self.charge.leak_gain * self.charge.leakage.value()
     }
 
+    /// True when every internal state is finite.
+    pub fn is_finite(&self) -> bool {
+        self.charge.da.is_finite()
+            && self.charge.leakage.value().is_finite()
+            && self.charge.q_off.is_finite()
+            && self.hd.is_finite()
+            && match &self.creep {
+                Some(f) => f.is_finite(),
+                None => true,
+            }
+            && self.hysteresis.output().is_finite()
+    }
+
     /// Back to rest: every filter, play, sum and the charge offset to 0.
     pub fn reset(&mut self) {
         self.charge.reset();

@@ -99,7 +99,10 @@ fn loop_and_rational_forms_agree_to_round_off() {
         worst = worst.max((a - b).abs());
     }
     // Relative to the largest output.
-    eprintln!("loop vs rational over 6000 ticks: max diff / max |y| = {:e}", worst / scale);
+    eprintln!(
+        "loop vs rational over 6000 ticks: max diff / max |y| = {:e}",
+        worst / scale
+    );
     assert!(worst <= 1e-12 * scale, "worst {worst} scale {scale}");
     // The response is not trivial: the step excites the resonance.
     assert!(scale > 1e-6);

@@ -165,7 +165,10 @@ fn golden_delta_step_both_forms() {
             .map(|w| (obs.step(1.0) - w).abs())
             .fold(0.0_f64, f64::max);
         eprintln!("delta step ({form:?}): max err / peak = {:e}", worst / peak);
-        assert!(worst <= 1e-11 * peak, "{form:?}: {worst:e} vs peak {peak:e}");
+        assert!(
+            worst <= 1e-11 * peak,
+            "{form:?}: {worst:e} vs peak {peak:e}"
+        );
     }
     // The discrete DC gain.
     let obs = DynamicsObserver::new(&p).unwrap();

@@ -389,3 +389,30 @@ fn actuator_creep_in_the_model_removes_its_force_bias() {
     assert!((with.y_s_free_m - want).abs() < 1e-5 * want);
     assert_eq!(with.y_s_free_m, without.y_s_free_m);
 }
+
+#[test]
+fn quasi_static_observer_is_the_complete_observers_y_hat_qs() {
+    // Eq. 4 on its own and inside the complete observer: the same numbers, tick by tick.
+    let p = ObserverParams::paper_defaults(TS);
+    let mut qs = QuasiStaticObserver::new(&p).unwrap();
+    let mut obs = CompleteObserver::new(&p).unwrap();
+    let mut amp = ChargeAmp::new(&p);
+    for k in 0..4_000 {
+        let u = 30.0 * (k as f64 * 2e-3).sin();
+        let uo = amp.uo(u, u, 0.0);
+        let a = qs.step(u, uo);
+        let e = obs.step(u, uo, false);
+        assert!(
+            (a - e.y_hat_qs_m).abs() <= 1e-15 * a.abs().max(1e-9),
+            "tick {k}"
+        );
+        assert_eq!(e.y_hat_qs_m, e.y_s_free_m);
+    }
+    assert!(obs.is_finite());
+    // A non-finite voltage poisons the states: the health check says so; reset recovers.
+    obs.step(f64::NAN, 0.0, false);
+    assert!(!obs.is_finite());
+    obs.reset();
+    assert!(obs.is_finite());
+    assert_eq!(obs.step(0.0, 0.0, false).y_hat_m, 0.0);
+}
