@@ -12,7 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{DecodeError, ErrorBody, ErrorCode};
-use crate::status::{Frame, Limits, RecordingInfo, StatusReport};
+use crate::status::{Limits, RecordingInfo, StatusReport, WatchFrame};
 use crate::PROTOCOL_VERSION;
 
 /// The result of a successful request.
@@ -46,7 +46,7 @@ pub enum ServerMessage {
         outcome: Result<Payload, ErrorBody>,
     },
     /// A watch frame.
-    Frame(Frame),
+    Frame(WatchFrame),
 }
 
 impl ServerMessage {
@@ -119,7 +119,7 @@ struct Wire {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     error: Option<ErrorBody>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    frame: Option<Frame>,
+    frame: Option<WatchFrame>,
 }
 
 impl From<ServerMessage> for Wire {

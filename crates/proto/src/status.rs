@@ -81,6 +81,8 @@ pub struct ChannelStatus {
     /// Charge-amplifier output U_o, V.
     #[serde(with = "nan_as_null")]
     pub uo_v: f64,
+    /// Why this channel is in fault (output ramped to 0 V and held), if it is.
+    pub fault: Option<String>,
 }
 
 /// Summary of one latency histogram, nanoseconds. Percentiles are the upper edge of their
@@ -189,7 +191,7 @@ pub struct Limits {
 
 /// One channel of a watch frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ChannelFrame {
+pub struct WatchChannel {
     /// Channel index.
     pub channel: u8,
     /// Displacement reference, m; `None` when not controlling.
@@ -212,14 +214,14 @@ pub struct ChannelFrame {
 
 /// A frame streamed to a `watch` subscriber (decimated from the loop's telemetry).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Frame {
+pub struct WatchFrame {
     /// Tick index of the sample.
     pub tick: u64,
     /// Loop time of the sample, s.
     #[serde(with = "nan_as_null")]
     pub t_s: f64,
     /// One entry per channel.
-    pub channels: Vec<ChannelFrame>,
+    pub channels: Vec<WatchChannel>,
     /// Telemetry frames dropped since the previous frame sent to this subscriber.
     pub dropped: u64,
 }

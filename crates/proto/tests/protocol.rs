@@ -9,8 +9,8 @@ use selfsense_proto::request::{
 };
 use selfsense_proto::response::{Payload, ServerMessage};
 use selfsense_proto::status::{
-    ChannelFrame, ChannelStatus, ContactState, Frame, LatencySummary, Limits, LoopState,
-    LoopTiming, RealtimeGrant, RecordingInfo, StatusReport,
+    ChannelStatus, ContactState, LatencySummary, Limits, LoopState, LoopTiming, RealtimeGrant,
+    RecordingInfo, StatusReport, WatchChannel, WatchFrame,
 };
 
 fn decode(s: &str) -> Result<Request, (ErrorCode, String)> {
@@ -294,6 +294,7 @@ fn sample_status() -> StatusReport {
             f_hat_n: f64::NAN,
             u_v: 7.25,
             uo_v: -1.375,
+            fault: Some("U_o at the rail for 10 ms".into()),
         }],
         timing: Some(LoopTiming {
             period_ns: 50_000,
@@ -348,10 +349,10 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
         ),
         ServerMessage::ok(Some(3), Payload::Watching { rate_hz: 20.0 }),
         ServerMessage::error(Some(4), ErrorCode::NotPermitted, "y_ref 70 um above 60 um"),
-        ServerMessage::Frame(Frame {
+        ServerMessage::Frame(WatchFrame {
             tick: 20_000,
             t_s: 1.0,
-            channels: vec![ChannelFrame {
+            channels: vec![WatchChannel {
                 channel: 0,
                 y_ref_m: None,
                 y_hat_m: 1e-6,
