@@ -24,17 +24,17 @@ pub const INTEGRATOR_SPLIT_RAD_S: f64 = 1.0;
 ///   method (Tustin: `s = c (z - 1)/(z + 1)` with the same prewarp constant `c`; ZOH:
 ///   `e^(-a Ts)`), in its `leak` form so that `1 - p` (5e-8 for the paper's K at 20 kHz)
 ///   keeps its full precision;
-/// - its output is the voltage: it is clamped to the [`VoltageLimits`] (the state follows
-///   the clamped output) and re-based on `applied_v` when the output stage limited the last
-///   output, so it never winds up (see `TrackingIntegrator`);
+/// - its output is the voltage: its state follows the output clamped to the
+///   [`VoltageLimits`] and is re-based on `applied_v` when the output stage limited the
+///   last output, so it never winds up; the value returned is the unclamped wish, so that
+///   the [`OutputStage`](crate::OutputStage) stays the one place that clamps (and flags);
 /// - the rest of K (the paper's: biproper, order 4) runs as an [`SosFilter`] discretised
 ///   with the configured method.
 ///
 /// Under Tustin (prewarped or not) the cascade is exactly the bilinear transform of K(s):
 /// the bilinear map is applied root by root. Under ZOH it is the product of the ZOH of each
 /// part, not the ZOH of K. Without a pole below the split frequency, the whole K runs as
-/// sections and the output is clamped (a stable K cannot wind up); bumpless start then uses
-/// an output offset.
+/// sections (a stable K cannot wind up); bumpless start then uses an output offset.
 ///
 /// Bumpless start: the sections at rest (zero output for a zero error) and the integrator
 /// preset to the current voltage. The paper's integrator leaks by `leak` = 5e-8 per tick,
@@ -241,7 +241,7 @@ impl Controller for HinfController {
                     u
                 }
             }
-            None => (x + self.offset_v).clamp(lo, hi),
+            None => x + self.offset_v,
         };
         if !u.is_finite() || !self.rest.is_finite() {
             self.rebase_after_overflow(applied_v);

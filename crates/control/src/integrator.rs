@@ -5,8 +5,10 @@ use selfsense_dsp::FirstOrderSection;
 
 /// A (near-)integrator `b0 + b1 z^-1 / (1 - (1 - leak) z^-1)` whose output is the voltage:
 ///
-/// - its output is clamped to the voltage range and its state follows the clamped output
-///   ([`FirstOrderSection::step_clamped`]), so it never winds up beyond the clamp;
+/// - its state follows its output clamped to the voltage range
+///   ([`FirstOrderSection::step_clamped`]), so it never winds up beyond the clamp; what it
+///   returns is the unclamped wish (the output stage is the one place that clamps, and
+///   flags it);
 /// - when the output stage let through something else than the last output (slew limit,
 ///   ramp-down, non-finite latch), the state is re-based as if the output had been the
 ///   applied voltage: the section does not integrate beyond what really reached the piezo
@@ -41,17 +43,20 @@ impl TrackingIntegrator {
         self.y_prev = y;
     }
 
-    /// One tick: `applied_v` is what the output stage applied for the last output.
-    /// `lo <= hi` must hold (see [`VoltageLimits::ordered`](crate::VoltageLimits::ordered)).
+    /// One tick: `applied_v` is what the output stage applied for the last output (NaN:
+    /// no information, no re-base). Returns the unclamped output; the state follows the
+    /// output clamped to `[lo, hi]`. `lo <= hi` must hold (see
+    /// [`VoltageLimits::ordered`](crate::VoltageLimits::ordered)).
     #[inline]
     pub(crate) fn step(&mut self, x: f64, applied_v: f64, lo: f64, hi: f64) -> f64 {
         if applied_v.is_finite() && applied_v != self.y_prev {
             self.rebase(applied_v.clamp(lo, hi));
         }
+        let wish = self.sec.b[0] * x + self.sec.peek();
         let y = self.sec.step_clamped(x, lo, hi);
         self.x_prev = x;
         self.y_prev = y;
-        y
+        wish
     }
 
     /// The next output, with a zero input from now on, is `y`; the last input counts as 0.

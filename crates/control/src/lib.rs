@@ -61,7 +61,9 @@ pub use state_space::StateSpaceController;
 /// tick.
 ///
 /// Implementations promise, for every method marked RT-safe: no allocation, no lock, no
-/// system call, bounded work, no panic on any input. A non-finite error makes `step` return
+/// system call, bounded work, no panic on any input. `step` returns what the controller
+/// wants, unclamped: the [`OutputStage`] is the one place that clamps and slew-limits; the
+/// `limits` bound the controllers' own anti-windup states only. A non-finite error makes `step` return
 /// NaN without touching the state (the [`OutputStage`] then latches its non-finite event
 /// and ramps to 0); if the state itself overflows, the controller re-bases on `applied_v`
 /// and returns NaN.

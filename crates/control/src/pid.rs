@@ -27,7 +27,8 @@ pub struct PidParams {
 /// - The filtered derivative is the zero-order-hold equivalent,
 ///   `kd wf (1 - z^-1)/(1 - e^(-wf Ts) z^-1)`: stable for every corner, and its step
 ///   response is the continuous one, `kd wf e^(-wf t)`, at the samples.
-/// - The total is clamped to the voltage range.
+/// - The total is returned unclamped: the output stage clamps (the integral's state is
+///   re-based when it does).
 ///
 /// Bumpless start: the derivative at rest, the integral preset to the current voltage.
 #[derive(Debug, Clone)]
@@ -37,7 +38,7 @@ pub struct PidController {
     derivative: FirstOrderSection,
     /// P + D of the last tick.
     pd_prev: f64,
-    /// The last output, before the final clamp.
+    /// The last output.
     last_out: f64,
 }
 
@@ -102,7 +103,7 @@ impl Controller for PidController {
         }
         self.pd_prev = pd;
         self.last_out = u;
-        u.clamp(lo, hi)
+        u
     }
 
     fn bumpless_start(&mut self, u_now_v: f64) {
@@ -163,7 +164,12 @@ mod tests {
             derivative_filter_hz: 0.0,
         };
         let mut c = PidController::new(&p, TS).unwrap();
-        let l = VoltageLimits::symmetric(150.0);
+        let mut stage =
+            crate::OutputStage::new(&crate::OutputLimits::paper_defaults(), TS).unwrap();
+        let l = stage.limits();
+        while stage.last_v() != 40.0 {
+            stage.apply(40.0);
+        }
         c.bumpless_start(40.0);
         for _ in 0..100 {
             assert_eq!(c.step(0.0, 40.0, &l), 40.0);
@@ -172,11 +178,10 @@ mod tests {
         // stage slews at 10 V per tick and clamps at 150 V.
         let mut applied = 40.0;
         for _ in 0..1000 {
-            let u = c.step(1e-3, applied, &l);
-            assert!(u <= 150.0);
-            applied = u.min(applied + 10.0);
+            applied = stage.apply(c.step(1e-3, applied, &l));
         }
         assert_eq!(applied, 150.0);
+        assert!(stage.events().clamped && stage.events().slew_limited);
         // The integral was re-based to 150 - 100 = 50 V. Error reversed to -10 um: P = -1 V,
         // the integral 50 + 0.25 (last half tick of +1 mm) - 0.0025: the output leaves the
         // clamp at once, at 49.2475 V (a wound-up integral would hold it at 150 V).

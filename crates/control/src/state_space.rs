@@ -33,7 +33,7 @@ pub struct StateSpaceController {
     x: Vec<f64>,
     scratch: Vec<f64>,
     offset_v: f64,
-    /// The last output before the clamp.
+    /// The last output.
     last_out: f64,
 }
 
@@ -173,11 +173,10 @@ impl StateSpaceController {
 
 impl Controller for StateSpaceController {
     #[inline]
-    fn step(&mut self, error_m: f64, applied_v: f64, limits: &VoltageLimits) -> f64 {
+    fn step(&mut self, error_m: f64, applied_v: f64, _limits: &VoltageLimits) -> f64 {
         if !error_m.is_finite() {
             return f64::NAN;
         }
-        let (lo, hi) = limits.ordered();
         if applied_v.is_finite() && applied_v != self.last_out {
             self.offset_v += applied_v - self.last_out;
         }
@@ -201,7 +200,7 @@ impl Controller for StateSpaceController {
             return f64::NAN;
         }
         self.last_out = y;
-        y.clamp(lo, hi)
+        y
     }
 
     fn bumpless_start(&mut self, u_now_v: f64) {
@@ -345,7 +344,12 @@ mod tests {
             TS,
         )
         .unwrap();
-        let l = VoltageLimits::symmetric(150.0);
+        let mut stage =
+            crate::OutputStage::new(&crate::OutputLimits::paper_defaults(), TS).unwrap();
+        let l = stage.limits();
+        while stage.last_v() != 40.0 {
+            stage.apply(40.0);
+        }
         ss.bumpless_start(40.0);
         for _ in 0..10 {
             assert_eq!(ss.step(0.0, 40.0, &l), 40.0);
@@ -353,13 +357,13 @@ mod tests {
         // Saturate for 1 s (the state would reach 5000 V).
         let mut applied = 40.0;
         for _ in 0..20_000 {
-            applied = ss.step(50e-6, applied, &l);
+            applied = stage.apply(ss.step(50e-6, applied, &l));
         }
         assert_eq!(applied, 150.0);
         // Reverse: the output leaves the clamp at once (Tustin: the average of +50 and
         // -50 um is 0, then -0.25 V per tick; a wound-up state would hold 150 V for 0.5 s).
-        let u1 = ss.step(-50e-6, applied, &l);
-        let u2 = ss.step(-50e-6, u1, &l);
+        let u1 = stage.apply(ss.step(-50e-6, applied, &l));
+        let u2 = stage.apply(ss.step(-50e-6, u1, &l));
         assert!((u1 - 150.0).abs() < 1e-9, "{u1}");
         assert!((u2 - 149.75).abs() < 1e-9, "{u2}");
     }

@@ -360,13 +360,13 @@ fn bumpless_start_at_40_v() {
     assert!((jolt.stage.apply(wanted) - 40.0).abs() >= slew - 1e-9);
 }
 
-/// K as a single unsplit cascade with the output clamped and no anti-windup: the
-/// integrator winds up while the voltage is saturated.
+/// K as a single unsplit cascade without anti-windup: the integrator winds up while the
+/// output stage clamps the voltage.
 struct NaiveK(SosFilter);
 
 impl Controller for NaiveK {
-    fn step(&mut self, e: f64, _applied_v: f64, limits: &VoltageLimits) -> f64 {
-        limits.clamp(self.0.step(e))
+    fn step(&mut self, e: f64, _applied_v: f64, _limits: &VoltageLimits) -> f64 {
+        self.0.step(e)
     }
     fn bumpless_start(&mut self, _u_now_v: f64) {}
     fn reset(&mut self) {
@@ -384,6 +384,7 @@ fn saturating_run<C: Controller>(k: C) -> (usize, f64, f64) {
     let mut l = Loop::new(k);
     let sat = l.run(200e-6, (0.2 / TS) as usize);
     assert_eq!(sat.last().unwrap().w_v, 150.0);
+    assert!(l.stage.events().clamped);
     let y_sat = sat.last().unwrap().y_m;
     let after = l.run(50e-6, (0.3 / TS) as usize);
     let leave = after

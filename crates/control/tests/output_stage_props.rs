@@ -134,9 +134,8 @@ proptest! {
         let mut applied = 0.0;
         for e in errors {
             let wanted = k.step(e, applied, &limits);
-            // What a controller asks for is NaN (non-finite error or overflow) or within
-            // the limits it was given.
-            prop_assert!(wanted.is_nan() || wanted.abs() <= 150.0, "{wanted}");
+            // A controller returns NaN only for a non-finite error or an overflow.
+            prop_assert!(wanted.is_finite() || !e.is_finite() || e.abs() > 1e200, "{e} -> {wanted}");
             let out = s.apply(wanted);
             check(&s, &l, applied, out)?;
             applied = out;
