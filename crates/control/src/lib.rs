@@ -35,6 +35,20 @@
 //! # Ok::<(), selfsense_control::ControlError>(())
 //! ```
 //!
+//! # Use in the loop
+//!
+//! ```text
+//! before the loop:  k = build_controller(&spec, ts)?;  stage = OutputStage::new(&limits, ts)?
+//! observation:      w = stage.apply(u_reference)                  (every voltage passes the stage)
+//! switch to control (one tick):  k.bumpless_start(stage.last_v())
+//! each tick:        wanted = k.step(y_ref - y_hat, stage.last_v(), &stage.limits());
+//!                   w_next = stage.apply(wanted)                   (written at the next tick)
+//! stop / fault:     stage.ramp_to_zero(); keep calling apply() until is_at_zero()
+//! ```
+//!
+//! `stage.last_v()` at the time of the call is exactly the `applied_v` the controllers
+//! expect: what the stage let through for their previous output.
+//!
 //! # Real-time safety
 //!
 //! Construction allocates and may fail; [`Controller::step`], [`OutputStage::apply`] and

@@ -482,3 +482,14 @@ fn tracking_the_slew_limited_voltage_avoids_overshoot() {
     assert!(tracked.settling_s < 0.05, "{tracked:?}");
     assert!(blind.overshoot > 0.3, "{blind:?}");
 }
+
+#[test]
+fn zoh_realisation_meets_the_specs_with_more_overshoot() {
+    // The ZOH of each part (not the ZOH of K) also holds the specs; its notch is off the
+    // plant's mode like plain Tustin's. Measured: overshoot 4.35e-4, settling 22.85 ms,
+    // static error 6.12e-6, 1.4503 V/um.
+    let m = step(Discretisation::Zoh, 1e-6);
+    println!("zoh, 1 um: {m:?}");
+    assert!(m.overshoot > 3e-4 && m.overshoot < 1e-3, "{m:?}");
+    assert!(m.settling_s < 0.1 && m.static_error < 1e-4 && m.peak_v_per_um <= 5.0);
+}
