@@ -501,15 +501,45 @@ mod tests {
         };
         let h = spawn_loop(config, MonotonicClock::new(), Probe::default()).unwrap();
         assert!(h.setup_report().all_granted());
-        while h.control().heartbeat() < 20 {
+        // Bounded wait (not a timing assertion): a loop that never ticks fails below.
+        for _ in 0..10_000 {
+            if h.control().heartbeat() >= 20 {
+                break;
+            }
             std::thread::sleep(std::time::Duration::from_millis(1));
         }
+        assert_eq!(h.control().phase(), LoopPhase::Running);
         let timing = h.timing();
         assert!(timing.ticks >= 20);
         let (exit, task) = h.stop().unwrap();
         assert_eq!(exit, LoopExit::StopRequested);
         assert_eq!(task.safe_calls, 1);
         assert!(task.ticks >= 20);
+    }
+
+    #[test]
+    fn panic_on_the_rt_thread_reaches_the_joiner_with_outputs_safe() {
+        let config = LoopConfig {
+            period_ns: 50_000,
+            rt: RtConfig::none(),
+            policy: RtPolicy::BestEffort,
+            thread_name: "rt-test".into(),
+        };
+        let probe = Probe {
+            panic_at: Some(3),
+            ..Probe::default()
+        };
+        let h = spawn_loop(config, VirtualClock::new(0), probe).unwrap();
+        let control = h.control().clone();
+        let (exit, task) = h.join().unwrap();
+        assert!(
+            matches!(exit, LoopExit::Panicked { ref message, safe_state_panicked: false }
+                if message == "tick 3 exploded"),
+            "{exit:?}"
+        );
+        assert_eq!(task.safe_calls, 1);
+        assert_eq!(control.phase(), LoopPhase::Panicked);
+        assert_eq!(control.heartbeat(), 3);
     }
 
     #[test]
