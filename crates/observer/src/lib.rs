@@ -16,6 +16,21 @@
 //! Construction allocates and validates; every `step` is RT-safe (no allocation, no lock,
 //! no system call, bounded work).
 //!
+//! Choices the spec leaves open, as coded:
+//! - Contact detection low-pass: `y = p y + (1 - p) F_s`, `p = exp(-2 pi f Ts)` (the ZOH
+//!   lag of the held `F_s`, no extra tick of delay). A state changes on the
+//!   `round(debounce_s / Ts)`-th consecutive tick that satisfies its condition; the weight
+//!   moves by `1 / round(blend_s / Ts)` on that same tick. A declared contact mode at
+//!   construction starts at `c = 1`.
+//! - Bridge: ticks with the relay closed, the `round(reset_settle_s / Ts)` ticks after it
+//!   opens, and ticks with `|U_o| >= rail_v` (or `U_o` NaN) use the model's charge with
+//!   `F_s` held at its last value. On the first tick after a bridge, `q_off` is set so that
+//!   this tick's measured charge equals the model's: `q` continues from the bridged value.
+//! - The rational Delta's extra poles are the roots of `G3 Ah(z) - (C/alpha) kh Nh(z)`,
+//!   found in `w = z - 1` so that the slow poles keep their distance from 1; sections pair
+//!   the real poles closest to / farthest from 1 (see the golden-vector tests: both forms
+//!   land within 3e-13 of the 60-digit reference).
+//!
 //! ```
 //! use selfsense_observer::{CompleteObserver, ContactMode, ObserverParams};
 //! let mut p = ObserverParams::paper_defaults(50e-6);
