@@ -61,7 +61,7 @@ impl ErrorCode {
 
 /// The error body of a response: `{"code": "bad-value", "message": "..."}`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, thiserror::Error)]
-#[error("{code:?}: {message}")]
+#[error("{}: {message}", .code.as_str())]
 pub struct ErrorBody {
     /// What kind of error.
     pub code: ErrorCode,
