@@ -98,11 +98,9 @@ def tf_of(d):
     return tf_factored(d["gain"], d["num"], d["den"])
 
 
-def freq(sys, w):
-    return np.array([complex(sys(1j * wi)) for wi in w]) if False else sys(1j * w)
-
-
 def closed_loop(g, k, w1, w2, w):
+    """S, KS, T and the mixed norm on the grid w; K evaluated from its state space (the
+    polynomial form loses digits: |S| ~ 1e-6 at low frequency)."""
     gj, kj, w1j, w2j = (np.asarray(s(1j * w)).reshape(-1) for s in (g, k, w1, w2))
     s = 1.0 / (1.0 + gj * kj)
     ks = kj * s
@@ -181,8 +179,8 @@ def solve(name, plant, w1d, w2d):
     k_ref = ct.ss(ak, bk, ck, dk)
     res = {"name": name, "plant": plant, "w1": w1d, "w2": w2d, "gamma_opt": gamma_opt}
     for tag, k, gam in (("opt", k_opt, gamma_opt), ("ref", k_ref, gamma_ref)):
-        s, ks, t, mixed = closed_loop(g, ct.tf(k), w1, w2, W_GRID)
-        norm, w_peak = hinf_mixed(g, ct.tf(k), w1, w2)
+        s, ks, t, mixed = closed_loop(g, ct.ss(k), w1, w2, W_GRID)
+        norm, w_peak = hinf_mixed(g, ct.ss(k), w1, w2)
         cl_poles = ct.poles(ct.feedback(ct.series(ct.ss(k), ct.ss(g)), 1))
         res["controller_" + tag] = dict(
             controller_info(k),

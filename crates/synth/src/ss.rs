@@ -1,0 +1,307 @@
+//! Continuous-time state-space systems (small, dense).
+
+use nalgebra::{Complex, DMatrix};
+
+use crate::linalg::{blkdiag, blocks, eigenvalues, inv, Mat};
+use crate::tf::Tf;
+
+/// A continuous-time system x' = A x + B u, y = C x + D u.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateSpace {
+    /// State matrix, n x n.
+    pub a: Mat,
+    /// Input matrix, n x m.
+    pub b: Mat,
+    /// Output matrix, p x n.
+    pub c: Mat,
+    /// Feedthrough, p x m.
+    pub d: Mat,
+}
+
+impl StateSpace {
+    /// A static SISO gain (no state).
+    pub fn gain(k: f64) -> Self {
+        Self {
+            a: Mat::zeros(0, 0),
+            b: Mat::zeros(0, 1),
+            c: Mat::zeros(1, 0),
+            d: Mat::from_element(1, 1, k),
+        }
+    }
+
+    /// Number of states.
+    pub fn order(&self) -> usize {
+        self.a.nrows()
+    }
+
+    /// `other` followed by `self` (u -> other -> self -> y).
+    pub fn series_after(&self, other: &StateSpace) -> StateSpace {
+        let bc = &self.b * &other.c;
+        let z = Mat::zeros(other.order(), self.order());
+        StateSpace {
+            a: blocks(&[&[&other.a, &z], &[&bc, &self.a]]),
+            b: blocks(&[&[&other.b], &[&(&self.b * &other.d)]]),
+            c: blocks(&[&[&(&self.d * &other.c), &self.c]]),
+            d: &self.d * &other.d,
+        }
+    }
+
+    /// Parallel sum of two systems with the same inputs and outputs.
+    pub fn parallel(&self, other: &StateSpace) -> StateSpace {
+        StateSpace {
+            a: blkdiag(&self.a, &other.a),
+            b: blocks(&[&[&self.b], &[&other.b]]),
+            c: blocks(&[&[&self.c, &other.c]]),
+            d: &self.d + &other.d,
+        }
+    }
+
+    /// Applies the state transformation x = T z (T invertible).
+    pub fn transform(&self, t: &Mat, tinv: &Mat) -> StateSpace {
+        StateSpace {
+            a: tinv * &self.a * t,
+            b: tinv * &self.b,
+            c: &self.c * t,
+            d: self.d.clone(),
+        }
+    }
+
+    /// Diagonal balancing of the states (Osborne iteration with powers of two), so that each
+    /// state's row (A off-diagonal and B) and column (A off-diagonal and C) have similar norms.
+    /// Returns the scaling s (new state = diag(s) old state).
+    #[allow(clippy::needless_range_loop)]
+    pub fn balance(&mut self) -> Vec<f64> {
+        let n = self.order();
+        let mut scale = vec![1.0; n];
+        for _ in 0..100 {
+            let mut changed = false;
+            for i in 0..n {
+                let mut r = 0.0;
+                let mut c = 0.0;
+                for j in 0..n {
+                    if j != i {
+                        r += self.a[(i, j)].abs();
+                        c += self.a[(j, i)].abs();
+                    }
+                }
+                r += self.b.row(i).iter().map(|x| x.abs()).sum::<f64>();
+                c += self.c.column(i).iter().map(|x| x.abs()).sum::<f64>();
+                if r == 0.0 || c == 0.0 {
+                    continue;
+                }
+                // s_i scales row i by s_i and column i by 1/s_i: want s r = c / s.
+                let want = (c / r).sqrt();
+                let f = 2f64.powi(want.log2().round() as i32);
+                if f != 1.0 && (r * f + c / f) < 0.95 * (r + c) {
+                    changed = true;
+                    scale[i] *= f;
+                    for j in 0..n {
+                        self.a[(i, j)] *= f;
+                        self.a[(j, i)] /= f;
+                    }
+                    for j in 0..self.b.ncols() {
+                        self.b[(i, j)] *= f;
+                    }
+                    for j in 0..self.c.nrows() {
+                        self.c[(j, i)] /= f;
+                    }
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        scale
+    }
+
+    /// Frequency response C (sI - A)^-1 B + D.
+    pub fn eval(&self, s: Complex<f64>) -> Option<DMatrix<Complex<f64>>> {
+        let n = self.order();
+        let cx = |m: &Mat| m.map(|x| Complex::new(x, 0.0));
+        let d = cx(&self.d);
+        if n == 0 {
+            return Some(d);
+        }
+        let m = DMatrix::<Complex<f64>>::identity(n, n) * s - cx(&self.a);
+        let x = m.lu().solve(&cx(&self.b))?;
+        Some(cx(&self.c) * x + d)
+    }
+
+    /// SISO frequency response.
+    pub fn eval_siso(&self, s: Complex<f64>) -> Option<Complex<f64>> {
+        self.eval(s).map(|m| m[(0, 0)])
+    }
+
+    /// Poles (eigenvalues of A).
+    pub fn poles(&self) -> Vec<Complex<f64>> {
+        eigenvalues(&self.a)
+    }
+
+    /// Static gain -C A^-1 B + D (SISO); None if A is singular.
+    pub fn dc_gain(&self) -> Option<f64> {
+        if self.order() == 0 {
+            return Some(self.d[(0, 0)]);
+        }
+        let x = self.a.clone().lu().solve(&self.b)?;
+        Some(self.d[(0, 0)] - (&self.c * x)[(0, 0)])
+    }
+
+    /// Relative degree of a SISO system and its leading (high-frequency) coefficient: D if
+    /// D is significant, else the first significant Markov parameter C A^(k-1) B.
+    pub fn relative_degree(&self) -> (usize, f64) {
+        let n = self.order();
+        let d = self.d[(0, 0)];
+        let anorm = self.a.norm().max(f64::MIN_POSITIVE);
+        let scale = self.b.norm() * self.c.norm();
+        // Compare each Markov parameter with the scale it would have at frequency ||A||.
+        if d.abs() > 1e-11 * scale / anorm || n == 0 {
+            return (0, d);
+        }
+        let mut v = self.b.clone();
+        for k in 1..=n {
+            let m = (&self.c * &v)[(0, 0)];
+            if m.abs() > 1e-11 * scale * anorm.powi(k as i32 - 1) {
+                return (k, m);
+            }
+            v = &self.a * v;
+        }
+        (n, 0.0)
+    }
+
+    /// Transmission zeros of a SISO system: eigenvalues of A - B C / D when biproper,
+    /// otherwise the finite eigenvalues of the pencil ([A B; C D], [I 0; 0 0]) through a
+    /// shift-and-invert.
+    pub fn zeros_siso(&self) -> Vec<Complex<f64>> {
+        let n = self.order();
+        let (r, lead) = self.relative_degree();
+        if n == 0 || lead == 0.0 {
+            return Vec::new();
+        }
+        if r == 0 {
+            return eigenvalues(&(&self.a - &self.b * &self.c / lead));
+        }
+        let nz = n - r;
+        if nz == 0 {
+            return Vec::new();
+        }
+        let m = blocks(&[&[&self.a, &self.b], &[&self.c, &self.d]]);
+        let mut e = Mat::zeros(n + 1, n + 1);
+        for i in 0..n {
+            e[(i, i)] = 1.0;
+        }
+        let anorm = self.a.norm().max(1.0);
+        for k in 0..8 {
+            let sigma = anorm * (0.3719 + 0.613 * k as f64);
+            let Some(mi) = inv(&(&m - &e * sigma)) else {
+                continue;
+            };
+            let mut mu = eigenvalues(&(mi * &e));
+            mu.sort_by(|a, b| b.norm().total_cmp(&a.norm()));
+            return mu
+                .iter()
+                .take(nz)
+                .map(|u| Complex::new(sigma, 0.0) + Complex::new(1.0, 0.0) / u)
+                .collect();
+        }
+        Vec::new()
+    }
+
+    /// The factored transfer function (real first/second-order monic factors).
+    pub fn to_tf(&self) -> Tf {
+        let (_, lead) = self.relative_degree();
+        Tf::from_roots(lead, &self.zeros_siso(), &self.poles())
+    }
+
+    /// Lower LFT of a plant P = [A B1 B2; C1 D11 D12; C2 D21 D22] (split by `nu` control
+    /// inputs and `ny` measurements) with the controller K (u = K y). None if I - D22 DK is
+    /// singular.
+    pub fn lower_lft(&self, k: &StateSpace, ny: usize, nu: usize) -> Option<StateSpace> {
+        let n = self.order();
+        let (p, m) = self.d.shape();
+        let (nz, nw) = (p - ny, m - nu);
+        let b1 = self.b.columns(0, nw).into_owned();
+        let b2 = self.b.columns(nw, nu).into_owned();
+        let c1 = self.c.rows(0, nz).into_owned();
+        let c2 = self.c.rows(nz, ny).into_owned();
+        let d11 = self.d.view((0, 0), (nz, nw)).into_owned();
+        let d12 = self.d.view((0, nw), (nz, nu)).into_owned();
+        let d21 = self.d.view((nz, 0), (ny, nw)).into_owned();
+        let d22 = self.d.view((nz, nw), (ny, nu)).into_owned();
+        // y = C2 x + D21 w + D22 u, u = CK xk + DK y
+        // => u = M^-1 (DK C2 x + CK xk + DK D21 w), M = I - DK D22.
+        let mi = inv(&(Mat::identity(nu, nu) - &k.d * &d22))?;
+        let cu = &mi * blocks(&[&[&(&k.d * &c2), &k.c]]);
+        let du = &mi * &k.d * &d21;
+        // y = [C2 0] xc + D21 w + D22 u
+        let zk = Mat::zeros(ny, k.order());
+        let cy = blocks(&[&[&c2, &zk]]) + &d22 * &cu;
+        let dy = &d21 + &d22 * &du;
+        let z1 = Mat::zeros(n, k.order());
+        let z2 = Mat::zeros(k.order(), n);
+        let a0 = blocks(&[&[&self.a, &z1], &[&z2, &k.a]]);
+        let bu = blocks(&[&[&b2], &[&Mat::zeros(k.order(), nu)]]);
+        let by = blocks(&[&[&Mat::zeros(n, ny)], &[&k.b]]);
+        let a = a0 + &bu * &cu + &by * &cy;
+        let b = blocks(&[&[&b1], &[&Mat::zeros(k.order(), nw)]]) + &bu * &du + &by * &dy;
+        let zc = Mat::zeros(nz, k.order());
+        let c = blocks(&[&[&c1, &zc]]) + &d12 * &cu;
+        let d = &d11 + &d12 * &du;
+        Some(StateSpace { a, b, c, d })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zeros_of_strictly_proper_and_biproper() {
+        // (s + 2)(s + 5) / ((s + 1)(s + 3)(s + 4)): relative degree 1.
+        let tf = Tf::new(
+            3.0,
+            vec![vec![1.0, 2.0], vec![1.0, 5.0]],
+            vec![vec![1.0, 1.0], vec![1.0, 3.0], vec![1.0, 4.0]],
+        );
+        let ss = tf.to_state_space().expect("ss");
+        let mut z: Vec<f64> = ss.zeros_siso().iter().map(|z| z.re).collect();
+        z.sort_by(f64::total_cmp);
+        assert_eq!(z.len(), 2);
+        assert!(
+            (z[0] + 5.0).abs() < 1e-9 && (z[1] + 2.0).abs() < 1e-9,
+            "{z:?}"
+        );
+        assert!((ss.relative_degree().1 - 3.0).abs() < 1e-12);
+        // Relative degree 2: 1 / ((s + 1)(s^2 + s + 1)) * (s - 7).
+        let tf2 = Tf::new(
+            -2.0,
+            vec![vec![1.0, -7.0]],
+            vec![vec![1.0, 1.0], vec![1.0, 1.0, 1.0], vec![1.0, 10.0]],
+        );
+        let ss2 = tf2.to_state_space().expect("ss");
+        let z2 = ss2.zeros_siso();
+        assert_eq!(z2.len(), 1);
+        assert!((z2[0].re - 7.0).abs() < 1e-8, "{z2:?}");
+        let (r, lead) = ss2.relative_degree();
+        assert_eq!(r, 3);
+        assert!((lead + 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn lft_with_static_gain_is_feedback() {
+        // P: z = G u + w, y = -(G u + w) ... use G = 1/(s+1): closed loop with u = k y.
+        let g = Tf::new(1.0, vec![], vec![vec![1.0, 1.0]])
+            .to_state_space()
+            .expect("ss");
+        // P = [A, 0, B; C, 1, 0; -C, 1, 0]: z = C x + w? Simple check: z = y_plant, y = w - y_plant.
+        let p = StateSpace {
+            a: g.a.clone(),
+            b: blocks(&[&[&Mat::zeros(1, 1), &g.b]]),
+            c: blocks(&[&[&g.c], &[&(-&g.c)]]),
+            d: Mat::from_row_slice(2, 2, &[0.0, 0.0, 1.0, 0.0]),
+        };
+        let cl = p.lower_lft(&StateSpace::gain(4.0), 1, 1).expect("lft");
+        // T = 4/(s+5): DC 0.8, pole -5.
+        assert!((cl.dc_gain().expect("dc") - 0.8).abs() < 1e-12);
+        assert!((cl.poles()[0].re + 5.0).abs() < 1e-12);
+    }
+}

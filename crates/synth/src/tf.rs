@@ -1,0 +1,434 @@
+//! Transfer functions in the config's factored form and their state-space realisation.
+
+use nalgebra::Complex;
+
+use crate::linalg::{eigenvalues, Mat};
+use crate::ss::StateSpace;
+use crate::SynthError;
+
+/// A SISO transfer function `gain * prod(num[i](s)) / prod(den[j](s))`, each factor a real
+/// polynomial in s listed highest power first: the form of the config files
+/// (`gain = 2.0, num = [[1.0, 3.0]], den = [[1.0, 4.0, 5.0]]` is 2 (s + 3) / (s^2 + 4 s + 5)).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tf {
+    /// Constant factor.
+    pub gain: f64,
+    /// Numerator factors, each highest power first.
+    pub num: Vec<Vec<f64>>,
+    /// Denominator factors, each highest power first.
+    pub den: Vec<Vec<f64>>,
+}
+
+/// Multiplies two polynomials (highest power first).
+pub fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
+    if a.is_empty() || b.is_empty() {
+        return Vec::new();
+    }
+    let mut out = vec![0.0; a.len() + b.len() - 1];
+    for (i, x) in a.iter().enumerate() {
+        for (j, y) in b.iter().enumerate() {
+            out[i + j] += x * y;
+        }
+    }
+    out
+}
+
+/// Evaluates a polynomial (highest power first) at a complex point (Horner).
+pub fn poly_eval(p: &[f64], s: Complex<f64>) -> Complex<f64> {
+    p.iter().fold(Complex::new(0.0, 0.0), |acc, &c| {
+        acc * s + Complex::new(c, 0.0)
+    })
+}
+
+/// Strips leading zeros of a polynomial.
+fn trim(p: &[f64]) -> &[f64] {
+    let k = p.iter().position(|&c| c != 0.0).unwrap_or(p.len());
+    &p[k..]
+}
+
+/// Roots of a real polynomial (highest power first, leading zeros stripped).
+pub fn poly_roots(p: &[f64]) -> Vec<Complex<f64>> {
+    let p = trim(p);
+    match p.len() {
+        0 | 1 => Vec::new(),
+        2 => vec![Complex::new(-p[1] / p[0], 0.0)],
+        3 => {
+            let (a, b, c) = (p[0], p[1], p[2]);
+            let disc = b * b - 4.0 * a * c;
+            if disc >= 0.0 {
+                // Stable form: q = -(b + sign(b) sqrt(disc)) / 2.
+                let q = -0.5 * (b + b.signum() * disc.sqrt());
+                if q == 0.0 {
+                    vec![Complex::new(0.0, 0.0), Complex::new(0.0, 0.0)]
+                } else {
+                    vec![Complex::new(q / a, 0.0), Complex::new(c / q, 0.0)]
+                }
+            } else {
+                let re = -b / (2.0 * a);
+                let im = (-disc).sqrt() / (2.0 * a.abs());
+                vec![Complex::new(re, im), Complex::new(re, -im)]
+            }
+        }
+        n => {
+            // Companion matrix eigenvalues.
+            let d = n - 1;
+            let mut c = Mat::zeros(d, d);
+            for j in 0..d {
+                c[(0, j)] = -p[j + 1] / p[0];
+            }
+            for i in 1..d {
+                c[(i, i - 1)] = 1.0;
+            }
+            eigenvalues(&c)
+        }
+    }
+}
+
+impl Tf {
+    /// A transfer function from its factored form.
+    pub fn new(gain: f64, num: Vec<Vec<f64>>, den: Vec<Vec<f64>>) -> Self {
+        Self { gain, num, den }
+    }
+
+    /// A transfer function from expanded polynomials num(s) / den(s).
+    pub fn from_poly(num: Vec<f64>, den: Vec<f64>) -> Self {
+        Self {
+            gain: 1.0,
+            num: vec![num],
+            den: vec![den],
+        }
+    }
+
+    /// The expanded numerator, times the gain.
+    pub fn numerator(&self) -> Vec<f64> {
+        let p = self
+            .num
+            .iter()
+            .fold(vec![1.0], |acc, f| poly_mul(&acc, trim(f)));
+        p.iter().map(|c| c * self.gain).collect()
+    }
+
+    /// The expanded denominator.
+    pub fn denominator(&self) -> Vec<f64> {
+        self.den
+            .iter()
+            .fold(vec![1.0], |acc, f| poly_mul(&acc, trim(f)))
+    }
+
+    /// Value at a complex frequency s.
+    pub fn eval(&self, s: Complex<f64>) -> Complex<f64> {
+        let n = self
+            .num
+            .iter()
+            .fold(Complex::new(self.gain, 0.0), |acc, f| acc * poly_eval(f, s));
+        let d = self
+            .den
+            .iter()
+            .fold(Complex::new(1.0, 0.0), |acc, f| acc * poly_eval(f, s));
+        n / d
+    }
+
+    /// Zeros (roots of the numerator factors).
+    pub fn zeros(&self) -> Vec<Complex<f64>> {
+        self.num.iter().flat_map(|f| poly_roots(f)).collect()
+    }
+
+    /// Poles (roots of the denominator factors).
+    pub fn poles(&self) -> Vec<Complex<f64>> {
+        self.den.iter().flat_map(|f| poly_roots(f)).collect()
+    }
+
+    /// Degree of the numerator and the denominator.
+    pub fn degrees(&self) -> (usize, usize) {
+        let deg = |fs: &[Vec<f64>]| {
+            fs.iter()
+                .map(|f| trim(f).len().saturating_sub(1))
+                .sum::<usize>()
+        };
+        (deg(&self.num), deg(&self.den))
+    }
+
+    /// The leading coefficient ratio: gain * prod(lead num) / prod(lead den).
+    fn leading(&self) -> f64 {
+        let lead = |fs: &[Vec<f64>]| {
+            fs.iter()
+                .map(|f| trim(f).first().copied().unwrap_or(0.0))
+                .product::<f64>()
+        };
+        self.gain * lead(&self.num) / lead(&self.den)
+    }
+
+    /// Checks the coefficients are finite, the factors non-zero and the function proper.
+    pub fn validate(&self, what: &'static str) -> Result<(), SynthError> {
+        let bad = |reason: String| SynthError::InvalidTf { what, reason };
+        if !self.gain.is_finite() || self.gain == 0.0 {
+            return Err(bad(format!(
+                "gain {} must be finite and non-zero",
+                self.gain
+            )));
+        }
+        for (name, fs) in [("num", &self.num), ("den", &self.den)] {
+            for (i, f) in fs.iter().enumerate() {
+                if f.iter().any(|c| !c.is_finite()) {
+                    return Err(bad(format!("{name}[{i}] has a non-finite coefficient")));
+                }
+                if trim(f).is_empty() {
+                    return Err(bad(format!("{name}[{i}] is the zero polynomial")));
+                }
+            }
+        }
+        let (nz, np) = self.degrees();
+        if nz > np {
+            return Err(bad(format!(
+                "improper: numerator degree {nz} > denominator degree {np}"
+            )));
+        }
+        Ok(())
+    }
+
+    /// A minimal, well-scaled state-space realisation: a cascade of first- and second-order
+    /// sections (each real pole or complex pair with the zeros closest to it), then diagonal
+    /// balancing.
+    pub fn to_state_space(&self) -> Result<StateSpace, SynthError> {
+        self.validate("transfer function")?;
+        let poles = self.poles();
+        let zeros = self.zeros();
+        let k = self.leading();
+        let sections = group_sections(&poles, &zeros);
+        let mut sys = StateSpace::gain(k);
+        for (den, num) in sections {
+            sys = section_ss(&num, &den).series_after(&sys);
+        }
+        sys.balance();
+        Ok(sys)
+    }
+
+    /// The factored form of real first- and second-order monic factors from poles, zeros and a
+    /// leading gain (the high-frequency coefficient).
+    pub fn from_roots(gain: f64, zeros: &[Complex<f64>], poles: &[Complex<f64>]) -> Self {
+        Self {
+            gain,
+            num: real_factors(zeros),
+            den: real_factors(poles),
+        }
+    }
+}
+
+/// Monic real factors: [1, -2 Re, |z|^2] for each complex pair, [1, -z] for each real root.
+pub fn real_factors(roots: &[Complex<f64>]) -> Vec<Vec<f64>> {
+    let (reals, pairs) = split_roots(roots);
+    let mut out: Vec<(f64, Vec<f64>)> = Vec::new();
+    for z in pairs {
+        out.push((z.norm(), vec![1.0, -2.0 * z.re, z.norm_sqr()]));
+    }
+    for r in reals {
+        out.push((r.abs(), vec![1.0, -r]));
+    }
+    // Fast factors first, as the paper prints them.
+    out.sort_by(|a, b| b.0.total_cmp(&a.0));
+    out.into_iter().map(|(_, f)| f).collect()
+}
+
+/// Splits roots into real ones and complex pairs (one representative with Im > 0 per pair).
+pub fn split_roots(roots: &[Complex<f64>]) -> (Vec<f64>, Vec<Complex<f64>>) {
+    let mut reals = Vec::new();
+    let mut pos = Vec::new();
+    let mut neg = Vec::new();
+    for z in roots {
+        if z.im.abs() <= 1e-9 * z.norm().max(1e-300) {
+            reals.push(z.re);
+        } else if z.im > 0.0 {
+            pos.push(*z);
+        } else {
+            neg.push(*z);
+        }
+    }
+    // Pair each upper root with the nearest lower conjugate; unmatched ones become real.
+    let mut pairs = Vec::new();
+    for z in pos {
+        let best = neg
+            .iter()
+            .enumerate()
+            .min_by(|a, b| (a.1.conj() - z).norm().total_cmp(&(b.1.conj() - z).norm()))
+            .map(|(i, _)| i);
+        match best {
+            Some(i) => {
+                let w = neg.remove(i);
+                pairs.push(Complex::new(0.5 * (z.re + w.re), 0.5 * (z.im - w.im)));
+            }
+            None => reals.push(z.re),
+        }
+    }
+    reals.extend(neg.iter().map(|z| z.re));
+    (reals, pairs)
+}
+
+/// Groups poles into first/second-order sections and assigns the zeros to them.
+/// Returns (den, num) monic polynomials per section.
+fn group_sections(poles: &[Complex<f64>], zeros: &[Complex<f64>]) -> Vec<(Vec<f64>, Vec<f64>)> {
+    let (mut preal, ppairs) = split_roots(poles);
+    let (zreal, zpairs) = split_roots(zeros);
+    preal.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+    // Section: (den, capacity, zeros assigned (num poly), natural frequency)
+    struct Sec {
+        den: Vec<f64>,
+        cap: usize,
+        num: Vec<f64>,
+        w: f64,
+    }
+    let mut secs: Vec<Sec> = ppairs
+        .iter()
+        .map(|p| Sec {
+            den: vec![1.0, -2.0 * p.re, p.norm_sqr()],
+            cap: 2,
+            num: vec![1.0],
+            w: p.norm(),
+        })
+        .collect();
+    // More complex zero pairs than complex pole sections: merge real poles pairwise.
+    let need = zpairs.len().saturating_sub(secs.len());
+    let mut merged = 0;
+    while merged < need && preal.len() >= 2 {
+        let a = preal.remove(0);
+        let b = preal.remove(0);
+        secs.push(Sec {
+            den: vec![1.0, -(a + b), a * b],
+            cap: 2,
+            num: vec![1.0],
+            w: (a * b).abs().sqrt(),
+        });
+        merged += 1;
+    }
+    for p in &preal {
+        secs.push(Sec {
+            den: vec![1.0, -p],
+            cap: 1,
+            num: vec![1.0],
+            w: p.abs(),
+        });
+    }
+    let lw = |x: f64| x.abs().max(1e-300).ln();
+    for z in &zpairs {
+        let best = secs
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.cap == 2 && s.num.len() == 1)
+            .min_by(|a, b| {
+                (lw(a.1.w) - lw(z.norm()))
+                    .abs()
+                    .total_cmp(&(lw(b.1.w) - lw(z.norm())).abs())
+            })
+            .map(|(i, _)| i);
+        if let Some(i) = best {
+            secs[i].num = vec![1.0, -2.0 * z.re, z.norm_sqr()];
+            secs[i].cap = 0;
+        }
+    }
+    for z in &zreal {
+        let best = secs
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| s.cap > 0)
+            .min_by(|a, b| {
+                (lw(a.1.w) - lw(*z))
+                    .abs()
+                    .total_cmp(&(lw(b.1.w) - lw(*z)).abs())
+            })
+            .map(|(i, _)| i);
+        if let Some(i) = best {
+            secs[i].num = poly_mul(&secs[i].num, &[1.0, -z]);
+            secs[i].cap -= 1;
+        }
+    }
+    secs.into_iter().map(|s| (s.den, s.num)).collect()
+}
+
+/// Realisation of a monic section num(s)/den(s), deg num <= deg den <= 2.
+fn section_ss(num: &[f64], den: &[f64]) -> StateSpace {
+    let n = den.len() - 1;
+    let mut b = vec![0.0; n + 1];
+    let off = n + 1 - num.len();
+    b[off..].copy_from_slice(num);
+    let d = b[0];
+    // Strictly proper remainder r(s) = num - d den, coefficients of s^(n-1) .. s^0.
+    let r: Vec<f64> = (1..=n).map(|i| b[i] - d * den[i]).collect();
+    let mut a = Mat::zeros(n, n);
+    for j in 0..n {
+        a[(0, j)] = -den[j + 1];
+    }
+    for i in 1..n {
+        a[(i, i - 1)] = 1.0;
+    }
+    let mut bm = Mat::zeros(n, 1);
+    bm[(0, 0)] = 1.0;
+    let cm = Mat::from_row_slice(1, n, &r);
+    StateSpace {
+        a,
+        b: bm,
+        c: cm,
+        d: Mat::from_element(1, 1, d),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn paper_d() -> Tf {
+        Tf::new(
+            5.752e-3,
+            vec![vec![1.0, 3.06e4], vec![1.0, -1.95e4, 3.07e8]],
+            vec![vec![1.0, 3976.0], vec![1.0, 54.37, 1.36e7]],
+        )
+    }
+
+    #[test]
+    fn dc_gain_of_paper_dynamics() {
+        // MODEL.md: D(0) = 0.99929 with the rounded coefficients.
+        let d = paper_d().eval(Complex::new(0.0, 0.0)).re;
+        assert!((d - 0.99929).abs() < 5e-6, "{d}");
+    }
+
+    #[test]
+    fn state_space_matches_tf_over_frequency() {
+        let tf = paper_d();
+        let ss = tf.to_state_space().expect("ss");
+        assert_eq!(ss.order(), 3);
+        for w in [0.0, 1.0, 100.0, 3688.0, 2e4, 1e6] {
+            let s = Complex::new(0.0, w);
+            let a = tf.eval(s);
+            let b = ss.eval_siso(s).expect("eval");
+            assert!((a - b).norm() <= 1e-10 * a.norm(), "w = {w}: {a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn roots_and_factors_round_trip() {
+        let tf = Tf::new(
+            163.0,
+            vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
+            vec![
+                vec![1.0, 5e4],
+                vec![1.0, 4137.0],
+                vec![1.0, 0.001],
+                vec![1.0, 519.0, 1.4e7],
+            ],
+        );
+        let back = Tf::from_roots(163.0, &tf.zeros(), &tf.poles());
+        assert_eq!(back.num.len(), 3);
+        assert_eq!(back.den.len(), 4);
+        for w in [1e-4, 1.0, 3688.0, 1e5] {
+            let s = Complex::new(0.0, w);
+            assert!((tf.eval(s) - back.eval(s)).norm() < 1e-9 * tf.eval(s).norm());
+        }
+    }
+
+    #[test]
+    fn improper_is_rejected() {
+        let tf = Tf::new(1.0, vec![vec![1.0, 0.0, 1.0]], vec![vec![1.0, 1.0]]);
+        assert!(matches!(
+            tf.to_state_space(),
+            Err(SynthError::InvalidTf { .. })
+        ));
+    }
+}
