@@ -39,7 +39,8 @@ pub const INTEGRATOR_SPLIT_RAD_S: f64 = 1.0;
 /// Bumpless start: the sections at rest (zero output for a zero error) and the integrator
 /// preset to the current voltage. The paper's integrator leaks by `leak` = 5e-8 per tick,
 /// so with exactly zero error the output decays by 2e-6 V per tick at 40 V; in closed loop
-/// the error that holds it is 6e-6 of the reference (the DC loop gain is 1.6e5).
+/// a static error of u / K(0) (0.17 nm at 40 V) holds it. Measured on the paper's plant:
+/// over the 100 ms after a switch at 40 V the voltage stays within 2.5e-4 V of 40 V.
 #[derive(Debug, Clone)]
 pub struct HinfController {
     rest: SosFilter,
