@@ -99,32 +99,33 @@ impl SosFilter {
                 }
             })
             .collect::<Vec<_>>();
-        let mut sections = Vec::with_capacity(pole_groups.len());
-        for pg in &pole_groups {
-            let mut zs: Vec<Complex> = Vec::new();
-            while zs.len() < pg.len() {
-                let room = pg.len() - zs.len();
-                let centre =
-                    pg.iter().fold(Complex::default(), |a, p| a + *p) * (1.0 / pg.len() as f64);
-                let best = zero_units
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, u)| u.len() <= room)
-                    .min_by(|(_, u), (_, v)| dist(u, centre).total_cmp(&dist(v, centre)))
-                    .map(|(i, _)| i);
-                match best {
-                    Some(i) => zs.extend(zero_units.remove(i)),
-                    None => break,
+        // Complex zero pairs first, each to the nearest free two-pole group (there are
+        // always enough: a pair needs two poles and there are no more zeros than poles),
+        // then the real zeros to the nearest groups with room left.
+        let mut assigned: Vec<Vec<Complex>> = vec![Vec::new(); pole_groups.len()];
+        zero_units.sort_by_key(|u| core::cmp::Reverse(u.len()));
+        for unit in zero_units.drain(..) {
+            let best = pole_groups
+                .iter()
+                .enumerate()
+                .filter(|(i, pg)| pg.len() - assigned[*i].len() >= unit.len())
+                .min_by(|(_, a), (_, b)| dist(&unit, centre(a)).total_cmp(&dist(&unit, centre(b))))
+                .map(|(i, _)| i);
+            match best {
+                Some(i) => assigned[i].extend(unit),
+                None => {
+                    return Err(DspError::NonCausal {
+                        zeros: zpk.zeros.len(),
+                        poles: zpk.poles.len(),
+                    })
                 }
             }
-            sections.push(section(pg, &zs));
         }
-        if !zero_units.is_empty() {
-            return Err(DspError::NonCausal {
-                zeros: zpk.zeros.len(),
-                poles: zpk.poles.len(),
-            });
-        }
+        let sections = pole_groups
+            .iter()
+            .zip(&assigned)
+            .map(|(pg, zs)| section(pg, zs))
+            .collect();
         Ok(Self {
             gain: zpk.gain,
             sections,
@@ -221,6 +222,10 @@ impl SosFilter {
             .iter()
             .all(|s| s.s1.is_finite() && s.s2.is_finite())
     }
+}
+
+fn centre(g: &[Complex]) -> Complex {
+    g.iter().fold(Complex::default(), |a, p| a + *p) * (1.0 / g.len() as f64)
 }
 
 fn max_abs(g: &[Complex]) -> f64 {
@@ -334,6 +339,29 @@ mod tests {
         // The DC gain of K: 163 * 8e4*3876*1.36e7 / (5e4*4137*0.001*1.4e7).
         let k0 = 163.0 * 8e4 * 3876.0 * 1.36e7 / (5e4 * 4137.0 * 0.001 * 1.4e7);
         assert!((f.dc_gain() - k0).abs() < 1e-6 * k0);
+    }
+
+    #[test]
+    fn zoh_of_the_paper_plant_pairs_into_sections() {
+        // Regression (observer and control reports): the greedy pairing gave the real zero
+        // to the resonant pole pair first and left the complex zero pair nowhere.
+        let d = ContinuousTf::new(
+            0.690e-6 * 5.752e-3,
+            vec![vec![1.0, 3.06e4], vec![1.0, -1.95e4, 3.07e8]],
+            vec![vec![1.0, 3976.0], vec![1.0, 54.37, 1.36e7]],
+        )
+        .unwrap();
+        for m in [Discretisation::Zoh, Discretisation::Tustin] {
+            let z = discretise(&d, m, 50e-6).unwrap();
+            let f = SosFilter::from_zpk(&z).unwrap();
+            for w in [1.0, 3688.0, 3e4] {
+                let p = Complex::unit(w * 50e-6);
+                assert!(
+                    (f.eval(p) - z.eval(p)).abs() < 1e-9 * z.eval(p).abs(),
+                    "{m:?} w={w}"
+                );
+            }
+        }
     }
 
     #[test]
