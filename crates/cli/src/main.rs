@@ -33,6 +33,12 @@ enum Cmd {
         #[arg(long)]
         plot: bool,
     },
+    /// Print the metrics of a run: DIR/summary.json if there is one, else computed from the
+    /// recording (estimation errors over the whole run).
+    Summary {
+        /// A directory holding recording.csv (and maybe summary.json), or a recording .csv.
+        recording: PathBuf,
+    },
     /// Draw a recording to PNG files (displacement, force, voltage).
     Plot {
         /// A directory holding recording.csv, or a recording .csv file.
@@ -50,6 +56,10 @@ fn run(cli: Cli) -> Result<()> {
             out,
             plot,
         } => simulate::run(&experiment, &out, plot).map(|_| ()),
+        Cmd::Summary { recording } => {
+            println!("{}", report::summary_of(&recording)?);
+            Ok(())
+        }
         Cmd::Plot { recording, out } => {
             let csv = if recording.is_dir() {
                 recording.join("recording.csv")

@@ -1,27 +1,181 @@
-//! Human-readable tables of a summary.json.
+//! Human-readable tables of a summary.json (as `selfsense simulate` writes it).
 
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use selfsense_record::{summarize_recording, MetricsSpec, RecordingMeta, Window};
 use serde_json::Value;
+
+/// The table of `path`: a run directory with a summary.json, or a recording (a directory
+/// with recording.csv, or a .csv file), summarised over its whole duration.
+pub fn summary_of(path: &Path) -> Result<String> {
+    if path.is_dir() && path.join("summary.json").is_file() {
+        let p = path.join("summary.json");
+        let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        let v: Value =
+            serde_json::from_str(&text).with_context(|| format!("{}: not a summary", p.display()))?;
+        return Ok(summary_table(&v));
+    }
+    let csv = if path.is_dir() {
+        path.join("recording.csv")
+    } else {
+        path.to_owned()
+    };
+    let spec = MetricsSpec {
+        steps: Vec::new(),
+        error_windows: vec![Window {
+            name: "whole recording".into(),
+            t_start_s: 0.0,
+            t_end_s: f64::MAX,
+        }],
+    };
+    let summary = summarize_recording(&csv, spec, 0.0)
+        .with_context(|| format!("summarising {}", csv.display()))?;
+    let mut v = serde_json::to_value(summary)?;
+    if let (Some(obj), Ok(meta)) = (
+        v.as_object_mut(),
+        RecordingMeta::read(&selfsense_record::meta_path_for(&csv)),
+    ) {
+        obj.insert("experiment".into(), meta.experiment.into());
+    }
+    Ok(summary_table(&v))
+}
 
 fn num(v: &Value, key: &str) -> Option<f64> {
     v.get(key).and_then(Value::as_f64)
 }
 
-/// A plain-text table of the headline numbers of a summary (as written by `simulate`).
+fn fmt_opt(v: Option<f64>, scale: f64, digits: usize) -> String {
+    match v {
+        Some(x) if x.is_finite() => format!("{:.*}", digits, x * scale),
+        _ => "-".to_owned(),
+    }
+}
+
+/// A plain-text table of the headline numbers of a summary: per step, overshoot, 2 %
+/// settling time and steady-state error; per window, the estimation errors of y_hat and
+/// F_hat against the truth; peak |U|, ticks, dropped frames and wall time.
 pub fn summary_table(summary: &Value) -> String {
     let mut out = String::new();
     let name = summary
         .get("experiment")
         .and_then(Value::as_str)
-        .unwrap_or("?");
+        .unwrap_or("recording");
     out.push_str(&format!("== {name}\n"));
-    if let (Some(t), Some(w)) = (num(summary, "ticks"), num(summary, "wall_time_s")) {
-        out.push_str(&format!("ticks {t:.0}, wall time {w:.2} s"));
-        if let Some(r) = num(summary, "realtime_factor") {
-            out.push_str(&format!(" ({r:.1} x real time)"));
+    if let Some(d) = summary.get("description").and_then(Value::as_str) {
+        if !d.is_empty() {
+            out.push_str(&format!("   {d}\n"));
         }
-        out.push('\n');
     }
-    let pretty = serde_json::to_string_pretty(summary).unwrap_or_default();
-    out.push_str(&pretty);
+    out.push_str(&format!(
+        "   ticks {}  dropped frames {}  wall time {} s",
+        fmt_opt(num(summary, "ticks"), 1.0, 0),
+        fmt_opt(num(summary, "dropped_frames"), 1.0, 0),
+        fmt_opt(num(summary, "wall_time_s"), 1.0, 2)
+    ));
+    if let Some(r) = num(summary, "realtime_factor") {
+        out.push_str(&format!(" ({r:.1} x real time)"));
+    }
+    out.push('\n');
+    let channels = summary
+        .get("channels")
+        .and_then(Value::as_array)
+        .cloned()
+        .unwrap_or_default();
+    for ch in &channels {
+        out.push_str(&format!(
+            "-- channel {}: peak |U| {} V\n",
+            fmt_opt(num(ch, "channel"), 1.0, 0),
+            fmt_opt(num(ch, "peak_abs_u_v"), 1.0, 1)
+        ));
+        let steps = ch.get("steps").and_then(Value::as_array).cloned().unwrap_or_default();
+        if !steps.is_empty() {
+            out.push_str(&format!(
+                "   {:<22} {:>10} {:>12} {:>14} {:>9}\n",
+                "step (um)", "overshoot", "settling 2%", "static error", "signal"
+            ));
+            for s in &steps {
+                let st = s.get("step").cloned().unwrap_or(Value::Null);
+                let label = format!(
+                    "{} -> {} at {} s",
+                    fmt_opt(num(&st, "from_m"), 1e6, 1),
+                    fmt_opt(num(&st, "to_m"), 1e6, 1),
+                    fmt_opt(num(&st, "t_start_s"), 1.0, 2)
+                );
+                out.push_str(&format!(
+                    "   {:<22} {:>9}% {:>10} ms {:>11} nm {:>9}\n",
+                    label,
+                    fmt_opt(num(s, "overshoot_pct"), 1.0, 2),
+                    fmt_opt(num(s, "settling_time_s"), 1e3, 1),
+                    fmt_opt(num(s, "steady_state_error_m"), 1e9, 2),
+                    s.get("signal")
+                        .and_then(Value::as_str)
+                        .unwrap_or("-")
+                        .trim_end_matches("_m")
+                ));
+            }
+        }
+        let windows = ch
+            .get("error_windows")
+            .and_then(Value::as_array)
+            .cloned()
+            .unwrap_or_default();
+        if !windows.is_empty() {
+            out.push_str(&format!(
+                "   {:<26} {:>20} {:>22}\n",
+                "window", "y_hat - y (nm)", "F_hat - F (uN)"
+            ));
+            out.push_str(&format!(
+                "   {:<26} {:>6} {:>6} {:>6}  {:>6} {:>6} {:>6}\n",
+                "", "max", "rms", "mean", "max", "rms", "mean"
+            ));
+            for w in &windows {
+                let wname = w
+                    .get("window")
+                    .and_then(|x| x.get("name"))
+                    .and_then(Value::as_str)
+                    .unwrap_or("?");
+                let y = w.get("y_error_m").cloned().unwrap_or(Value::Null);
+                let f = w.get("f_error_n").cloned().unwrap_or(Value::Null);
+                out.push_str(&format!(
+                    "   {:<26} {:>6} {:>6} {:>6}  {:>6} {:>6} {:>6}\n",
+                    wname,
+                    fmt_opt(num(&y, "max_abs"), 1e9, 0),
+                    fmt_opt(num(&y, "rms"), 1e9, 0),
+                    fmt_opt(num(&y, "mean"), 1e9, 0),
+                    fmt_opt(num(&f, "max_abs"), 1e6, 0),
+                    fmt_opt(num(&f, "rms"), 1e6, 0),
+                    fmt_opt(num(&f, "mean"), 1e6, 0)
+                ));
+            }
+        }
+    }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn table_shows_steps_and_windows_in_engineering_units() {
+        let s: Value = serde_json::json!({
+            "experiment": "x", "ticks": 10, "dropped_frames": 0, "wall_time_s": 0.5,
+            "channels": [{
+                "channel": 0, "peak_abs_u_v": 12.34,
+                "steps": [{"step": {"from_m": 0.0, "to_m": 5e-6, "t_start_s": 0.1},
+                           "overshoot_pct": 0.5, "settling_time_s": 0.0257,
+                           "steady_state_error_m": 2.8e-10, "signal": "y_true_m"}],
+                "error_windows": [{"window": {"name": "w"},
+                                   "y_error_m": {"max_abs": 4.4e-8, "rms": 7.4e-9, "mean": 0.0},
+                                   "f_error_n": {"max_abs": 1.27e-3, "rms": 6e-4, "mean": 3.8e-4}}]
+            }]
+        });
+        let t = summary_table(&s);
+        assert!(t.contains("0.0 -> 5.0 at 0.10"), "{t}");
+        assert!(t.contains("25.7 ms"), "{t}");
+        assert!(t.contains("0.28 nm"), "{t}");
+        assert!(t.contains("1270"), "{t}");
+        assert!(t.contains("12.3 V"), "{t}");
+    }
 }
