@@ -33,12 +33,16 @@
 #![forbid(unsafe_code)]
 
 pub mod format;
+#[cfg(feature = "hdf5")]
+pub mod hdf5;
 pub mod meta;
 pub mod metrics;
 pub mod plot;
 pub mod reader;
 pub mod writer;
 
+#[cfg(feature = "hdf5")]
+pub use hdf5::{Hdf5Error, Hdf5Recorder, FORMAT_HDF5};
 pub use meta::{meta_path_for, MetaError, RecordingInfo, RecordingMeta, FORMAT_CSV};
 pub use metrics::{summarize_recording, Metrics, MetricsSpec, StepWindow, Summary, Window};
 pub use plot::{plot_recording, plot_recording_with, PlotError, PlotOptions};
