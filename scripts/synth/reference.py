@@ -5,7 +5,9 @@ Run by hand (not in CI):
 
     python3 scripts/synth/reference.py            # creates scripts/synth/.venv on first run
 
-It solves three problems with python-control's `augw` and slycot's `sb10ad` (gamma iteration)
+The plant G = d_p D(s) and the paper's K are read from config/paper-actuator.toml; the
+weights are the paper's Eq. 39 (and the other set below). It solves three problems with
+python-control's `augw` and slycot's `sb10ad` (gamma iteration)
 and `sb10fd` (controller at a fixed gamma), and writes tests/golden/synth/reference.json:
 
 1. "paper": the paper's plant G = d_p D(s) (um/V) with the paper's weights W1, W2 (Eq. 39);
@@ -24,6 +26,7 @@ import json
 import os
 import subprocess
 import sys
+import tomllib
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -64,13 +67,20 @@ def tf_factored(gain, num, den):
     return ct.tf(gain * n, d)
 
 
-D_NUM = [[1.0, 3.06e4], [1.0, -1.95e4, 3.07e8]]
-D_NUM_MP = [[1.0, 3.06e4], [1.0, 1.95e4, 3.07e8]]
-D_DEN = [[1.0, 3976.0], [1.0, 54.37, 1.36e7]]
-D_P_UM_PER_V = 0.690
+# The plant and the paper's K come from the shipped config (MODEL.md section 2 and 4).
+with open(ROOT / "config" / "paper-actuator.toml", "rb") as fh:
+    CONFIG = tomllib.load(fh)
+_DYN = CONFIG["piezo"]["dynamics"]
+D_P_UM_PER_V = CONFIG["piezo"]["d_p_um_per_v"]
+D_NUM = _DYN["num"]
+D_DEN = _DYN["den"]
+# D(s) with its right-half-plane zeros reflected to the left half plane: flip the sign of
+# the s coefficient of every second-order factor with a negative one.
+D_NUM_MP = [[f[0], abs(f[1]), f[2]] if len(f) == 3 else f for f in D_NUM]
 
-PLANT = {"gain": D_P_UM_PER_V * 5.752e-3, "num": D_NUM, "den": D_DEN}
-PLANT_MP = {"gain": D_P_UM_PER_V * 5.752e-3, "num": D_NUM_MP, "den": D_DEN}
+PLANT = {"gain": D_P_UM_PER_V * _DYN["gain"], "num": D_NUM, "den": D_DEN}
+PLANT_MP = {"gain": D_P_UM_PER_V * _DYN["gain"], "num": D_NUM_MP, "den": D_DEN}
+PLANT_D = {"gain": _DYN["gain"], "num": D_NUM, "den": D_DEN}
 W1_PAPER = {"gain": 1.0, "num": [[0.03, 1.0]], "den": [[1.0, 0.001]]}
 W2_PAPER = {"gain": 1.0, "num": [[2e-5, 1.0]], "den": [[6.25e-5, 5.0]]}
 # Other weights: |S| < 10 at high frequency, bandwidth about 1e4 rad/s, |S(0)| < 3e-5;
@@ -84,11 +94,8 @@ PROBLEMS = [
     ("minimum_phase_plant", PLANT_MP, W1_OTHER, W2_OTHER),
 ]
 
-K_PAPER = {
-    "gain": 163.0,
-    "num": [[1.0, 8.0e4], [1.0, 3876.0], [1.0, 54.0, 1.36e7]],
-    "den": [[1.0, 5.0e4], [1.0, 4137.0], [1.0, 0.001], [1.0, 519.0, 1.4e7]],
-}
+_K = CONFIG["controller"]
+K_PAPER = {"gain": _K["gain_v_per_um"], "num": _K["num"], "den": _K["den"]}
 
 W_GRID = np.logspace(-4, 7, 221)
 GAMMA_REF_FACTOR = 1.1
@@ -206,7 +213,7 @@ def paper_k():
     k = tf_of(K_PAPER)
     w1, w2 = tf_of(W1_PAPER), tf_of(W2_PAPER)
     out = {"controller": K_PAPER}
-    for tag, plant in (("g_dp_d", PLANT), ("g_d", dict(PLANT, gain=5.752e-3))):
+    for tag, plant in (("g_dp_d", PLANT), ("g_d", PLANT_D)):
         g = tf_of(plant)
         norm, w_peak = hinf_mixed(g, k, w1, w2)
         wg = np.logspace(-6, 8, 20001)

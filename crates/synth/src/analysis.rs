@@ -327,8 +327,8 @@ pub fn step_metrics(cl: &ClosedLoop) -> Result<StepMetrics, SynthError> {
         _ => f64::NAN,
     };
     Ok(StepMetrics {
-        overshoot_pct: (100.0 * (ymax - yf) / yf.abs()).max(0.0),
-        undershoot_pct: (-100.0 * ymin / yf.abs()).max(0.0),
+        overshoot_pct: (100.0 * (ymax - yf) / yf.abs()).max(0.0) + 0.0,
+        undershoot_pct: (-100.0 * ymin / yf.abs()).max(0.0) + 0.0,
         settling_time_s: settling,
         rise_time_s: rise,
         static_error: 1.0 - yf,

@@ -148,7 +148,10 @@ pub struct SynthOptions {
     /// [gamma_opt / (1 + tol), gamma_opt].
     pub gamma_rel_tol: f64,
     /// The controller is computed at gamma_opt * (1 + backoff): exactly at the optimum the
-    /// central controller degenerates (poles run off to infinity).
+    /// central controller degenerates (poles run off to infinity). On the paper's problem the
+    /// closed-loop bandwidth depends strongly on it (docs/synthesis.md): 1e-3 gives a 51 ms
+    /// settling time, 1e-2 gives 159 ms (the spec is 100 ms), 1e-4 gives 16 ms with a 9.6 dB
+    /// gain margin.
     pub gamma_backoff: f64,
     /// Skip the bisection and compute the central controller at this gamma.
     pub fixed_gamma: Option<f64>,
@@ -165,8 +168,8 @@ pub struct SynthOptions {
 impl Default for SynthOptions {
     fn default() -> Self {
         Self {
-            gamma_rel_tol: 1e-4,
-            gamma_backoff: 0.01,
+            gamma_rel_tol: 1e-5,
+            gamma_backoff: 1e-3,
             fixed_gamma: None,
             gamma_max: 1e8,
             reduce_to: None,

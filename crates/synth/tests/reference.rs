@@ -86,17 +86,19 @@ fn problems() -> Vec<(String, SynthProblem, Value)> {
 }
 
 /// gamma_opt of the bisection against slycot's sb10ad. Ours is the smallest gamma found
-/// feasible, within the bisection tolerance (1e-4 relative) above the true optimum; sb10ad
-/// iterates to gtol = 1e-9. So ours must lie in [ref (1 - 1e-6), ref (1 + 1.5e-4)].
+/// feasible, within the bisection tolerance (1e-5 relative) above the true optimum; sb10ad
+/// iterates to gtol = 1e-9. So ours must lie in [ref (1 - 1e-6), ref (1 + 1.5 tol)].
 #[test]
 fn gamma_opt_matches_slycot_on_three_problems() {
     let opts = SynthOptions::default();
-    assert_eq!(opts.gamma_rel_tol, 1e-4);
+    let tol = opts.gamma_rel_tol;
+    assert!(tol <= 1e-4);
     for ((name, _, golden), syn) in problems().iter().zip(default_syntheses()) {
         let want = f(&golden["gamma_opt"]);
+        eprintln!("{name}: gamma_opt {:.7} vs slycot {want:.7}", syn.gamma_opt);
         let rel = syn.gamma_opt / want - 1.0;
         assert!(
-            (-1e-6..=1.5e-4).contains(&rel),
+            (-1e-6..=1.5 * tol).contains(&rel),
             "{name}: gamma_opt {} vs slycot {want} (rel {rel:.2e})",
             syn.gamma_opt
         );
@@ -231,6 +233,19 @@ fn toml_round_trips_the_controller() {
     let text = syn.to_toml();
     let v: toml::Value = toml::from_str(&text).expect("valid TOML");
     let c = &v["controller"];
+    // The same keys as the shipped config's [controller], the form the daemon loads.
+    let config_path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../config/paper-actuator.toml"
+    );
+    let config: toml::Value =
+        toml::from_str(&std::fs::read_to_string(config_path).expect("config")).expect("toml");
+    let keys = |t: &toml::Value| -> Vec<String> {
+        let mut k: Vec<String> = t.as_table().expect("table").keys().cloned().collect();
+        k.sort();
+        k
+    };
+    assert_eq!(keys(c), keys(&config["controller"]));
     assert_eq!(c["kind"].as_str(), Some("hinf"));
     assert_eq!(c["discretisation"].as_str(), Some("tustin-prewarp"));
     let prewarp = c["prewarp_rad_s"].as_float().expect("prewarp");
