@@ -260,20 +260,44 @@ impl Channel {
         }
     }
 
-    /// The true PI: `lin_weight U + sum w_i p_i(U)`, advancing the plays.
+    /// The true PI: `lin_weight U + sum w_i p_i(U)`, advancing the plays. Four lanes at a
+    /// time, the clamp written as comparisons (`f64::max`/`min` carry NaN rules that keep
+    /// the compiler from using packed min/max). RT-safe: yes.
     #[inline]
     fn pi_step(&mut self, u: f64) -> f64 {
-        let mut y = self.k.lin_weight * u;
-        for ((p, r), w) in self
-            .plays
-            .iter_mut()
-            .zip(&self.thresholds)
-            .zip(&self.weights)
-        {
-            *p = (u - r).max((u + r).min(*p));
-            y += w * *p;
+        #[inline(always)]
+        fn play(p: f64, r: f64, u: f64) -> f64 {
+            let lo = u - r;
+            let hi = u + r;
+            let v = if p < lo { lo } else { p };
+            if v > hi {
+                hi
+            } else {
+                v
+            }
         }
-        y
+        let mut acc = [0.0f64; 4];
+        let mut plays = self.plays.chunks_exact_mut(4);
+        let mut thresholds = self.thresholds.chunks_exact(4);
+        let mut weights = self.weights.chunks_exact(4);
+        for ((p, r), w) in (&mut plays).zip(&mut thresholds).zip(&mut weights) {
+            for l in 0..4 {
+                let v = play(p[l], r[l], u);
+                p[l] = v;
+                acc[l] += w[l] * v;
+            }
+        }
+        let tail = plays
+            .into_remainder()
+            .iter_mut()
+            .zip(thresholds.remainder())
+            .zip(weights.remainder());
+        for (l, ((p, r), w)) in tail.enumerate() {
+            let v = play(*p, *r, u);
+            *p = v;
+            acc[l] += w * v;
+        }
+        self.k.lin_weight * u + ((acc[0] + acc[1]) + (acc[2] + acc[3]))
     }
 
     /// Advances the continuous-time plant over one tick with the held DAC value.

@@ -398,7 +398,10 @@ fn leakage_over_600_s_at_100_v_is_2_9_v() {
     let drift = t.uo_v - t0.uo_v;
     let expected = -u * 600.0 / (4.35e11 * 47e-9);
     assert!((expected + 2.934).abs() < 1e-3);
-    assert!((drift - expected).abs() < 1e-6, "drift {drift} vs {expected}");
+    assert!(
+        (drift - expected).abs() < 1e-6,
+        "drift {drift} vs {expected}"
+    );
     assert!(rel(t.leakage_c, u * (t.t_s - 0.5 * SLOW_RAMP_S) / 4.35e11) < 1e-12);
 }
 
