@@ -164,7 +164,7 @@ pub fn margins<K: FrequencyResponse + ?Sized>(g: &Tf, k: &K) -> Margins {
             let w = refine_root(&mag, grid[i - 1], grid[i]);
             let pm = 180.0 + lf(w).arg().to_degrees();
             let pm = if pm > 180.0 { pm - 360.0 } else { pm };
-            if best_pm.map_or(true, |(p, _)| pm.abs() < p.abs()) {
+            if best_pm.is_none_or(|(p, _)| pm.abs() < p.abs()) {
                 best_pm = Some((pm, w));
             }
         }
@@ -183,7 +183,7 @@ pub fn margins<K: FrequencyResponse + ?Sized>(g: &Tf, k: &K) -> Margins {
             let l = lf(w);
             if l.re < 0.0 {
                 let gm = -20.0 * l.norm().log10();
-                if best_gm.map_or(true, |(g, _)| gm.abs() < g.abs()) {
+                if best_gm.is_none_or(|(g, _)| gm.abs() < g.abs()) {
                     best_gm = Some((gm, w));
                 }
             }

@@ -390,7 +390,7 @@ pub fn orth_complement(u: &Mat) -> Mat {
                 }
             }
             let nv = v.norm();
-            if best.as_ref().map_or(true, |(bn, _)| nv > *bn) {
+            if best.as_ref().is_none_or(|(bn, _)| nv > *bn) {
                 best = Some((nv, v / nv.max(f64::MIN_POSITIVE)));
             }
         }
