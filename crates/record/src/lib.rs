@@ -47,7 +47,7 @@ pub use meta::{meta_path_for, MetaError, RecordingInfo, RecordingMeta, FORMAT_CS
 pub use metrics::{summarize_recording, Metrics, MetricsSpec, StepWindow, Summary, Window};
 pub use plot::{plot_recording, plot_recording_with, PlotError, PlotOptions};
 pub use reader::{
-    ColumnReader, ColumnSpec, ReadError, RecordingReader, ReplayInput, ReplayRow, NAN_COLUMNS,
-    TRUNCATED_WARNING,
+    ColumnReader, ColumnSpec, ReadError, RecordingReader, ReplayInput, ReplayRow, ESTIMATE_COLUMNS,
+    NAN_COLUMNS, TRUNCATED_WARNING,
 };
 pub use writer::{CsvRecorder, FinishedRecording, RecordError, RecorderOptions, RecorderStatus};

@@ -232,12 +232,14 @@ impl StepAcc {
         self.n += 1;
         self.peak = self.peak.max((y - s.to_m) * step.signum());
         let e = (y - s.to_m).abs() - band;
-        if e > 0.0 {
+        // A non-finite sample counts as outside the band.
+        if e > 0.0 || e.is_nan() {
             self.last_out = Some((t, e));
             self.settled_at = None;
         } else if self.settled_at.is_none() {
             self.settled_at = Some(match self.last_out {
-                Some((t0, e0)) => t0 + (t - t0) * e0 / (e0 - e),
+                Some((t0, e0)) if e0.is_finite() => t0 + (t - t0) * e0 / (e0 - e),
+                Some(_) => t,
                 None => s.t_start_s,
             });
         }

@@ -371,3 +371,36 @@ fn draw(
     root.present().map_err(|x| e(&x))?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn decimation_keeps_extremes_in_time_order_and_skips_gaps_and_nan() {
+        let mut s = Series::new("y_hat", 4);
+        // Bucket 0: rises to a one-sample spike, then a dip: max before min.
+        for y in [1.0, 9.0, 2.0, -5.0, 1.0] {
+            s.buckets[0].push(y);
+        }
+        // Bucket 1: empty (gap). Bucket 2: min before max, with a NaN in between.
+        for y in [0.5, f64::NAN, 3.0] {
+            s.buckets[2].push(y);
+        }
+        // Bucket 3: a single sample.
+        s.buckets[3].push(7.0);
+        let p = s.points(10.0, 2.0, 1e6);
+        assert_eq!(
+            p,
+            [
+                (11.0, 9e6),
+                (11.0, -5e6),
+                (15.0, 0.5e6),
+                (15.0, 3e6),
+                (17.0, 7e6)
+            ]
+        );
+        assert!(!s.is_empty());
+        assert!(Series::new("x", 3).is_empty());
+    }
+}

@@ -9,7 +9,7 @@ use std::fs::File;
 use std::io::{self, BufRead, BufReader, Read};
 use std::path::Path;
 
-use selfsense_telemetry::{Frame, Mode, COLUMNS};
+use selfsense_telemetry::{events, Frame, Mode, COLUMNS};
 
 use crate::format::parse_f64;
 
@@ -20,8 +20,12 @@ pub const MAX_LINE: usize = 64 * 1024;
 pub const TRUNCATED_WARNING: &str = "last line truncated (crash?)";
 
 /// The recording columns that may hold NaN (no reference outside control, no truth on the
-/// bench). Every other float column must be finite.
+/// bench). Every other float column must be finite, except [`ESTIMATE_COLUMNS`] on a row
+/// whose `events` has [`events::NON_FINITE`] (the observer diverged: that row records it).
 pub const NAN_COLUMNS: [&str; 3] = ["y_ref_m", "y_true_m", "f_true_n"];
+
+/// The observer's outputs, non-finite only on rows flagged [`events::NON_FINITE`].
+pub const ESTIMATE_COLUMNS: [&str; 3] = ["y_hat_m", "f_hat_n", "y_hat_qs_m"];
 
 /// What went wrong reading a CSV, and where.
 #[derive(Debug, thiserror::Error)]
@@ -390,7 +394,8 @@ fn missing_hint(wanted: &str, header: &[String]) -> String {
 /// Streams the [`Frame`]s of a recording (header exactly the telemetry [`COLUMNS`]).
 ///
 /// Checks every cell: integers in range, a known mode, floats that parse, finite except in
-/// [`NAN_COLUMNS`], non-decreasing `tick` and `t_s`. A final line without `\n` (a crash in
+/// [`NAN_COLUMNS`] (and [`ESTIMATE_COLUMNS`] on `NON_FINITE` rows), non-decreasing `tick` and
+/// `t_s`. A final line without `\n` (a crash in
 /// the middle of a write) is skipped with the warning [`TRUNCATED_WARNING`]. The iterator
 /// stops after the first error.
 #[derive(Debug)]
@@ -470,13 +475,16 @@ impl<R: BufRead> RecordingReader<R> {
                 "a mode (off, observe, control, fault)",
             )
         })?;
+        let dropped = l.uint(12, COLUMNS[12], u64::from(u32::MAX))? as u32;
+        let events = l.uint(13, COLUMNS[13], u64::from(u32::MAX))? as u32;
+        let fault_row = events & events::NON_FINITE != 0;
         let mut v = [0.0; 8];
         for (k, x) in v.iter_mut().enumerate() {
             let col = COLUMNS[4 + k];
-            *x = l.float(4 + k, col, NAN_COLUMNS.contains(&col))?;
+            let allow =
+                NAN_COLUMNS.contains(&col) || (fault_row && ESTIMATE_COLUMNS.contains(&col));
+            *x = l.float(4 + k, col, allow)?;
         }
-        let dropped = l.uint(12, COLUMNS[12], u64::from(u32::MAX))? as u32;
-        let events = l.uint(13, COLUMNS[13], u64::from(u32::MAX))? as u32;
         if let Some((pt, ps)) = self.prev {
             if tick < pt {
                 return Err(l.non_monotonic(COLUMNS[0], pt as f64, tick as f64, ""));

@@ -208,6 +208,27 @@ fn estimation_errors_over_windows() {
 }
 
 #[test]
+fn a_diverged_estimate_is_never_settled() {
+    // A bench run (no truth) whose estimate goes NaN at the end: not settled, NaN error.
+    let mut m = Metrics::new(MetricsSpec {
+        steps: vec![step(0.0, 0.1, 0.0, 1e-6)],
+        error_windows: vec![],
+    })
+    .unwrap();
+    for k in 0..2000u64 {
+        m.push(&Frame {
+            y_hat_m: if k < 1990 { 1e-6 } else { f64::NAN },
+            ..frame(k, 0)
+        });
+    }
+    let s = m.finish(0.0);
+    let st = &s.channels[0].steps[0];
+    assert_eq!(st.signal, "y_hat_m");
+    assert_eq!(st.settling_time_s, None);
+    assert!(st.steady_state_error_m.unwrap().is_nan());
+}
+
+#[test]
 fn invalid_specs_are_refused() {
     let bad = |steps: Vec<StepWindow>, windows: Vec<Window>| {
         Metrics::new(MetricsSpec {

@@ -9,7 +9,7 @@ use selfsense_record::{
     ColumnReader, ColumnSpec, CsvRecorder, ReadError, RecordError, RecorderOptions, RecordingInfo,
     RecordingMeta, RecordingReader, ReplayInput, TRUNCATED_WARNING,
 };
-use selfsense_telemetry::{Frame, Mode, COLUMNS};
+use selfsense_telemetry::{events, Frame, Mode, COLUMNS};
 
 fn info() -> RecordingInfo {
     RecordingInfo {
@@ -377,6 +377,21 @@ fn every_recording_error_says_where() {
     let ok = format!("{HEADER}\n{ROW}\n");
     let r = RecordingReader::from_reader(ok.as_bytes(), "ok.csv").unwrap();
     assert_eq!(r.count(), 1);
+    // ... and in the estimates on a row that records the observer's divergence (NON_FINITE),
+    // but not on other rows.
+    let diverged = ROW.replace(",1e-6,0.0,1e-6,", ",nan,-inf,nan,");
+    let flagged = format!("{},{}", &diverged[..diverged.len() - 2], events::NON_FINITE);
+    let text = format!("{HEADER}\n{flagged}\n");
+    let back: Vec<Frame> = RecordingReader::from_reader(text.as_bytes(), "f.csv")
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert!(back[0].y_hat_m.is_nan() && back[0].f_hat_n == f64::NEG_INFINITY);
+    let msg = reader_error(&format!("{HEADER}\n{diverged}\n")).to_string();
+    assert!(
+        msg.contains("line 2, column 'y_hat_m': 'nan' is not allowed"),
+        "{msg}"
+    );
     let binary = [HEADER.as_bytes(), b"\n0,\xff\xfe\n"].concat();
     let e = RecordingReader::from_reader(&binary[..], "b.csv")
         .unwrap()
