@@ -114,6 +114,95 @@ pub fn sup_over_frequency(f: impl Fn(f64) -> f64) -> (f64, f64) {
     best
 }
 
+/// Largest singular value of a system's frequency response at w (rad/s).
+pub fn sigma_max_at(sys: &StateSpace, w_rad_s: f64) -> Option<f64> {
+    let m = sys.eval(Complex::new(0.0, w_rad_s))?;
+    if m.ncols() == 1 || m.nrows() == 1 {
+        return Some(m.iter().map(|z| z.norm_sqr()).sum::<f64>().sqrt());
+    }
+    Some(
+        m.svd(false, false)
+            .singular_values
+            .iter()
+            .copied()
+            .fold(0.0, f64::max),
+    )
+}
+
+/// The H-infinity norm of a stable system, certified by the Hamiltonian test
+/// (Boyd-Balakrishnan / Bruinsma-Steinbuch): starting from a frequency-grid lower bound,
+/// gamma = (1 + 2 rel_tol) lb is an upper bound when
+///
+/// ```text
+/// H = [ A - B R^-1 D'C      -gamma B R^-1 B'      ]     R = D'D - gamma^2 I
+///     [ gamma C' S^-1 C     -A' + C'D R^-1 B'     ]     S = DD' - gamma^2 I
+/// ```
+///
+/// has no imaginary eigenvalue; otherwise its imaginary eigenvalues bracket the frequencies
+/// where sigma_max(G(jw)) > gamma, and the midpoints raise the lower bound. Returns
+/// (norm, frequency of the peak) with norm within `rel_tol` below the true value, or None if
+/// the test could not be run (non-finite eigenvalues, gamma at sigma_max(D)).
+pub fn hinf_norm(sys: &StateSpace, rel_tol: f64) -> Option<(f64, f64)> {
+    let (mut lb, mut w_peak) =
+        sup_over_frequency(|w| sigma_max_at(sys, w).unwrap_or(f64::INFINITY));
+    let d_norm = crate::linalg::sigma_max(&sys.d);
+    if d_norm > lb {
+        lb = d_norm;
+        w_peak = f64::INFINITY;
+    }
+    let (p, m) = sys.d.shape();
+    for _ in 0..30 {
+        let g = lb * (1.0 + 2.0 * rel_tol);
+        let g2 = g * g;
+        let mut r = sys.d.transpose() * &sys.d;
+        for i in 0..m {
+            r[(i, i)] -= g2;
+        }
+        let mut sm = &sys.d * sys.d.transpose();
+        for i in 0..p {
+            sm[(i, i)] -= g2;
+        }
+        let ri = crate::linalg::inv(&r)?;
+        let si = crate::linalg::inv(&sm)?;
+        let a11 = &sys.a - &sys.b * &ri * sys.d.transpose() * &sys.c;
+        let a12 = -(&sys.b * &ri * sys.b.transpose()) * g;
+        let a21 = sys.c.transpose() * &si * &sys.c * g;
+        let a22 = -sys.a.transpose() + sys.c.transpose() * &sys.d * &ri * sys.b.transpose();
+        let h = blocks(&[&[&a11, &a12], &[&a21, &a22]]);
+        let ev = eigenvalues(&h);
+        if ev.iter().any(|z| !z.re.is_finite()) {
+            return None;
+        }
+        let mut ws: Vec<f64> = ev
+            .iter()
+            .filter(|z| z.im >= 0.0 && z.re.abs() <= 1e-7 * z.norm().max(1e-12))
+            .map(|z| z.im)
+            .collect();
+        if ws.is_empty() {
+            return Some((lb, w_peak));
+        }
+        ws.sort_by(f64::total_cmp);
+        let mut cands: Vec<f64> = ws.windows(2).map(|p| 0.5 * (p[0] + p[1])).collect();
+        cands.extend(ws.iter().copied());
+        let mut raised = false;
+        for w in cands {
+            if let Some(v) = sigma_max_at(sys, w) {
+                if v > lb {
+                    lb = v;
+                    w_peak = w;
+                    raised = true;
+                }
+            }
+        }
+        if !raised {
+            // Imaginary eigenvalues without a higher value between them: round-off at a
+            // tangency; the bound is as good as the tolerance allows.
+            return Some((lb, w_peak));
+        }
+    }
+    Some((lb, w_peak))
+}
+
 /// Stability margins of the loop L = G K.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Margins {
@@ -335,4 +424,34 @@ pub fn step_metrics(cl: &ClosedLoop) -> Result<StepMetrics, SynthError> {
         peak_u_v_per_um: peak_u,
         horizon_s: t,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hinf_norm_of_lightly_damped_mode() {
+        // 1 / (s^2 + 2 zeta w s + w^2) with zeta = 0.0074, w = 3688 rad/s: the peak is
+        // 1 / (2 zeta sqrt(1 - zeta^2) w^2) at w sqrt(1 - 2 zeta^2).
+        let (z, w) = (0.0074f64, 3688.0f64);
+        let tf = Tf::new(1.0, vec![], vec![vec![1.0, 2.0 * z * w, w * w]]);
+        let ss = tf.to_state_space().expect("ss");
+        let (n, wp) = hinf_norm(&ss, 1e-9).expect("norm");
+        let want = 1.0 / (2.0 * z * (1.0 - z * z).sqrt() * w * w);
+        assert!((n / want - 1.0).abs() < 1e-8, "{n} vs {want}");
+        assert!(
+            (wp / (w * (1.0 - 2.0 * z * z).sqrt()) - 1.0).abs() < 1e-4,
+            "{wp}"
+        );
+    }
+
+    #[test]
+    fn hinf_norm_of_first_order_is_dc_gain() {
+        let ss = Tf::new(3.0, vec![], vec![vec![1.0, 2.0]])
+            .to_state_space()
+            .expect("ss");
+        let (n, _) = hinf_norm(&ss, 1e-9).expect("norm");
+        assert!((n - 1.5).abs() < 1e-8, "{n}");
+    }
 }

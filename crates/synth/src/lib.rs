@@ -182,7 +182,8 @@ impl Default for SynthOptions {
 /// The closed-loop properties of a controller on a problem.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Evaluation {
-    /// sup_w sqrt(|W1 S|^2 + |W2 K S|^2): the gamma this controller achieves.
+    /// sup_w sqrt(|W1 S|^2 + |W2 K S|^2): the gamma this controller achieves (grid, then
+    /// certified by the Hamiltonian test on the closed loop w -> z when it is stable).
     pub mixed_norm: f64,
     /// Frequency of that supremum, rad/s.
     pub mixed_norm_w_rad_s: f64,
@@ -214,11 +215,23 @@ pub fn evaluate(problem: &SynthProblem, k: &StateSpace) -> Result<Evaluation, Sy
     let ktf = k.to_tf();
     let resp = |w: f64| analysis::loop_response(&problem.plant, &ktf, w);
     let c0 = Complex::new(0.0, 1.0);
-    let (mixed, w_peak) = analysis::sup_over_frequency(|w| {
+    let (mut mixed, mut w_peak) = analysis::sup_over_frequency(|w| {
         resp(w).map_or(f64::INFINITY, |r| {
             ((w1.eval(c0 * w) * r.s).norm_sqr() + (w2.eval(c0 * w) * r.ks).norm_sqr()).sqrt()
         })
     });
+    // Certify the mixed norm with the Hamiltonian test on the closed loop w -> z.
+    if stable {
+        let p = augment(problem)?;
+        if let Some(tzw) = p.sys.lower_lft(k, 1, 1) {
+            if let Some((n, w)) = analysis::hinf_norm(&tzw, 1e-9) {
+                if n >= mixed * (1.0 - 1e-9) {
+                    mixed = n;
+                    w_peak = w;
+                }
+            }
+        }
+    }
     let (w1s, _) = analysis::sup_over_frequency(|w| {
         resp(w).map_or(f64::INFINITY, |r| (w1.eval(c0 * w) * r.s).norm())
     });

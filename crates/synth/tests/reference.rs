@@ -161,6 +161,14 @@ fn closed_loop_responses_match_sb10fd_at_the_same_gamma() {
             syn.evaluation.mixed_norm
         );
         assert!(syn.evaluation.mixed_norm <= gamma, "{name}");
+        // The Hamiltonian-certified norm of the closed loop w -> z is the same number.
+        let p = selfsense_synth::augment(problem).expect("augment");
+        let tzw = p.sys.lower_lft(&syn.controller, 1, 1).expect("lft");
+        let (hn, _) = analysis::hinf_norm(&tzw, 1e-9).expect("hamiltonian test");
+        assert!(
+            (hn - an).abs() < 1e-6 * an,
+            "{name}: Hamiltonian norm {hn} vs {an}"
+        );
         eprintln!("{name}: worst relative closed-loop error {worst:.2e}");
     }
 }
