@@ -386,6 +386,8 @@ impl<D: Daq> Engine<D> {
                     if c.mode == Mode::Fault {
                         c.mode = Mode::Off;
                         c.mode_changed = true;
+                        c.stage.resume();
+                        c.controller.reset();
                     }
                 }
                 None
@@ -457,6 +459,7 @@ impl<D: Daq> Engine<D> {
             };
             let next = c.stage.apply(wanted);
             let oe = c.stage.events();
+            c.stage.clear_events();
             if oe.clamped {
                 ev |= events::CLAMPED;
             }
@@ -515,5 +518,196 @@ impl<D: Daq> Engine<D> {
         self.outputs.reset_relays = relays;
         self.tick += 1;
         &self.frames[..self.channels.len()]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use selfsense_config::load_actuator;
+    use selfsense_plant::{PlantParams, SimulatedPlant};
+    use std::path::Path;
+
+    fn engine(opts: EngineOptions) -> Engine<SimulatedPlant> {
+        let cfg = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/paper-actuator.toml"
+        ));
+        let plan = load_actuator(cfg, &["observer.contact.mode=free".into()]).unwrap();
+        let plant = SimulatedPlant::new(1.0 / plan.ts_s, &[PlantParams::default()]).unwrap();
+        Engine::new(plant, &[plan], opts).unwrap()
+    }
+
+    fn run(e: &mut Engine<SimulatedPlant>, ticks: usize) -> Vec<Frame> {
+        (0..ticks).flat_map(|_| e.tick().to_vec()).collect()
+    }
+
+    #[test]
+    fn observe_to_control_is_bumpless_and_control_back_holds() {
+        let mut e = engine(EngineOptions::default());
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(30.0)),
+        });
+        let before = run(&mut e, 4000);
+        let u0 = e.voltage(0);
+        assert!((u0 - 30.0).abs() < 1e-9, "{u0}");
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Control,
+        });
+        let after = run(&mut e, 2000);
+        // Holding the present estimate at the present voltage: the voltage barely moves.
+        let max_jump = after
+            .windows(2)
+            .map(|w| (w[1].u_v - w[0].u_v).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            max_jump < 0.05,
+            "largest step of U after the switch: {max_jump} V"
+        );
+        assert!((after[0].u_v - before[before.len() - 1].u_v).abs() < 0.05);
+        assert!(after.iter().all(|f| f.mode == Mode::Control));
+        // Back to observe with the default policy: U stays where control left it.
+        let u_ctl = e.voltage(0);
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        run(&mut e, 100);
+        assert!((e.voltage(0) - u_ctl).abs() < 1e-9);
+    }
+
+    #[test]
+    fn off_ramps_to_zero_at_the_ramp_down_rate() {
+        let mut e = engine(EngineOptions::default());
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(50.0)),
+        });
+        run(&mut e, 2000);
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Off,
+        });
+        let frames = run(&mut e, 1000);
+        // 2000 V/s at 20 kHz is 0.1 V per tick: 50 V take 500 ticks.
+        let step = frames
+            .windows(2)
+            .map(|w| (w[1].u_v - w[0].u_v).abs())
+            .fold(0.0, f64::max);
+        assert!(step <= 0.1 + 1e-12, "{step}");
+        assert_eq!(e.voltage(0), 0.0);
+        assert!(frames[10].events & events::RAMPING_DOWN != 0);
+    }
+
+    #[test]
+    fn fault_latches_and_ramps_to_zero() {
+        let mut e = engine(EngineOptions::default());
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(10.0)),
+        });
+        run(&mut e, 500);
+        e.apply(Command::Fault);
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Control,
+        });
+        run(&mut e, 500);
+        assert_eq!(e.mode(0), Mode::Fault, "a fault is left only by ClearFault");
+        assert_eq!(e.voltage(0), 0.0);
+        e.apply(Command::ClearFault);
+        assert_eq!(e.mode(0), Mode::Off);
+    }
+
+    #[test]
+    fn nan_from_a_waveform_puts_the_output_in_the_safe_state() {
+        let mut e = engine(EngineOptions::default());
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(20.0)),
+        });
+        run(&mut e, 500);
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(f64::NAN)),
+        });
+        let frames = run(&mut e, 1000);
+        assert!(frames.iter().all(|f| f.u_v.is_finite()));
+        assert!(frames.iter().any(|f| f.events & events::NON_FINITE != 0));
+        assert_eq!(e.mode(0), Mode::Fault);
+        assert_eq!(e.voltage(0), 0.0);
+    }
+
+    #[test]
+    fn charge_amp_reset_closes_the_relay_without_a_jump_in_y_hat() {
+        let mut e = engine(EngineOptions {
+            auto_reset_fraction: None,
+            ..EngineOptions::default()
+        });
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(20.0)),
+        });
+        run(&mut e, 8000);
+        e.apply(Command::ResetChargeAmp { channel: Some(0) });
+        let frames = run(&mut e, 400);
+        let relay: Vec<_> = frames
+            .iter()
+            .filter(|f| f.events & events::RESET_RELAY != 0)
+            .collect();
+        assert_eq!(relay.len(), 40, "2 ms at 20 kHz");
+        let jump = frames
+            .windows(2)
+            .map(|w| (w[1].y_hat_m - w[0].y_hat_m).abs())
+            .fold(0.0, f64::max);
+        // Noise alone moves y_hat by tens of nm per tick; a lost baseline would be ~12 um.
+        assert!(jump < 0.2e-6, "{jump}");
+        assert!((frames[399].y_hat_m - frames[399].y_true_m).abs() < 0.2e-6);
+    }
+
+    #[test]
+    fn auto_reset_keeps_uo_off_the_rails() {
+        let mut e = engine(EngineOptions::default());
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        // 80 V: U_o would settle at -15 V, beyond the 10 V rail.
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Linear(
+                Table::new(vec![(0.0, 0.0), (1.0, 80.0)]).unwrap(),
+            )),
+        });
+        let frames = run(&mut e, 30_000);
+        assert!(
+            frames.iter().all(|f| f.uo_v.abs() < 10.0),
+            "U_o reached a rail"
+        );
+        assert!(frames.iter().any(|f| f.events & events::RESET_RELAY != 0));
+        let last = frames[frames.len() - 1];
+        assert!((last.y_hat_m - last.y_true_m).abs() < 0.3e-6, "{:?}", last);
     }
 }
