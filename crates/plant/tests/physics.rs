@@ -856,6 +856,31 @@ fn defaults_validate_and_a_partial_plant_table_overrides_only_its_keys() {
     assert_eq!(p.faults.dac_write_error, None);
     let empty: PlantParams = toml::from_str("").unwrap();
     assert_eq!(empty, d);
+    let text = r#"
+        [contact]
+        y_c_m = -2e-6
+        k_env_n_per_m = 100.0
+        side = "negative"
+        [hv_amp]
+        bandwidth_hz = 50e3
+        [faults.uo_at_rail]
+        rail = "negative"
+        window = { start_tick = 5, ticks = 2, repeat_every_ticks = 100 }
+        [faults.noise_burst]
+        rms_v = 0.01
+        window = { start_tick = 0 }
+    "#;
+    let p: PlantParams = toml::from_str(text).unwrap();
+    p.validate().unwrap();
+    assert_eq!(p.contact.unwrap().side, ContactSide::Negative);
+    assert_eq!(p.hv_amp.bandwidth_hz, Some(50e3));
+    let rail = p.faults.uo_at_rail.unwrap();
+    assert_eq!(rail.rail, Rail::Negative);
+    assert!(rail.window.active(106) && !rail.window.active(107));
+    assert_eq!(
+        p.faults.noise_burst.unwrap().window,
+        FaultWindow::persistent(0)
+    );
 }
 
 #[test]
@@ -940,4 +965,44 @@ fn first_exchange_samples_the_plant_at_rest() {
     let t = p.channel_truth(0).unwrap();
     assert_eq!(t.tick, 1);
     assert!(t.u_piezo_v > 0.0 && t.y_m != 0.0);
+}
+
+// ---------------------------------------------------------------- golden (scipy)
+
+#[derive(serde::Deserialize)]
+struct Golden {
+    u_v: f64,
+    slew_v_per_s: f64,
+    ts_s: f64,
+    y_m: Vec<f64>,
+    uo_v: Vec<f64>,
+}
+
+#[test]
+fn step_response_matches_scipy_lsim_tick_by_tick() {
+    // scripts/golden_step.py: scipy.signal.lsim of d_p D_true and H_true for the ramp
+    // the HV amplifier makes. Independent integration, same continuous-time physics.
+    let g: Golden = serde_json::from_str(include_str!("data/step_response.json")).unwrap();
+    let params = PlantParams::linear_noiseless();
+    assert_eq!(params.hv_amp.slew_v_per_s, g.slew_v_per_s);
+    assert_eq!(dac_volts_at_piezo(g.u_v), g.u_v);
+    let mut p = SimulatedPlant::new(1.0 / g.ts_s, &[params]).unwrap();
+    let mut out = Outputs::default();
+    out.u_volts[0] = g.u_v;
+    let mut inp = Inputs::default();
+    let y_scale = g.y_m.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for (k, (y, uo)) in g.y_m.iter().zip(&g.uo_v).enumerate() {
+        p.exchange(&out, &mut inp).unwrap();
+        let t = p.channel_truth(0).unwrap();
+        assert!(
+            (t.y_m - y).abs() < 1e-10 * y_scale,
+            "tick {k}: y {} vs {y}",
+            t.y_m
+        );
+        assert!(
+            (t.uo_v - uo).abs() < 1e-10 * g.u_v,
+            "tick {k}: U_o {} vs {uo}",
+            t.uo_v
+        );
+    }
 }

@@ -282,6 +282,24 @@ pub struct Synthesis {
     pub evaluation: Evaluation,
     /// Prewarp frequency for the TOML (the plant's resonance), rad/s.
     pub prewarp_rad_s: Option<f64>,
+    /// The lower bound on gamma that holds for every controller at s = 0,
+    /// 1 / sqrt(1/|W1(0)|^2 + |G(0)|^2/|W2(0)|^2) (docs/synthesis.md).
+    pub gamma_dc_bound: f64,
+}
+
+/// The lower bound on the mixed norm at s = 0 that every controller obeys:
+/// S + G K S = 1 gives |W1 S|^2 + |W2 K S|^2 >= 1 / (1/|W1|^2 + |G|^2/|W2|^2).
+pub fn gamma_dc_bound(problem: &SynthProblem) -> f64 {
+    let z = Complex::new(0.0, 0.0);
+    let w1 = problem.w1.eval(z).norm();
+    let w2 = problem.w2.eval(z).norm();
+    let g = problem.plant.eval(z).norm();
+    let inv = 1.0 / (w1 * w1) + (g * g) / (w2 * w2);
+    if inv.is_finite() && inv > 0.0 {
+        1.0 / inv.sqrt()
+    } else {
+        0.0
+    }
 }
 
 /// The mixed-sensitivity generalized plant (python-control `augw` convention):
@@ -437,6 +455,7 @@ pub fn synthesize(problem: &SynthProblem, opts: &SynthOptions) -> Result<Synthes
         prewarp_rad_s: opts
             .prewarp_rad_s
             .or_else(|| resonance_rad_s(&problem.plant)),
+        gamma_dc_bound: gamma_dc_bound(problem),
     })
 }
 
@@ -552,6 +571,28 @@ impl fmt::Display for Evaluation {
                 s.static_error,
                 s.peak_u_v_per_um
             )?;
+            let mut missed = Vec::new();
+            if s.overshoot_pct > 0.1 {
+                missed.push("overshoot");
+            }
+            if s.settling_time_s >= 0.1 {
+                missed.push("settling under 100 ms");
+            }
+            if s.static_error.abs() > 1e-3 {
+                missed.push("static error");
+            }
+            if s.peak_u_v_per_um > 5.0 {
+                missed.push("|U|/|y_r| <= 5 V/um");
+            }
+            writeln!(
+                f,
+                "paper specs (Section IV-B: no overshoot, static error < 0.1 %, settling < 100 ms, |U|/|y_r| <= 5 V/um): {}",
+                if missed.is_empty() {
+                    "met".to_string()
+                } else {
+                    format!("NOT met ({})", missed.join(", "))
+                }
+            )?;
         }
         Ok(())
     }
@@ -563,6 +604,17 @@ impl fmt::Display for Synthesis {
             f,
             "gamma_opt = {:.6} ({} gamma tests); controller at gamma = {:.6}",
             self.gamma_opt, self.iterations, self.gamma
+        )?;
+        writeln!(
+            f,
+            "gamma >= {:.6} for every controller (the bound at s = 0){}",
+            self.gamma_dc_bound,
+            if self.gamma_opt <= self.gamma_dc_bound * (1.0 + 1e-3) {
+                ": the optimum sits on it, W1 does not bind, and the bandwidth is set by how \
+                 close to gamma_opt the controller is computed (gamma_backoff)"
+            } else {
+                ""
+            }
         )?;
         writeln!(
             f,

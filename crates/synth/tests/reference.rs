@@ -231,6 +231,11 @@ fn paper_controller_true_gamma() {
     }
     let ev = evaluate(&SynthProblem::paper(), &k).expect("evaluate");
     assert!((ev.mixed_norm - 0.2901).abs() < 1e-4);
+    // The DC bound that fixes the optimum (python: 1 / sqrt(1/|W1(0)|^2 + G(0)^2/|W2(0)|^2)).
+    let want = f(&pk["g_dp_d"]["dc_lower_bound"]);
+    let got = selfsense_synth::gamma_dc_bound(&SynthProblem::paper());
+    assert!((got - want).abs() < 1e-12 * want, "{got} vs {want}");
+    assert!((default_syntheses()[0].gamma_dc_bound - want).abs() < 1e-12 * want);
 }
 
 /// The TOML section parses, has the daemon's keys, and its factored K is the synthesised K.
