@@ -1,7 +1,38 @@
 #!/usr/bin/env bash
-# The project's test command: formatting, lints, then every test of the workspace.
+# The project's test command: formatting, lints, every test of the workspace, the Comedi
+# backend against the real comedilib, and (in CI, or with SELFSENSE_VM_TEST=1) the Comedi
+# backend and the daemon against the real comedi_test kernel driver in a PREEMPT_RT VM.
+#
+# Needs Debian's libcomedi-dev for the Comedi tests; as root it installs what is missing
+# (scripts/deps.sh), otherwise it says what it skips.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+if [ "$(id -u)" = 0 ]; then
+  scripts/deps.sh
+fi
+
+step() { printf '\n==> %s\n' "$*"; }
+
+step "cargo fmt --check"
 cargo fmt --all -- --check
+step "cargo clippy (workspace, all targets, -D warnings)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
+step "cargo test (workspace)"
 cargo test --workspace --locked
+
+if pkg-config --exists comedilib 2>/dev/null || [ -e /usr/include/comedilib.h ]; then
+  step "Comedi backend against comedilib (feature hardware)"
+  cargo clippy -p selfsense-comedi --all-targets --features hardware --locked -- -D warnings
+  cargo test -p selfsense-comedi --features hardware --locked
+else
+  step "SKIPPED: Comedi backend tests (install libcomedi-dev, or run as root)"
+fi
+
+if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
+  step "PREEMPT_RT VM with the comedi_test driver"
+  bash scripts/comedi-vm-test.sh
+else
+  step "SKIPPED: PREEMPT_RT VM test (runs in CI; locally: sudo SELFSENSE_VM_TEST=1 scripts/test.sh)"
+fi
+step "all tests passed"

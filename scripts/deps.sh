@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# Installs the Debian packages selfsense builds and tests with (root; idempotent).
+#   libcomedi-dev libcomedi0     the Comedi backend (comedilib)
+#   qemu-system-x86 busybox-static cpio kmod xz-utils   the PREEMPT_RT VM test
+#   rt-tests                     cyclictest, for the latency comparison
+#   fonts-dejavu-core            the font of the PNG plots
+#   pkg-config                   locating comedilib
+set -euo pipefail
+pkgs=(pkg-config libcomedi-dev libcomedi0 qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests fonts-dejavu-core)
+missing=()
+for p in "${pkgs[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -q
+  apt-get install -y -q --no-install-recommends "${missing[@]}"
+fi
