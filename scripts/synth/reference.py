@@ -14,7 +14,9 @@ and `sb10fd` (controller at a fixed gamma), and writes tests/golden/synth/refere
 2. "paper_plant_other_weights": the same G with a faster performance weight and a softer
    control weight (gamma is then set by the dynamics, not by the DC gain);
 3. "minimum_phase_plant": D(s) with its right-half-plane zeros reflected to the left half
-   plane (s^2 + 1.95e4 s + 3.07e8), with the weights of problem 2.
+   plane (s^2 + 1.95e4 s + 3.07e8), with the weights of problem 2;
+4. "unstable_plant": -2e3 (s - 2e4) / ((s - 100)(s + 3e3)), weights of problem 2: exercises
+   the Y Riccati equation and the coupling condition, which a stable plant leaves idle.
 
 For each problem: gamma_opt (sb10ad), the optimal controller, and the central controller at
 gamma_ref = 1.1 gamma_opt (sb10fd) with the closed-loop |S|, |KS|, |T| and the mixed norm
@@ -88,10 +90,16 @@ W2_PAPER = {"gain": 1.0, "num": [[2e-5, 1.0]], "den": [[6.25e-5, 5.0]]}
 W1_OTHER = {"gain": 1.0, "num": [[0.1, 1000.0]], "den": [[1.0, 0.03]]}
 W2_OTHER = {"gain": 1.0, "num": [[1e-5, 0.05]], "den": [[2e-5, 100.0]]}
 
+# A fourth, harder case for the synthesis itself (not the actuator): an unstable,
+# non-minimum-phase, strictly proper plant, so that Y != 0, the coupling condition
+# rho(XY) < gamma^2 matters and D22 = 0.
+PLANT_UNSTABLE = {"gain": -2.0e3, "num": [[1.0, -2.0e4]], "den": [[1.0, -100.0], [1.0, 3.0e3]]}
+
 PROBLEMS = [
     ("paper", PLANT, W1_PAPER, W2_PAPER),
     ("paper_plant_other_weights", PLANT, W1_OTHER, W2_OTHER),
     ("minimum_phase_plant", PLANT_MP, W1_OTHER, W2_OTHER),
+    ("unstable_plant", PLANT_UNSTABLE, W1_OTHER, W2_OTHER),
 ]
 
 _K = CONFIG["controller"]

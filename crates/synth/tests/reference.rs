@@ -89,7 +89,7 @@ fn problems() -> Vec<(String, SynthProblem, Value)> {
 /// feasible, within the bisection tolerance (1e-5 relative) above the true optimum; sb10ad
 /// iterates to gtol = 1e-9. So ours must lie in [ref (1 - 1e-6), ref (1 + 1.5 tol)].
 #[test]
-fn gamma_opt_matches_slycot_on_three_problems() {
+fn gamma_opt_matches_slycot_on_four_problems() {
     let opts = SynthOptions::default();
     let tol = opts.gamma_rel_tol;
     assert!(tol <= 1e-4);
@@ -136,7 +136,8 @@ fn closed_loop_responses_match_sb10fd_at_the_same_gamma() {
     for ((name, problem, golden), syn) in problems().iter().zip(reference_syntheses()) {
         let want = &golden["controller_ref"];
         let gamma = f(&want["gamma"]);
-        assert_eq!(syn.controller.order(), 5, "{name}");
+        let order = want["state_space"]["a"].as_array().expect("a").len();
+        assert_eq!(syn.controller.order(), order, "{name}");
         let mut worst: f64 = 0.0;
         for (key, pick) in [("s_mag", 0usize), ("ks_mag", 1usize), ("t_mag", 2usize)] {
             let mags = want["freq"][key].as_array().expect("mags");
