@@ -340,3 +340,23 @@ fn invalid_weights_are_refused() {
     let e = synthesize(&p, &SynthOptions::default()).expect_err("integrator in W1");
     assert!(e.to_string().contains("w1"), "{e}");
 }
+
+/// A gamma below the optimum is refused with the reason, and the optimum itself is bracketed:
+/// infeasible just below slycot's gamma_opt, feasible just above.
+#[test]
+fn gamma_below_the_optimum_is_infeasible() {
+    let g = golden();
+    let opt = f(&g["problems"][0]["gamma_opt"]);
+    let below = SynthOptions {
+        fixed_gamma: Some(opt * (1.0 - 1e-4)),
+        ..SynthOptions::default()
+    };
+    let e = synthesize(&SynthProblem::paper(), &below).expect_err("below the optimum");
+    assert!(
+        matches!(e, selfsense_synth::SynthError::GammaInfeasible { .. }),
+        "{e}"
+    );
+    let p = selfsense_synth::augment(&SynthProblem::paper()).expect("augment");
+    let np = selfsense_synth::hinf::Normalised::new(&p).expect("normalise");
+    assert!(np.solve(opt * (1.0 + 1e-4)).is_ok());
+}
