@@ -99,7 +99,6 @@ impl Normalised {
     /// which leave the closed-loop norm unchanged; scalings of u and y).
     pub fn new(p: &GeneralizedPlant) -> Result<Self, PlantError> {
         let s = &p.sys;
-        let n = s.order();
         let (np_, m) = s.d.shape();
         let (m2, p2) = (p.n_u, p.n_y);
         if m2 > np_ || p2 > m || np_ - p2 < m2 || m - m2 < p2 {
@@ -119,7 +118,6 @@ impl Normalised {
         let d12 = s.d.view((0, m1), (p1, m2)).into_owned();
         let d21 = s.d.view((p1, 0), (p2, m1)).into_owned();
         let d22 = s.d.view((p1, m1), (p2, m2)).into_owned();
-        let _ = n;
 
         // D12 = U1 S1 V1': theta1 = [U1perp'; U1'], tu = V1 S1^-1.
         let svd = d12.clone().svd(true, true);
@@ -213,7 +211,7 @@ impl Normalised {
         if gamma <= self.gamma_min * (1.0 + 1e-12) || gamma <= 0.0 {
             return Err(Infeasible::D11Bound(self.gamma_min));
         }
-        let (p1, m1, m2, p2) = self.dims();
+        let (p1, m1, _, _) = self.dims();
         let g2 = gamma * gamma;
         let b = blocks(&[&[&self.b1, &self.b2]]);
         let c = blocks(&[&[&self.c1], &[&self.c2]]);
@@ -267,7 +265,6 @@ impl Normalised {
         }
         let f = -(&ri * (d1dot.transpose() * &self.c1 + b.transpose() * &x));
         let l = -((&self.b1 * ddot1.transpose() + &y * c.transpose()) * &rti);
-        let _ = (m2, p2);
         Ok(Solution { gamma, x, y, f, l })
     }
 
