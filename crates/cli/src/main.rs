@@ -8,8 +8,10 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod client;
 mod report;
 mod simulate;
+mod watch;
 
 /// Self-sensing control of piezoelectric cantilevers: offline tools and the daemon's CLI.
 #[derive(Debug, Parser)]
@@ -47,6 +49,8 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    #[command(flatten)]
+    Daemon(client::DaemonCmd),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -76,6 +80,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Cmd::Daemon(c) => client::run(c),
     }
 }
 

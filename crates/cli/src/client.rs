@@ -1,0 +1,668 @@
+//! The daemon-facing subcommands of `selfsense`: each sends one request over the control
+//! socket (line-delimited JSON, protocol v1, see `docs/daemon.md`) and prints the answer, or
+//! the daemon's precise error (exit code 1).
+//!
+//! The socket is `--socket PATH`, else `$SELFSENSE_SOCKET`, else
+//! `/run/selfsense/selfsensed.sock`.
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::UnixStream;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::{Args, Subcommand};
+use selfsense_proto::status::{LatencySummary, LoopState, LoopTiming, StatusReport};
+use selfsense_proto::{Payload, ServerMessage};
+use serde_json::{json, Map, Value};
+
+/// The default control socket.
+pub const DEFAULT_SOCKET: &str = "/run/selfsense/selfsensed.sock";
+
+/// Where the daemon listens.
+#[derive(Debug, Clone, Args)]
+pub struct Conn {
+    /// The daemon's control socket (default: $SELFSENSE_SOCKET, else
+    /// /run/selfsense/selfsensed.sock).
+    #[arg(long, value_name = "PATH")]
+    pub socket: Option<PathBuf>,
+}
+
+impl Conn {
+    fn path(&self) -> PathBuf {
+        self.socket
+            .clone()
+            .or_else(|| std::env::var_os("SELFSENSE_SOCKET").map(PathBuf::from))
+            .unwrap_or_else(|| PathBuf::from(DEFAULT_SOCKET))
+    }
+}
+
+/// Options shared by the `ref` forms.
+#[derive(Debug, Clone, Args)]
+pub struct RefCommon {
+    /// Channel (default: all).
+    #[arg(long)]
+    pub channel: Option<u8>,
+    #[command(flatten)]
+    conn: Conn,
+}
+
+/// `ref` waveforms.
+#[derive(Debug, Clone, Subcommand)]
+pub enum RefWave {
+    /// Step to TO after --at (default now).
+    Step {
+        /// The level after the step, with its unit (10um, 20V).
+        to: String,
+        /// Delay before the step (100ms).
+        #[arg(long)]
+        at: Option<String>,
+        #[command(flatten)]
+        common: RefCommon,
+    },
+    /// Ramp from the present value to TO, at --rate or over --duration.
+    Ramp {
+        /// The final level (10um, 50V).
+        to: String,
+        /// Rate (5um/s, 100V/s).
+        #[arg(long, conflicts_with = "duration")]
+        rate: Option<String>,
+        /// Duration (2s).
+        #[arg(long)]
+        duration: Option<String>,
+        #[command(flatten)]
+        common: RefCommon,
+    },
+    /// offset + amplitude sin(2 pi f t), for --cycles periods (default forever).
+    Sine {
+        /// Amplitude (2um, 10V).
+        #[arg(long)]
+        amplitude: String,
+        /// Frequency (5Hz).
+        #[arg(long)]
+        frequency: String,
+        /// Offset (5um).
+        #[arg(long)]
+        offset: Option<String>,
+        /// Number of periods.
+        #[arg(long)]
+        cycles: Option<f64>,
+        #[command(flatten)]
+        common: RefCommon,
+    },
+    /// A table file: header `t [s], y [um]` (or `U [V]`), then `time, value` lines.
+    File {
+        /// The file (sent to the daemon as an absolute path).
+        path: PathBuf,
+        #[command(flatten)]
+        common: RefCommon,
+    },
+}
+
+/// `ref VALUE` or `ref step|ramp|sine|file ...`.
+#[derive(Debug, Clone, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+pub struct RefArgs {
+    /// Hold this value from now on: a displacement for control (5um) or a voltage for
+    /// observe mode (20V).
+    #[arg(required = true)]
+    pub value: Option<String>,
+    #[command(flatten)]
+    common: RefCommon,
+    #[command(subcommand)]
+    wave: Option<RefWave>,
+}
+
+/// `record start|stop`.
+#[derive(Debug, Clone, Subcommand)]
+pub enum RecordCmd {
+    /// Start recording: PATH.csv, a file in directory PATH, or the daemon's recording_dir.
+    Start {
+        /// Where (made absolute; `x` and `x.csv` both write x.csv and x.meta.json).
+        path: Option<PathBuf>,
+        /// File format.
+        #[arg(long, default_value = "csv", value_parser = ["csv", "hdf5"])]
+        format: String,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Stop recording (the file is flushed, fsynced and its sidecar completed).
+    Stop {
+        #[command(flatten)]
+        conn: Conn,
+    },
+}
+
+/// `sim ...`: the simulated plant's scenario (backend sim only).
+#[derive(Debug, Clone, Subcommand)]
+pub enum SimCmd {
+    /// Put an object at the tip at POSITION (8um), or remove it (`off`).
+    Contact {
+        /// The surface position with its unit, or `off`.
+        position: String,
+        /// The object's stiffness, N/m.
+        #[arg(long, default_value_t = 2000.0)]
+        stiffness: f64,
+        /// Channel (default: all).
+        #[arg(long)]
+        channel: Option<u8>,
+        #[command(flatten)]
+        conn: Conn,
+    },
+}
+
+/// The subcommands that talk to `selfsensed`.
+#[derive(Debug, Clone, Subcommand)]
+pub enum DaemonCmd {
+    /// The daemon's state: lifecycle, channels, real-time grants, loop latency, recording.
+    Status {
+        /// Print the raw JSON answer.
+        #[arg(long)]
+        json: bool,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// The loop's latency statistics (wake-up lateness, compute time, overruns).
+    Stats {
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Switch mode (bumpless): observe, control or off.
+    Mode {
+        /// observe | control | off
+        #[arg(value_parser = ["observe", "control", "off"])]
+        mode: String,
+        /// Channel (default: all).
+        #[arg(long)]
+        channel: Option<u8>,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Set the reference: `ref 5um`, `ref 20V`, `ref step 10um --at 100ms`,
+    /// `ref ramp 10um --rate 5um/s`, `ref sine --amplitude 2um --frequency 5Hz`,
+    /// `ref file traj.csv`.
+    Ref(RefArgs),
+    /// Record to CSV: `record start [PATH]`, `record stop`.
+    #[command(subcommand)]
+    Record(RecordCmd),
+    /// Discharge the charge amplifier's feedback capacitor.
+    ResetChargeAmp {
+        /// Channel (default: all).
+        #[arg(long)]
+        channel: Option<u8>,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// The configured limits (read only).
+    Limits {
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// A live view of y_hat, F_hat and U.
+    Watch {
+        /// Frames per second, 1 to 50.
+        #[arg(long, default_value_t = 20.0)]
+        rate: f64,
+        /// Stop after this many frames.
+        #[arg(long)]
+        count: Option<u64>,
+        /// One line per frame instead of the terminal view.
+        #[arg(long)]
+        plain: bool,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Leave the fault state (channels go to off).
+    ClearFault {
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// The simulated plant's scenario.
+    #[command(subcommand)]
+    Sim(SimCmd),
+    /// Ramp the outputs to 0 V and stop the daemon.
+    Shutdown {
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Print what a Comedi device offers and a [backend.comedi] section to start from.
+    Probe {
+        /// The device node.
+        #[arg(default_value = "/dev/comedi0")]
+        device: PathBuf,
+    },
+}
+
+/// A connection to the daemon.
+pub struct Client {
+    stream: UnixStream,
+    reader: BufReader<UnixStream>,
+    next_id: u64,
+}
+
+impl Client {
+    /// Connects to `path`.
+    pub fn connect(path: &Path) -> Result<Self> {
+        let stream = UnixStream::connect(path).map_err(|e| {
+            anyhow!(
+                "cannot connect to {}: {e} (is selfsensed running? `systemctl status \
+                 selfsensed`, or give --socket)",
+                path.display()
+            )
+        })?;
+        stream.set_read_timeout(Some(Duration::from_secs(60)))?;
+        stream.set_write_timeout(Some(Duration::from_secs(10)))?;
+        let reader = BufReader::new(stream.try_clone()?);
+        Ok(Self {
+            stream,
+            reader,
+            next_id: 1,
+        })
+    }
+
+    /// Sends `cmd` with `fields`; returns the raw result object, or the daemon's error.
+    pub fn call(&mut self, cmd: &str, fields: Map<String, Value>) -> Result<Value> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut m = Map::new();
+        m.insert("v".into(), json!(selfsense_proto::PROTOCOL_VERSION));
+        m.insert("id".into(), json!(id));
+        m.insert("cmd".into(), json!(cmd));
+        m.extend(fields);
+        let line = Value::Object(m).to_string() + "\n";
+        self.stream
+            .write_all(line.as_bytes())
+            .context("sending the request")?;
+        loop {
+            let raw = self.read_line()?;
+            let v: Value = serde_json::from_str(&raw)
+                .with_context(|| format!("the daemon sent malformed JSON: {raw}"))?;
+            if v.get("frame").is_some() {
+                continue;
+            }
+            if let Some(e) = v.get("error") {
+                let code = e.get("code").and_then(Value::as_str).unwrap_or("error");
+                let msg = e.get("message").and_then(Value::as_str).unwrap_or("");
+                bail!("{code}: {msg}");
+            }
+            return v
+                .get("result")
+                .cloned()
+                .ok_or_else(|| anyhow!("the daemon's answer has no result: {raw}"));
+        }
+    }
+
+    /// The next line from the daemon.
+    pub fn read_line(&mut self) -> Result<String> {
+        let mut s = String::new();
+        let n = self
+            .reader
+            .read_line(&mut s)
+            .context("reading the daemon's answer")?;
+        if n == 0 {
+            bail!("the daemon closed the connection");
+        }
+        Ok(s)
+    }
+
+    /// The next decoded message.
+    pub fn next_message(&mut self) -> Result<ServerMessage> {
+        let line = self.read_line()?;
+        ServerMessage::decode(line.trim_end().as_bytes()).map_err(|e| anyhow!("{e}"))
+    }
+}
+
+fn fields(pairs: &[(&str, Option<Value>)]) -> Map<String, Value> {
+    pairs
+        .iter()
+        .filter_map(|(k, v)| v.clone().map(|v| ((*k).to_string(), v)))
+        .collect()
+}
+
+fn opt_str(s: &Option<String>) -> Option<Value> {
+    s.as_ref().map(|s| json!(s))
+}
+
+fn absolute(p: &Path) -> Result<String> {
+    let abs = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir()
+            .context("the current directory")?
+            .join(p)
+    };
+    Ok(abs.display().to_string())
+}
+
+fn us(ns: u64) -> f64 {
+    ns as f64 / 1000.0
+}
+
+fn latency(name: &str, s: &LatencySummary) -> String {
+    format!(
+        "  {name:<17} min {:>8.2}  p50 {:>8.2}  p99 {:>8.2}  p99.9 {:>8.2}  p99.99 {:>8.2}  max {:>9.2} us",
+        us(s.min_ns),
+        us(s.p50_ns),
+        us(s.p99_ns),
+        us(s.p999_ns),
+        us(s.p9999_ns),
+        us(s.max_ns)
+    )
+}
+
+/// The timing block of `status` and `stats`.
+pub fn timing_text(t: &LoopTiming) -> String {
+    format!(
+        "loop: {} ticks, period {} us, {} overruns, {} periods skipped, {} in a row now (max {})\n{}\n{}",
+        t.ticks,
+        t.period_ns as f64 / 1000.0,
+        t.overruns,
+        t.skipped_periods,
+        t.consecutive_overruns,
+        t.max_consecutive_overruns,
+        latency("wake-up lateness", &t.wake_lateness),
+        latency("tick compute", &t.compute)
+    )
+}
+
+fn num(v: f64, scale: f64, prec: usize) -> String {
+    if v.is_finite() {
+        format!("{:.*}", prec, v * scale)
+    } else {
+        "-".into()
+    }
+}
+
+fn status_text(r: &StatusReport, raw: &Value) -> String {
+    let mut out = String::new();
+    let state = match &r.loop_state {
+        LoopState::Configured => "configured".to_string(),
+        LoopState::Inactive => "inactive (outputs at 0 V)".to_string(),
+        LoopState::Active => "active".to_string(),
+        LoopState::Fault { reason } => format!("FAULT: {reason}"),
+    };
+    out.push_str(&format!(
+        "selfsensed: {state}; {} Hz, backend {}, {} ticks\n",
+        r.sample_rate_hz,
+        raw.get("backend").and_then(Value::as_str).unwrap_or("?"),
+        raw.get("ticks").and_then(Value::as_u64).unwrap_or(0)
+    ));
+    if let Some(g) = &r.realtime {
+        out.push_str(&format!(
+            "real-time: SCHED_FIFO {}, memory {}, PREEMPT_RT {}{}\n",
+            g.sched_fifo_priority
+                .map_or("refused".into(), |p| format!("priority {p}")),
+            if g.memory_locked {
+                "locked"
+            } else {
+                "NOT locked"
+            },
+            if g.preempt_rt { "yes" } else { "no" },
+            g.cpus
+                .as_ref()
+                .map_or(String::new(), |c| format!(", CPUs {c:?}"))
+        ));
+        for reason in &g.refusals {
+            out.push_str(&format!("  not real-time: {reason}\n"));
+        }
+    }
+    out.push_str(&format!(
+        "{:<3} {:<8} {:<8} {:>10} {:>10} {:>10} {:>9} {:>8}  fault\n",
+        "ch", "mode", "contact", "y_ref[um]", "y_hat[um]", "F_hat[mN]", "U[V]", "Uo[V]"
+    ));
+    let modes = raw.get("modes").and_then(Value::as_array);
+    for c in &r.channels {
+        let mode = modes
+            .and_then(|m| m.get(c.channel as usize))
+            .and_then(Value::as_str)
+            .unwrap_or(c.mode.as_str());
+        out.push_str(&format!(
+            "{:<3} {:<8} {:<8} {:>10} {:>10} {:>10} {:>9} {:>8}  {}\n",
+            c.channel,
+            mode,
+            match c.contact {
+                selfsense_proto::status::ContactState::Contact => "contact",
+                selfsense_proto::status::ContactState::Free => "free",
+            },
+            c.y_ref_m.map_or("-".into(), |v| num(v, 1e6, 3)),
+            num(c.y_hat_m, 1e6, 3),
+            num(c.f_hat_n, 1e3, 3),
+            num(c.u_v, 1.0, 2),
+            num(c.uo_v, 1.0, 3),
+            c.fault.as_deref().unwrap_or("-")
+        ));
+    }
+    if let Some(t) = &r.timing {
+        out.push_str(&timing_text(t));
+        out.push('\n');
+    }
+    out.push_str(&format!(
+        "telemetry: {} frames dropped (ring full)\n",
+        r.telemetry_dropped
+    ));
+    match &r.recording {
+        Some(rec) => out.push_str(&format!(
+            "recording: {} ({})\n",
+            rec.path,
+            rec.format.as_str()
+        )),
+        None => out.push_str("recording: no\n"),
+    }
+    if let Some(e) = raw.get("recording_error").and_then(Value::as_str) {
+        out.push_str(&format!("recording ERROR: {e}\n"));
+    }
+    out
+}
+
+fn status_of(v: &Value) -> Result<StatusReport> {
+    match serde_json::from_value::<Payload>(v.clone()) {
+        Ok(Payload::Status(s)) => Ok(*s),
+        Ok(other) => bail!("expected a status, got {other:?}"),
+        Err(e) => bail!("malformed status: {e}"),
+    }
+}
+
+fn simple(conn: &Conn, cmd: &str, f: Map<String, Value>) -> Result<Value> {
+    Client::connect(&conn.path())?.call(cmd, f)
+}
+
+fn print_ack(what: &str) {
+    println!("ok: {what}");
+}
+
+/// Runs one daemon subcommand.
+pub fn run(cmd: DaemonCmd) -> Result<()> {
+    match cmd {
+        DaemonCmd::Status { json, conn } => {
+            let v = simple(&conn, "status", Map::new())?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&v)?);
+            } else {
+                print!("{}", status_text(&status_of(&v)?, &v));
+            }
+        }
+        DaemonCmd::Stats { conn } => {
+            let v = simple(&conn, "status", Map::new())?;
+            let s = status_of(&v)?;
+            match s.timing {
+                Some(t) => println!("{}", timing_text(&t)),
+                None => println!("the loop has not run"),
+            }
+        }
+        DaemonCmd::Mode {
+            mode,
+            channel,
+            conn,
+        } => {
+            simple(
+                &conn,
+                "mode",
+                fields(&[
+                    ("mode", Some(json!(mode))),
+                    ("channel", channel.map(|c| json!(c))),
+                ]),
+            )?;
+            print_ack(&format!("mode {mode}"));
+        }
+        DaemonCmd::Ref(r) => {
+            let (wave, common): (Value, RefCommon) = match r.wave {
+                None => (
+                    json!(r
+                        .value
+                        .ok_or_else(|| anyhow!("ref: give a value, e.g. 5um"))?),
+                    r.common,
+                ),
+                Some(RefWave::Step { to, at, common }) => (
+                    Value::Object(fields(&[
+                        ("waveform", Some(json!("step"))),
+                        ("to", Some(json!(to))),
+                        ("at", opt_str(&at)),
+                    ])),
+                    common,
+                ),
+                Some(RefWave::Ramp {
+                    to,
+                    rate,
+                    duration,
+                    common,
+                }) => (
+                    Value::Object(fields(&[
+                        ("waveform", Some(json!("ramp"))),
+                        ("to", Some(json!(to))),
+                        ("rate", opt_str(&rate)),
+                        ("duration", opt_str(&duration)),
+                    ])),
+                    common,
+                ),
+                Some(RefWave::Sine {
+                    amplitude,
+                    frequency,
+                    offset,
+                    cycles,
+                    common,
+                }) => (
+                    Value::Object(fields(&[
+                        ("waveform", Some(json!("sine"))),
+                        ("amplitude", Some(json!(amplitude))),
+                        ("frequency", Some(json!(frequency))),
+                        ("offset", opt_str(&offset)),
+                        ("cycles", cycles.map(|c| json!(c))),
+                    ])),
+                    common,
+                ),
+                Some(RefWave::File { path, common }) => (
+                    Value::Object(fields(&[
+                        ("waveform", Some(json!("file"))),
+                        ("path", Some(json!(absolute(&path)?))),
+                    ])),
+                    common,
+                ),
+            };
+            simple(
+                &common.conn,
+                "ref",
+                fields(&[
+                    ("ref", Some(wave)),
+                    ("channel", common.channel.map(|c| json!(c))),
+                ]),
+            )?;
+            print_ack("reference set");
+        }
+        DaemonCmd::Record(RecordCmd::Start { path, format, conn }) => {
+            let path = path.as_deref().map(absolute).transpose()?;
+            let v = simple(
+                &conn,
+                "record-start",
+                fields(&[
+                    ("format", Some(json!(format))),
+                    ("path", path.map(|p| json!(p))),
+                ]),
+            )?;
+            println!(
+                "recording to {}",
+                v.get("path").and_then(Value::as_str).unwrap_or("?")
+            );
+        }
+        DaemonCmd::Record(RecordCmd::Stop { conn }) => {
+            let v = simple(&conn, "record-stop", Map::new())?;
+            println!(
+                "recording closed: {}",
+                v.get("path").and_then(Value::as_str).unwrap_or("?")
+            );
+        }
+        DaemonCmd::ResetChargeAmp { channel, conn } => {
+            simple(
+                &conn,
+                "reset-charge-amp",
+                fields(&[("channel", channel.map(|c| json!(c)))]),
+            )?;
+            print_ack("charge amplifier reset");
+        }
+        DaemonCmd::Limits { conn } => {
+            let v = simple(&conn, "limits", Map::new())?;
+            let f = |k: &str| v.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
+            println!("|U| at most        {} V", f("u_max_v"));
+            println!("slew at most       {} V/s", f("slew_v_per_s"));
+            println!(
+                "reference range    {} to {} um",
+                f("y_ref_min_m") * 1e6,
+                f("y_ref_max_m") * 1e6
+            );
+            println!("ramp down          {} V/s", f("ramp_down_v_per_s"));
+            println!("(read only: the hard limits are set in the model file alone)");
+        }
+        DaemonCmd::Watch {
+            rate,
+            count,
+            plain,
+            conn,
+        } => crate::watch::run(&conn.path(), rate, count, plain)?,
+        DaemonCmd::ClearFault { conn } => {
+            simple(&conn, "clear-fault", Map::new())?;
+            print_ack("fault cleared (channels off)");
+        }
+        DaemonCmd::Sim(SimCmd::Contact {
+            position,
+            stiffness,
+            channel,
+            conn,
+        }) => {
+            let pos = if position == "off" {
+                None
+            } else {
+                Some(json!(position))
+            };
+            let off = pos.is_none();
+            simple(
+                &conn,
+                "sim-contact",
+                fields(&[
+                    ("position", Some(pos.unwrap_or(Value::Null))),
+                    ("k_env_n_per_m", Some(json!(stiffness))),
+                    ("channel", channel.map(|c| json!(c))),
+                ]),
+            )?;
+            if off {
+                print_ack("object removed");
+            } else {
+                print_ack(&format!("object at {position}, {stiffness} N/m"));
+            }
+        }
+        DaemonCmd::Shutdown { conn } => {
+            simple(&conn, "shutdown", Map::new())?;
+            print_ack("shutting down (outputs ramp to 0 V)");
+        }
+        DaemonCmd::Probe { device } => match selfsense_comedi::probe(&device) {
+            Ok(report) => print!("{report}"),
+            Err(e) => bail!("probe {}: {e}", device.display()),
+        },
+    }
+    Ok(())
+}
+
+/// Connects and subscribes to frames at `rate_hz`.
+pub fn subscribe(path: &Path, rate_hz: f64) -> Result<Client> {
+    let mut c = Client::connect(path)?;
+    c.call("watch", fields(&[("rate_hz", Some(json!(rate_hz)))]))?;
+    Ok(c)
+}

@@ -1,0 +1,452 @@
+//! `selfsensed`, the real-time daemon of selfsense (see `docs/daemon.md`).
+//!
+//! Threads and queues:
+//!
+//! ```text
+//!  clients --socket--> client threads --mailbox (wait-free, RtCommand)--> RT thread (SCHED_FIFO)
+//!                          |   ^                                            |  Engine<D>::tick
+//!                          |   '-- latest frames, recorder state (locks,   |  one Frame per channel
+//!                          |       non-RT only)                            v
+//!                          '-----> logger thread <--telemetry ring (wait-free, Frame, drops counted)
+//!                                    | CSV recording, watch streams   <--garbage queue (waveforms to free)
+//!  main thread: config, backend, spawn, sd_notify READY / WATCHDOG (only while the heartbeat
+//!               advances), shutdown; signal thread: sigwait(SIGTERM, SIGINT)
+//! ```
+//!
+//! Exit codes of `selfsensed`: 0 clean shutdown; 1 runtime error; 2 bad arguments or config;
+//! 3 the RT thread panicked (outputs were put in their safe state first); 4 real-time refused
+//! while driving hardware without `--allow-non-rt`.
+#![forbid(unsafe_code)]
+
+pub mod config;
+pub mod logger;
+pub mod notify;
+pub mod server;
+pub mod task;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use selfsense_engine::{Command, Engine};
+use selfsense_proto::status::{LatencySummary, Limits, LoopTiming};
+use selfsense_record::RecordingInfo;
+use selfsense_rt::ring::{command_mailbox, telemetry_ring};
+use selfsense_rt::runner::{spawn_loop, LoopConfig, LoopExit, RtPolicy, SpawnError};
+use selfsense_rt::MonotonicClock;
+
+use crate::config::{BackendPlan, DaemonPlan};
+use crate::logger::{Logger, LoggerMsg, LoggerShared};
+use crate::server::{ChannelLimits, MainEvent, ServerCtx};
+use crate::task::{Backend, LoopTask, RtCommand, RtShared};
+
+/// Exit code: clean shutdown.
+pub const EXIT_OK: u8 = 0;
+/// Exit code: a runtime error.
+pub const EXIT_ERROR: u8 = 1;
+/// Exit code: bad arguments or config.
+pub const EXIT_CONFIG: u8 = 2;
+/// Exit code: the RT thread panicked.
+pub const EXIT_PANIC: u8 = 3;
+/// Exit code: real-time refused on hardware.
+pub const EXIT_NOT_RT: u8 = 4;
+
+/// Command-line options of `selfsensed`.
+#[derive(Debug, Clone, clap::Parser)]
+#[command(name = "selfsensed", version, about = "The selfsense real-time daemon")]
+pub struct Args {
+    /// The daemon config (config/selfsensed.toml).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Drive hardware even where SCHED_FIFO, mlockall or a PREEMPT_RT kernel is missing.
+    #[arg(long)]
+    pub allow_non_rt: bool,
+    /// Override `daemon.socket`.
+    #[arg(long)]
+    pub socket: Option<PathBuf>,
+    /// Validate the config (and every model it names), print a summary and exit.
+    #[arg(long)]
+    pub check: bool,
+}
+
+fn say(msg: impl AsRef<str>) {
+    eprintln!("selfsensed: {}", msg.as_ref());
+}
+
+/// The daemon's main: returns the exit code.
+pub fn run(args: Args) -> ExitCode {
+    let mut plan = match config::load(&args.config) {
+        Ok(p) => p,
+        Err(e) => {
+            say(format!("config: {e}"));
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    if let Some(s) = &args.socket {
+        plan.socket = s.clone();
+    }
+    say(format!(
+        "config {}: {} channel(s) at {} Hz, backend {}, start mode {}, socket {}",
+        plan.path.display(),
+        plan.channels.len(),
+        plan.sample_rate_hz(),
+        plan.backend.kind(),
+        plan.start_mode.as_str(),
+        plan.socket.display()
+    ));
+    if args.check {
+        println!("config OK");
+        return ExitCode::from(EXIT_OK);
+    }
+    // Signals go to the signal thread alone: block them before any thread exists.
+    let mut sigs = nix::sys::signal::SigSet::empty();
+    sigs.add(nix::sys::signal::Signal::SIGTERM);
+    sigs.add(nix::sys::signal::Signal::SIGINT);
+    if let Err(e) = sigs.thread_block() {
+        say(format!("cannot block SIGTERM/SIGINT: {e}"));
+        return ExitCode::from(EXIT_ERROR);
+    }
+    let u_max = plan
+        .channels
+        .iter()
+        .map(|c| c.output.u_max_v)
+        .fold(0.0, f64::max);
+    match plan.backend.clone() {
+        BackendPlan::Sim(params) => {
+            match selfsense_plant::SimulatedPlant::new(plan.sample_rate_hz(), &params) {
+                Ok(p) => run_with(p, &plan, sigs, RtPolicy::BestEffort),
+                Err(e) => {
+                    say(format!("backend.sim: {e}"));
+                    ExitCode::from(EXIT_CONFIG)
+                }
+            }
+        }
+        BackendPlan::Comedi(cfg) => match selfsense_comedi::ComediDaq::open(&cfg, u_max) {
+            Ok(d) => {
+                let policy = if args.allow_non_rt {
+                    RtPolicy::BestEffort
+                } else {
+                    RtPolicy::Require
+                };
+                run_with(d, &plan, sigs, policy)
+            }
+            Err(e) => {
+                say(format!("backend.comedi: {e}"));
+                ExitCode::from(EXIT_CONFIG)
+            }
+        },
+    }
+}
+
+fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
+    plan.channels
+        .iter()
+        .map(|p| ChannelLimits {
+            limits: Limits {
+                u_max_v: p.output.u_max_v,
+                slew_v_per_s: p.output.slew_v_per_s,
+                y_ref_min_m: p.y_ref_min_m,
+                y_ref_max_m: p.y_ref_max_m,
+                ramp_down_v_per_s: p.output.ramp_down_v_per_s,
+            },
+        })
+        .collect()
+}
+
+/// One line of latency numbers, microseconds.
+pub fn latency_line(name: &str, s: &LatencySummary) -> String {
+    let us = |ns: u64| ns as f64 / 1000.0;
+    format!(
+        "{name}: min {:.2} p50 {:.2} p99 {:.2} p99.9 {:.2} p99.99 {:.2} max {:.2} us ({} samples)",
+        us(s.min_ns),
+        us(s.p50_ns),
+        us(s.p99_ns),
+        us(s.p999_ns),
+        us(s.p9999_ns),
+        us(s.max_ns),
+        s.count
+    )
+}
+
+fn timing_report(t: &LoopTiming) -> String {
+    format!(
+        "loop: {} ticks at {} ns, {} overruns, {} periods skipped, max {} in a row\n  {}\n  {}",
+        t.ticks,
+        t.period_ns,
+        t.overruns,
+        t.skipped_periods,
+        t.max_consecutive_overruns,
+        latency_line("wake-up lateness", &t.wake_lateness),
+        latency_line("tick compute", &t.compute)
+    )
+}
+
+fn run_with<D: Backend>(
+    daq: D,
+    plan: &DaemonPlan,
+    sigs: nix::sys::signal::SigSet,
+    policy: RtPolicy,
+) -> ExitCode {
+    let mut engine = match Engine::new(daq, &plan.channels, plan.engine) {
+        Ok(e) => e,
+        Err(e) => {
+            say(format!("engine: {e}"));
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    };
+    // Not on the RT thread yet: the start mode is applied directly.
+    let _ = engine.apply(Command::SetMode {
+        channel: None,
+        mode: plan.start_mode,
+    });
+    let (telemetry_tx, telemetry_rx) = telemetry_ring(plan.ring_frames);
+    let (cmd_tx, cmd_rx) = command_mailbox::<RtCommand>(64);
+    let (garbage_tx, garbage_rx) = command_mailbox(256);
+    let rt_shared = Arc::new(RtShared::default());
+    let task = LoopTask::new(
+        engine,
+        cmd_rx,
+        garbage_tx,
+        telemetry_tx,
+        rt_shared.clone(),
+        plan.overrun_limit,
+    );
+    let loop_config = LoopConfig {
+        period_ns: plan.period_ns(),
+        rt: plan.rt.clone(),
+        policy,
+        thread_name: "selfsense-rt".into(),
+    };
+    let handle = match spawn_loop(loop_config, MonotonicClock::new(), task) {
+        Ok(h) => h,
+        Err(SpawnError::NotRealtime { report }) => {
+            for r in report.non_rt_reasons() {
+                say(format!("not real-time: {r}"));
+            }
+            say(
+                "refusing to drive hardware without real-time: run it as the systemd service \
+                 (LimitRTPRIO, LimitMEMLOCK) on a PREEMPT_RT kernel, or pass --allow-non-rt",
+            );
+            return ExitCode::from(EXIT_NOT_RT);
+        }
+        Err(e) => {
+            say(format!("cannot start the loop: {e}"));
+            return ExitCode::from(EXIT_ERROR);
+        }
+    };
+    let report = handle.setup_report().clone();
+    say(format!("kernel: {}", report.kernel.describe()));
+    let reasons = report.non_rt_reasons();
+    if reasons.is_empty() {
+        say("real-time: SCHED_FIFO, memory locked, PREEMPT_RT: all granted");
+    } else {
+        for r in &reasons {
+            say(format!("NOT REAL-TIME: {r}"));
+        }
+        say(match plan.backend {
+            BackendPlan::Sim(_) => "running anyway: the simulated plant needs no real time",
+            BackendPlan::Comedi(_) => "running anyway on hardware: --allow-non-rt was given",
+        });
+    }
+    let logger_shared = Arc::new(LoggerShared::new(plan.channels.len()));
+    let (logger_tx, logger_rx) = mpsc::channel();
+    let logger = Logger {
+        telemetry: telemetry_rx,
+        garbage: garbage_rx,
+        rx: logger_rx,
+        shared: logger_shared.clone(),
+        channels: plan.channels.len(),
+        stats: Some(handle.stats().clone()),
+    };
+    let logger_join = match std::thread::Builder::new()
+        .name("selfsense-log".into())
+        .spawn(move || logger.run())
+    {
+        Ok(j) => j,
+        Err(e) => {
+            say(format!("cannot start the logger: {e}"));
+            let _ = handle.stop();
+            return ExitCode::from(EXIT_ERROR);
+        }
+    };
+    let (events_tx, events_rx) = mpsc::channel::<MainEvent>();
+    let listener = match server::bind(
+        &plan.socket,
+        plan.socket_group.as_ref().map(|(n, g)| (n.as_str(), *g)),
+    ) {
+        Ok(l) => l,
+        Err(e) => {
+            say(format!("socket: {e:#}"));
+            let _ = handle.stop();
+            let _ = logger_tx.send(LoggerMsg::Finish);
+            let _ = logger_join.join();
+            return ExitCode::from(EXIT_ERROR);
+        }
+    };
+    let ctx = Arc::new(ServerCtx {
+        commands: Mutex::new(cmd_tx),
+        logger_tx: Mutex::new(logger_tx.clone()),
+        logger: logger_shared,
+        rt: rt_shared.clone(),
+        stats: handle.stats().clone(),
+        control: handle.control().clone(),
+        grant: report.grant(),
+        limits: limits_of(plan),
+        sample_rate_hz: plan.sample_rate_hz(),
+        backend: plan.backend.kind(),
+        recording_dir: plan.recording_dir.clone(),
+        recording_info: RecordingInfo {
+            experiment: format!("selfsensed {}", plan.path.display()),
+            software_version: format!("selfsensed {}", env!("CARGO_PKG_VERSION")),
+            sample_rate_hz: plan.sample_rate_hz(),
+            channels: (0..plan.channels.len() as u8).collect(),
+            config: plan.text.clone(),
+        },
+        overrun_limit: plan.overrun_limit,
+        events: Mutex::new(events_tx.clone()),
+        clients: AtomicUsize::new(0),
+        max_clients: plan.max_clients,
+        idle_timeout: plan.client_idle_timeout,
+        stopping: AtomicBool::new(false),
+    });
+    {
+        let c = ctx.clone();
+        if let Err(e) = std::thread::Builder::new()
+            .name("selfsense-accept".into())
+            .spawn(move || server::accept_loop(c, listener))
+        {
+            say(format!("cannot start the socket thread: {e}"));
+        }
+    }
+    let signal_got = Arc::new(AtomicUsize::new(0));
+    {
+        let tx = events_tx.clone();
+        let got = signal_got.clone();
+        let _ = std::thread::Builder::new()
+            .name("selfsense-signal".into())
+            .spawn(move || loop {
+                if let Ok(sig) = sigs.wait() {
+                    got.store(sig as usize, Ordering::Release);
+                    let _ = tx.send(MainEvent::Shutdown);
+                }
+            });
+    }
+    drop(events_tx);
+    notify::notify(&format!(
+        "READY=1\nSTATUS=running: {} channel(s), backend {}, {}",
+        plan.channels.len(),
+        plan.backend.kind(),
+        if reasons.is_empty() {
+            "real-time"
+        } else {
+            "NOT real-time"
+        }
+    ));
+    say(format!(
+        "ready: listening on {}, loop started in {} mode",
+        plan.socket.display(),
+        plan.start_mode.as_str()
+    ));
+    let wd = notify::watchdog_interval();
+    let poll = wd
+        .map(|w| (w / 4).min(Duration::from_millis(100)))
+        .unwrap_or(Duration::from_millis(100));
+    let mut last_beat = handle.control().heartbeat();
+    let mut why = "shutdown requested";
+    loop {
+        match events_rx.recv_timeout(poll) {
+            Ok(MainEvent::Shutdown) => {
+                if signal_got.load(Ordering::Acquire) != 0 {
+                    why = "signal received";
+                }
+                break;
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+        if handle.is_finished() {
+            why = "the loop ended";
+            break;
+        }
+        let beat = handle.control().heartbeat();
+        if wd.is_some() && beat != last_beat {
+            notify::notify("WATCHDOG=1");
+        }
+        last_beat = beat;
+    }
+    say(format!("{why}: ramping the outputs to 0 V and stopping"));
+    notify::notify("STOPPING=1");
+    if !handle.is_finished() {
+        if let Ok(mut tx) = ctx.commands.lock() {
+            let _ = tx.send(RtCommand::Shutdown);
+        }
+        // The ramp takes u_max / ramp_down at most; then the loop stops by itself.
+        let ramp_s = plan
+            .channels
+            .iter()
+            .map(|c| c.output.u_max_v / c.output.ramp_down_v_per_s.max(1e-9))
+            .fold(0.0, f64::max);
+        let deadline = Instant::now() + Duration::from_secs_f64(ramp_s.min(60.0) + 2.0);
+        while !handle.is_finished() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        if !handle.is_finished() {
+            say("the ramp did not finish in time: stopping the loop (safe state)");
+        }
+    }
+    let final_timing = handle.timing();
+    let exit = handle.stop();
+    ctx.stopping.store(true, Ordering::Release);
+    let _ = logger_tx.send(LoggerMsg::Finish);
+    drop(logger_tx);
+    if logger_join.join().is_err() {
+        say("the logger thread panicked: the recording may be incomplete");
+    }
+    let _ = std::fs::remove_file(&plan.socket);
+    say(timing_report(&final_timing));
+    let code = match exit {
+        Some((LoopExit::Stopped | LoopExit::StopRequested, task)) => {
+            let zero = task.engine().outputs_at_zero();
+            say(format!(
+                "stopped; outputs {}",
+                if zero {
+                    "at 0 V"
+                } else {
+                    "put in their safe state"
+                }
+            ));
+            let _ = rt_shared.stopping();
+            EXIT_OK
+        }
+        Some((
+            LoopExit::Panicked {
+                message,
+                safe_state_panicked,
+            },
+            _,
+        )) => {
+            say(format!(
+                "the RT thread panicked: {message}; outputs {}",
+                if safe_state_panicked {
+                    "MAY NOT BE SAFE (safe_state panicked too)"
+                } else {
+                    "were put in their safe state first"
+                }
+            ));
+            EXIT_PANIC
+        }
+        Some((LoopExit::ClockFailed(e), _)) => {
+            say(format!(
+                "the loop's clock failed: {e}; outputs in their safe state"
+            ));
+            EXIT_ERROR
+        }
+        None => {
+            say("the RT thread died outside its panic guard");
+            EXIT_PANIC
+        }
+    };
+    ExitCode::from(code)
+}

@@ -1,0 +1,9 @@
+//! `selfsensed --config FILE`: the selfsense real-time daemon. Exit codes: see the library.
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+fn main() -> ExitCode {
+    selfsense_daemon::run(selfsense_daemon::Args::parse())
+}

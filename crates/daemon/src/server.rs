@@ -1,0 +1,931 @@
+//! The control socket: a Unix stream socket speaking the line-delimited JSON protocol of
+//! `selfsense-proto` (v1), plus two daemon extensions (`sim-contact`, `clear-fault`).
+//!
+//! One accept thread; one thread per client, at most `max_clients` (more are answered with
+//! an error and closed). Every request is validated and prepared here, off the RT thread:
+//! waveforms are built and range-checked, files read and parsed; only then does a
+//! prepared command go into the loop's wait-free mailbox. A line longer than
+//! [`MAX_LINE_BYTES`] is answered with `line-too-long` and the connection closed; a client
+//! that sends no complete request for `client_idle_timeout_s` (and is not watching) is told
+//! so and closed; a client that does not read its replies is cut off by a write timeout.
+//! None of it can stall the loop: the loop never waits for this side.
+
+use std::io::{ErrorKind as IoKind, Read, Write};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use selfsense_engine::{Command as EngineCommand, Table, Waveform as EngineWave};
+use selfsense_proto::request::{
+    Command, Mode as ProtoMode, RampPace, RecordFormat, Reference, Request, Signal, Waveform,
+};
+use selfsense_proto::status::{
+    ChannelStatus, ContactState, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
+    StatusReport,
+};
+use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
+use selfsense_proto::units::{parse_expect, Dimension};
+use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
+use selfsense_record::RecordingInfo;
+use selfsense_rt::ring::CommandSender;
+use selfsense_rt::runner::{LoopControl, LoopPhase};
+use selfsense_rt::stats::StatsReader;
+use selfsense_telemetry::{events, Mode};
+use serde_json::Value;
+
+use crate::logger::{LoggerMsg, LoggerShared};
+use crate::task::{FaultCause, RtCommand, RtShared, SimContact};
+
+/// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS`.
+pub const EXTENSION_COMMANDS: &[&str] = &["sim-contact", "clear-fault"];
+
+/// The largest reference file read, bytes.
+pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
+
+/// One channel's limits, from its model.
+#[derive(Debug, Clone, Copy)]
+pub struct ChannelLimits {
+    /// As `limits` reports them.
+    pub limits: Limits,
+}
+
+/// What the main thread hears from the server.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MainEvent {
+    /// A `shutdown` request.
+    Shutdown,
+}
+
+/// Everything the client threads share.
+pub struct ServerCtx {
+    /// The loop's mailbox (one producer: serialised by the lock, never held across I/O).
+    pub commands: Mutex<CommandSender<RtCommand>>,
+    /// The logger's requests.
+    pub logger_tx: Mutex<mpsc::Sender<LoggerMsg>>,
+    /// Latest telemetry and recorder state.
+    pub logger: Arc<LoggerShared>,
+    /// RT-published state.
+    pub rt: Arc<RtShared>,
+    /// Loop timing.
+    pub stats: StatsReader,
+    /// Loop phase and heartbeat.
+    pub control: LoopControl,
+    /// What the RT thread was granted.
+    pub grant: RealtimeGrant,
+    /// Per-channel limits.
+    pub limits: Vec<ChannelLimits>,
+    /// Loop rate, Hz.
+    pub sample_rate_hz: f64,
+    /// `sim` or `comedi`.
+    pub backend: &'static str,
+    /// Where pathless recordings go.
+    pub recording_dir: PathBuf,
+    /// Metadata of every recording.
+    pub recording_info: RecordingInfo,
+    /// Overrun limit (for the fault message).
+    pub overrun_limit: u64,
+    /// To the main thread.
+    pub events: Mutex<mpsc::Sender<MainEvent>>,
+    /// Clients connected now.
+    pub clients: AtomicUsize,
+    /// Clients at once.
+    pub max_clients: usize,
+    /// Idle timeout.
+    pub idle_timeout: Duration,
+    /// The daemon is shutting down: clients are closed.
+    pub stopping: AtomicBool,
+}
+
+fn err(code: ErrorCode, msg: impl Into<String>) -> ErrorBody {
+    ErrorBody::new(code, msg)
+}
+
+fn um(v: f64) -> String {
+    format!("{:.4} um", v * 1e6)
+}
+
+impl ServerCtx {
+    fn send(&self, cmd: RtCommand) -> Result<(), ErrorBody> {
+        if self.control.phase() != LoopPhase::Running {
+            return Err(err(
+                ErrorCode::Fault,
+                "the real-time loop is not running (see the daemon's log)",
+            ));
+        }
+        let mut tx = match self.commands.lock() {
+            Ok(t) => t,
+            Err(p) => p.into_inner(),
+        };
+        tx.send(cmd).map_err(|_| {
+            err(
+                ErrorCode::BadState,
+                "the loop's command queue is full: retry in a moment",
+            )
+        })
+    }
+
+    fn channels(&self) -> usize {
+        self.limits.len()
+    }
+
+    fn check_channel(&self, c: Option<u8>) -> Result<std::ops::Range<usize>, ErrorBody> {
+        match c {
+            None => Ok(0..self.channels()),
+            Some(c) if (c as usize) < self.channels() => Ok(c as usize..c as usize + 1),
+            Some(c) => Err(err(
+                ErrorCode::BadValue,
+                format!(
+                    "channel {c} does not exist: this daemon has {} channel(s), 0 to {}",
+                    self.channels(),
+                    self.channels() - 1
+                ),
+            )),
+        }
+    }
+
+    fn fault_reason(&self) -> String {
+        match self.rt.fault_cause() {
+            FaultCause::Overruns => format!(
+                "{} consecutive overruns (limit {}): outputs ramped to 0 V",
+                self.rt.fault_overruns(),
+                self.overrun_limit
+            ),
+            FaultCause::Engine => {
+                "a channel faulted (non-finite estimate or repeated I/O errors): outputs \
+                 ramped to 0 V"
+                    .into()
+            }
+            FaultCause::Commanded => "fault commanded".into(),
+            FaultCause::None => "fault".into(),
+        }
+    }
+
+    fn loop_state(&self, modes: &[Mode]) -> LoopState {
+        match self.control.phase() {
+            LoopPhase::Starting => return LoopState::Configured,
+            LoopPhase::Ended | LoopPhase::Panicked => {
+                return LoopState::Fault {
+                    reason: "the real-time loop has ended".into(),
+                }
+            }
+            LoopPhase::Running => {}
+        }
+        if self.rt.fault_cause() != FaultCause::None || modes.contains(&Mode::Fault) {
+            LoopState::Fault {
+                reason: self.fault_reason(),
+            }
+        } else if modes
+            .iter()
+            .any(|m| matches!(m, Mode::Observe | Mode::Control))
+        {
+            LoopState::Active
+        } else {
+            LoopState::Inactive
+        }
+    }
+
+    /// The status report (and the daemon's extra fields, as JSON).
+    pub fn status(&self) -> (StatusReport, Value) {
+        let latest = self.logger.latest();
+        let modes: Vec<Mode> = latest
+            .frames
+            .iter()
+            .map(|f| f.map_or(Mode::Off, |f| f.mode))
+            .collect();
+        let reason = self.fault_reason();
+        let channels = latest
+            .frames
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                let f = f.unwrap_or(selfsense_telemetry::Frame::EMPTY);
+                let contact = f.events & events::CONTACT != 0;
+                ChannelStatus {
+                    channel: i as u8,
+                    mode: match f.mode {
+                        Mode::Observe => ProtoMode::Observe,
+                        Mode::Control => ProtoMode::Control,
+                        Mode::Off | Mode::Fault => ProtoMode::Off,
+                    },
+                    contact: if contact {
+                        ContactState::Contact
+                    } else {
+                        ContactState::Free
+                    },
+                    contact_weight: f64::NAN,
+                    y_ref_m: (f.mode == Mode::Control).then_some(f.y_ref_m),
+                    y_hat_m: f.y_hat_m,
+                    f_hat_n: f.f_hat_n,
+                    u_v: f.u_v,
+                    uo_v: f.uo_v,
+                    fault: (f.mode == Mode::Fault).then(|| reason.clone()),
+                }
+            })
+            .collect();
+        let rec = self.logger.recorder();
+        let report = StatusReport {
+            loop_state: self.loop_state(&modes),
+            sample_rate_hz: self.sample_rate_hz,
+            channels,
+            timing: Some(self.stats.snapshot()),
+            realtime: Some(self.grant.clone()),
+            recording: rec.active.as_ref().map(|(p, f)| ProtoRec {
+                path: p.display().to_string(),
+                format: *f,
+            }),
+            telemetry_dropped: latest.dropped_total,
+        };
+        let extra = serde_json::json!({
+            "backend": self.backend,
+            "ticks": self.control.heartbeat(),
+            "recording_error": rec.error,
+            "last_recording": rec.last.map(|p| p.display().to_string()),
+            "modes": modes.iter().map(|m| m.as_str()).collect::<Vec<_>>(),
+        });
+        (report, extra)
+    }
+
+    fn current(&self, channel: usize, signal: Signal) -> f64 {
+        let latest = self.logger.latest();
+        let f = latest.frames.get(channel).copied().flatten();
+        match (f, signal) {
+            (Some(f), Signal::Displacement) if f.mode == Mode::Control && f.y_ref_m.is_finite() => {
+                f.y_ref_m
+            }
+            (Some(f), Signal::Displacement) if f.y_hat_m.is_finite() => f.y_hat_m,
+            (Some(f), Signal::Voltage) if f.u_v.is_finite() => f.u_v,
+            _ => 0.0,
+        }
+    }
+
+    fn check_range(&self, ch: usize, signal: Signal, w: &EngineWave) -> Result<(), ErrorBody> {
+        let (lo, hi) = w.bounds();
+        let l = &self.limits[ch].limits;
+        match signal {
+            Signal::Displacement => {
+                if lo < l.y_ref_min_m || hi > l.y_ref_max_m {
+                    return Err(err(
+                        ErrorCode::NotPermitted,
+                        format!(
+                            "the reference spans {} to {}, outside channel {ch}'s range {} to \
+                             {} (limits.y_ref_min_um / y_ref_max_um of its model)",
+                            um(lo),
+                            um(hi),
+                            um(l.y_ref_min_m),
+                            um(l.y_ref_max_m)
+                        ),
+                    ));
+                }
+            }
+            Signal::Voltage => {
+                if lo.abs().max(hi.abs()) > l.u_max_v {
+                    return Err(err(
+                        ErrorCode::NotPermitted,
+                        format!(
+                            "the voltage reaches {:.3} V, beyond channel {ch}'s limit +/-{} V \
+                             (limits.u_max_v of its model)",
+                            lo.abs().max(hi.abs()),
+                            l.u_max_v
+                        ),
+                    ));
+                }
+            }
+            Signal::Force => {}
+        }
+        Ok(())
+    }
+
+    fn build_wave(&self, ch: usize, w: &Waveform) -> Result<(Signal, EngineWave), ErrorBody> {
+        let bad = |e: selfsense_engine::WaveformError| err(ErrorCode::BadValue, e.to_string());
+        let (signal, wave) = match w {
+            Waveform::Hold { signal, value } => (*signal, EngineWave::Constant(*value)),
+            Waveform::Step { signal, to, at_s } => {
+                let from = self.current(ch, *signal);
+                let pts = if *at_s > 0.0 {
+                    vec![(0.0, from), (*at_s, *to)]
+                } else {
+                    vec![(0.0, *to)]
+                };
+                (*signal, EngineWave::Steps(Table::new(pts).map_err(bad)?))
+            }
+            Waveform::Ramp { signal, to, pace } => {
+                let from = self.current(ch, *signal);
+                let dur = match pace {
+                    RampPace::DurationS(d) => *d,
+                    RampPace::RatePerS(r) => (to - from).abs() / r,
+                };
+                let pts = if dur > 0.0 && dur.is_finite() {
+                    vec![(0.0, from), (dur, *to)]
+                } else {
+                    vec![(0.0, *to)]
+                };
+                (*signal, EngineWave::Linear(Table::new(pts).map_err(bad)?))
+            }
+            Waveform::Sine {
+                signal,
+                amplitude,
+                frequency_hz,
+                offset,
+                cycles,
+            } => (
+                *signal,
+                EngineWave::sine(*amplitude, *frequency_hz, *offset, *cycles).map_err(bad)?,
+            ),
+            Waveform::File { path } => {
+                let t = read_table(Path::new(path))?;
+                let pts: Vec<(f64, f64)> = t
+                    .times_s
+                    .iter()
+                    .copied()
+                    .zip(t.values.iter().copied())
+                    .collect();
+                (t.signal, EngineWave::Linear(Table::new(pts).map_err(bad)?))
+            }
+        };
+        if signal == Signal::Force {
+            return Err(err(
+                ErrorCode::NotPermitted,
+                "force references are not supported: the loop controls the displacement \
+                 (give a displacement such as 5um, or a voltage such as 20V for observe mode)",
+            ));
+        }
+        self.check_range(ch, signal, &wave)?;
+        Ok((signal, wave))
+    }
+
+    fn reference(&self, r: &Reference) -> Result<Payload, ErrorBody> {
+        let range = self.check_channel(r.channel)?;
+        // Prepare every channel's waveform before sending any, so that a refusal leaves the
+        // loop untouched.
+        let mut prepared = Vec::new();
+        for ch in range {
+            let (signal, wave) = self.build_wave(ch, &r.waveform)?;
+            prepared.push((ch, signal, wave));
+        }
+        for (ch, signal, wave) in prepared {
+            let wave = Box::new(wave);
+            let channel = ch as u8;
+            self.send(RtCommand::Engine(match signal {
+                Signal::Voltage => EngineCommand::SetVoltage { channel, wave },
+                _ => EngineCommand::SetReference { channel, wave },
+            }))?;
+        }
+        Ok(Payload::Ack)
+    }
+
+    fn record_start(&self, path: Option<&str>, format: RecordFormat) -> Result<Payload, ErrorBody> {
+        if format == RecordFormat::Hdf5 {
+            return Err(err(
+                ErrorCode::NotPermitted,
+                "HDF5 recording is not in this build: use format csv (the default)",
+            ));
+        }
+        let (dir, name) = resolve_record_path(path, &self.recording_dir)?;
+        let (tx, rx) = mpsc::channel();
+        self.logger_send(LoggerMsg::Start {
+            dir,
+            name,
+            info: self.recording_info.clone(),
+            reply: tx,
+        })?;
+        match rx.recv_timeout(Duration::from_secs(10)) {
+            Ok(Ok(p)) => Ok(Payload::Recording(ProtoRec {
+                path: p.display().to_string(),
+                format,
+            })),
+            Ok(Err(m)) => Err(err(ErrorCode::BadState, m)),
+            Err(_) => Err(err(ErrorCode::Internal, "the logger did not answer")),
+        }
+    }
+
+    fn record_stop(&self) -> Result<Payload, ErrorBody> {
+        let (tx, rx) = mpsc::channel();
+        self.logger_send(LoggerMsg::Stop { reply: tx })?;
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(Ok(p)) => Ok(Payload::Recording(ProtoRec {
+                path: p.display().to_string(),
+                format: RecordFormat::Csv,
+            })),
+            Ok(Err(m)) => Err(err(ErrorCode::BadState, m)),
+            Err(_) => Err(err(ErrorCode::Internal, "the logger did not answer")),
+        }
+    }
+
+    fn logger_send(&self, m: LoggerMsg) -> Result<(), ErrorBody> {
+        let tx = match self.logger_tx.lock() {
+            Ok(t) => t,
+            Err(p) => p.into_inner(),
+        };
+        tx.send(m)
+            .map_err(|_| err(ErrorCode::Internal, "the logger thread has ended"))
+    }
+
+    /// Executes one decoded request.
+    fn execute(
+        &self,
+        req: &Request,
+        watch: &mut Option<Receiver<selfsense_proto::status::WatchFrame>>,
+    ) -> Result<Payload, ErrorBody> {
+        if self.stopping.load(Ordering::Acquire)
+            && !matches!(req.command, Command::Status | Command::Limits)
+        {
+            return Err(err(ErrorCode::BadState, "the daemon is shutting down"));
+        }
+        match &req.command {
+            Command::Status => {
+                let (report, _) = self.status();
+                Ok(Payload::Status(Box::new(report)))
+            }
+            Command::Mode { mode, channel } => {
+                let range = self.check_channel(*channel)?;
+                let latest = self.logger.latest();
+                for ch in range {
+                    if latest.frames[ch].is_some_and(|f| f.mode == Mode::Fault) {
+                        return Err(err(
+                            ErrorCode::Fault,
+                            format!(
+                                "channel {ch} is in fault ({}): clear it first with \
+                                 `selfsense clear-fault`",
+                                self.fault_reason()
+                            ),
+                        ));
+                    }
+                }
+                let mode = match mode {
+                    ProtoMode::Observe => Mode::Observe,
+                    ProtoMode::Control => Mode::Control,
+                    ProtoMode::Off => Mode::Off,
+                };
+                self.send(RtCommand::Engine(EngineCommand::SetMode {
+                    channel: *channel,
+                    mode,
+                }))?;
+                Ok(Payload::Ack)
+            }
+            Command::Ref(r) => self.reference(r),
+            Command::RecordStart { path, format } => self.record_start(path.as_deref(), *format),
+            Command::RecordStop => self.record_stop(),
+            Command::ResetChargeAmp { channel } => {
+                self.check_channel(*channel)?;
+                self.send(RtCommand::Engine(EngineCommand::ResetChargeAmp {
+                    channel: *channel,
+                }))?;
+                Ok(Payload::Ack)
+            }
+            Command::Limits => Ok(Payload::Limits(self.limits[0].limits)),
+            Command::Watch { rate_hz } => {
+                if *rate_hz == 0.0 {
+                    *watch = None;
+                    return Ok(Payload::Watching { rate_hz: 0.0 });
+                }
+                let every = (self.sample_rate_hz / rate_hz).round().max(1.0) as u64;
+                let (tx, rx) = mpsc::sync_channel(8);
+                self.logger_send(LoggerMsg::Watch {
+                    every_ticks: every,
+                    tx,
+                })?;
+                *watch = Some(rx);
+                Ok(Payload::Watching { rate_hz: *rate_hz })
+            }
+            Command::Shutdown => {
+                let tx = match self.events.lock() {
+                    Ok(t) => t,
+                    Err(p) => p.into_inner(),
+                };
+                let _ = tx.send(MainEvent::Shutdown);
+                Ok(Payload::Ack)
+            }
+            other => Err(err(
+                ErrorCode::UnknownCommand,
+                format!(
+                    "command '{}' is not implemented by this daemon",
+                    other.name()
+                ),
+            )),
+        }
+    }
+
+    fn extension(
+        &self,
+        cmd: &str,
+        map: &serde_json::Map<String, Value>,
+    ) -> Result<Payload, ErrorBody> {
+        let allowed: &[&str] = match cmd {
+            "sim-contact" => &["channel", "position", "k_env_n_per_m"],
+            _ => &[],
+        };
+        for k in map.keys() {
+            if !["v", "id", "cmd"].contains(&k.as_str()) && !allowed.contains(&k.as_str()) {
+                let takes = if allowed.is_empty() {
+                    "it takes no fields besides v, id, cmd".to_string()
+                } else {
+                    format!("allowed fields are v, id, cmd, {}", allowed.join(", "))
+                };
+                return Err(err(
+                    ErrorCode::UnknownField,
+                    format!("unknown field '{}' for command '{cmd}': {takes}", clip(k)),
+                ));
+            }
+        }
+        if self.stopping.load(Ordering::Acquire) {
+            return Err(err(ErrorCode::BadState, "the daemon is shutting down"));
+        }
+        match cmd {
+            "clear-fault" => {
+                self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
+                Ok(Payload::Ack)
+            }
+            _ => {
+                if self.backend != "sim" {
+                    return Err(err(
+                        ErrorCode::NotPermitted,
+                        format!(
+                            "sim-contact moves the simulated object: this daemon drives the \
+                             {} backend",
+                            self.backend
+                        ),
+                    ));
+                }
+                let channel =
+                    match map.get("channel") {
+                        None | Some(Value::Null) => None,
+                        Some(v) => match v.as_u64() {
+                            Some(c) if c <= 255 => Some(c as u8),
+                            _ => return Err(err(
+                                ErrorCode::BadField,
+                                "field 'channel' of 'sim-contact' must be a non-negative integer",
+                            )),
+                        },
+                    };
+                let range = self.check_channel(channel)?;
+                let contact = match map.get("position") {
+                    None | Some(Value::Null) => None,
+                    Some(Value::String(s)) => {
+                        let y = parse_expect("position", s, Dimension::Length)
+                            .map_err(|e| err(ErrorCode::BadValue, e.to_string()))?;
+                        let k = match map.get("k_env_n_per_m") {
+                            None | Some(Value::Null) => 2000.0,
+                            Some(v) => match v.as_f64() {
+                                Some(k) if k.is_finite() && k >= 0.0 => k,
+                                _ => {
+                                    return Err(err(
+                                        ErrorCode::BadValue,
+                                        "k_env_n_per_m must be a number >= 0 (N/m)",
+                                    ))
+                                }
+                            },
+                        };
+                        Some(SimContact {
+                            y_c_m: y,
+                            k_env_n_per_m: k,
+                        })
+                    }
+                    Some(_) => {
+                        return Err(err(
+                            ErrorCode::BadField,
+                            "field 'position' of 'sim-contact' must be a string with a unit \
+                             (\"8um\"), or null to remove the object",
+                        ))
+                    }
+                };
+                for ch in range {
+                    self.send(RtCommand::SimContact {
+                        channel: ch as u8,
+                        contact,
+                    })?;
+                }
+                Ok(Payload::Ack)
+            }
+        }
+    }
+
+    /// Answers one line. `None` for a blank line.
+    fn answer(
+        &self,
+        line: &[u8],
+        watch: &mut Option<Receiver<selfsense_proto::status::WatchFrame>>,
+    ) -> Option<String> {
+        if line.iter().all(|b| b.is_ascii_whitespace()) {
+            return None;
+        }
+        // Extensions first: a JSON object whose cmd is one of ours, with v = 1.
+        if let Ok(Value::Object(map)) = serde_json::from_slice::<Value>(line) {
+            if let Some(Value::String(cmd)) = map.get("cmd") {
+                if EXTENSION_COMMANDS.contains(&cmd.as_str())
+                    && map.get("v").and_then(Value::as_u64) == Some(1)
+                {
+                    let id = map.get("id").and_then(Value::as_u64);
+                    let out = self.extension(cmd, &map);
+                    return Some(ServerMessage::Response { id, outcome: out }.encode_line());
+                }
+            }
+        }
+        let req = match Request::decode(line) {
+            Ok(r) => r,
+            Err(mut e) => {
+                if e.error.code == ErrorCode::UnknownCommand {
+                    e.error.message = format!(
+                        "{}, and this daemon's {}",
+                        e.error.message,
+                        EXTENSION_COMMANDS.join(", ")
+                    );
+                }
+                return Some(ServerMessage::from_decode_error(e).encode_line());
+            }
+        };
+        if let Command::Status = req.command {
+            // The status carries the daemon's extra fields next to the protocol's.
+            let (report, extra) = self.status();
+            let mut msg =
+                serde_json::to_value(ServerMessage::ok(req.id, Payload::Status(Box::new(report))))
+                    .unwrap_or(Value::Null);
+            if let (Some(obj), Value::Object(extra)) =
+                (msg.get_mut("result").and_then(Value::as_object_mut), extra)
+            {
+                for (k, v) in extra {
+                    obj.insert(k, v);
+                }
+            }
+            return Some(msg.to_string() + "\n");
+        }
+        let outcome = self.execute(&req, watch);
+        Some(
+            ServerMessage::Response {
+                id: req.id,
+                outcome,
+            }
+            .encode_line(),
+        )
+    }
+}
+
+fn clip(s: &str) -> String {
+    if s.chars().count() > 64 {
+        s.chars().take(64).collect::<String>() + "..."
+    } else {
+        s.to_string()
+    }
+}
+
+fn read_table(path: &Path) -> Result<WaveformTable, ErrorBody> {
+    if !path.is_absolute() {
+        return Err(err(
+            ErrorCode::BadValue,
+            format!(
+                "reference file '{}' is not an absolute path (the CLI makes it absolute)",
+                path.display()
+            ),
+        ));
+    }
+    let meta = std::fs::metadata(path).map_err(|e| {
+        err(
+            ErrorCode::BadValue,
+            format!("cannot read reference file {}: {e}", path.display()),
+        )
+    })?;
+    if meta.len() > MAX_TABLE_FILE_BYTES {
+        return Err(err(
+            ErrorCode::BadValue,
+            format!(
+                "reference file {} is {} bytes: at most {MAX_TABLE_FILE_BYTES}",
+                path.display(),
+                meta.len()
+            ),
+        ));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| {
+        err(
+            ErrorCode::BadValue,
+            format!("cannot read reference file {}: {e}", path.display()),
+        )
+    })?;
+    WaveformTable::parse(&text, MAX_TABLE_POINTS)
+        .map_err(|e| err(ErrorCode::BadValue, format!("{}: {e}", path.display())))
+}
+
+/// Where `record start [path]` writes: `(dir, stem)`. `x.csv` names the file; an existing
+/// directory gets a time-stamped name; any other path names the file without its `.csv`.
+pub fn resolve_record_path(
+    path: Option<&str>,
+    default_dir: &Path,
+) -> Result<(PathBuf, String), ErrorBody> {
+    let stamp = || {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_secs())
+            .unwrap_or(0);
+        format!("selfsense-{secs}")
+    };
+    let Some(p) = path else {
+        return Ok((default_dir.to_owned(), stamp()));
+    };
+    let p = Path::new(p);
+    if !p.is_absolute() {
+        return Err(err(
+            ErrorCode::BadValue,
+            format!(
+                "recording path '{}' is not absolute (the CLI makes it absolute)",
+                p.display()
+            ),
+        ));
+    }
+    if p.is_dir() {
+        return Ok((p.to_owned(), stamp()));
+    }
+    let dir = p.parent().unwrap_or(Path::new("/")).to_owned();
+    let file = p
+        .file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let stem = file.strip_suffix(".csv").unwrap_or(&file).to_string();
+    if stem.is_empty() || stem.starts_with('.') {
+        return Err(err(
+            ErrorCode::BadValue,
+            format!("recording path '{}' has no usable file name", p.display()),
+        ));
+    }
+    if !dir.is_dir() {
+        return Err(err(
+            ErrorCode::BadValue,
+            format!("directory {} does not exist", dir.display()),
+        ));
+    }
+    Ok((dir, stem))
+}
+
+fn write_line(stream: &mut UnixStream, line: &str) -> bool {
+    stream.write_all(line.as_bytes()).is_ok()
+}
+
+/// Serves one client until it closes, errs, idles or the daemon stops.
+pub fn serve_client(ctx: &ServerCtx, mut stream: UnixStream) {
+    let _ = stream.set_write_timeout(Some(Duration::from_secs(2)));
+    let mut pending: Vec<u8> = Vec::new();
+    let mut buf = [0u8; 8192];
+    let mut last_request = Instant::now();
+    let mut watch: Option<Receiver<selfsense_proto::status::WatchFrame>> = None;
+    loop {
+        if ctx.stopping.load(Ordering::Acquire) {
+            return;
+        }
+        let timeout = if watch.is_some() { 10 } else { 100 };
+        let _ = stream.set_read_timeout(Some(Duration::from_millis(timeout)));
+        if let Some(rx) = &watch {
+            loop {
+                match rx.try_recv() {
+                    Ok(f) => {
+                        if !write_line(&mut stream, &ServerMessage::Frame(f).encode_line()) {
+                            return;
+                        }
+                    }
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        watch = None;
+                        break;
+                    }
+                }
+            }
+        }
+        match stream.read(&mut buf) {
+            Ok(0) => return,
+            Ok(n) => {
+                pending.extend_from_slice(&buf[..n]);
+                while let Some(i) = pending.iter().position(|&b| b == b'\n') {
+                    let mut line: Vec<u8> = pending.drain(..=i).collect();
+                    line.pop();
+                    if line.last() == Some(&b'\r') {
+                        line.pop();
+                    }
+                    last_request = Instant::now();
+                    if line.len() > MAX_LINE_BYTES {
+                        let _ = write_line(&mut stream, &too_long());
+                        return;
+                    }
+                    if let Some(reply) = ctx.answer(&line, &mut watch) {
+                        if !write_line(&mut stream, &reply) {
+                            return;
+                        }
+                    }
+                }
+                if pending.len() > MAX_LINE_BYTES {
+                    let _ = write_line(&mut stream, &too_long());
+                    return;
+                }
+            }
+            Err(e) if matches!(e.kind(), IoKind::WouldBlock | IoKind::TimedOut) => {
+                if watch.is_none() && last_request.elapsed() >= ctx.idle_timeout {
+                    let _ = write_line(
+                        &mut stream,
+                        &ServerMessage::error(
+                            None,
+                            ErrorCode::BadState,
+                            format!(
+                                "no complete request for {:.1} s: the connection is closed",
+                                ctx.idle_timeout.as_secs_f64()
+                            ),
+                        )
+                        .encode_line(),
+                    );
+                    return;
+                }
+            }
+            Err(e) if e.kind() == IoKind::Interrupted => {}
+            Err(_) => return,
+        }
+    }
+}
+
+fn too_long() -> String {
+    ServerMessage::error(
+        None,
+        ErrorCode::LineTooLong,
+        format!("request line longer than {MAX_LINE_BYTES} bytes: the connection is closed"),
+    )
+    .encode_line()
+}
+
+/// Accepts clients until the daemon stops. Runs on its own thread.
+pub fn accept_loop(ctx: Arc<ServerCtx>, listener: UnixListener) {
+    let _ = listener.set_nonblocking(true);
+    while !ctx.stopping.load(Ordering::Acquire) {
+        match listener.accept() {
+            Ok((mut stream, _)) => {
+                let _ = stream.set_nonblocking(false);
+                let n = ctx.clients.fetch_add(1, Ordering::AcqRel);
+                if n >= ctx.max_clients {
+                    ctx.clients.fetch_sub(1, Ordering::AcqRel);
+                    let _ = stream.set_write_timeout(Some(Duration::from_millis(200)));
+                    let _ = write_line(
+                        &mut stream,
+                        &ServerMessage::error(
+                            None,
+                            ErrorCode::NotPermitted,
+                            format!(
+                                "too many clients ({} connected, daemon.max_clients = {}): \
+                                 try again later",
+                                n, ctx.max_clients
+                            ),
+                        )
+                        .encode_line(),
+                    );
+                    continue;
+                }
+                let c = ctx.clone();
+                let spawned = std::thread::Builder::new()
+                    .name("selfsense-client".into())
+                    .stack_size(256 * 1024)
+                    .spawn(move || {
+                        serve_client(&c, stream);
+                        c.clients.fetch_sub(1, Ordering::AcqRel);
+                    });
+                if spawned.is_err() {
+                    ctx.clients.fetch_sub(1, Ordering::AcqRel);
+                }
+            }
+            Err(e) if e.kind() == IoKind::WouldBlock => {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            Err(e) if e.kind() == IoKind::Interrupted => {}
+            Err(_) => std::thread::sleep(Duration::from_millis(50)),
+        }
+    }
+}
+
+/// Binds the socket: refuses if another daemon answers on it, removes a stale one, sets mode
+/// 0660 and the group.
+pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListener> {
+    use anyhow::Context;
+    use std::os::unix::fs::PermissionsExt;
+    if path.exists() {
+        if UnixStream::connect(path).is_ok() {
+            anyhow::bail!(
+                "{}: another selfsensed is listening on this socket",
+                path.display()
+            );
+        }
+        std::fs::remove_file(path)
+            .with_context(|| format!("removing the stale socket {}", path.display()))?;
+    }
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() && !dir.is_dir() {
+            anyhow::bail!(
+                "{}: directory {} does not exist (systemd creates /run/selfsense with \
+                 RuntimeDirectory=selfsense)",
+                path.display(),
+                dir.display()
+            );
+        }
+    }
+    let listener =
+        UnixListener::bind(path).with_context(|| format!("binding {}", path.display()))?;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o660))
+        .with_context(|| format!("chmod 0660 {}", path.display()))?;
+    if let Some((name, gid)) = group {
+        std::os::unix::fs::chown(path, None, Some(gid))
+            .with_context(|| format!("chgrp {name} {}", path.display()))?;
+    }
+    Ok(listener)
+}

@@ -1,0 +1,264 @@
+//! The RT thread's work: one [`LoopTask`] over a backend, run by `selfsense_rt::runner`.
+//!
+//! Each tick: at most [`COMMANDS_PER_TICK`] prepared commands from the mailbox are applied
+//! (replaced waveforms go back to the non-RT side through a second wait-free queue), the
+//! engine ticks (read, observe, control, clamp, write), and one [`Frame`] per channel is
+//! pushed into the telemetry ring, stamped with the drop count and the overrun bit. After
+//! `overrun_limit` consecutive overruns the engine enters fault (outputs ramp to 0 V).
+//! A [`RtCommand::Shutdown`] sets every channel off; the loop stops once all outputs are at
+//! 0 V. RT-safe: [`LoopTask::tick`] allocates nothing, takes no lock and makes no syscall
+//! but the backend's I/O (`tests/no_alloc.rs` counts).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::Arc;
+
+use selfsense_engine::{Command, Engine, Garbage};
+use selfsense_hal::Daq;
+use selfsense_rt::ring::{CommandReceiver, CommandSender, TelemetryProducer};
+use selfsense_rt::runner::{Task, TickControl};
+use selfsense_rt::TickInfo;
+use selfsense_telemetry::{events, Frame, Mode};
+
+/// Commands applied per tick at most (the rest wait for the next tick).
+pub const COMMANDS_PER_TICK: usize = 4;
+
+/// An object at the tip of a simulated channel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimContact {
+    /// Position of the object's surface, m.
+    pub y_c_m: f64,
+    /// Its stiffness, N/m.
+    pub k_env_n_per_m: f64,
+}
+
+/// A backend the daemon can drive: a [`Daq`] that may also simulate.
+pub trait Backend: Daq + Send + 'static {
+    /// Puts (or removes) an object at the tip of a simulated channel. Returns false where
+    /// the backend cannot (real hardware). RT-safe: yes.
+    fn set_sim_contact(&mut self, channel: usize, contact: Option<SimContact>) -> bool {
+        let _ = (channel, contact);
+        false
+    }
+}
+
+impl Backend for selfsense_plant::SimulatedPlant {
+    fn set_sim_contact(&mut self, channel: usize, contact: Option<SimContact>) -> bool {
+        let c = contact.map(|c| selfsense_plant::Contact::new(c.y_c_m, c.k_env_n_per_m));
+        self.set_contact(channel, c).is_ok()
+    }
+}
+
+impl Backend for selfsense_comedi::ComediDaq {}
+
+/// What the non-RT side sends to the loop.
+#[derive(Debug)]
+pub enum RtCommand {
+    /// An engine command (mode, reference, voltage, reset, fault).
+    Engine(Command),
+    /// Move the simulated object.
+    SimContact {
+        /// Channel.
+        channel: u8,
+        /// The object, or none.
+        contact: Option<SimContact>,
+    },
+    /// Ramp every output to 0 V, then end the loop.
+    Shutdown,
+}
+
+/// Why the loop is in fault, as the RT side knows it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum FaultCause {
+    /// No fault.
+    None = 0,
+    /// Too many consecutive overruns.
+    Overruns = 1,
+    /// A channel entered fault on its own (non-finite estimate, I/O errors).
+    Engine = 2,
+    /// A `fault` command.
+    Commanded = 3,
+}
+
+/// State the RT side publishes for the non-RT side (atomics only).
+#[derive(Debug, Default)]
+pub struct RtShared {
+    fault_cause: AtomicU8,
+    fault_overruns: AtomicU64,
+    outputs_at_zero: AtomicBool,
+    stopping: AtomicBool,
+}
+
+impl RtShared {
+    /// Why the loop is in fault. RT-safe: yes.
+    pub fn fault_cause(&self) -> FaultCause {
+        match self.fault_cause.load(Ordering::Acquire) {
+            1 => FaultCause::Overruns,
+            2 => FaultCause::Engine,
+            3 => FaultCause::Commanded,
+            _ => FaultCause::None,
+        }
+    }
+
+    /// The consecutive overruns that caused an overrun fault.
+    pub fn fault_overruns(&self) -> u64 {
+        self.fault_overruns.load(Ordering::Acquire)
+    }
+
+    /// Every output was at 0 V after the last tick.
+    pub fn outputs_at_zero(&self) -> bool {
+        self.outputs_at_zero.load(Ordering::Acquire)
+    }
+
+    /// A shutdown is under way.
+    pub fn stopping(&self) -> bool {
+        self.stopping.load(Ordering::Acquire)
+    }
+}
+
+/// The RT task over backend `D`.
+pub struct LoopTask<D: Backend> {
+    engine: Engine<D>,
+    mailbox: CommandReceiver<RtCommand>,
+    garbage: CommandSender<Garbage>,
+    telemetry: TelemetryProducer<Frame>,
+    shared: Arc<RtShared>,
+    overrun_limit: u64,
+    stopping: bool,
+}
+
+impl<D: Backend> LoopTask<D> {
+    /// A task (allocates nothing more; not RT).
+    pub fn new(
+        engine: Engine<D>,
+        mailbox: CommandReceiver<RtCommand>,
+        garbage: CommandSender<Garbage>,
+        telemetry: TelemetryProducer<Frame>,
+        shared: Arc<RtShared>,
+        overrun_limit: u64,
+    ) -> Self {
+        Self {
+            engine,
+            mailbox,
+            garbage,
+            telemetry,
+            shared,
+            overrun_limit,
+            stopping: false,
+        }
+    }
+
+    /// The engine (for tests).
+    pub fn engine(&self) -> &Engine<D> {
+        &self.engine
+    }
+
+    fn apply(&mut self, cmd: Command) {
+        let faulting = matches!(cmd, Command::Fault);
+        if let Some(g) = self.engine.apply(cmd) {
+            // A slot was checked before the command was taken: this cannot fail. If it
+            // did, the waveform would be freed here (a deallocation on the RT thread), but
+            // nothing would be lost.
+            let _ = self.garbage.send(g);
+        }
+        if faulting {
+            self.set_cause(FaultCause::Commanded);
+        }
+    }
+
+    fn set_cause(&self, c: FaultCause) {
+        let _ = self.shared.fault_cause.compare_exchange(
+            FaultCause::None as u8,
+            c as u8,
+            Ordering::AcqRel,
+            Ordering::Acquire,
+        );
+    }
+
+    fn handle(&mut self, cmd: RtCommand) {
+        match cmd {
+            RtCommand::Engine(c) => {
+                if matches!(c, Command::ClearFault) {
+                    self.shared
+                        .fault_cause
+                        .store(FaultCause::None as u8, Ordering::Release);
+                }
+                // During shutdown only the ramp down counts.
+                if !self.stopping {
+                    self.apply(c)
+                } else if let Command::SetReference { wave, .. }
+                | Command::SetVoltage { wave, .. } = c
+                {
+                    let _ = self.garbage.send(wave);
+                }
+            }
+            RtCommand::SimContact { channel, contact } => {
+                let _ = self
+                    .engine
+                    .daq_mut()
+                    .set_sim_contact(channel as usize, contact);
+            }
+            RtCommand::Shutdown => {
+                self.stopping = true;
+                self.shared.stopping.store(true, Ordering::Release);
+                self.apply(Command::SetMode {
+                    channel: None,
+                    mode: Mode::Off,
+                });
+            }
+        }
+    }
+}
+
+impl<D: Backend> Task for LoopTask<D> {
+    fn tick(&mut self, info: &TickInfo) -> TickControl {
+        for _ in 0..COMMANDS_PER_TICK {
+            // Room for the waveform a command may hand back, or the command waits.
+            if self.garbage.slots() == 0 {
+                break;
+            }
+            match self.mailbox.try_recv() {
+                Some(c) => self.handle(c),
+                None => break,
+            }
+        }
+        if self.overrun_limit > 0
+            && info.consecutive_overruns >= self.overrun_limit
+            && self.shared.fault_cause() == FaultCause::None
+        {
+            self.shared
+                .fault_overruns
+                .store(info.consecutive_overruns, Ordering::Release);
+            self.set_cause(FaultCause::Overruns);
+            let _ = self.engine.apply(Command::Fault);
+        }
+        let overrun = if info.overran { events::OVERRUN } else { 0 };
+        let mut any_fault = false;
+        let Self {
+            engine, telemetry, ..
+        } = self;
+        for f in engine.tick() {
+            any_fault |= f.mode == Mode::Fault;
+            let _ = telemetry.push_stamped(|d| Frame {
+                dropped: d.min(u64::from(u32::MAX)) as u32,
+                events: f.events | overrun,
+                ..*f
+            });
+        }
+        if any_fault {
+            self.set_cause(FaultCause::Engine);
+        }
+        let zero = self.engine.outputs_at_zero();
+        self.shared.outputs_at_zero.store(zero, Ordering::Release);
+        if self.stopping && zero {
+            TickControl::Stop
+        } else {
+            TickControl::Continue
+        }
+    }
+
+    fn safe_state(&mut self) {
+        let _ = self.engine.daq_mut().safe_state();
+        self.shared.outputs_at_zero.store(true, Ordering::Release);
+    }
+}
