@@ -52,10 +52,15 @@ def ensure_venv():
 
 ensure_venv()
 
+import warnings  # noqa: E402
+
 import numpy as np  # noqa: E402
 import control as ct  # noqa: E402
 import slycot  # noqa: E402
 import scipy  # noqa: E402
+
+# python-control's augw still uses its own deprecated connect().
+warnings.filterwarnings("ignore", category=FutureWarning)
 
 
 def tf_factored(gain, num, den):

@@ -515,6 +515,12 @@ impl Synthesis {
             self.gamma_opt,
             self.controller.order()
         ));
+        if let Some(k0) = self.controller.dc_gain() {
+            s.push_str(&format!(
+                "# Static gain K(0) = {k0:.6e} V/um; gain_v_per_um is the leading coefficient of \
+                 the monic factors (the high-frequency gain).\n"
+            ));
+        }
         s.push_str("[controller]\nkind = \"hinf\"\n");
         s.push_str(&format!("gain_v_per_um = {}\n", toml_f64(tf.gain)));
         s.push_str(&format!("num = {}\n", toml_factors(&tf.num)));
