@@ -72,6 +72,66 @@ impl CompensatedSum {
     }
 }
 
+/// Bouc-Wen state: `dh/dU = A d_p - (B sgn(dU) + G sgn(h)) h`, piecewise exponential.
+#[derive(Debug, Clone, Copy)]
+struct BoucWen {
+    a_dp: f64,
+    b: f64,
+    g: f64,
+    h_m: f64,
+}
+
+impl BoucWen {
+    /// Advances h over a monotone voltage change `du`; returns the new h. On each side of
+    /// h = 0 the equation is linear, `h = h_inf + (h0 - h_inf) e^{-k du}` with
+    /// `k = B sgn(du) + G sgn(h)` and `h_inf = A d_p / k`; h crosses 0 at most once per
+    /// monotone segment. RT-safe: yes.
+    #[inline]
+    fn step(&mut self, du: f64) -> f64 {
+        if du == 0.0 {
+            return self.h_m;
+        }
+        let sigma = du.signum();
+        let mut h = self.h_m;
+        let mut rem = du;
+        for _ in 0..2 {
+            // At h = 0 the slope is A d_p du: h leaves 0 on the side of du.
+            let eta = if h > 0.0 {
+                1.0
+            } else if h < 0.0 {
+                -1.0
+            } else {
+                sigma
+            };
+            let k = self.b * sigma + self.g * eta;
+            let end = if k == 0.0 {
+                h + self.a_dp * rem
+            } else {
+                let h_inf = self.a_dp / k;
+                h_inf + (h - h_inf) * (-k * rem).exp()
+            };
+            if end * eta >= 0.0 || h == 0.0 {
+                h = end;
+                break;
+            }
+            // Crosses 0 inside the step: go to h = 0, continue on the other side.
+            let x = if k == 0.0 {
+                -h / self.a_dp
+            } else {
+                let h_inf = self.a_dp / k;
+                ((h - h_inf) / -h_inf).ln() / k
+            };
+            h = 0.0;
+            if x.abs() >= rem.abs() {
+                break; // crosses at the very end (rounding)
+            }
+            rem -= x;
+        }
+        self.h_m = h;
+        h
+    }
+}
+
 /// The derived, validated constants of one channel.
 #[derive(Debug, Clone)]
 struct Consts {
@@ -111,6 +171,7 @@ pub(crate) struct Channel {
     weights: Vec<f64>,
     plays: Vec<f64>,
     creep: Vec<FirstOrderFoh>,
+    bouc_wen: Option<BoucWen>,
     pi_m: f64,
     creep_m: f64,
     y_dyn_m: f64,
@@ -182,6 +243,12 @@ impl Channel {
             weights: params.hysteresis.weights_m_per_v.clone(),
             plays: vec![0.0; params.hysteresis.thresholds_v.len()],
             creep,
+            bouc_wen: params.hysteresis.bouc_wen.map(|p| BoucWen {
+                a_dp: p.a * m.d_p_m_per_v,
+                b: p.b_per_v,
+                g: p.g_per_v,
+                h_m: 0.0,
+            }),
             pi_m: 0.0,
             creep_m: 0.0,
             y_dyn_m: 0.0,
@@ -312,7 +379,10 @@ impl Channel {
             // U is monotone within a tick (the target is constant), so evaluating the
             // rate-independent plays at the sub-step ends is exact.
             let pi0 = self.pi_m;
-            let pi1 = self.pi_step(u1);
+            let mut pi1 = self.pi_step(u1);
+            if let Some(bw) = self.bouc_wen.as_mut() {
+                pi1 -= bw.step(u1 - u0);
+            }
             self.y_dyn_m = self.dynamics.step(pi0, pi1);
             let mut creep = 0.0;
             for c in self.creep.iter_mut() {
@@ -466,6 +536,9 @@ impl Channel {
         self.dynamics.reset();
         self.plays.iter_mut().for_each(|p| *p = 0.0);
         self.creep.iter_mut().for_each(|c| c.reset());
+        if let Some(bw) = self.bouc_wen.as_mut() {
+            bw.h_m = 0.0;
+        }
         self.pi_m = 0.0;
         self.creep_m = 0.0;
         self.y_dyn_m = 0.0;

@@ -66,9 +66,9 @@ use selfsense_hal::{Daq, ErrorKind, ErrorType, Inputs, Outputs, Truth, MAX_CHANN
 
 use channel::Channel;
 pub use params::{
-    ChargeAmpParams, Contact, ContactSide, CreepParams, DaqParams, FaultInjection, FaultWindow,
-    HvAmpParams, HysteresisParams, MechanicsParams, NoiseBurst, PlantParams, Rail, RailFault,
-    TfParams,
+    BoucWenParams, ChargeAmpParams, Contact, ContactSide, CreepParams, DaqParams, FaultInjection,
+    FaultWindow, HvAmpParams, HysteresisParams, MechanicsParams, NoiseBurst, PlantParams, Rail,
+    RailFault, TfParams,
 };
 
 /// Building or reconfiguring the plant failed.

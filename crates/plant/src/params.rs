@@ -78,7 +78,8 @@ impl Default for MechanicsParams {
 /// `hysteresis_true(U) = sum_i w_i (U - p_i(U))`, where `p_i` is the play operator of
 /// threshold `r_i` (MODEL.md Eq. 28, `p_i(-1) = 0`). The actuator's quasi-static free
 /// displacement is then `d_p U - hysteresis_true(U)`, a PI whose linear (r = 0) weight
-/// is `d_p - sum w_i`. Empty lists: no hysteresis.
+/// is `d_p - sum w_i`. Empty lists: no hysteresis. An optional Bouc-Wen term adds to it
+/// (a loop shape no play operator reproduces exactly).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HysteresisParams {
@@ -87,6 +88,25 @@ pub struct HysteresisParams {
     /// Play weights w_i, m/V, non-negative, one per threshold; their sum must stay below
     /// d_p (the linear weight stays positive).
     pub weights_m_per_v: Vec<f64>,
+    /// A Bouc-Wen hysteresis added to the plays' deviation; absent by default.
+    pub bouc_wen: Option<BoucWenParams>,
+}
+
+/// The Bouc-Wen hysteresis of piezo cantilevers (Rakotondrabe, IEEE T-ASE 2011):
+/// `dh/dt = A d_p dU/dt - B |dU/dt| h - G dU/dt |h|`, subtracted from the displacement
+/// (`hysteresis_true` gains `+ h`). Rate-independent; solved in closed form on each
+/// monotone sub-step. On the virgin curve `h = A d_p (1 - e^{-(B+G) U}) / (B + G)`.
+/// For example `a = 0.28, b_per_v = 0.012, g_per_v = 0.008` gives about 12 % of d_p at
+/// 100 V.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoucWenParams {
+    /// A, dimensionless, non-negative.
+    pub a: f64,
+    /// B, 1/V; bounded loops need B > |G|.
+    pub b_per_v: f64,
+    /// G (gamma), 1/V.
+    pub g_per_v: f64,
 }
 
 /// Number of non-linear plays of the default truth (30 plays with the linear one).
@@ -114,6 +134,7 @@ impl Default for HysteresisParams {
         Self {
             thresholds_v,
             weights_m_per_v,
+            bouc_wen: None,
         }
     }
 }
@@ -124,6 +145,7 @@ impl HysteresisParams {
         Self {
             thresholds_v: Vec::new(),
             weights_m_per_v: Vec::new(),
+            bouc_wen: None,
         }
     }
 }
@@ -606,6 +628,18 @@ impl PlantParams {
                     m.d_p_m_per_v
                 ),
             ));
+        }
+
+        if let Some(bw) = &h.bouc_wen {
+            non_negative("hysteresis.bouc_wen.a", bw.a)?;
+            finite("hysteresis.bouc_wen.g_per_v", bw.g_per_v)?;
+            finite("hysteresis.bouc_wen.b_per_v", bw.b_per_v)?;
+            if bw.b_per_v <= bw.g_per_v.abs() {
+                return Err(invalid(
+                    "hysteresis.bouc_wen.b_per_v",
+                    "must be above |g_per_v| (bounded loops)",
+                ));
+            }
         }
 
         let c = &self.creep;

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use selfsense_hal::{Daq, Inputs, Outputs};
 use selfsense_plant::{
-    Contact, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
+    BoucWenParams, Contact, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
 };
 
 struct Counting;
@@ -60,7 +60,12 @@ fn exchange_does_not_allocate() {
     });
     a.charge_amp.charge_noise_c_rms = 1e-12;
     a.hv_amp.bandwidth_hz = Some(20_000.0);
-    let b = PlantParams::default();
+    let mut b = PlantParams::default();
+    b.hysteresis.bouc_wen = Some(BoucWenParams {
+        a: 0.28,
+        b_per_v: 0.012,
+        g_per_v: 0.008,
+    });
     let mut plant = SimulatedPlant::new(20_000.0, &[a, b]).expect("valid parameters");
     let mut out = Outputs::default();
     let mut inp = Inputs::default();

@@ -1006,3 +1006,85 @@ fn step_response_matches_scipy_lsim_tick_by_tick() {
         );
     }
 }
+
+// ---------------------------------------------------------------- Bouc-Wen option
+
+fn bouc_wen_plant(slew_v_per_s: f64) -> (SimulatedPlant, f64) {
+    let mut params = PlantParams::linear_noiseless();
+    params.hysteresis.bouc_wen = Some(selfsense_plant::BoucWenParams {
+        a: 0.28,
+        b_per_v: 0.012,
+        g_per_v: 0.008,
+    });
+    params.hv_amp.slew_v_per_s = slew_v_per_s;
+    let d_p = params.mechanics.d_p_m_per_v;
+    (plant(params), d_p)
+}
+
+#[test]
+fn bouc_wen_follows_its_closed_form_branches() {
+    let (a, b, g) = (0.28, 0.012, 0.008);
+    let (mut p, d_p) = bouc_wen_plant(1e6);
+    // Virgin curve up to M = 100 V (exact through the DAC: 16384 codes).
+    let m = 100.0;
+    assert_eq!(dac_volts_at_piezo(m), m);
+    let t = hold(&mut p, m, 10);
+    let h_m = a * d_p * (1.0 - (-(b + g) * m).exp()) / (b + g);
+    assert!(
+        rel(t.hysteresis_m, h_m) < 1e-12,
+        "{} vs {h_m}",
+        t.hysteresis_m
+    );
+    // About 12 % of d_p at 100 V, as the rustdoc says.
+    assert!((h_m / (d_p * m) - 0.12).abs() < 0.005);
+    // Down to 80 V: while h > 0, dh/ds = -A d_p - (B - G) h with s = M - U.
+    let u = dac_volts_at_piezo(80.0);
+    let t = hold(&mut p, 80.0, 10);
+    let h_inf = -a * d_p / (b - g);
+    let h = h_inf + (h_m - h_inf) * (-(b - g) * (m - u)).exp();
+    assert!(h > 0.0);
+    assert!(rel(t.hysteresis_m, h) < 1e-12, "{} vs {h}", t.hysteresis_m);
+    assert!(rel(t.y_qs_free_m, d_p * u - h) < 1e-12);
+    // Down to -100 V: h crosses 0, then follows the (B + G) branch towards -A d_p/(B+G).
+    let t = hold(&mut p, -100.0, 20);
+    let s0 = (((h - h_inf) / -h_inf).ln()) / (b - g); // where h = 0, volts below 80 V
+    let rest = u + 100.0 - s0;
+    assert!(rest > 0.0);
+    let h_end = -a * d_p / (b + g) * (1.0 - (-(b + g) * rest).exp());
+    assert!(
+        rel(t.hysteresis_m, h_end) < 1e-9,
+        "{} vs {h_end}",
+        t.hysteresis_m
+    );
+}
+
+#[test]
+fn bouc_wen_is_rate_independent() {
+    // The same voltage path at 1e6 V/s and at 2e4 V/s (1 V per tick) ends at the same h.
+    let (mut fast, _) = bouc_wen_plant(1e6);
+    let (mut slow, _) = bouc_wen_plant(2e4);
+    for u in [80.0, 20.0, 60.0, -40.0, 10.0] {
+        let a = hold(&mut fast, u, 200);
+        let b = hold(&mut slow, u, 200);
+        assert!(
+            (a.hysteresis_m - b.hysteresis_m).abs() < 1e-12 * a.hysteresis_m.abs().max(1e-9),
+            "{u} V: {} vs {}",
+            a.hysteresis_m,
+            b.hysteresis_m
+        );
+    }
+}
+
+#[test]
+fn bouc_wen_parameters_are_validated_and_parsed() {
+    let p: PlantParams =
+        toml::from_str("[hysteresis.bouc_wen]\na = 0.28\nb_per_v = 0.012\ng_per_v = 0.008\n")
+            .unwrap();
+    p.validate().unwrap();
+    // The plays keep their defaults: the Bouc-Wen term adds to them.
+    assert_eq!(p.hysteresis.thresholds_v.len(), 29);
+    let p: PlantParams =
+        toml::from_str("[hysteresis.bouc_wen]\na = 0.2\nb_per_v = 0.01\ng_per_v = 0.02\n").unwrap();
+    let e = p.validate().unwrap_err().to_string();
+    assert!(e.contains("`hysteresis.bouc_wen.b_per_v`"), "{e}");
+}
