@@ -3,46 +3,36 @@
 //! Own test binary (`harness = false`) so that no test-runner thread allocates while the
 //! counter is armed.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::alloc::System;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use selfsense_control::{
     build_controller, ContinuousTf, Controller, ControllerSpec, Discretisation, OutputLimits,
     OutputStage,
 };
-
-struct Counting;
-
-static ARMED: AtomicBool = AtomicBool::new(false);
-static COUNT: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards every call to the system allocator unchanged; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if ARMED.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
+
+/// Allocator calls since start (allocations, frees and reallocations).
+fn total() -> usize {
+    let s = GLOBAL.stats();
+    s.allocations + s.deallocations + s.reallocations
+}
+
+static BASE: AtomicUsize = AtomicUsize::new(0);
+static COUNT: AtomicUsize = AtomicUsize::new(0);
+
+/// Starts counting.
+fn arm() {
+    BASE.store(total(), Ordering::SeqCst);
+}
+
+/// Stops counting: COUNT holds the calls since `arm`.
+fn disarm() {
+    COUNT.store(total() - BASE.load(Ordering::SeqCst), Ordering::SeqCst);
+}
 
 fn specs() -> Vec<ControllerSpec> {
     vec![
@@ -80,9 +70,9 @@ fn specs() -> Vec<ControllerSpec> {
 
 fn main() {
     // The counter works: a Vec allocated while armed is seen.
-    ARMED.store(true, Ordering::SeqCst);
+    arm();
     let v = std::hint::black_box(vec![1_u8; 16]);
-    ARMED.store(false, Ordering::SeqCst);
+    disarm();
     drop(v);
     assert!(
         COUNT.load(Ordering::SeqCst) >= 1,
@@ -96,8 +86,7 @@ fn main() {
         let mut stage = OutputStage::new(&OutputLimits::paper_defaults(), ts).expect("stage");
         let limits = stage.limits();
         let mut applied = 0.0;
-        COUNT.store(0, Ordering::SeqCst);
-        ARMED.store(true, Ordering::SeqCst);
+        arm();
         for i in 0..100_000_u32 {
             // Steps, saturation, a NaN, a bumpless restart and a ramp-down on the way.
             let e = match i {
@@ -116,7 +105,7 @@ fn main() {
             let wanted = k.step(e, applied, &limits);
             applied = stage.apply(wanted);
         }
-        ARMED.store(false, Ordering::SeqCst);
+        disarm();
         let n = COUNT.load(Ordering::SeqCst);
         println!(
             "{}: {n} allocations in 100000 ticks (last output {applied} V)",

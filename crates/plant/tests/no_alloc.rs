@@ -2,43 +2,25 @@
 //! busy two-channel plant (hysteresis, creep, contact moving, resets, every fault).
 //!
 //! This file is its own test binary with a single test, so no other test thread can
-//! allocate while it counts. The allocator is the only `unsafe` of the crate (test-only).
+//! allocate while it counts. The counting allocator is `stats_alloc`'s (no `unsafe` here).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::alloc::System;
 
 use selfsense_hal::{Daq, Inputs, Outputs};
 use selfsense_plant::{
     BoucWenParams, Contact, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
 };
 
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: forwards every call unchanged to the system allocator, which upholds the
-// GlobalAlloc contract; the counter is a relaxed atomic and cannot fail.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: same layout as our caller gave, under the same contract.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from `System.alloc` with this layout (via `alloc` above).
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        // SAFETY: `ptr` came from `System` with `layout`; the caller's contract holds.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
+
+/// Allocations and reallocations since start.
+fn allocations() -> usize {
+    let s = GLOBAL.stats();
+    s.allocations + s.reallocations
+}
 
 #[test]
 fn exchange_does_not_allocate() {
@@ -72,7 +54,7 @@ fn exchange_does_not_allocate() {
     let mut errors = 0u32;
     let mut sum = 0.0;
 
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    let before = allocations();
     for k in 0..100_000u64 {
         let phase = (k % 2000) as f64 / 2000.0;
         let u = 120.0 * (4.0 * (phase - 0.5).abs() - 1.0);
@@ -99,7 +81,7 @@ fn exchange_does_not_allocate() {
         let t = plant.channel_truth(0).expect("channel 0");
         sum += inp.uo_volts[0] + t.f_n + plant.truth(1).expect("channel 1").y_m;
     }
-    let after = ALLOCATIONS.load(Ordering::Relaxed);
+    let after = allocations();
 
     assert_eq!(
         after - before,
