@@ -126,7 +126,8 @@ pub trait Daq: ErrorType {
 pub struct Truth {
     /// Tip displacement, metres.
     pub y_m: f64,
-    /// Tip force, newtons (positive when the tip presses the object).
+    /// Tip force along +y, newtons: positive when the tip presses an object on its +y side
+    /// (the sign of the observer's F_hat).
     pub f_n: f64,
 }
 
