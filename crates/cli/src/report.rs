@@ -11,9 +11,10 @@ use serde_json::Value;
 pub fn summary_of(path: &Path) -> Result<String> {
     if path.is_dir() && path.join("summary.json").is_file() {
         let p = path.join("summary.json");
-        let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-        let v: Value =
-            serde_json::from_str(&text).with_context(|| format!("{}: not a summary", p.display()))?;
+        let text =
+            std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        let v: Value = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a summary", p.display()))?;
         return Ok(summary_table(&v));
     }
     let csv = if path.is_dir() {
@@ -88,7 +89,11 @@ pub fn summary_table(summary: &Value) -> String {
             fmt_opt(num(ch, "channel"), 1.0, 0),
             fmt_opt(num(ch, "peak_abs_u_v"), 1.0, 1)
         ));
-        let steps = ch.get("steps").and_then(Value::as_array).cloned().unwrap_or_default();
+        let steps = ch
+            .get("steps")
+            .and_then(Value::as_array)
+            .cloned()
+            .unwrap_or_default();
         if !steps.is_empty() {
             out.push_str(&format!(
                 "   {:<22} {:>10} {:>12} {:>14} {:>9}\n",

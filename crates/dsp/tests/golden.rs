@@ -6,7 +6,10 @@ use selfsense_dsp::{discretise, Complex, ContinuousTf, Discretisation, SosFilter
 use serde_json::Value;
 
 fn golden() -> Value {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/golden/filters.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/golden/filters.json"
+    );
     serde_json::from_str(&std::fs::read_to_string(path).expect("golden file")).expect("json")
 }
 
