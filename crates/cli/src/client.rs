@@ -212,6 +212,17 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
+    /// Declare the contact state of the observer: auto (detect), free or contact.
+    ContactMode {
+        /// auto | free | contact
+        #[arg(value_parser = ["auto", "free", "contact"])]
+        mode: String,
+        /// Channel (default: all).
+        #[arg(long)]
+        channel: Option<u8>,
+        #[command(flatten)]
+        conn: Conn,
+    },
     /// Leave the fault state (channels go to off).
     ClearFault {
         #[command(flatten)]
@@ -617,6 +628,21 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             plain,
             conn,
         } => crate::watch::run(&conn.path(), rate, count, plain)?,
+        DaemonCmd::ContactMode {
+            mode,
+            channel,
+            conn,
+        } => {
+            simple(
+                &conn,
+                "contact-mode",
+                fields(&[
+                    ("mode", Some(json!(mode))),
+                    ("channel", channel.map(|c| json!(c))),
+                ]),
+            )?;
+            print_ack(&format!("contact mode {mode}"));
+        }
         DaemonCmd::ClearFault { conn } => {
             simple(&conn, "clear-fault", Map::new())?;
             print_ack("fault cleared (channels off)");

@@ -697,7 +697,10 @@ mod tests {
         let p = match parse(&path, &text) {
             Ok(p) => p,
             Err(e) => {
-                assert!(e.to_string().contains("group 'selfsense' does not exist"), "{e}");
+                assert!(
+                    e.to_string().contains("group 'selfsense' does not exist"),
+                    "{e}"
+                );
                 parse(&path, &text.replace("socket_group =", "# socket_group =")).unwrap()
             }
         };

@@ -40,7 +40,7 @@ use crate::logger::{LoggerMsg, LoggerShared};
 use crate::task::{FaultCause, RtCommand, RtShared, SimContact};
 
 /// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS`.
-pub const EXTENSION_COMMANDS: &[&str] = &["sim-contact", "clear-fault"];
+pub const EXTENSION_COMMANDS: &[&str] = &["sim-contact", "contact-mode", "clear-fault"];
 
 /// The largest reference file read, bytes.
 pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
@@ -515,6 +515,7 @@ impl ServerCtx {
     ) -> Result<Payload, ErrorBody> {
         let allowed: &[&str] = match cmd {
             "sim-contact" => &["channel", "position", "k_env_n_per_m"],
+            "contact-mode" => &["channel", "mode"],
             _ => &[],
         };
         for k in map.keys() {
@@ -533,7 +534,51 @@ impl ServerCtx {
         if self.stopping.load(Ordering::Acquire) {
             return Err(err(ErrorCode::BadState, "the daemon is shutting down"));
         }
+        let channel = match map.get("channel") {
+            None | Some(Value::Null) => None,
+            Some(v) => match v.as_u64() {
+                Some(c) if c <= 255 => Some(c as u8),
+                _ => {
+                    return Err(err(
+                        ErrorCode::BadField,
+                        format!("field 'channel' of '{cmd}' must be a non-negative integer"),
+                    ))
+                }
+            },
+        };
         match cmd {
+            "contact-mode" => {
+                self.check_channel(channel)?;
+                let text = match map.get("mode") {
+                    Some(Value::String(s)) => s.as_str(),
+                    Some(_) => {
+                        return Err(err(
+                            ErrorCode::BadField,
+                            "field 'mode' of 'contact-mode' must be a string",
+                        ))
+                    }
+                    None => {
+                        return Err(err(
+                            ErrorCode::MissingField,
+                            "command 'contact-mode' needs field 'mode'",
+                        ))
+                    }
+                };
+                let mode = selfsense_config::parse_contact_mode(text).ok_or_else(|| {
+                    err(
+                        ErrorCode::BadValue,
+                        format!(
+                            "contact mode '{}' is not one: use auto, free or contact",
+                            clip(text)
+                        ),
+                    )
+                })?;
+                self.send(RtCommand::Engine(EngineCommand::SetContactMode {
+                    channel,
+                    mode,
+                }))?;
+                Ok(Payload::Ack)
+            }
             "clear-fault" => {
                 self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
                 Ok(Payload::Ack)

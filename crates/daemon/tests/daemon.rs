@@ -1,0 +1,449 @@
+//! Integration tests: the real `selfsensed` on the simulated plant in real time (SCHED_FIFO
+//! where the machine permits it; the sim backend runs without), driven by the real
+//! `selfsense` CLI. No timing is asserted: waits count loop ticks, checks read the recording.
+
+mod common;
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::net::UnixStream;
+use std::time::Duration;
+
+use common::{assert_ticks_accounted, read_recording, serial, Daemon, Opts};
+use selfsense_telemetry::{events, Frame, Mode};
+
+const TS: f64 = 5e-5;
+
+fn window(frames: &[Frame], ch: u8, from: u64, to: u64) -> Vec<&Frame> {
+    frames
+        .iter()
+        .filter(|f| f.channel == ch && f.tick >= from && f.tick < to)
+        .collect()
+}
+
+/// The issue's scenario: observe (a voltage step), switch to control, reference steps,
+/// contact on and off, switch back, shutdown, all recorded.
+#[test]
+fn scenario_observe_control_steps_contact_record_shutdown() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let rec = d.dir.path().join("scenario.csv");
+    let out = d.ok(&["record", "start", rec.to_str().unwrap()]);
+    assert!(out.contains("scenario.csv"), "{out}");
+    // Observe: open-loop 5 V.
+    d.ok(&["ref", "5V"]);
+    d.run_ticks(4_000);
+    // Control, bumpless from 5 V, then reference steps in declared free motion (the user
+    // knows nothing touches the tip).
+    d.ok(&["mode", "control"]);
+    d.ok(&["contact-mode", "free"]);
+    d.run_ticks(2_000);
+    d.ok(&["ref", "step", "5um"]);
+    d.run_ticks(8_000);
+    let t_step10 = d.ticks();
+    d.ok(&["ref", "step", "10um"]);
+    d.run_ticks(8_000);
+    let t_contact = d.ticks();
+    // An object at 8 um, 2000 N/m: the tip at 10 um presses it; the observer detects it.
+    d.ok(&["contact-mode", "auto"]);
+    d.ok(&["sim", "contact", "8um", "--stiffness", "2000"]);
+    d.run_ticks(8_000);
+    let t_release = d.ticks();
+    d.ok(&["sim", "contact", "off"]);
+    d.run_ticks(4_000);
+    d.ok(&["mode", "observe"]);
+    d.run_ticks(4_000);
+    let status = d.ok(&["status"]);
+    assert!(
+        status.contains("observe") && status.contains("scenario.csv"),
+        "{status}"
+    );
+    // Shutdown with the recording open: the daemon ramps to 0 V, closes the file, exits 0.
+    d.ok(&["shutdown"]);
+    let st = d.wait_exit();
+    assert!(st.success(), "exit {st}:\n{}", d.log());
+    assert!(!d.socket.exists(), "the socket was not removed");
+
+    let meta = selfsense_record::RecordingMeta::read(&d.dir.path().join("scenario.meta.json"))
+        .expect("sidecar");
+    assert!(meta.complete, "{meta:?}");
+    let (frames, warnings) = read_recording(&rec);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    assert_eq!(meta.frames, frames.len() as u64);
+    assert_ticks_accounted(&frames, 1);
+
+    // Every mode switch is bumpless: U moves by less than 0.5 V around it.
+    let switches: Vec<usize> = frames
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| f.events & events::MODE_CHANGE != 0)
+        .map(|(i, _)| i)
+        .collect();
+    let modes: Vec<Mode> = switches.iter().map(|&i| frames[i].mode).collect();
+    assert!(
+        modes.starts_with(&[Mode::Control, Mode::Observe, Mode::Off]),
+        "mode changes {modes:?}"
+    );
+    for &i in &switches[..2] {
+        let lo = i.saturating_sub(3);
+        let hi = (i + 4).min(frames.len() - 1);
+        for k in lo..hi {
+            let du = (frames[k + 1].u_v - frames[k].u_v).abs();
+            assert!(
+                du < 0.5,
+                "U jumps {du} V at tick {} near the switch to {:?}",
+                frames[k + 1].tick,
+                frames[i].mode
+            );
+        }
+    }
+    assert!(
+        (frames[switches[0]].u_v - 5.0).abs() < 0.5,
+        "control did not start from the observe voltage: {}",
+        frames[switches[0]].u_v
+    );
+    // In free motion under control y_hat follows the truth, and the truth the reference:
+    // the last 2000 ticks (0.1 s) before each next command, after the step has settled.
+    for (end, target) in [(t_step10, 5e-6), (t_contact, 10e-6)] {
+        let w = window(&frames, 0, end - 2_000, end);
+        assert!(w.len() > 1_500, "{} frames", w.len());
+        for f in &w {
+            assert_eq!(f.mode, Mode::Control);
+            assert!(
+                (f.y_hat_m - f.y_true_m).abs() < 0.1e-6,
+                "tick {}: y_hat {} m, y {} m",
+                f.tick,
+                f.y_hat_m,
+                f.y_true_m
+            );
+            assert!(
+                (f.y_true_m - target).abs() < 0.15e-6,
+                "tick {}: y {} m",
+                f.tick,
+                f.y_true_m
+            );
+        }
+    }
+    // Contact: the true force is positive, the estimate sees it (within 30 %: the
+    // simulated truth has creep and hysteresis the model does not) and flags the contact.
+    let pressed = window(&frames, 0, t_release - 3_000, t_release);
+    assert!(pressed.len() > 2_000);
+    let f_true = pressed.iter().map(|f| f.f_true_n).sum::<f64>() / pressed.len() as f64;
+    let f_hat = pressed.iter().map(|f| f.f_hat_n).sum::<f64>() / pressed.len() as f64;
+    assert!(f_true > 1e-3, "mean true force {f_true} N");
+    assert!(
+        (f_hat - f_true).abs() < 0.3 * f_true,
+        "mean F_hat {f_hat} N vs true {f_true} N"
+    );
+    assert!(
+        pressed
+            .iter()
+            .filter(|f| f.events & events::CONTACT != 0)
+            .count()
+            > pressed.len() / 2
+    );
+    // The end: ramped down in off mode, the last voltage one ramp step from 0 V.
+    let last = frames.last().unwrap();
+    assert_eq!(last.mode, Mode::Off);
+    assert!(last.events & events::RAMPING_DOWN != 0);
+    // The last row shows the voltage held before the last tick's write (two ramp steps at
+    // most from 0 V); the loop stopped once it had written 0 V.
+    assert!(
+        last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
+        "last U {} V",
+        last.u_v
+    );
+    let log = d.log();
+    assert!(log.contains("stopped; outputs at 0 V"), "{log}");
+}
+
+/// Two channels (the microgripper): channel 1 controlled, channel 0 observing.
+#[test]
+fn gripper_two_channels_record_both() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        channels: 2,
+        ..Opts::default()
+    });
+    let rec = d.dir.path().join("gripper");
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["mode", "control", "--channel", "1"]);
+    d.ok(&["ref", "step", "6um", "--channel", "1"]);
+    d.ok(&["ref", "15V", "--channel", "0"]);
+    d.run_ticks(10_000);
+    let err = d.fails(&["ref", "5um", "--channel", "2"]);
+    assert!(err.contains("channel 2 does not exist"), "{err}");
+    d.ok(&["record", "stop"]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+    let (frames, _) = read_recording(&d.dir.path().join("gripper.csv"));
+    assert_ticks_accounted(&frames, 2);
+    let end = frames.last().unwrap().tick;
+    let ch0 = window(&frames, 0, end - 1_000, end + 1);
+    let ch1 = window(&frames, 1, end - 1_000, end + 1);
+    assert!(ch0
+        .iter()
+        .all(|f| f.mode == Mode::Observe && (f.u_v - 15.0).abs() < 1e-9));
+    assert!(ch1.iter().all(|f| f.mode == Mode::Control));
+    assert!(ch1.iter().all(|f| (f.y_true_m - 6e-6).abs() < 0.3e-6));
+}
+
+fn raw(stream: &mut UnixStream, line: &[u8]) -> serde_json::Value {
+    stream.write_all(line).unwrap();
+    stream.write_all(b"\n").unwrap();
+    let mut r = BufReader::new(stream.try_clone().unwrap());
+    let mut s = String::new();
+    r.read_line(&mut s).unwrap();
+    serde_json::from_str(&s).unwrap_or_else(|e| panic!("{e}: {s}"))
+}
+
+fn code(v: &serde_json::Value) -> &str {
+    v["error"]["code"].as_str().unwrap_or("none")
+}
+
+/// Malformed JSON, an unknown command, a reference out of range, a missing unit, a
+/// megabyte line, a silent client, a hundred clients at once: each gets a precise error or
+/// is cut off, and the loop keeps ticking.
+#[test]
+fn bad_input_gets_errors_and_never_stalls_the_loop() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let t0 = d.ticks();
+    let mut s = UnixStream::connect(&d.socket).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let v = raw(&mut s, b"{\"v\":1,\"cmd\":");
+    assert_eq!(code(&v), "bad-json", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"fly"}"#);
+    assert_eq!(code(&v), "unknown-command", "{v}");
+    assert!(v["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("sim-contact"));
+    let v = raw(&mut s, br#"{"v":2,"cmd":"status"}"#);
+    assert_eq!(code(&v), "bad-version", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"id":7,"cmd":"ref","ref":"5"}"#);
+    assert_eq!(code(&v), "bad-value", "{v}");
+    assert_eq!(v["id"], 7);
+    assert!(v["error"]["message"].as_str().unwrap().contains("no unit"));
+    let v = raw(&mut s, br#"{"v":1,"cmd":"ref","ref":"80um"}"#);
+    assert_eq!(code(&v), "not-permitted", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"ref","ref":"500V"}"#);
+    assert_eq!(code(&v), "not-permitted", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"ref","ref":"2N"}"#);
+    assert_eq!(code(&v), "not-permitted", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"sim-contact","position":"8"}"#);
+    assert_eq!(code(&v), "bad-value", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"contact-mode","mode":"maybe"}"#);
+    assert_eq!(code(&v), "bad-value", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"record-stop"}"#);
+    assert_eq!(code(&v), "bad-state", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"record-start","format":"hdf5"}"#);
+    assert_eq!(code(&v), "not-permitted", "{v}");
+    let v = raw(&mut s, br#"{"v":1,"cmd":"limits","u_max_v":500}"#);
+    assert_eq!(code(&v), "unknown-field", "{v}");
+    // The same connection still works after all that.
+    let v = raw(&mut s, br#"{"v":1,"cmd":"status"}"#);
+    assert_eq!(v["result"]["kind"], "status", "{v}");
+    // Through the CLI: the daemon's message reaches the user, exit code 1.
+    let e = d.fails(&["ref", "80um"]);
+    assert!(e.contains("outside channel 0's range"), "{e}");
+    let e = d.fails(&["ref", "5"]);
+    assert!(e.contains("no unit"), "{e}");
+    let missing = d.dir.path().join("nope.csv");
+    let e = d.fails(&["ref", "file", missing.to_str().unwrap()]);
+    assert!(e.contains("cannot read reference file"), "{e}");
+    let bad_table = d.dir.path().join("bad.csv");
+    std::fs::write(&bad_table, "t [s], y [um]\n0, 0\n0, 5\n").unwrap();
+    let e = d.fails(&["ref", "file", bad_table.to_str().unwrap()]);
+    assert!(e.contains("line 3"), "{e}");
+
+    // A megabyte without a newline: line-too-long, then the connection is closed.
+    let mut big = UnixStream::connect(&d.socket).unwrap();
+    big.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    let writer = {
+        let mut w = big.try_clone().unwrap();
+        std::thread::spawn(move || {
+            let chunk = vec![b'x'; 64 * 1024];
+            for _ in 0..16 {
+                if w.write_all(&chunk).is_err() {
+                    break;
+                }
+            }
+        })
+    };
+    let mut answer = String::new();
+    big.read_to_string(&mut answer).ok();
+    let _ = writer.join();
+    assert!(answer.contains("line-too-long"), "{answer}");
+
+    // A client that never speaks is told so and closed after the idle timeout (2 s here),
+    // while another client is served meanwhile.
+    let mut idle = UnixStream::connect(&d.socket).unwrap();
+    idle.set_read_timeout(Some(Duration::from_secs(60)))
+        .unwrap();
+    assert_eq!(d.status()["kind"], "status");
+    let mut got = String::new();
+    idle.read_to_string(&mut got).unwrap();
+    assert!(got.contains("no complete request"), "{got}");
+
+    // A hundred clients at once: every one is answered, served or refused (max_clients 32).
+    let mut conns: Vec<UnixStream> = (0..100)
+        .map(|_| UnixStream::connect(&d.socket).unwrap())
+        .collect();
+    let (mut served, mut refused) = (0, 0);
+    for c in &mut conns {
+        c.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        let _ = c.write_all(b"{\"v\":1,\"cmd\":\"limits\"}\n");
+    }
+    for c in &mut conns {
+        let mut r = BufReader::new(c.try_clone().unwrap());
+        let mut line = String::new();
+        r.read_line(&mut line).unwrap();
+        if line.contains("\"limits\"") {
+            served += 1;
+        } else if line.contains("too many clients") {
+            refused += 1;
+        } else {
+            panic!("unexpected answer {line}");
+        }
+    }
+    assert_eq!(served + refused, 100);
+    assert_eq!(served, 32, "max_clients is 32");
+    drop(conns);
+    // The loop kept ticking throughout, and the daemon still works.
+    d.run_ticks(2_000);
+    assert!(d.ticks() > t0);
+    let st = d.status();
+    assert_eq!(st["loop_state"]["state"], "active", "{st}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
+
+/// SIGTERM during a recording: 0 V, the file complete and readable, exit 0.
+#[test]
+fn sigterm_during_recording_closes_the_file() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let rec = d.dir.path().join("term.csv");
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["mode", "control"]);
+    d.ok(&[
+        "ref",
+        "sine",
+        "--amplitude",
+        "3um",
+        "--frequency",
+        "20Hz",
+        "--offset",
+        "5um",
+    ]);
+    d.run_ticks(10_000);
+    d.signal("TERM");
+    let st = d.wait_exit();
+    assert!(st.success(), "exit {st}:\n{}", d.log());
+    assert!(!d.socket.exists());
+    let meta = selfsense_record::RecordingMeta::read(&d.dir.path().join("term.meta.json")).unwrap();
+    assert!(meta.complete);
+    let (frames, warnings) = read_recording(&rec);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    assert_eq!(meta.frames, frames.len() as u64);
+    assert!(frames.len() > 10_000);
+    assert_ticks_accounted(&frames, 1);
+    let last = frames.last().unwrap();
+    assert_eq!(last.mode, Mode::Off);
+    assert!(
+        last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
+        "last U {} V",
+        last.u_v
+    );
+    assert!(d.dir.path().join("term.timing.json").exists());
+}
+
+/// `kill -9` during a recording: the file is readable, and everything older than about a
+/// second is on disk. A restart on the same socket path then works (stale socket removed).
+#[test]
+fn kill_9_keeps_the_recording_up_to_the_last_second() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let rec = d.dir.path().join("killed.csv");
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["ref", "30V"]);
+    d.run_ticks(10_000);
+    // Every tick up to `mark` was produced more than 1.5 s of loop time before the kill.
+    let mark = d.ticks();
+    d.run_ticks((1.5 * d.rate_hz) as u64);
+    // The logger has seen `mark` (it is not behind): the flush interval has passed since.
+    let seen = d.status();
+    d.signal("KILL");
+    let st = d.wait_exit();
+    assert!(!st.success());
+    let (frames, _warnings) = read_recording(&rec);
+    assert!(!frames.is_empty());
+    assert_ticks_accounted(&frames, 1);
+    let last = frames.last().unwrap().tick;
+    let logger_behind = seen["telemetry_dropped"].as_u64().unwrap_or(0);
+    assert!(
+        last >= mark,
+        "the file ends at tick {last}, before tick {mark} (more than a second lost; dropped {logger_behind})"
+    );
+    let meta =
+        selfsense_record::RecordingMeta::read(&d.dir.path().join("killed.meta.json")).unwrap();
+    assert!(!meta.complete);
+    // Restart on the same socket: the stale socket file is replaced.
+    assert!(d.socket.exists());
+    let cfg = d.dir.path().join("selfsensed.toml");
+    let log = std::fs::File::create(d.dir.path().join("selfsensed.log")).unwrap();
+    let child = std::process::Command::new(common::selfsensed())
+        .arg("--config")
+        .arg(&cfg)
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    d.child = Some(child);
+    let t0 = std::time::Instant::now();
+    while d.try_request(r#"{"v":1,"cmd":"status"}"#).is_err() {
+        assert!(t0.elapsed() < Duration::from_secs(60), "{}", d.log());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
+
+/// The config is validated before anything starts; errors name the key; exit code 2.
+#[test]
+fn bad_config_is_refused_before_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("bad.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[daemon]\nrt_priority = 120\n[backend]\nkind = \"sim\"\n[[channel]]\nmodel = {:?}\n",
+            common::model()
+        ),
+    )
+    .unwrap();
+    let out = std::process::Command::new(common::selfsensed())
+        .arg("--config")
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("daemon.rt_priority"), "{e}");
+}
+
+/// The CLI says clearly when no daemon listens.
+#[test]
+fn cli_without_daemon_says_so() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(common::selfsense())
+        .args(["status", "--socket"])
+        .arg(dir.path().join("none.sock"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("cannot connect") && e.contains("is selfsensed running"),
+        "{e}"
+    );
+}
