@@ -162,6 +162,37 @@ def step_metrics(g, k):
     }
 
 
+LOOP_DELAY_S = 75e-6
+
+
+def margins(g, k, delay_s):
+    """Margins of G K e^(-s delay) on a 1e6-point log grid (no refinement): the smallest
+    |gain margin| in dB over the phase crossovers (Im L = 0, Re L < 0), the smallest |phase
+    margin| over the gain crossovers, and min |1 + L|."""
+    w = np.logspace(-4, 7, 1000001)
+    l = (np.asarray(g(1j * w)).reshape(-1) * np.asarray(k(1j * w)).reshape(-1)
+         * np.exp(-1j * w * delay_s))
+    im = np.imag(l)
+    pc = np.nonzero((np.sign(im[:-1]) != np.sign(im[1:])) & (np.real(l[:-1]) < 0))[0]
+    gms = [(-20.0 * np.log10(abs(l[i])), w[i]) for i in pc]
+    mag = np.abs(l)
+    gc = np.nonzero(np.sign(mag[:-1] - 1.0) != np.sign(mag[1:] - 1.0))[0]
+    pms = []
+    for i in gc:
+        pm = 180.0 + np.degrees(np.angle(l[i]))
+        pms.append((pm - 360.0 if pm > 180.0 else pm, w[i]))
+    gm = min(gms, key=lambda x: abs(x[0])) if gms else (None, None)
+    pm = min(pms, key=lambda x: abs(x[0])) if pms else (None, None)
+    return {
+        "delay_s": delay_s,
+        "gain_margin_db": None if gm[0] is None else float(gm[0]),
+        "phase_crossover_rad_s": None if gm[1] is None else float(gm[1]),
+        "phase_margin_deg": None if pm[0] is None else float(pm[0]),
+        "gain_crossover_rad_s": None if pm[1] is None else float(pm[1]),
+        "modulus_margin": float(np.min(np.abs(1.0 + l))),
+    }
+
+
 def ss_dict(sys):
     sys = ct.ss(sys)
     return {
@@ -210,6 +241,7 @@ def solve(name, plant, w1d, w2d):
             closed_loop_poles=roots_list(cl_poles),
             closed_loop_stable=bool(np.all(np.real(cl_poles) < 0)),
             step=step_metrics(g, k) if tag == "ref" else None,
+            margins=[margins(g, ct.ss(k), d) for d in (0.0, LOOP_DELAY_S)] if tag == "ref" else None,
             freq={
                 "s_mag": np.abs(s).tolist(),
                 "ks_mag": np.abs(ks).tolist(),

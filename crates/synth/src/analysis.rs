@@ -43,6 +43,21 @@ impl FrequencyResponse for StateSpace {
     }
 }
 
+/// A controller followed by a pure delay, K(s) e^(-s delay): for margins of the sampled loop.
+#[derive(Debug, Clone, Copy)]
+pub struct Delayed<'a, K: ?Sized> {
+    /// The controller.
+    pub k: &'a K,
+    /// The delay, seconds.
+    pub delay_s: f64,
+}
+
+impl<K: FrequencyResponse + ?Sized> FrequencyResponse for Delayed<'_, K> {
+    fn at(&self, s: Complex<f64>) -> Option<Complex<f64>> {
+        Some(self.k.at(s)? * (-s * self.delay_s).exp())
+    }
+}
+
 /// Evaluates S, KS, T, L at frequency w (rad/s); None at a pole of K.
 pub fn loop_response<K: FrequencyResponse + ?Sized>(
     g: &Tf,

@@ -163,6 +163,10 @@ pub struct SynthOptions {
     pub slow_pole_rad_s: f64,
     /// Prewarp frequency written to the TOML; None: the plant's least damped resonance.
     pub prewarp_rad_s: Option<f64>,
+    /// Pure delay added to the loop for the second set of margins, seconds: the daemon's
+    /// one sample of computation delay plus half a sample for the zero-order hold
+    /// (1.5 / 20 kHz = 75 us). None: no delayed margins.
+    pub loop_delay_s: Option<f64>,
 }
 
 impl Default for SynthOptions {
@@ -175,6 +179,7 @@ impl Default for SynthOptions {
             reduce_to: None,
             slow_pole_rad_s: 1.0,
             prewarp_rad_s: None,
+            loop_delay_s: Some(75e-6),
         }
     }
 }
@@ -280,6 +285,8 @@ pub struct Synthesis {
     pub hankel_singular_values: Option<Vec<f64>>,
     /// Closed-loop evaluation of the (possibly reduced) controller.
     pub evaluation: Evaluation,
+    /// Margins of G K e^(-s tau) with tau = `loop_delay_s` (the sampled loop's delay).
+    pub delayed_margins: Option<(f64, Margins)>,
     /// Prewarp frequency for the TOML (the plant's resonance), rad/s.
     pub prewarp_rad_s: Option<f64>,
     /// The lower bound on gamma that holds for every controller at s = 0,
@@ -429,6 +436,13 @@ pub fn synthesize(problem: &SynthProblem, opts: &SynthOptions) -> Result<Synthes
         None => (k_full, None),
     };
     let evaluation = evaluate(problem, &k)?;
+    let delayed_margins = opts.loop_delay_s.map(|tau| {
+        let kd = analysis::Delayed {
+            k: &k.to_tf(),
+            delay_s: tau,
+        };
+        (tau, analysis::margins(&problem.plant, &kd))
+    });
     if !evaluation.stable {
         let max_real = evaluation
             .closed_loop_poles
@@ -452,6 +466,7 @@ pub fn synthesize(problem: &SynthProblem, opts: &SynthOptions) -> Result<Synthes
         full_order,
         hankel_singular_values: hsv,
         evaluation,
+        delayed_margins,
         prewarp_rad_s: opts
             .prewarp_rad_s
             .or_else(|| resonance_rad_s(&problem.plant)),
@@ -641,6 +656,20 @@ impl fmt::Display for Synthesis {
         for z in &self.zeros {
             writeln!(f, "  {}", fmt_root(z))?;
         }
-        write!(f, "{}", self.evaluation)
+        write!(f, "{}", self.evaluation)?;
+        if let Some((tau, m)) = &self.delayed_margins {
+            let opt = |x: Option<f64>, unit: &str| {
+                x.map_or("none".to_string(), |v| format!("{v:.2} {unit}"))
+            };
+            writeln!(
+                f,
+                "margins with a {:.0} us loop delay: gain {}, phase {}, modulus {:.3}",
+                tau * 1e6,
+                opt(m.gain_margin_db, "dB"),
+                opt(m.phase_margin_deg, "deg"),
+                m.modulus_margin
+            )?;
+        }
+        Ok(())
     }
 }

@@ -360,3 +360,35 @@ fn gamma_below_the_optimum_is_infeasible() {
     let np = selfsense_synth::hinf::Normalised::new(&p).expect("normalise");
     assert!(np.solve(opt * (1.0 + 1e-4)).is_ok());
 }
+
+/// Gain, phase and modulus margins, without and with the 75 us loop delay, against a dense
+/// (1e6-point, unrefined) python grid: the crossings agree to the grid's resolution.
+#[test]
+fn margins_match_python_with_and_without_loop_delay() {
+    for ((name, _, golden), syn) in problems().iter().zip(reference_syntheses()) {
+        let want = golden["controller_ref"]["margins"]
+            .as_array()
+            .expect("margins");
+        let delayed = syn
+            .delayed_margins
+            .expect("delayed margins (default 75 us)");
+        assert_eq!(delayed.0, f(&want[1]["delay_s"]));
+        for (m, w) in [(syn.evaluation.margins, &want[0]), (delayed.1, &want[1])] {
+            let tag = format!("{name}, delay {}", f(&w["delay_s"]));
+            match (m.gain_margin_db, w["gain_margin_db"].as_f64()) {
+                (Some(a), Some(b)) => assert!((a - b).abs() < 0.02, "{tag}: GM {a} vs {b}"),
+                (a, b) => assert_eq!(a.is_some(), b.is_some(), "{tag}: GM {a:?} vs {b:?}"),
+            }
+            match (m.phase_margin_deg, w["phase_margin_deg"].as_f64()) {
+                (Some(a), Some(b)) => assert!((a - b).abs() < 0.02, "{tag}: PM {a} vs {b}"),
+                (a, b) => assert_eq!(a.is_some(), b.is_some(), "{tag}: PM {a:?} vs {b:?}"),
+            }
+            let mm = f(&w["modulus_margin"]);
+            assert!(
+                (m.modulus_margin - mm).abs() < 1e-4 * mm,
+                "{tag}: modulus {} vs {mm}",
+                m.modulus_margin
+            );
+        }
+    }
+}
