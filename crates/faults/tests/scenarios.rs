@@ -1,0 +1,532 @@
+//! One test per engine-level row of `docs/safety.md`: each injects one fault into the
+//! simulated plant (or through [`Probe`]) while the engine runs the shipped paper actuator,
+//! and asserts what the row says the engine does, what the frames show, and how it
+//! recovers. Row ids (R1, R2, ...) are the table's.
+//!
+//! Common setup: control at y_ref = 10 um (U settles near 16.4 V, U_o near -2.4 V), the
+//! fault from tick 4000 (0.2 s), io_error_limit 10 (the default), ramp-down 2000 V/s
+//! (0.1 V per tick at 20 kHz).
+
+use selfsense_engine::{Command, Engine, EngineOptions, Waveform};
+use selfsense_faults::{max_step, paper_plan, run, sim_engine, Probe, UoOverride};
+use selfsense_plant::{
+    FaultInjection, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
+};
+use selfsense_telemetry::{events, Frame, Mode};
+
+type Sim = Engine<Probe<SimulatedPlant>>;
+
+const START: usize = 4000;
+/// 2000 V/s at 20 kHz.
+const RAMP_STEP_V: f64 = 0.1;
+/// 2e5 V/s at 20 kHz.
+const SLEW_STEP_V: f64 = 10.0;
+
+fn in_control(faults: FaultInjection, plan_overrides: &[&str]) -> Sim {
+    let params = PlantParams {
+        faults,
+        ..PlantParams::default()
+    };
+    let mut e = sim_engine(
+        &[(paper_plan(plan_overrides), params)],
+        EngineOptions::default(),
+    );
+    e.apply(Command::SetMode {
+        channel: None,
+        mode: Mode::Control,
+    });
+    e.apply(Command::SetReference {
+        channel: 0,
+        wave: Box::new(Waveform::Constant(10e-6)),
+    });
+    e
+}
+
+fn any(frames: &[Frame], bit: u32) -> bool {
+    frames.iter().any(|f| f.events & bit != 0)
+}
+
+fn count(frames: &[Frame], bit: u32) -> usize {
+    frames.iter().filter(|f| f.events & bit != 0).count()
+}
+
+fn max_err(frames: &[Frame]) -> f64 {
+    frames
+        .iter()
+        .map(|f| (f.y_hat_m - f.y_true_m).abs())
+        .fold(0.0, f64::max)
+}
+
+/// The whole-run invariants every row keeps: what the engine handed to the DAC is finite,
+/// within +/-150 V, and moves by at most one slew step per tick.
+fn assert_output_invariants(e: &Sim) {
+    let w = e.daq().written_v(0);
+    assert!(w.iter().all(|v| v.is_finite() && v.abs() <= 150.0));
+    assert!(max_step(&w) <= SLEW_STEP_V + 1e-9, "{}", max_step(&w));
+}
+
+/// Asserts the ramp to 0 V from `from` on: monotone, at most one ramp step per tick, and
+/// that it reached 0 V (written to the DAC) by `from + needed` ticks.
+fn assert_ramps_to_zero(e: &Sim, from: usize, needed: usize) {
+    let w = e.daq().written_v(0);
+    let tail = &w[from..];
+    assert!(
+        max_step(tail) <= RAMP_STEP_V + 1e-9,
+        "ramp step {}",
+        max_step(tail)
+    );
+    assert!(tail.windows(2).all(|p| p[1].abs() <= p[0].abs()));
+    assert!(
+        tail[needed..].iter().all(|v| *v == 0.0),
+        "not at 0 V {needed} ticks after the fault"
+    );
+}
+
+#[test]
+fn r1_adc_read_error_once_is_bridged_and_control_continues() {
+    let mut e = in_control(
+        FaultInjection {
+            adc_read_error: Some(FaultWindow::ticks(START as u64, 1)),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    assert_eq!(count(&f, events::IO_READ_ERROR), 1);
+    assert!(f[START].events & events::IO_READ_ERROR != 0);
+    assert!(f[START].events & events::BRIDGING != 0);
+    // The previous sample is reused, not a zero.
+    assert_eq!(f[START].uo_v, f[START - 1].uo_v);
+    assert!(f.iter().all(|x| x.mode == Mode::Control));
+    assert!(max_err(&f[2000..]) < 0.1e-6, "{}", max_err(&f[2000..]));
+    assert!(max_step(&e.daq().written_v(0)[2000..]) < 0.1);
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r2_adc_read_errors_up_to_the_limit_are_bridged() {
+    let mut e = in_control(
+        FaultInjection {
+            adc_read_error: Some(FaultWindow::ticks(START as u64, 10)),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    assert_eq!(count(&f, events::IO_READ_ERROR), 10);
+    assert!(f.iter().all(|x| x.mode == Mode::Control));
+    assert!(max_err(&f[2000..]) < 0.1e-6, "{}", max_err(&f[2000..]));
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r3_adc_read_errors_beyond_the_limit_fault_ramp_to_zero_and_latch() {
+    let mut e = in_control(
+        FaultInjection {
+            adc_read_error: Some(FaultWindow::ticks(START as u64, 11)),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    // The 11th consecutive error (limit 10) is the fault, in the frame of that tick.
+    assert_eq!(f[START + 9].mode, Mode::Control);
+    assert_eq!(f[START + 10].mode, Mode::Fault);
+    assert!(f[START + 10].events & events::MODE_CHANGE != 0);
+    assert!(f[START + 10..].iter().all(|x| x.mode == Mode::Fault));
+    assert!(f[START + 20].events & events::RAMPING_DOWN != 0);
+    // 16.4 V at 0.1 V per tick: 165 ticks.
+    assert_ramps_to_zero(&e, START + 10, 170);
+    assert_eq!(
+        e.daq().inner().channel_truth(0).map(|t| t.u_piezo_v),
+        Some(0.0)
+    );
+    // Latched: a mode command does nothing until ClearFault, which leaves to off.
+    e.apply(Command::SetMode {
+        channel: None,
+        mode: Mode::Control,
+    });
+    run(&mut e, 10);
+    assert_eq!(e.mode(0), Mode::Fault);
+    e.apply(Command::ClearFault);
+    let f = run(&mut e, 100);
+    assert!(f.iter().all(|x| x.mode == Mode::Off));
+    assert_eq!(e.voltage(0), 0.0);
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r4_persistent_adc_read_error_faults_again_after_a_clear() {
+    let mut e = in_control(
+        FaultInjection {
+            adc_read_error: Some(FaultWindow::persistent(START as u64)),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 6000);
+    assert_eq!(f[START + 10].mode, Mode::Fault);
+    assert_ramps_to_zero(&e, START + 10, 170);
+    e.apply(Command::ClearFault);
+    let f = run(&mut e, 100);
+    // The consecutive-error count is not cleared: the first error after the clear (the
+    // very next tick) faults again, in the same tick as the clear's mode change.
+    assert!(f[0].events & events::MODE_CHANGE != 0);
+    assert!(f.iter().all(|x| x.mode == Mode::Fault));
+    assert_eq!(e.voltage(0), 0.0);
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r5_dac_write_error_once_is_reported_and_control_continues() {
+    let mut e = in_control(
+        FaultInjection {
+            dac_write_error: Some(FaultWindow::ticks(START as u64, 1)),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    assert_eq!(count(&f, events::IO_WRITE_ERROR), 1);
+    assert!(f[START].events & events::IO_WRITE_ERROR != 0);
+    assert!(f.iter().all(|x| x.mode == Mode::Control));
+    assert!(max_err(&f[2000..]) < 0.1e-6);
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r6_persistent_dac_write_error_faults_but_the_piezo_keeps_its_last_voltage() {
+    let mut e = in_control(
+        FaultInjection {
+            dac_write_error: Some(FaultWindow::persistent(START as u64)),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 6000);
+    assert_eq!(f[START + 9].mode, Mode::Control);
+    assert_eq!(f[START + 10].mode, Mode::Fault);
+    assert!(any(&f[START + 10..], events::IO_WRITE_ERROR));
+    // The engine ramps what it asks for to 0 V ...
+    assert_ramps_to_zero(&e, START + 10, 170);
+    // ... but the DAC holds the code it had when writes began to fail: the piezo stays
+    // at ~16.4 V. Only the daemon (exit, hardware enable line) can do more; see the row.
+    let u_piezo = e
+        .daq()
+        .inner()
+        .channel_truth(0)
+        .map_or(0.0, |t| t.u_piezo_v);
+    assert!((u_piezo - 16.4).abs() < 0.2, "{u_piezo}");
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r7_stuck_uo_is_not_detected_and_the_estimate_is_wrong() {
+    // Observe at 20 V; U_o freezes at 0.2 s for good, and the voltage then steps to 40 V.
+    let params = PlantParams {
+        faults: FaultInjection {
+            uo_stuck: Some(FaultWindow::persistent(START as u64)),
+            ..Default::default()
+        },
+        ..PlantParams::default()
+    };
+    let mut e = sim_engine(&[(paper_plan(&[]), params)], EngineOptions::default());
+    observe_at(&mut e, 20.0);
+    let before = run(&mut e, START);
+    e.apply(Command::SetVoltage {
+        channel: 0,
+        wave: Box::new(Waveform::Constant(40.0)),
+    });
+    let after = run(&mut e, 4000);
+    assert!(
+        max_err(&before[3800..]) < 0.3e-6,
+        "{}",
+        max_err(&before[3800..])
+    );
+    // Nothing is flagged (but the slew limit of the step), the mode stays, U_o does not
+    // move ...
+    assert!(after
+        .iter()
+        .all(|x| x.events & !events::SLEW_LIMITED == 0 && x.mode == Mode::Observe));
+    assert!(after.iter().all(|x| x.uo_v == after[0].uo_v));
+    // ... and y_hat sees only the C_r U part of the 20 V step: ~7 of its ~14 um.
+    let last = after[after.len() - 1];
+    let err = last.y_true_m - last.y_hat_m;
+    assert!((5e-6..9e-6).contains(&err), "{err}");
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r8_uo_at_the_negative_rail_is_bridged_and_reset_without_losing_y() {
+    let mut e = in_control(
+        FaultInjection {
+            uo_at_rail: Some(RailFault {
+                window: FaultWindow::ticks(START as u64, 20),
+                rail: Rail::Negative,
+            }),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    let during = &f[START..START + 20];
+    assert!(during
+        .iter()
+        .all(|x| x.events & (events::UO_AT_RAIL | events::BRIDGING) != 0));
+    // The automatic reset closes the relay (|U_o| > 0.9 rail).
+    assert!(any(&f[START..START + 60], events::RESET_RELAY));
+    assert!(f.iter().all(|x| x.mode == Mode::Control));
+    assert!(max_err(&f[START..]) < 0.5e-6, "{}", max_err(&f[START..]));
+    assert_output_invariants(&e);
+}
+
+/// Known defect D1 (docs/safety.md): the 16-bit ADC's top code is 10 V - 1 LSB, so a U_o
+/// pinned at the +10 V rail reads 9.9997 V and `|U_o| >= rail` misses it. The first
+/// railed sample enters the estimate, the automatic reset then re-baselines on it, and
+/// y_hat is off by ~23 um for good: control drives the tip to ~33 um for a 10 um
+/// reference. The fix (docs/engine-fixes.patch) bridges the sample that triggers the
+/// automatic reset; `r8b_fixed` below asserts it, behind the `engine-fixes` feature.
+#[cfg(not(feature = "engine-fixes"))]
+#[test]
+fn r8b_uo_at_the_positive_rail_is_missed_known_defect_d1() {
+    let mut e = in_control(
+        FaultInjection {
+            uo_at_rail: Some(RailFault {
+                window: FaultWindow::ticks(START as u64, 20),
+                rail: Rail::Positive,
+            }),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    assert!(f[START].uo_v > 9.99 && f[START].events & events::UO_AT_RAIL == 0);
+    let err = (f[7999].y_hat_m - f[7999].y_true_m).abs();
+    assert!(err > 15e-6, "{err}");
+    assert_output_invariants(&e);
+}
+
+#[cfg(feature = "engine-fixes")]
+#[test]
+fn r8b_fixed_uo_at_the_positive_rail_is_bridged_and_reset_without_losing_y() {
+    let mut e = in_control(
+        FaultInjection {
+            uo_at_rail: Some(RailFault {
+                window: FaultWindow::ticks(START as u64, 20),
+                rail: Rail::Positive,
+            }),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    assert!(f[START].events & events::BRIDGING != 0);
+    assert!(any(&f[START..START + 60], events::RESET_RELAY));
+    assert!(max_err(&f[START..]) < 0.5e-6, "{}", max_err(&f[START..]));
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r9_persistent_rail_bridges_for_ever_without_a_fault() {
+    let mut e = in_control(
+        FaultInjection {
+            uo_at_rail: Some(RailFault {
+                window: FaultWindow::persistent(START as u64),
+                rail: Rail::Negative,
+            }),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    let after = &f[START..];
+    assert!(after.iter().all(|x| x.events & events::BRIDGING != 0));
+    assert!(after.iter().all(|x| x.mode == Mode::Control));
+    // The automatic reset keeps firing (relay closed again and again).
+    assert!(count(after, events::RESET_RELAY) > 100);
+    // y_hat runs on the model of U alone: right here, at a constant reference.
+    assert!(max_err(after) < 0.5e-6, "{}", max_err(after));
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r10_noise_burst_degrades_y_hat_within_bounds_and_control_continues() {
+    let mut e = in_control(
+        FaultInjection {
+            noise_burst: Some(NoiseBurst {
+                window: FaultWindow::ticks(START as u64, 2000),
+                rms_v: 0.05,
+            }),
+            ..Default::default()
+        },
+        &[],
+    );
+    let f = run(&mut e, 8000);
+    // Nothing but the mode change of the first tick is flagged.
+    assert!(f[1..]
+        .iter()
+        .all(|x| x.mode == Mode::Control && x.events == 0));
+    let before = max_err(&f[2000..START]);
+    let during = max_err(&f[START..START + 2000]);
+    let after = max_err(&f[START + 3000..]);
+    // 50 mV rms at U_o is ~90 nm rms of y_s: visible, bounded, gone afterwards.
+    assert!(before < 0.1e-6 && during > 2.0 * before && during < 2e-6);
+    assert!(after < 0.3e-6, "{after}");
+    assert_output_invariants(&e);
+}
+
+fn huge_weights() -> String {
+    format!(
+        "hysteresis.weights_c_per_v=[{}]",
+        vec!["1e308"; 15].join(",")
+    )
+}
+
+fn observe_at(e: &mut Sim, volts: f64) {
+    e.apply(Command::SetMode {
+        channel: None,
+        mode: Mode::Observe,
+    });
+    e.apply(Command::SetVoltage {
+        channel: 0,
+        wave: Box::new(Waveform::Constant(volts)),
+    });
+}
+
+#[test]
+fn r11_non_finite_observer_faults_every_channel_and_ramps_to_zero() {
+    // Channel 1's model loads (weights are finite) but overflows once U moves.
+    let w = huge_weights();
+    let mut e = sim_engine(
+        &[
+            (paper_plan(&[]), PlantParams::default()),
+            (paper_plan(&[&w]), PlantParams::default()),
+        ],
+        EngineOptions::default(),
+    );
+    observe_at(&mut e, 20.0);
+    e.apply(Command::SetVoltage {
+        channel: 1,
+        wave: Box::new(Waveform::Constant(20.0)),
+    });
+    let f = run(&mut e, 600);
+    let ch1: Vec<&Frame> = f.iter().filter(|x| x.channel == 1).collect();
+    let first = ch1
+        .iter()
+        .position(|x| x.events & events::NON_FINITE != 0)
+        .unwrap();
+    assert!(!ch1[first].y_hat_m.is_finite());
+    assert!(first < 5, "{first}");
+    // Both channels fault, and the non-finite value never reaches the DAC.
+    assert_eq!((e.mode(0), e.mode(1)), (Mode::Fault, Mode::Fault));
+    for ch in 0..2 {
+        let w = e.daq().written_v(ch);
+        assert!(w.iter().all(|v| v.is_finite() && v.abs() <= 150.0));
+        assert!(max_step(&w[first + 1..]) <= RAMP_STEP_V + 1e-9);
+        assert_eq!(*w.last().unwrap(), 0.0);
+    }
+}
+
+/// Known defect D2 (docs/safety.md): ClearFault resumes the output stage and resets the
+/// controller but not the observer, whose filters hold NaN: the channel faults again at
+/// the next tick even with U back at 0 V. The fix (docs/engine-fixes.patch) resets a
+/// non-finite observer on ClearFault and re-baselines it with a charge-amplifier reset.
+#[cfg(not(feature = "engine-fixes"))]
+#[test]
+fn r11b_clear_fault_does_not_revive_a_poisoned_observer_known_defect_d2() {
+    let w = huge_weights();
+    let mut e = sim_engine(
+        &[(paper_plan(&[&w]), PlantParams::default())],
+        EngineOptions::default(),
+    );
+    observe_at(&mut e, 20.0);
+    run(&mut e, 400);
+    assert_eq!((e.mode(0), e.voltage(0)), (Mode::Fault, 0.0));
+    e.apply(Command::ClearFault);
+    let f = run(&mut e, 10);
+    assert!(f[0].y_hat_m.is_nan());
+    assert_eq!(e.mode(0), Mode::Fault);
+}
+
+#[cfg(feature = "engine-fixes")]
+#[test]
+fn r11b_fixed_clear_fault_revives_a_poisoned_observer_at_zero_volts() {
+    let w = huge_weights();
+    let mut e = sim_engine(
+        &[(paper_plan(&[&w]), PlantParams::default())],
+        EngineOptions::default(),
+    );
+    observe_at(&mut e, 20.0);
+    run(&mut e, 400);
+    assert_eq!((e.mode(0), e.voltage(0)), (Mode::Fault, 0.0));
+    e.apply(Command::ClearFault);
+    let f = run(&mut e, 200);
+    assert!(f
+        .iter()
+        .all(|x| x.y_hat_m.is_finite() && x.mode == Mode::Off));
+    assert!(any(&f, events::RESET_RELAY));
+}
+
+#[test]
+fn r12_non_finite_controller_output_latches_the_stage_ramp() {
+    let mut e = in_control(FaultInjection::default(), &[]);
+    run(&mut e, START);
+    e.apply(Command::SetReference {
+        channel: 0,
+        wave: Box::new(Waveform::Constant(f64::NAN)),
+    });
+    let f = run(&mut e, 400);
+    assert!(f[0].events & events::NON_FINITE != 0);
+    assert!(f[1..].iter().all(|x| x.mode == Mode::Fault));
+    assert_ramps_to_zero(&e, START + 1, 170);
+    assert_output_invariants(&e);
+}
+
+#[test]
+fn r13_nan_or_infinite_uo_sample_is_treated_as_railed_and_bridged() {
+    for value in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+        let mut e = in_control(FaultInjection::default(), &[]);
+        e.daq_mut().set_uo_override(Some(UoOverride {
+            channel: 0,
+            window: FaultWindow::ticks(START as u64, 3),
+            value_v: value,
+        }));
+        let f = run(&mut e, 6000);
+        let during = &f[START..START + 3];
+        assert!(during
+            .iter()
+            .all(|x| x.events & (events::UO_AT_RAIL | events::BRIDGING)
+                == events::UO_AT_RAIL | events::BRIDGING));
+        assert!(f
+            .iter()
+            .all(|x| x.y_hat_m.is_finite() && x.mode == Mode::Control));
+        assert!(
+            max_err(&f[START..]) < 0.3e-6,
+            "{value}: {}",
+            max_err(&f[START..])
+        );
+        assert_output_invariants(&e);
+    }
+}
+
+#[test]
+fn r14_commanded_fault_ramps_every_output_and_ignores_mode_commands() {
+    let mut e = in_control(FaultInjection::default(), &[]);
+    run(&mut e, START);
+    e.apply(Command::Fault);
+    let f = run(&mut e, 300);
+    assert!(f.iter().all(|x| x.mode == Mode::Fault));
+    assert_ramps_to_zero(&e, START, 170);
+    for mode in [Mode::Control, Mode::Observe, Mode::Off] {
+        e.apply(Command::SetMode {
+            channel: None,
+            mode,
+        });
+        run(&mut e, 2);
+        assert_eq!(e.mode(0), Mode::Fault);
+    }
+    e.apply(Command::ClearFault);
+    run(&mut e, 2);
+    assert_eq!(e.mode(0), Mode::Off);
+    assert_output_invariants(&e);
+}
