@@ -8,7 +8,16 @@
 //! (`tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events`),
 //! then one `\n`-terminated row per frame (per tick and channel), SI units. Integers in decimal,
 //! `mode` by name, floats in the shortest form that reads back bit-exactly (`5.123e-6`),
-//! non-finite as `nan`/`inf`/`-inf`. `<name>.meta.json`: [`RecordingMeta`].
+//! non-finite as `nan`/`inf`/`-inf`. `<name>.meta.json`: [`RecordingMeta`], written at the
+//! start and rewritten atomically at the close with the final counts.
+//!
+//! - Offline runner: [`RecorderOptions::ATOMIC`] writes hidden partial files and renames them
+//!   in [`CsvRecorder::finish`]; a failed run leaves nothing under the final names.
+//! - Daemon: [`RecorderOptions::APPEND`], rows written out at least once a second; a
+//!   `kill -9` loses at most the rows of the last second, and the reader skips a cut last line
+//!   with a warning. The logger thread owns the ring's consumer and the recorder; see
+//!   [`CsvRecorder`] for why that never blocks the loop and how a full disk is reported.
+//! - Feature `hdf5`: `Hdf5Recorder`, the same frames as chunked HDF5 datasets.
 //!
 //! ```
 //! use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};

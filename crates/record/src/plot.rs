@@ -1,5 +1,5 @@
 //! PNG plots of a recording, min/max-decimated per pixel column so that an hour at 20 kHz
-//! plots in two streaming passes with memory bounded by the image width.
+//! plots in one streaming pass with memory bounded by the image width.
 //!
 //! For each channel: `ch<N>_displacement.png` (y_ref, y_true, y_hat, y_hat_qs in µm),
 //! `ch<N>_force.png` (F_true, F_hat in mN), `ch<N>_voltage.png` (U in V), against time in
@@ -16,6 +16,8 @@ use std::sync::OnceLock;
 use plotters::prelude::*;
 
 use crate::meta::{meta_path_for, RecordingMeta};
+use selfsense_telemetry::Frame;
+
 use crate::reader::{ReadError, RecordingReader};
 
 /// Font files tried in order when `$SELFSENSE_PLOT_FONT` is not set.
@@ -105,44 +107,56 @@ fn ensure_font() -> Result<(), PlotError> {
     .map_err(|tried| PlotError::NoFont { tried })
 }
 
-/// Min and max of the samples that fell in one pixel column, in the order they came.
-#[derive(Debug, Clone, Copy)]
+/// Min and max of the samples that fell in one time bucket, with their times.
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Bucket {
     min: f64,
+    t_min: f64,
     max: f64,
-    min_first: bool,
-    n: u32,
+    t_max: f64,
 }
 
 impl Bucket {
     const EMPTY: Bucket = Bucket {
         min: f64::INFINITY,
+        t_min: f64::NAN,
         max: f64::NEG_INFINITY,
-        min_first: true,
-        n: 0,
+        t_max: f64::NAN,
     };
 
-    fn push(&mut self, y: f64) {
+    fn is_empty(&self) -> bool {
+        self.min > self.max
+    }
+
+    fn push(&mut self, t: f64, y: f64) {
         if !y.is_finite() {
             return;
         }
         if y < self.min {
             self.min = y;
-            if self.n > 0 && y < self.max {
-                self.min_first = false;
-            }
+            self.t_min = t;
         }
         if y > self.max {
             self.max = y;
-            if self.n > 0 && y > self.min {
-                self.min_first = true;
-            }
+            self.t_max = t;
         }
-        self.n += 1;
+    }
+
+    fn merge(a: Bucket, b: Bucket) -> Bucket {
+        let mut m = a;
+        if b.min < m.min {
+            m.min = b.min;
+            m.t_min = b.t_min;
+        }
+        if b.max > m.max {
+            m.max = b.max;
+            m.t_max = b.t_max;
+        }
+        m
     }
 }
 
-/// One decimated series.
+/// One decimated series: `n` buckets of equal length over `[t0, t0 + span)`.
 #[derive(Debug, Clone)]
 struct Series {
     name: &'static str,
@@ -158,24 +172,33 @@ impl Series {
     }
 
     fn is_empty(&self) -> bool {
-        self.buckets.iter().all(|b| b.n == 0)
+        self.buckets.iter().all(Bucket::is_empty)
     }
 
-    fn points(&self, t0: f64, dt: f64, scale: f64) -> Vec<(f64, f64)> {
+    /// Halves the resolution: bucket `i` becomes buckets `2i` and `2i + 1` merged.
+    fn zoom_out(&mut self) {
+        let n = self.buckets.len();
+        for i in 0..n / 2 {
+            self.buckets[i] = Bucket::merge(self.buckets[2 * i], self.buckets[2 * i + 1]);
+        }
+        for b in &mut self.buckets[n / 2..] {
+            *b = Bucket::EMPTY;
+        }
+    }
+
+    /// The extremes of every bucket in time order, scaled: a line through them shows every
+    /// peak of the full-rate signal.
+    fn points(&self, scale: f64) -> Vec<(f64, f64)> {
         let mut v = Vec::with_capacity(2 * self.buckets.len());
-        for (i, b) in self.buckets.iter().enumerate() {
-            if b.n == 0 {
-                continue;
-            }
-            let x = t0 + (i as f64 + 0.5) * dt;
-            let (a, c) = if b.min_first {
-                (b.min, b.max)
+        for b in self.buckets.iter().filter(|b| !b.is_empty()) {
+            let (a, c) = if b.t_min <= b.t_max {
+                ((b.t_min, b.min), (b.t_max, b.max))
             } else {
-                (b.max, b.min)
+                ((b.t_max, b.max), (b.t_min, b.min))
             };
-            v.push((x, a * scale));
+            v.push((a.0, a.1 * scale));
             if c != a {
-                v.push((x, c * scale));
+                v.push((c.0, c.1 * scale));
             }
         }
         v
@@ -186,52 +209,54 @@ const SERIES: [&str; 7] = [
     "y_ref", "y_true", "y_hat", "y_hat_qs", "F_true", "F_hat", "U",
 ];
 
-/// Plots a recording with the default size; returns the PNGs written.
-pub fn plot_recording(csv: &Path, out_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
-    plot_recording_with(csv, out_dir, &PlotOptions::default())
+/// Min/max decimation in one pass of unknown length: the buckets cover `[t0, t0 + span)`;
+/// a sample past the end doubles the span and merges the buckets pairwise, so between half
+/// and all of the buckets are in use at the end.
+#[derive(Debug)]
+struct Decimator {
+    nb: usize,
+    t0: f64,
+    t_last: f64,
+    span: f64,
+    channels: Vec<(u8, Vec<Series>)>,
 }
 
-/// Plots a recording; returns the PNGs written (three per channel).
-pub fn plot_recording_with(
-    csv: &Path,
-    out_dir: &Path,
-    opts: &PlotOptions,
-) -> Result<Vec<PathBuf>, PlotError> {
-    ensure_font()?;
-    // Pass 1: time range and channels.
-    let mut range: Option<(f64, f64)> = None;
-    let mut channels: Vec<u8> = Vec::new();
-    for f in RecordingReader::open(csv)? {
-        let f = f?;
-        range = Some(match range {
-            None => (f.t_s, f.t_s),
-            Some((a, b)) => (a.min(f.t_s), b.max(f.t_s)),
-        });
-        if !channels.contains(&f.channel) {
-            channels.push(f.channel);
+impl Decimator {
+    fn new(nb: usize, initial_span_s: f64) -> Self {
+        Decimator {
+            nb,
+            t0: f64::NAN,
+            t_last: f64::NAN,
+            span: initial_span_s,
+            channels: Vec::new(),
         }
     }
-    let Some((t0, mut t1)) = range else {
-        return Err(PlotError::Empty(csv.to_owned()));
-    };
-    if t1 <= t0 {
-        t1 = t0 + 1e-3;
-    }
-    channels.sort_unstable();
-    let nb = opts.width.max(16) as usize;
-    let dt = (t1 - t0) / nb as f64;
-    // Pass 2: min/max per pixel column.
-    let mut data: Vec<Vec<Series>> = channels
-        .iter()
-        .map(|_| SERIES.iter().map(|n| Series::new(n, nb)).collect())
-        .collect();
-    for f in RecordingReader::open(csv)? {
-        let f = f?;
-        let Some(ci) = channels.iter().position(|c| *c == f.channel) else {
-            continue;
+
+    fn push(&mut self, f: &Frame) {
+        if self.t0.is_nan() {
+            self.t0 = f.t_s;
+        }
+        self.t_last = if self.t_last.is_nan() {
+            f.t_s
+        } else {
+            self.t_last.max(f.t_s)
         };
-        let b = (((f.t_s - t0) / dt) as usize).min(nb - 1);
-        let s = &mut data[ci];
+        while f.t_s - self.t0 >= self.span {
+            self.span *= 2.0;
+            for (_, ss) in &mut self.channels {
+                ss.iter_mut().for_each(Series::zoom_out);
+            }
+        }
+        let ci = match self.channels.iter().position(|(c, _)| *c == f.channel) {
+            Some(i) => i,
+            None => {
+                let ss = SERIES.iter().map(|n| Series::new(n, self.nb)).collect();
+                self.channels.push((f.channel, ss));
+                self.channels.len() - 1
+            }
+        };
+        let b = ((((f.t_s - self.t0) / self.span) * self.nb as f64) as usize).min(self.nb - 1);
+        let ss = &mut self.channels[ci].1;
         for (k, y) in [
             f.y_ref_m,
             f.y_true_m,
@@ -244,12 +269,47 @@ pub fn plot_recording_with(
         .into_iter()
         .enumerate()
         {
-            s[k].buckets[b].push(y);
+            ss[k].buckets[b].push(f.t_s, y);
         }
     }
-    let title = RecordingMeta::read(&meta_path_for(csv))
+}
+
+/// Plots a recording with the default size; returns the PNGs written.
+pub fn plot_recording(csv: &Path, out_dir: &Path) -> Result<Vec<PathBuf>, PlotError> {
+    plot_recording_with(csv, out_dir, &PlotOptions::default())
+}
+
+/// Plots a recording in one streaming pass; returns the PNGs written (three per channel, in
+/// channel order).
+pub fn plot_recording_with(
+    csv: &Path,
+    out_dir: &Path,
+    opts: &PlotOptions,
+) -> Result<Vec<PathBuf>, PlotError> {
+    ensure_font()?;
+    let meta = RecordingMeta::read(&meta_path_for(csv)).ok();
+    // Twice the pixel width, so that at least one bucket per pixel column is in use.
+    let nb = 2 * opts.width.max(16) as usize;
+    // Start at one sample per bucket; the span doubles as the data comes.
+    let initial_span_s = meta
+        .as_ref()
+        .map(|m| m.sample_rate_hz)
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .map_or(1e-3, |r| nb as f64 / r);
+    let mut dec = Decimator::new(nb, initial_span_s);
+    for f in RecordingReader::open(csv)? {
+        dec.push(&f?);
+    }
+    if dec.channels.is_empty() {
+        return Err(PlotError::Empty(csv.to_owned()));
+    }
+    dec.channels.sort_by_key(|(c, _)| *c);
+    let (t0, mut t1) = (dec.t0, dec.t_last);
+    if t1 <= t0 {
+        t1 = t0 + 1e-3;
+    }
+    let title = meta
         .map(|m| m.experiment)
-        .ok()
         .filter(|e| !e.is_empty())
         .unwrap_or_else(|| {
             csv.file_stem()
@@ -261,8 +321,7 @@ pub fn plot_recording_with(
         source,
     })?;
     let mut out = Vec::new();
-    for (ci, ch) in channels.iter().enumerate() {
-        let s = &data[ci];
+    for (ch, s) in &dec.channels {
         let panels: [(&str, &str, f64, &[usize]); 3] = [
             ("displacement", "displacement [µm]", 1e6, &[0, 1, 2, 3]),
             ("force", "force [mN]", 1e3, &[4, 5]),
@@ -274,7 +333,7 @@ pub fn plot_recording_with(
                 .iter()
                 .map(|&k| &s[k])
                 .filter(|se| !se.is_empty())
-                .map(|se| (se.name, se.points(t0, dt, scale)))
+                .map(|se| (se.name, se.points(scale)))
                 .collect();
             draw(
                 &path,
@@ -352,8 +411,13 @@ fn draw(
             "y_ref" => 3,
             _ => 2,
         };
+        // Separate segments, not one wide polyline: plotters joins wide polylines with miters,
+        // which spike far out of the chart at the acute angles of min/max zig-zags.
         chart
-            .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(w)))
+            .draw_series(
+                pts.windows(2)
+                    .map(|s| PathElement::new(vec![s[0], s[1]], c.stroke_width(w))),
+            )
             .map_err(|x| e(&x))?
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], c.stroke_width(w)));
@@ -380,27 +444,59 @@ mod tests {
     fn decimation_keeps_extremes_in_time_order_and_skips_gaps_and_nan() {
         let mut s = Series::new("y_hat", 4);
         // Bucket 0: rises to a one-sample spike, then a dip: max before min.
-        for y in [1.0, 9.0, 2.0, -5.0, 1.0] {
-            s.buckets[0].push(y);
+        for (t, y) in [(0.0, 1.0), (0.1, 9.0), (0.2, 2.0), (0.3, -5.0), (0.4, 1.0)] {
+            s.buckets[0].push(t, y);
         }
         // Bucket 1: empty (gap). Bucket 2: min before max, with a NaN in between.
-        for y in [0.5, f64::NAN, 3.0] {
-            s.buckets[2].push(y);
+        for (t, y) in [(2.0, 0.5), (2.1, f64::NAN), (2.2, 3.0)] {
+            s.buckets[2].push(t, y);
         }
         // Bucket 3: a single sample.
-        s.buckets[3].push(7.0);
-        let p = s.points(10.0, 2.0, 1e6);
+        s.buckets[3].push(3.5, 7.0);
+        let p = s.points(1e6);
         assert_eq!(
             p,
             [
-                (11.0, 9e6),
-                (11.0, -5e6),
-                (15.0, 0.5e6),
-                (15.0, 3e6),
-                (17.0, 7e6)
+                (0.1, 9e6),
+                (0.3, -5e6),
+                (2.0, 0.5e6),
+                (2.2, 3e6),
+                (3.5, 7e6)
             ]
+        );
+        // Zooming out merges pairs and keeps the extremes and their times.
+        s.zoom_out();
+        assert_eq!(
+            s.points(1.0),
+            [(0.1, 9.0), (0.3, -5.0), (2.0, 0.5), (3.5, 7.0)]
         );
         assert!(!s.is_empty());
         assert!(Series::new("x", 3).is_empty());
+    }
+
+    #[test]
+    fn one_pass_decimation_of_unknown_length_keeps_every_spike() {
+        // 100 s at 1 kHz into 64 buckets that start out covering 64 ms: one spike per
+        // 10 s must survive all the zooming out, and at least half the buckets are used.
+        let mut d = Decimator::new(64, 0.064);
+        for k in 0..100_000u64 {
+            let spike = k % 10_000 == 5_000;
+            d.push(&Frame {
+                tick: k,
+                t_s: k as f64 * 1e-3,
+                u_v: if spike { 100.0 + k as f64 / 1e4 } else { 0.0 },
+                ..Frame::EMPTY
+            });
+        }
+        assert!(d.span >= 100.0 && d.span < 200.0, "{}", d.span);
+        let u = &d.channels[0].1[6];
+        let used = u.buckets.iter().filter(|b| !b.is_empty()).count();
+        assert!(used >= 32, "{used}");
+        let spikes: Vec<(f64, f64)> = u.points(1.0).into_iter().filter(|p| p.1 > 1.0).collect();
+        assert_eq!(spikes.len(), 10);
+        for (i, (t, y)) in spikes.iter().enumerate() {
+            let k = (i * 10_000 + 5_000) as f64;
+            assert_eq!((*t, *y), (k * 1e-3, 100.0 + k / 1e4));
+        }
     }
 }
