@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 mod client;
 mod report;
 mod simulate;
+mod synth;
 mod watch;
 
 /// Self-sensing control of piezoelectric cantilevers: offline tools and the daemon's CLI.
@@ -49,6 +50,10 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Mixed-sensitivity H-infinity synthesis (Glover-Doyle, gamma bisection) for the
+    /// model's plant d_p D(s): prints gamma, poles, zeros, margins, step metrics, and the
+    /// [controller] section to load.
+    Synth(synth::SynthArgs),
     #[command(flatten)]
     Daemon(client::DaemonCmd),
 }
@@ -80,6 +85,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Cmd::Synth(a) => synth::run(&a),
         Cmd::Daemon(c) => client::run(c),
     }
 }

@@ -1,0 +1,89 @@
+//! `selfsense synth`: mixed-sensitivity H-infinity synthesis for an actuator model.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use selfsense_synth::{synthesize, SynthOptions, SynthProblem, Tf};
+
+/// Arguments of `selfsense synth`.
+#[derive(Debug, clap::Args)]
+pub struct SynthArgs {
+    /// The actuator model whose plant G = d_p D(s) is used (the [piezo] section).
+    #[arg(long, default_value = "config/paper-actuator.toml")]
+    pub config: PathBuf,
+    /// Weight W1 on the error as `NUM/DEN`, polynomial coefficients highest power first,
+    /// comma-separated (default: the paper's Eq. 39, `0.03,1/1,0.001`).
+    #[arg(long, default_value = "0.03,1/1,0.001")]
+    pub w1: String,
+    /// Weight W2 on the control as `NUM/DEN` (default: Eq. 39, `2e-5,1/6.25e-5,5`).
+    #[arg(long, default_value = "2e-5,1/6.25e-5,5")]
+    pub w2: String,
+    /// Compute the controller at this gamma instead of just above the optimum.
+    #[arg(long)]
+    pub gamma: Option<f64>,
+    /// Relative margin above the optimal gamma at which the central controller is computed.
+    #[arg(long, default_value_t = 1e-3)]
+    pub backoff: f64,
+    /// Reduce the controller to this order (balanced truncation; the near-integrator kept).
+    #[arg(long)]
+    pub reduce: Option<usize>,
+    /// Write the [controller] section here (a TOML fragment to paste into the model).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+fn parse_poly(text: &str, what: &str) -> Result<Vec<f64>> {
+    let v: Result<Vec<f64>, _> = text.split(',').map(|c| c.trim().parse::<f64>()).collect();
+    let v =
+        v.with_context(|| format!("{what}: `{text}` is not a comma-separated list of numbers"))?;
+    if v.is_empty() || v.iter().any(|c| !c.is_finite()) || v[0] == 0.0 {
+        bail!("{what}: `{text}` needs finite coefficients and a non-zero leading one");
+    }
+    Ok(v)
+}
+
+fn parse_weight(text: &str, what: &str) -> Result<Tf> {
+    let (n, d) = text
+        .split_once('/')
+        .with_context(|| format!("{what}: `{text}`: write NUM/DEN, e.g. 0.03,1/1,0.001"))?;
+    Ok(Tf::from_poly(
+        parse_poly(n, &format!("{what} numerator"))?,
+        parse_poly(d, &format!("{what} denominator"))?,
+    ))
+}
+
+/// Runs the synthesis and prints the report; writes the TOML section if asked.
+pub fn run(a: &SynthArgs) -> Result<()> {
+    let plan = selfsense_config::load_actuator(&a.config, &[])?;
+    let d = &plan.observer.dynamics.tf;
+    let plant = Tf::new(
+        d.gain * plan.observer.d_p_m_per_v * 1e6,
+        d.num.clone(),
+        d.den.clone(),
+    );
+    let problem = SynthProblem {
+        plant,
+        w1: parse_weight(&a.w1, "--w1")?,
+        w2: parse_weight(&a.w2, "--w2")?,
+    };
+    if !(a.backoff.is_finite() && a.backoff > 0.0) {
+        bail!("--backoff {}: must be a positive number", a.backoff);
+    }
+    let opts = SynthOptions {
+        gamma_backoff: a.backoff,
+        fixed_gamma: a.gamma,
+        reduce_to: a.reduce,
+        ..SynthOptions::default()
+    };
+    let syn = synthesize(&problem, &opts).context("H-infinity synthesis")?;
+    println!("{syn}");
+    let toml = syn.to_toml();
+    match &a.out {
+        Some(p) => {
+            std::fs::write(p, &toml).with_context(|| format!("writing {}", p.display()))?;
+            println!("controller section written to {}", p.display());
+        }
+        None => println!("{toml}"),
+    }
+    Ok(())
+}
