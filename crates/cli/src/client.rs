@@ -236,6 +236,15 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
+    /// Summarise a recording: the reference steps it contains (overshoot, 2 % settling,
+    /// static error) and the estimation errors per mode segment, as a table.
+    Summary {
+        /// The recording (.csv).
+        recording: PathBuf,
+        /// Also write the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// Print what a Comedi device offers and a [backend.comedi] section to start from.
     Probe {
         /// The device node.
@@ -678,6 +687,16 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             simple(&conn, "shutdown", Map::new())?;
             print_ack("shutting down (outputs ramp to 0 V)");
         }
+        DaemonCmd::Summary { recording, json } => {
+            let spec = spec_from_recording(&recording)?;
+            let summary = selfsense_record::summarize_recording(&recording, spec, 0.0)
+                .with_context(|| format!("summarising {}", recording.display()))?;
+            print!("{}", summary_text(&summary));
+            if let Some(p) = json {
+                std::fs::write(&p, serde_json::to_string_pretty(&summary)? + "\n")
+                    .with_context(|| format!("writing {}", p.display()))?;
+            }
+        }
         DaemonCmd::Probe { device } => match selfsense_comedi::probe(&device) {
             Ok(report) => print!("{report}"),
             Err(e) => bail!("probe {}: {e}", device.display()),
@@ -691,4 +710,139 @@ pub fn subscribe(path: &Path, rate_hz: f64) -> Result<Client> {
     let mut c = Client::connect(path)?;
     c.call("watch", fields(&[("rate_hz", Some(json!(rate_hz)))]))?;
     Ok(c)
+}
+
+/// The metrics to compute for a daemon recording, read from the recording itself: every
+/// change of `y_ref_m` while a channel is in control is a step (its window runs to the next
+/// change or mode switch), and every mode segment is an estimation-error window.
+pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> {
+    use selfsense_record::{MetricsSpec, StepWindow, Window};
+    use selfsense_telemetry::Mode;
+    let mut reader = selfsense_record::RecordingReader::open(csv)
+        .with_context(|| format!("opening {}", csv.display()))?;
+    // Per channel: (segment mode, segment start), (step start, from, to).
+    let mut seg: Vec<Option<(Mode, f64)>> = Vec::new();
+    let mut step: Vec<Option<(f64, f64, f64)>> = Vec::new();
+    let mut last_ref: Vec<f64> = Vec::new();
+    let mut last_t: Vec<f64> = Vec::new();
+    let mut spec = MetricsSpec::default();
+    let close_step = |spec: &mut MetricsSpec, s: Option<(f64, f64, f64)>, t_end: f64| {
+        if let Some((t0, from, to)) = s {
+            if t_end - t0 > 0.02
+                && (to - from).abs() > 1e-8
+                && !spec.steps.iter().any(|w| w.t_start_s == t0)
+            {
+                spec.steps.push(StepWindow {
+                    t_start_s: t0,
+                    t_end_s: t_end,
+                    from_m: from,
+                    to_m: to,
+                    steady_s: None,
+                });
+            }
+        }
+    };
+    while let Some(f) = reader.read_frame()? {
+        let c = f.channel as usize;
+        if seg.len() <= c {
+            seg.resize(c + 1, None);
+            step.resize(c + 1, None);
+            last_ref.resize(c + 1, f64::NAN);
+            last_t.resize(c + 1, f.t_s);
+        }
+        last_t[c] = f.t_s;
+        match seg[c] {
+            Some((m, t0)) if m != f.mode => {
+                if c == 0 && f.t_s > t0 {
+                    spec.error_windows.push(Window {
+                        name: format!("{} {:.3}-{:.3} s", m.as_str(), t0, f.t_s),
+                        t_start_s: t0,
+                        t_end_s: f.t_s,
+                    });
+                }
+                close_step(&mut spec, step[c].take(), f.t_s);
+                seg[c] = Some((f.mode, f.t_s));
+                last_ref[c] = f.y_ref_m;
+            }
+            None => {
+                seg[c] = Some((f.mode, f.t_s));
+                last_ref[c] = f.y_ref_m;
+            }
+            _ => {}
+        }
+        if f.mode == Mode::Control && f.y_ref_m.is_finite() {
+            let prev = last_ref[c];
+            if prev.is_finite() && (f.y_ref_m - prev).abs() > 1e-12 {
+                // A step (or the first sample of a ramp, whose window the next sample closes).
+                close_step(&mut spec, step[c].take(), f.t_s);
+                step[c] = Some((f.t_s, prev, f.y_ref_m));
+            }
+            last_ref[c] = f.y_ref_m;
+        }
+    }
+    for c in 0..seg.len() {
+        close_step(&mut spec, step[c].take(), last_t[c]);
+        if let Some((m, t0)) = seg[c] {
+            if c == 0 && last_t[c] > t0 {
+                spec.error_windows.push(Window {
+                    name: format!("{} {:.3}-{:.3} s", m.as_str(), t0, last_t[c]),
+                    t_start_s: t0,
+                    t_end_s: last_t[c],
+                });
+            }
+        }
+    }
+    Ok(spec)
+}
+
+fn opt(v: Option<f64>, scale: f64, prec: usize) -> String {
+    v.map_or("-".into(), |v| num(v, scale, prec))
+}
+
+/// The summary as tables.
+pub fn summary_text(s: &selfsense_record::Summary) -> String {
+    let mut out = format!(
+        "recording: {} ticks ({:.3} s), {} frames, {} dropped\n",
+        s.ticks, s.duration_s, s.frames, s.dropped_frames
+    );
+    for c in &s.channels {
+        out.push_str(&format!(
+            "\nchannel {}: {} frames, peak |U| {:.2} V\n",
+            c.channel, c.frames, c.peak_abs_u_v
+        ));
+        if !c.steps.is_empty() {
+            out.push_str(&format!(
+                "  {:<22} {:>8} {:>12} {:>13} {:>13}  signal\n",
+                "step [um]", "at [s]", "overshoot %", "settling [ms]", "static err %"
+            ));
+            for st in &c.steps {
+                out.push_str(&format!(
+                    "  {:<22} {:>8.3} {:>12} {:>13} {:>13}  {}\n",
+                    format!("{:.3} -> {:.3}", st.step.from_m * 1e6, st.step.to_m * 1e6),
+                    st.step.t_start_s,
+                    opt(st.overshoot_pct, 1.0, 2),
+                    opt(st.settling_time_s, 1e3, 1),
+                    opt(st.steady_state_error_pct, 1.0, 3),
+                    st.signal
+                ));
+            }
+        }
+        if !c.error_windows.is_empty() {
+            out.push_str(&format!(
+                "  {:<30} {:>14} {:>14} {:>14} {:>14}\n",
+                "window", "max|y err| um", "rms y err um", "max|F err| mN", "rms F err mN"
+            ));
+            for w in &c.error_windows {
+                out.push_str(&format!(
+                    "  {:<30} {:>14} {:>14} {:>14} {:>14}\n",
+                    w.window.name,
+                    opt(w.y_error_m.max_abs, 1e6, 4),
+                    opt(w.y_error_m.rms, 1e6, 4),
+                    opt(w.f_error_n.max_abs, 1e3, 4),
+                    opt(w.f_error_n.rms, 1e3, 4)
+                ));
+            }
+        }
+    }
+    out
 }

@@ -69,6 +69,10 @@ pub struct Args {
     /// Validate the config (and every model it names), print a summary and exit.
     #[arg(long)]
     pub check: bool,
+    /// Write the safe state (0 V at every piezo, relays open) to the configured hardware and
+    /// exit: systemd's ExecStopPost after a crash that did not unwind. No-op for `sim`.
+    #[arg(long)]
+    pub safe_outputs: bool,
 }
 
 fn say(msg: impl AsRef<str>) {
@@ -96,6 +100,21 @@ pub fn run(args: Args) -> ExitCode {
         plan.start_mode.as_str(),
         plan.socket.display()
     ));
+    if args.safe_outputs {
+        return match &plan.backend {
+            BackendPlan::Sim(_) => ExitCode::from(EXIT_OK),
+            BackendPlan::Comedi(cfg) => match selfsense_comedi::write_safe_outputs(cfg) {
+                Ok(()) => {
+                    say("safe outputs written (0 V at every piezo, relays open)");
+                    ExitCode::from(EXIT_OK)
+                }
+                Err(e) => {
+                    say(format!("cannot write the safe outputs: {e}"));
+                    ExitCode::from(EXIT_ERROR)
+                }
+            },
+        };
+    }
     if args.check {
         println!("config OK");
         return ExitCode::from(EXIT_OK);

@@ -384,6 +384,17 @@ impl ServerCtx {
             ));
         }
         let (dir, name) = resolve_record_path(path, &self.recording_dir)?;
+        if path.is_none() {
+            std::fs::create_dir_all(&dir).map_err(|e| {
+                err(
+                    ErrorCode::BadState,
+                    format!(
+                        "cannot create the recording directory {} (daemon.recording_dir): {e}",
+                        dir.display()
+                    ),
+                )
+            })?;
+        }
         let (tx, rx) = mpsc::channel();
         self.logger_send(LoggerMsg::Start {
             dir,

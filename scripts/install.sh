@@ -1,0 +1,85 @@
+#!/usr/bin/env bash
+# Install selfsense on a bench PC: the binaries (release, with the Comedi backend), the
+# systemd unit, a config, the service user and group, and the udev rule for /dev/comedi*.
+#
+#   sudo scripts/install.sh            # Comedi bench: /etc/selfsense/selfsensed.toml from
+#                                      # config/selfsensed-comedi.toml (edit it, then start)
+#   sudo scripts/install.sh --sim      # no card: the simulated plant config, no libcomedi
+#
+# Environment: PREFIX (default /usr/local). Existing files in /etc/selfsense are kept.
+# Build needs: cargo; with Comedi also libcomedi-dev (Debian). Run it from the repository.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PREFIX=${PREFIX:-/usr/local}
+SIM=0
+for a in "$@"; do
+	case $a in
+	--sim) SIM=1 ;;
+	-h | --help) sed -n '2,12p' "$0"; exit 0 ;;
+	*) echo "install.sh: unknown option $a" >&2; exit 2 ;;
+	esac
+done
+[ "$(id -u)" = 0 ] || { echo "install.sh: run as root (sudo)" >&2; exit 1; }
+
+features=()
+if [ $SIM = 0 ]; then
+	if ! pkg-config --exists comedilib 2>/dev/null && [ ! -e /usr/include/comedilib.h ]; then
+		echo "install.sh: libcomedi-dev is missing (apt-get install libcomedi-dev), or use --sim" >&2
+		exit 1
+	fi
+	features=(--features selfsense-daemon/comedi,selfsense-cli/comedi)
+fi
+# Build as the invoking user when run through sudo, so target/ stays theirs.
+build=(cargo build --release --locked -p selfsense-daemon -p selfsense-cli "${features[@]}")
+if [ -n "${SUDO_USER:-}" ] && [ "$SUDO_USER" != root ]; then
+	sudo -u "$SUDO_USER" -H "${build[@]}"
+else
+	"${build[@]}"
+fi
+target=${CARGO_TARGET_DIR:-target}/release
+
+install -d "$PREFIX/bin" "$PREFIX/share/doc/selfsense"
+install -m 0755 "$target/selfsensed" "$target/selfsense" "$PREFIX/bin/"
+install -m 0644 docs/daemon.md docs/comedi.md "$PREFIX/share/doc/selfsense/"
+
+getent group selfsense >/dev/null || groupadd --system selfsense
+id -u selfsense >/dev/null 2>&1 ||
+	useradd --system --gid selfsense --home-dir /var/lib/selfsense --shell /usr/sbin/nologin selfsense
+install -d -o selfsense -g selfsense -m 0750 /var/lib/selfsense /var/lib/selfsense/recordings
+
+install -d -m 0755 /etc/selfsense
+src=config/selfsensed-comedi.toml
+[ $SIM = 1 ] && src=config/selfsensed.toml
+for f in "$src:selfsensed.toml" "config/paper-actuator.toml:paper-actuator.toml"; do
+	from=${f%%:*}; to=/etc/selfsense/${f##*:}
+	if [ -e "$to" ]; then
+		echo "kept $to (new version: $to.dist)"
+		install -m 0644 "$from" "$to.dist"
+	else
+		install -m 0644 "$from" "$to"
+	fi
+done
+if [ $SIM = 1 ]; then
+	# The sim config names no group: let the service group reach the socket.
+	grep -q '^socket_group' /etc/selfsense/selfsensed.toml ||
+		sed -i 's/^# socket_group = "selfsense".*/socket_group = "selfsense"/' /etc/selfsense/selfsensed.toml
+fi
+
+install -m 0644 systemd/99-selfsense-comedi.rules /etc/udev/rules.d/
+if command -v udevadm >/dev/null; then
+	udevadm control --reload || true
+	udevadm trigger --subsystem-match=comedi || true
+fi
+sed "s#/usr/local/#$PREFIX/#g" systemd/selfsensed.service >/etc/systemd/system/selfsensed.service
+chmod 0644 /etc/systemd/system/selfsensed.service
+command -v systemctl >/dev/null && systemctl daemon-reload || true
+
+"$PREFIX/bin/selfsensed" --config /etc/selfsense/selfsensed.toml --check ||
+	echo "install.sh: the config does not validate yet: edit /etc/selfsense/selfsensed.toml" >&2
+cat <<TXT
+
+Installed. Next:
+  - edit /etc/selfsense/selfsensed.toml (card channels, gains; see $PREFIX/share/doc/selfsense/comedi.md)
+  - add yourself to the group: usermod -aG selfsense \$USER (log in again)
+  - systemctl enable --now selfsensed && selfsense status
+TXT
