@@ -215,6 +215,21 @@ impl Grid {
         if off.abs() > self.o.tolerance * ts {
             return Err(self.period_error(&r, t0, off));
         }
+        if self.rows == 1 && n != 1 && self.format != InputFormat::Recording {
+            // The first interval is not one period: the input's rate differs (a gap this
+            // early is far less likely than another sample rate).
+            let dt = r.t_s - t0;
+            return Err(self.err(
+                r.line,
+                &self.time_column,
+                format!(
+                    "the input's sample period is {} us (its first two rows), the config's is {} us ({} Hz): replay with a config at the input's rate, or pass --resample",
+                    dt * 1e6,
+                    ts * 1e6,
+                    1.0 / ts
+                ),
+            ));
+        }
         if self.prev.is_some() {
             if n <= self.n_prev {
                 return Err(self.period_error(&r, t0, r.t_s - self.prev.map_or(t0, |p| p.t_s)));

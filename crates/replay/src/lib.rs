@@ -65,6 +65,9 @@ pub use run::{
 };
 pub use summary::ReplaySummary;
 
+/// The observer variant, re-exported for `--variant`.
+pub use selfsense_observer::ForceCorrection;
+
 /// Why a replay failed. Input errors name the file, the line (the header is line 1) and the
 /// column.
 #[derive(Debug, thiserror::Error)]

@@ -464,6 +464,12 @@ fn input_errors_name_the_line_and_the_column_and_write_nothing() {
         e.contains("line 3, column 't_s'") && e.contains("0.500 periods off"),
         "{e}"
     );
+    // 500 Hz data for a 1 kHz config: on the grid, but every other sample.
+    let e = fails("t_s,u_v,uo_v\n0,0,0\n0.002,0,0\n", &d);
+    assert!(
+        e.contains("line 3, column 't_s'") && e.contains("sample period is 2000 us"),
+        "{e}"
+    );
     // A sample missing at 0.002 s.
     let e = fails("t_s,u_v,uo_v\n0,0,0\n0.001,0,0\n0.003,0,0\n", &d);
     assert!(
