@@ -1,6 +1,7 @@
 //! One engine tick on the simulated plant (plant exchange + complete observer + H-infinity
 //! controller + output stage + frame), in control mode, and the same without the plant's
 //! share (observer + controller + stage fed recorded samples).
+#![allow(missing_docs)] // criterion_group! generates undocumented items
 
 use std::hint::black_box;
 use std::path::Path;
