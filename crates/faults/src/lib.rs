@@ -10,9 +10,14 @@
 //!   parameters (the plant's own `faults` table injects the HAL-level faults);
 //! - [`run`]: ticks and collects the frames.
 //!
+//! - [`fuzz`]: the bodies of the cargo-fuzz targets in `fuzz/`, also run by the normal test
+//!   suite over the committed corpora.
+//!
 //! The scenarios themselves are in `tests/scenarios.rs`, one test per row of the safety
 //! table; the property tests of the output invariants are in `tests/invariants.rs`.
 #![forbid(unsafe_code)]
+
+pub mod fuzz;
 
 use std::path::Path;
 
