@@ -70,7 +70,7 @@ dpid=
 tail -4 "$OUT/selfsensed.log" | sed 's/^/   /'
 
 echo "== summary"
-"$bin/selfsense" summary "$OUT/demo.csv" --json "$OUT/summary.json"
+"$bin/selfsense" metrics "$OUT/demo.csv" --json "$OUT/summary.json"
 echo "== plots"
 "$bin/selfsense" plot "$OUT/demo.csv" --out "$OUT"
 echo

@@ -236,9 +236,10 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
-    /// Summarise a recording: the reference steps it contains (overshoot, 2 % settling,
-    /// static error) and the estimation errors per mode segment, as a table.
-    Summary {
+    /// The metrics of a daemon recording, found in the recording itself: every reference
+    /// step it contains (overshoot, 2 % settling, static error) and the estimation errors of
+    /// each mode segment, as tables.
+    Metrics {
         /// The recording (.csv).
         recording: PathBuf,
         /// Also write the summary as JSON here.
@@ -687,7 +688,7 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             simple(&conn, "shutdown", Map::new())?;
             print_ack("shutting down (outputs ramp to 0 V)");
         }
-        DaemonCmd::Summary { recording, json } => {
+        DaemonCmd::Metrics { recording, json } => {
             let spec = spec_from_recording(&recording)?;
             let summary = selfsense_record::summarize_recording(&recording, spec, 0.0)
                 .with_context(|| format!("summarising {}", recording.display()))?;

@@ -178,6 +178,9 @@ pub struct RawDaemon {
     /// How long a charge-amplifier reset keeps the relay closed, ms.
     #[serde(default = "default_reset_ms")]
     pub reset_duration_ms: f64,
+    /// Accept `debug-panic` on the socket (tests of the panic path only).
+    #[serde(default)]
+    pub debug_commands: bool,
 }
 
 impl Default for RawDaemon {
@@ -199,6 +202,7 @@ impl Default for RawDaemon {
             leave_control: default_leave(),
             auto_reset_fraction: default_auto_reset(),
             reset_duration_ms: default_reset_ms(),
+            debug_commands: false,
         }
     }
 }
@@ -300,6 +304,8 @@ pub struct DaemonPlan {
     pub client_idle_timeout: Duration,
     /// Engine options.
     pub engine: EngineOptions,
+    /// `debug-panic` accepted.
+    pub debug_commands: bool,
     /// The backend.
     pub backend: BackendPlan,
     /// One validated actuator plan per channel.
@@ -567,6 +573,7 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         max_clients: d.max_clients,
         client_idle_timeout: Duration::from_secs_f64(d.client_idle_timeout_s),
         engine,
+        debug_commands: d.debug_commands,
         backend,
         channels,
     })

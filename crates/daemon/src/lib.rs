@@ -329,6 +329,7 @@ fn run_with<D: Backend>(
         max_clients: plan.max_clients,
         idle_timeout: plan.client_idle_timeout,
         stopping: AtomicBool::new(false),
+        debug_commands: plan.debug_commands,
     });
     {
         let c = ctx.clone();

@@ -40,7 +40,8 @@ use crate::logger::{LoggerMsg, LoggerShared};
 use crate::task::{FaultCause, RtCommand, RtShared, SimContact};
 
 /// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS`.
-pub const EXTENSION_COMMANDS: &[&str] = &["sim-contact", "contact-mode", "clear-fault"];
+pub const EXTENSION_COMMANDS: &[&str] =
+    &["sim-contact", "contact-mode", "clear-fault", "debug-panic"];
 
 /// The largest reference file read, bytes.
 pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
@@ -97,6 +98,8 @@ pub struct ServerCtx {
     pub idle_timeout: Duration,
     /// The daemon is shutting down: clients are closed.
     pub stopping: AtomicBool,
+    /// `debug-panic` accepted.
+    pub debug_commands: bool,
 }
 
 fn err(code: ErrorCode, msg: impl Into<String>) -> ErrorBody {
@@ -558,6 +561,16 @@ impl ServerCtx {
             },
         };
         match cmd {
+            "debug-panic" => {
+                if !self.debug_commands {
+                    return Err(err(
+                        ErrorCode::NotPermitted,
+                        "debug-panic is for tests: set daemon.debug_commands = true",
+                    ));
+                }
+                self.send(RtCommand::DebugPanic)?;
+                Ok(Payload::Ack)
+            }
             "contact-mode" => {
                 self.check_channel(channel)?;
                 let text = match map.get("mode") {

@@ -64,6 +64,8 @@ pub enum RtCommand {
     },
     /// Ramp every output to 0 V, then end the loop.
     Shutdown,
+    /// Panic inside the tick (tests of the panic path; `daemon.debug_commands` only).
+    DebugPanic,
 }
 
 /// Why the loop is in fault, as the RT side knows it.
@@ -198,6 +200,7 @@ impl<D: Backend> LoopTask<D> {
                     .daq_mut()
                     .set_sim_contact(channel as usize, contact);
             }
+            RtCommand::DebugPanic => panic!("debug-panic requested over the socket"),
             RtCommand::Shutdown => {
                 self.stopping = true;
                 self.shared.stopping.store(true, Ordering::Release);

@@ -447,3 +447,48 @@ fn cli_without_daemon_says_so() {
         "{e}"
     );
 }
+
+/// A panic in the RT thread: the outputs go to their safe state first, then the daemon
+/// reports it, closes the recording and exits 3 (systemd restarts it).
+#[test]
+fn panic_in_the_rt_thread_goes_safe_and_exits_3() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        daemon: "debug_commands = true\n".into(),
+        ..Opts::default()
+    });
+    let rec = d.dir.path().join("panic.csv");
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["ref", "40V"]);
+    d.run_ticks(4_000);
+    let v = d
+        .try_request(r#"{"v":1,"cmd":"debug-panic"}"#)
+        .expect("answer");
+    assert_eq!(v["result"]["kind"], "ack", "{v}");
+    let st = d.wait_exit();
+    assert_eq!(st.code(), Some(3), "{}", d.log());
+    let log = d.log();
+    assert!(
+        log.contains("the RT thread panicked: debug-panic requested")
+            && log.contains("were put in their safe state first"),
+        "{log}"
+    );
+    assert!(!d.socket.exists());
+    let meta =
+        selfsense_record::RecordingMeta::read(&d.dir.path().join("panic.meta.json")).unwrap();
+    assert!(meta.complete, "the recording was not closed");
+    let (frames, _) = read_recording(&rec);
+    assert_ticks_accounted(&frames, 1);
+    assert!(frames.iter().any(|f| (f.u_v - 40.0).abs() < 1e-9));
+}
+
+/// `debug-panic` is refused unless the config allows it.
+#[test]
+fn debug_panic_needs_the_config_switch() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let v = d.try_request(r#"{"v":1,"cmd":"debug-panic"}"#).unwrap();
+    assert_eq!(code(&v), "not-permitted", "{v}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
