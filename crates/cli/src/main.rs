@@ -9,6 +9,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod client;
+mod replay;
 mod report;
 mod simulate;
 mod synth;
@@ -54,6 +55,10 @@ enum Cmd {
     /// model's plant d_p D(s): prints gamma, poles, zeros, margins, step metrics, and the
     /// [controller] section to load.
     Synth(synth::SynthArgs),
+    /// Run the observer of a config over recorded U and U_o (a recording, or a CSV with
+    /// t_s, u_v, uo_v and optional external sensors) and write DIR/recording.csv and
+    /// DIR/summary.json.
+    Replay(replay::ReplayArgs),
     #[command(flatten)]
     Daemon(client::DaemonCmd),
 }
@@ -86,6 +91,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Cmd::Synth(a) => synth::run(&a),
+        Cmd::Replay(a) => replay::run(&a),
         Cmd::Daemon(c) => client::run(c),
     }
 }
