@@ -112,6 +112,38 @@ fn replaying_a_simulate_recording_reproduces_its_estimates() {
     assert!(change.y_hat_m.relative.unwrap() <= 1e-12);
     assert!(change.f_hat_n.relative.unwrap() <= 1e-12);
 
+    // Two channels in one recording: channel 1 carries the same signals, channel 0 zeros.
+    let mut two = CsvRecorder::create(dir.path(), "two", &info, RecorderOptions::ATOMIC).unwrap();
+    for f in &a {
+        let zero = Frame {
+            u_v: 0.0,
+            uo_v: 0.0,
+            y_hat_m: 0.0,
+            f_hat_n: 0.0,
+            y_hat_qs_m: 0.0,
+            events: 0,
+            ..*f
+        };
+        two.write_frame(&zero).unwrap();
+        two.write_frame(&Frame { channel: 1, ..*f }).unwrap();
+    }
+    let two = two.finish().unwrap().csv_path;
+    let o1 = replay(
+        &two,
+        &root().join("config/paper-actuator.toml"),
+        &dir.path().join("ch1"),
+        &ReplayOptions {
+            channel: 1,
+            ..ReplayOptions::default()
+        },
+    );
+    let c1 = frames(&o1.recording);
+    assert_eq!(c1.len(), a.len());
+    assert!(c1.iter().all(|f| f.channel == 1));
+    for (x, y) in a.iter().zip(&c1) {
+        assert_eq!(x.y_hat_m.to_bits(), y.y_hat_m.to_bits());
+    }
+
     // The paper's literal form, on the same data, differs in contact only.
     let o = replay(
         &sim,
