@@ -177,12 +177,13 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         r.ticks_stepped, r.rows_written, r.samples_per_s, r.force_correction, r.contact_mode
     );
     if let Some(c) = &r.change_from_recorded {
+        let rel = |x: Option<f64>| x.map_or("-".to_owned(), |v| format!("{v:.1e}"));
         println!(
-            "   against the recorded estimates: y_hat max {:.3e} m (rel {:.1e}), F_hat max {:.3e} N (rel {:.1e})",
+            "   against the recorded estimates: y_hat max {:.3e} m (relative {}), F_hat max {:.3e} N (relative {})",
             c.y_hat_m.max_abs_diff,
-            c.y_hat_m.relative.unwrap_or(0.0),
+            rel(c.y_hat_m.relative),
             c.f_hat_n.max_abs_diff,
-            c.f_hat_n.relative.unwrap_or(0.0)
+            rel(c.f_hat_n.relative)
         );
     }
     for w in &r.warnings {
