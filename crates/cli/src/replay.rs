@@ -152,7 +152,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
         let b = indicatif::ProgressBar::new(0);
         b.set_style(
             indicatif::ProgressStyle::with_template(
-                "replay {bar:40} {bytes}/{total_bytes} ({bytes_per_sec}, eta {eta})",
+                "replay [{bar:30}] {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
             )
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
         );

@@ -358,6 +358,36 @@ fn resampling_and_units_give_the_same_estimates() {
     assert!(rel(&col(&b, |f| f.f_hat_n), &col(&base, |f| f.f_hat_n)) < 1e-9);
     assert!(rel(&col(&b, |f| f.y_true_m), &col(&base, |f| f.y_true_m)) < 1e-12);
 
+    // The U column as the voltage written at each row (the next row's held voltage), read
+    // with --u-timing written: the observer gets the same inputs.
+    let lines: Vec<&str> = text.lines().collect();
+    let mut written = format!("{}\n", lines[0]);
+    for k in 1..lines.len() {
+        let mut c: Vec<&str> = lines[k].split(',').collect();
+        let next = lines.get(k + 1).unwrap_or(&lines[k]);
+        c[1] = next.split(',').nth(1).unwrap();
+        written.push_str(&c.join(","));
+        written.push('\n');
+    }
+    let written_csv = dir.path().join("written.csv");
+    std::fs::write(&written_csv, written).unwrap();
+    let c = frames(
+        &replay(
+            &written_csv,
+            &config,
+            &dir.path().join("w"),
+            &ReplayOptions {
+                u_timing: selfsense_replay::UTiming::Written,
+                ..ReplayOptions::default()
+            },
+        )
+        .recording,
+    );
+    for (x, y) in c.iter().zip(&base) {
+        assert_eq!(x.u_v.to_bits(), y.u_v.to_bits(), "t={}", x.t_s);
+        assert_eq!(x.y_hat_m.to_bits(), y.y_hat_m.to_bits(), "t={}", x.t_s);
+    }
+
     // Without --resample, a config at 500 Hz refuses the 1 kHz input; with it, the rows fall
     // on every other sample and the steady state is the same.
     let slow = |resample| ReplayOptions {
