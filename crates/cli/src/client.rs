@@ -713,24 +713,35 @@ pub fn subscribe(path: &Path, rate_hz: f64) -> Result<Client> {
     Ok(c)
 }
 
-/// The metrics to compute for a daemon recording, read from the recording itself: every
-/// change of `y_ref_m` while a channel is in control is a step (its window runs to the next
-/// change or mode switch), and every mode segment is an estimation-error window.
+/// The metrics to compute for a daemon recording, read from the recording itself. A segment
+/// is a run of rows with the same mode and contact flag (the observer's); each segment of
+/// channel 0 longer than 20 ms is an estimation-error window. Every change of `y_ref_m` of
+/// at least 10 nm while in control is a step, evaluated up to the next change or the end of
+/// its segment.
 pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> {
     use selfsense_record::{MetricsSpec, StepWindow, Window};
-    use selfsense_telemetry::Mode;
+    use selfsense_telemetry::{events, Mode};
+    #[derive(Clone, Copy)]
+    struct Seg {
+        mode: Mode,
+        contact: bool,
+        t0: f64,
+    }
+    #[derive(Default, Clone)]
+    struct Chan {
+        seg: Option<Seg>,
+        step: Option<(f64, f64, f64)>,
+        last_ref: f64,
+        last_t: f64,
+    }
     let mut reader = selfsense_record::RecordingReader::open(csv)
         .with_context(|| format!("opening {}", csv.display()))?;
-    // Per channel: (segment mode, segment start), (step start, from, to).
-    let mut seg: Vec<Option<(Mode, f64)>> = Vec::new();
-    let mut step: Vec<Option<(f64, f64, f64)>> = Vec::new();
-    let mut last_ref: Vec<f64> = Vec::new();
-    let mut last_t: Vec<f64> = Vec::new();
+    let mut chans: Vec<Chan> = Vec::new();
     let mut spec = MetricsSpec::default();
     let close_step = |spec: &mut MetricsSpec, s: Option<(f64, f64, f64)>, t_end: f64| {
         if let Some((t0, from, to)) = s {
             if t_end - t0 > 0.02
-                && (to - from).abs() > 1e-8
+                && (to - from).abs() >= 1e-8
                 && !spec.steps.iter().any(|w| w.t_start_s == t0)
             {
                 spec.steps.push(StepWindow {
@@ -743,55 +754,61 @@ pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> 
             }
         }
     };
-    while let Some(f) = reader.read_frame()? {
-        let c = f.channel as usize;
-        if seg.len() <= c {
-            seg.resize(c + 1, None);
-            step.resize(c + 1, None);
-            last_ref.resize(c + 1, f64::NAN);
-            last_t.resize(c + 1, f.t_s);
-        }
-        last_t[c] = f.t_s;
-        match seg[c] {
-            Some((m, t0)) if m != f.mode => {
-                if c == 0 && f.t_s > t0 {
-                    spec.error_windows.push(Window {
-                        name: format!("{} {:.3}-{:.3} s", m.as_str(), t0, f.t_s),
-                        t_start_s: t0,
-                        t_end_s: f.t_s,
-                    });
-                }
-                close_step(&mut spec, step[c].take(), f.t_s);
-                seg[c] = Some((f.mode, f.t_s));
-                last_ref[c] = f.y_ref_m;
-            }
-            None => {
-                seg[c] = Some((f.mode, f.t_s));
-                last_ref[c] = f.y_ref_m;
-            }
-            _ => {}
-        }
-        if f.mode == Mode::Control && f.y_ref_m.is_finite() {
-            let prev = last_ref[c];
-            if prev.is_finite() && (f.y_ref_m - prev).abs() > 1e-12 {
-                // A step (or the first sample of a ramp, whose window the next sample closes).
-                close_step(&mut spec, step[c].take(), f.t_s);
-                step[c] = Some((f.t_s, prev, f.y_ref_m));
-            }
-            last_ref[c] = f.y_ref_m;
-        }
-    }
-    for c in 0..seg.len() {
-        close_step(&mut spec, step[c].take(), last_t[c]);
-        if let Some((m, t0)) = seg[c] {
-            if c == 0 && last_t[c] > t0 {
+    let close_seg = |spec: &mut MetricsSpec, c: usize, s: Option<Seg>, t_end: f64| {
+        if let Some(s) = s {
+            if c == 0 && t_end - s.t0 > 0.02 {
                 spec.error_windows.push(Window {
-                    name: format!("{} {:.3}-{:.3} s", m.as_str(), t0, last_t[c]),
-                    t_start_s: t0,
-                    t_end_s: last_t[c],
+                    name: format!(
+                        "{}{} {:.3}-{:.3} s",
+                        s.mode.as_str(),
+                        if s.contact { " contact" } else { "" },
+                        s.t0,
+                        t_end
+                    ),
+                    t_start_s: s.t0,
+                    t_end_s: t_end,
                 });
             }
         }
+    };
+    while let Some(f) = reader.read_frame()? {
+        let c = f.channel as usize;
+        if chans.len() <= c {
+            chans.resize(
+                c + 1,
+                Chan {
+                    last_ref: f64::NAN,
+                    ..Chan::default()
+                },
+            );
+        }
+        let ch = &mut chans[c];
+        ch.last_t = f.t_s;
+        let contact = f.events & events::CONTACT != 0;
+        let changed = ch
+            .seg
+            .is_none_or(|s| s.mode != f.mode || s.contact != contact);
+        if changed {
+            close_seg(&mut spec, c, ch.seg, f.t_s);
+            close_step(&mut spec, ch.step.take(), f.t_s);
+            ch.seg = Some(Seg {
+                mode: f.mode,
+                contact,
+                t0: f.t_s,
+            });
+        }
+        if f.mode == Mode::Control && f.y_ref_m.is_finite() {
+            let prev = ch.last_ref;
+            if !changed && prev.is_finite() && (f.y_ref_m - prev).abs() > 1e-12 {
+                close_step(&mut spec, ch.step.take(), f.t_s);
+                ch.step = Some((f.t_s, prev, f.y_ref_m));
+            }
+        }
+        ch.last_ref = f.y_ref_m;
+    }
+    for (c, ch) in chans.iter_mut().enumerate() {
+        close_step(&mut spec, ch.step.take(), ch.last_t);
+        close_seg(&mut spec, c, ch.seg, ch.last_t);
     }
     Ok(spec)
 }
