@@ -130,9 +130,16 @@ impl Source {
             .header()
             .to_vec();
         bytes.store(0, Ordering::Relaxed);
-        let is_recording = header.len() == COLUMNS.len()
-            && header.iter().zip(COLUMNS).all(|(h, c)| h == c)
-            && map.is_empty();
+        let is_recording =
+            header.len() == COLUMNS.len() && header.iter().zip(COLUMNS).all(|(h, c)| h == c);
+        if is_recording && !map.is_empty() {
+            return Err(ReplayError::Option {
+                option: "--columns",
+                message: format!(
+                    "{name} is a selfsense recording: its columns are fixed (y_true_m and f_true_n are the external sensors, events drive the reset)"
+                ),
+            });
+        }
         let (kind, time_column, format) = if is_recording {
             let r = RecordingReader::from_reader(open(path, &bytes)?, &name)?;
             (

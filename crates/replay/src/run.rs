@@ -180,6 +180,36 @@ pub fn replay_frames(
     }
     let ts = plan.ts_s;
     let mut warnings = Vec::new();
+    if format == InputFormat::Recording {
+        let meta_path = selfsense_record::meta_path_for(input);
+        if let Ok(meta) = selfsense_record::RecordingMeta::read(&meta_path) {
+            let rate = 1.0 / ts;
+            if (meta.sample_rate_hz - rate).abs() > 1e-9 * rate {
+                return Err(ReplayError::Option {
+                    option: "--config",
+                    message: format!(
+                        "{} records a loop at {} Hz ({}), the config runs at {rate} Hz: give a config at the recording's rate (--set sample_rate_hz={})",
+                        input.display(),
+                        meta.sample_rate_hz,
+                        meta_path.display(),
+                        meta.sample_rate_hz
+                    ),
+                });
+            }
+            if !meta.config.contains(plan.text.trim()) {
+                warnings.push(format!(
+                    "the config (after overrides) is not the one in {}: the estimates differ from the recorded ones by what the change does (see change_from_recorded)",
+                    meta_path.display()
+                ));
+            }
+            if !meta.complete {
+                warnings.push(format!(
+                    "{} says the recording did not close normally (crash?): replaying what it holds",
+                    meta_path.display()
+                ));
+            }
+        }
+    }
     if let Some(p) = opts.tick_period_s {
         if format == InputFormat::Generic
             && !opts.resample

@@ -107,6 +107,12 @@ fn replaying_a_simulate_recording_reproduces_its_estimates() {
         assert_eq!(x.y_true_m.to_bits(), y.y_true_m.to_bits());
         assert_eq!(x.mode, y.mode);
     }
+    // The sidecar holds the same config: no warning.
+    assert!(
+        o.summary.replay.warnings.is_empty(),
+        "{:?}",
+        o.summary.replay.warnings
+    );
     let change = o.summary.replay.change_from_recorded.unwrap();
     assert_eq!(change.rows, 10_000);
     assert!(change.y_hat_m.relative.unwrap() <= 1e-12);
@@ -158,6 +164,28 @@ fn replaying_a_simulate_recording_reproduces_its_estimates() {
     );
     let c = o.summary.replay.change_from_recorded.unwrap();
     assert!(c.y_hat_m.max_abs_diff > 1e-8, "{c:?}");
+    assert!(
+        o.summary.replay.warnings[0].contains("is not the one in"),
+        "{:?}",
+        o.summary.replay.warnings
+    );
+    // A config at another rate is refused, naming the sidecar's rate.
+    let e = replay_to_dir(
+        &sim,
+        &root().join("config/paper-actuator.toml"),
+        &dir.path().join("rate"),
+        &ReplayOptions {
+            overrides: vec!["sample_rate_hz=10000.0".into()],
+            ..ReplayOptions::default()
+        },
+        &mut |_, _| {},
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("at 20000 Hz") && e.contains("sample_rate_hz=20000"),
+        "{e}"
+    );
     assert_eq!(
         c.f_hat_n.max_abs_diff, 0.0,
         "F_hat does not depend on the variant"
