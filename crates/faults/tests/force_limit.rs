@@ -1,0 +1,85 @@
+//! The optional force limit (issue 7), as `docs/force-limit.patch` adds it to the engine:
+//! run with `cargo test -p selfsense-faults --features force-limit` once the patch is in.
+//!
+//! Scenario: control at y_ref = 10 um, the tip pressing a 1000 N/m object whose surface is
+//! at 4 um (the actuator's own stiffness is 1/s_p = 778 N/m). Without a limit, control
+//! reaches 10 um against the object: F = 1000 * 6e-6 = 6 mN. With a 1 mN limit the force
+//! stays near 1 mN, the frames carry FORCE_LIMIT, and U holds (or backs off) while it acts.
+#![cfg(feature = "force-limit")]
+
+use selfsense_engine::{Command, EngineOptions, ForceLimit, ForceLimitAction, Waveform};
+use selfsense_faults::{paper_plan, run, sim_engine};
+use selfsense_plant::{Contact, PlantParams};
+use selfsense_telemetry::{events, Frame, Mode};
+
+fn pressing(limit: Option<ForceLimit>) -> Vec<Frame> {
+    let params = PlantParams {
+        contact: Some(Contact::new(4e-6, 1000.0)),
+        ..PlantParams::default()
+    };
+    let mut e = sim_engine(
+        &[(paper_plan(&["observer.contact.mode=\"auto\""]), params)],
+        EngineOptions {
+            force_limit: limit,
+            ..EngineOptions::default()
+        },
+    );
+    e.apply(Command::SetMode {
+        channel: None,
+        mode: Mode::Control,
+    });
+    e.apply(Command::SetReference {
+        channel: 0,
+        wave: Box::new(Waveform::Constant(10e-6)),
+    });
+    run(&mut e, 10_000)
+}
+
+fn peak_force(f: &[Frame]) -> f64 {
+    f.iter().map(|x| x.f_true_n.abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn without_a_limit_control_presses_to_the_reference() {
+    let f = pressing(None);
+    // ~6 mN (7 mN with the observer's contact error): far past the 1 mN limit below.
+    let last = f[f.len() - 1];
+    assert!(last.f_true_n > 4e-3, "{}", last.f_true_n);
+    assert!(!f.iter().any(|x| x.events & events::FORCE_LIMIT != 0));
+}
+
+#[test]
+fn hold_keeps_the_force_near_the_limit_and_reports_it() {
+    let f = pressing(Some(ForceLimit {
+        max_abs_n: 1e-3,
+        release_fraction: 0.9,
+        action: ForceLimitAction::Hold,
+    }));
+    let on = |x: &Frame| x.events & events::FORCE_LIMIT != 0;
+    assert!(f.iter().any(on));
+    // Held: over three ticks in a row under the limit, U does not move (a frame's u_v is
+    // the voltage of the tick before).
+    let mut held = 0;
+    for w in f.windows(3) {
+        if on(&w[0]) && on(&w[1]) && on(&w[2]) {
+            assert_eq!(w[2].u_v, w[1].u_v);
+            held += 1;
+        }
+    }
+    assert!(held > 100, "{held}");
+    let peak = peak_force(&f[2000..]);
+    assert!(peak < 1.5e-3, "peak {peak}");
+    assert!(f.iter().all(|x| x.mode == Mode::Control));
+}
+
+#[test]
+fn back_off_relieves_the_force() {
+    let f = pressing(Some(ForceLimit {
+        max_abs_n: 1e-3,
+        release_fraction: 0.5,
+        action: ForceLimitAction::BackOff { v_per_s: 200.0 },
+    }));
+    assert!(f.iter().any(|x| x.events & events::FORCE_LIMIT != 0));
+    let peak = peak_force(&f[2000..]);
+    assert!(peak < 1.5e-3, "peak {peak}");
+}
