@@ -35,6 +35,10 @@ pub struct IdentifyArgs {
     /// the sweep's peak |U|.
     #[arg(long)]
     pub threshold_span_v: Option<f64>,
+    /// Exponent of the threshold grid, thresholds span * (i / n_plays)^power: 1 uniform,
+    /// above 1 denser at low voltage.
+    #[arg(long, default_value_t = 1.5)]
+    pub threshold_power: f64,
     /// Number of first-order creep terms.
     #[arg(long, default_value_t = 2)]
     pub creep_terms: usize,
@@ -74,14 +78,14 @@ fn read(path: &Option<PathBuf>) -> Result<Option<Signals>> {
 
 /// Runs `selfsense identify`.
 pub fn run(args: &IdentifyArgs) -> Result<()> {
-    if args.step.is_none() && args.sweep.is_none() && args.creep.is_none() && args.force.is_none()
-    {
+    if args.step.is_none() && args.sweep.is_none() && args.creep.is_none() && args.force.is_none() {
         bail!("give at least one of --step, --sweep, --creep, --force");
     }
     let base = load_base_model(&args.model)?;
     let opts = Options {
         n_plays: args.n_plays,
         threshold_span_v: args.threshold_span_v,
+        threshold_power: args.threshold_power,
         creep_terms: args.creep_terms,
         d_orders: orders(&args.d_orders, "--d-orders")?,
         h_orders: orders(&args.h_orders, "--h-orders")?,
@@ -133,7 +137,11 @@ fn command_line(args: &IdentifyArgs) -> String {
     if let Some(v) = args.threshold_span_v {
         s.push_str(&format!(" --threshold-span-v {v}"));
     }
-    for (flag, v) in [("--d-orders", &args.d_orders), ("--h-orders", &args.h_orders)] {
+    s.push_str(&format!(" --threshold-power {}", args.threshold_power));
+    for (flag, v) in [
+        ("--d-orders", &args.d_orders),
+        ("--h-orders", &args.h_orders),
+    ] {
         if let Some(t) = v {
             s.push_str(&format!(" {flag} {t}"));
         }
