@@ -46,7 +46,7 @@ if [ -n "$CPU" ]; then cpus="[$CPU]"; taskset=(-a "$CPU"); fi
 
 run_cyclictest() {
 	cyclictest --mlockall --priority="$PRIO" --interval="$PERIOD_US" --duration="${SECS}s" \
-		--threads=1 "${taskset[@]}" --quiet --histogram=20000 --histofall \
+		--threads=1 "${taskset[@]}" --quiet --histogram=20000 \
 		>"$tmp/cyclictest.txt" 2>"$tmp/cyclictest.err" || {
 		cat "$tmp/cyclictest.err" >&2
 		return 1
@@ -69,7 +69,8 @@ run_daemon() {
 
 echo "machine: $(uname -srvm)"
 echo "cpu:     $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2- | sed 's/^ *//') ($(nproc) CPUs)"
-echo "kernel:  $(cat /sys/kernel/realtime 2>/dev/null | sed 's/1/PREEMPT_RT/' || true) $(uname -v)"
+if [ "$(cat /sys/kernel/realtime 2>/dev/null)" = 1 ]; then rt=PREEMPT_RT; else rt="not PREEMPT_RT"; fi
+echo "kernel:  $rt ($(uname -v))"
 echo "run:     ${SECS} s each, period ${PERIOD_US} us, SCHED_FIFO $PRIO${CPU:+, CPU $CPU}, $CHANNELS channel(s)"
 if [ "${BENCH_CONCURRENT:-0}" = 1 ]; then
 	run_cyclictest & cpid=$!
@@ -98,6 +99,8 @@ read -r c_min c_p50 c_p99 c_p999 c_p9999 c_max c_n < <(awk '
 	}' "$tmp/cyclictest.txt")
 # selfsense stats: "wake-up lateness  min X  p50 X  p99 X  p99.9 X  p99.99 X  max X us"
 field() { awk -v k="$1" -v name="$2" '$0 ~ name { for (i = 1; i < NF; i++) if ($i == k) { print $(i + 1); exit } }' "$tmp/stats.txt"; }
+w=()
+t=()
 for k in min p50 p99 p99.9 p99.99 max; do
 	w[${#w[@]}]=$(field "$k" "wake-up lateness")
 	t[${#t[@]}]=$(field "$k" "tick compute")
