@@ -1,0 +1,191 @@
+#!/usr/bin/env bash
+# Soak test: selfsensed on the simulated plant at 20 kHz, recording, while the CLI switches
+# modes and references on a schedule; then a report, and a non-zero exit if a check fails.
+#
+#   scripts/soak.sh DURATION          DURATION in seconds (3600 for the README's 1-hour run)
+#   SOAK_SHORT=1 scripts/soak.sh      CI's short version: 60 s unless DURATION is given
+#
+# Environment: SOAK_DIR (keep the run there instead of a temporary directory), SOAK_BIN (a
+# directory holding release selfsensed and selfsense; default: build them with cargo),
+# SOAK_RSS_GROWTH_KIB (allowed RSS growth from the first to the last quarter, default 4096).
+#
+# Checks: frames dropped by the telemetry ring = 0 (the `dropped` column); ticks recorded =
+# ticks expected (consecutive tick numbers, one row per channel and tick, from the first row
+# to the last); no RSS growth; the recording reads end to end with the project's own reader
+# (`selfsense summary`). Reported: the loop's latency distribution (`selfsense stats`),
+# overruns, RSS over time (rss.tsv), the schedule's commands and their answers.
+set -euo pipefail
+
+root="$(cd "$(dirname "$0")/.." && pwd)"
+duration="${1:-}"
+if [ -z "$duration" ]; then
+    if [ "${SOAK_SHORT:-0}" = 1 ]; then duration=60; else duration=600; fi
+fi
+case "$duration" in ''|*[!0-9]*) echo "soak.sh: DURATION must be whole seconds" >&2; exit 2;; esac
+growth_kib="${SOAK_RSS_GROWTH_KIB:-4096}"
+
+if [ -n "${SOAK_BIN:-}" ]; then
+    bin="$SOAK_BIN"
+else
+    export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$root/target}"
+    (cd "$root" && cargo build --release --quiet -p selfsense-daemon -p selfsense-cli)
+    bin="$CARGO_TARGET_DIR/release"
+fi
+for b in selfsensed selfsense; do
+    [ -x "$bin/$b" ] || { echo "soak.sh: $bin/$b missing" >&2; exit 2; }
+done
+
+dir="${SOAK_DIR:-$(mktemp -d /tmp/selfsense-soak.XXXXXX)}"
+mkdir -p "$dir"
+sock="$dir/selfsensed.sock"
+rec="$dir/soak.csv"
+cat > "$dir/selfsensed.toml" <<CFG
+[daemon]
+socket = "$sock"
+recording_dir = "$dir"
+start_mode = "observe"
+lock_memory = false
+ring_frames = 262144
+overrun_limit = 0
+client_idle_timeout_s = 30.0
+
+[backend]
+kind = "sim"
+
+[backend.sim]
+seed = 7
+
+[[channel]]
+model = "$root/config/paper-actuator.toml"
+CFG
+
+export SELFSENSE_SOCKET="$sock"
+cli() { "$bin/selfsense" "$@"; }
+
+"$bin/selfsensed" "$dir/selfsensed.toml" </dev/null >"$dir/selfsensed.out" 2>"$dir/selfsensed.log" &
+pid=$!
+cleanup() { kill "$pid" 2>/dev/null || true; }
+trap cleanup EXIT
+for _ in $(seq 1 600); do
+    cli status >/dev/null 2>&1 && break
+    kill -0 "$pid" 2>/dev/null || { echo "soak.sh: selfsensed exited at start:"; cat "$dir/selfsensed.log"; exit 1; }
+    sleep 0.1
+done
+cli record start "$rec" >>"$dir/schedule.log"
+
+# The schedule: one step every 2 s, cycling.
+steps=(
+    "mode observe"
+    "ref 20V"
+    "mode control"
+    "ref 5um"
+    "ref step 10um --at 100ms"
+    "ref sine --amplitude 2um --frequency 5Hz"
+    "ref ramp 0um --rate 10um/s"
+    "reset-charge-amp"
+    "mode observe"
+    "ref 40V"
+    "mode off"
+)
+rss_of() { awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo 0; }
+echo -e "t_s\trss_kib" > "$dir/rss.tsv"
+start=$(date +%s)
+i=0
+failed_cmds=0
+while :; do
+    now=$(date +%s)
+    t=$((now - start))
+    [ "$t" -ge "$duration" ] && break
+    kill -0 "$pid" 2>/dev/null || { echo "soak.sh: selfsensed died at t = $t s"; tail -20 "$dir/selfsensed.log"; exit 1; }
+    echo -e "$t\t$(rss_of)" >> "$dir/rss.tsv"
+    step="${steps[$((i % ${#steps[@]}))]}"
+    # shellcheck disable=SC2086
+    if ! cli $step >>"$dir/schedule.log" 2>&1; then
+        failed_cmds=$((failed_cmds + 1))
+        echo "t=$t: '$step' failed" >> "$dir/schedule.log"
+    fi
+    i=$((i + 1))
+    sleep 2
+done
+cli stats > "$dir/stats.txt" 2>&1 || true
+cli status --json > "$dir/status.json" 2>&1 || true
+cli record stop >>"$dir/schedule.log" 2>&1
+cli shutdown >>"$dir/schedule.log" 2>&1 || true
+set +e
+wait "$pid"
+rc=$?
+set -e
+trap - EXIT
+
+# The recording, read independently (python) and with the project's reader.
+set +e
+python3 - "$rec" "$dir/rss.tsv" "$growth_kib" "$rc" "$failed_cmds" <<'PY' | tee "$dir/report.txt"
+import csv, sys, statistics
+rec, rss_path, growth_kib, rc, failed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+ok = True
+rows = dropped = gaps = 0
+first = last = prev = None
+channels = set()
+events_overrun = 0
+with open(rec, newline="") as f:
+    r = csv.reader(f)
+    head = next(r)
+    ti, di, ci, ei = head.index("tick"), head.index("dropped"), head.index("channel"), head.index("events")
+    for row in r:
+        if len(row) != len(head):
+            continue  # a truncated last line
+        rows += 1
+        tick = int(row[ti]); channels.add(row[ci])
+        dropped += int(row[di])
+        if int(row[ei]) & (1 << 9):
+            events_overrun += 1
+        if first is None:
+            first = tick
+        if prev is not None and row[ci] == min(channels) and tick != prev + 1:
+            gaps += 1
+        if row[ci] == min(channels):
+            prev = tick
+        last = tick
+expected = (last - first + 1) * len(channels) if rows else 0
+print(f"recording: {rows} rows, ticks {first}..{last} on {len(channels)} channel(s): "
+      f"{expected} expected, {gaps} gaps, {dropped} frames dropped, {events_overrun} overrun ticks")
+if dropped != 0 or rows != expected or gaps != 0:
+    ok = False
+    print("FAIL: frames were dropped or ticks are missing")
+t, rss = [], []
+with open(rss_path) as f:
+    next(f)
+    for line in f:
+        a, b = line.split()
+        t.append(int(a)); rss.append(int(b))
+if len(rss) >= 8:
+    q = len(rss) // 4
+    early, late = statistics.median(rss[q:2 * q]), statistics.median(rss[-q:])
+    print(f"RSS: {rss[0]} kiB at start, median {early:.0f} kiB (2nd quarter) -> {late:.0f} kiB "
+          f"(last quarter), max {max(rss)} kiB, {len(rss)} samples")
+    if late - early > growth_kib:
+        ok = False
+        print(f"FAIL: RSS grew by {late - early:.0f} kiB (> {growth_kib})")
+else:
+    print(f"RSS: {rss} (too few samples for a trend)")
+print(f"daemon exit code {rc}, {failed} schedule commands failed")
+if rc != 0 or failed != 0:
+    ok = False
+    print("FAIL: the daemon did not exit cleanly or a command failed")
+print("SOAK OK" if ok else "SOAK FAILED")
+sys.exit(0 if ok else 1)
+PY
+status=${PIPESTATUS[0]}
+set -e
+echo "--- selfsense stats" | tee -a "$dir/report.txt"
+tee -a "$dir/report.txt" < "$dir/stats.txt"
+echo "--- selfsense summary (the project's reader, end to end)" | tee -a "$dir/report.txt"
+if ! "$bin/selfsense" summary "$rec" > "$dir/summary.txt" 2>&1; then
+    echo "FAIL: selfsense summary could not read the recording" | tee -a "$dir/report.txt"
+    cat "$dir/summary.txt"
+    status=1
+else
+    head -30 "$dir/summary.txt" | tee -a "$dir/report.txt"
+fi
+echo "run directory: $dir"
+exit "$status"
