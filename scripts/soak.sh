@@ -9,6 +9,11 @@
 # directory holding release selfsensed and selfsense; default: build them with cargo),
 # SOAK_RSS_GROWTH_KIB (allowed RSS growth from the first to the last quarter, default 4096).
 #
+# Midway, 100 clients flood the socket for SOAK_FLOOD_S seconds (default min(10, DURATION/4)):
+# status requests as fast as they are answered, plus clients that connect and never read.
+# The report compares overrun ticks inside and outside the flood's tick window (the loop
+# must not notice the flood).
+#
 # Checks: frames dropped by the telemetry ring = 0 (the `dropped` column); ticks recorded =
 # ticks expected (consecutive tick numbers, one row per channel and tick, from the first row
 # to the last); no RSS growth; the recording reads end to end with the project's own reader
@@ -89,9 +94,49 @@ steps=(
 )
 rss_of() { awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo 0; }
 echo -e "t_s\trss_kib" > "$dir/rss.tsv"
+flood_s="${SOAK_FLOOD_S:-$(( duration / 4 < 10 ? duration / 4 : 10 ))}"
+flood() {
+    python3 - "$sock" "$1" <<'PY'
+import json, socket, sys, threading, time
+path, secs = sys.argv[1], float(sys.argv[2])
+def ask(line):
+    s = socket.socket(socket.AF_UNIX); s.settimeout(30); s.connect(path)
+    s.sendall((line + "\n").encode()); f = s.makefile()
+    v = json.loads(f.readline()); s.close(); return v
+tick0 = ask('{"v":1,"cmd":"status"}')["result"]["ticks"]
+stop = time.time() + secs
+answered = refused = 0
+lock = threading.Lock()
+def worker(k):
+    global answered, refused
+    while time.time() < stop:
+        try:
+            s = socket.socket(socket.AF_UNIX); s.settimeout(5); s.connect(path)
+            if k % 10 == 9:          # a silent client: connects, never reads
+                time.sleep(min(1.0, max(0.0, stop - time.time()))); s.close(); continue
+            f = s.makefile("rw")
+            while time.time() < stop:
+                f.write('{"v":1,"cmd":"status"}\n'); f.flush()
+                line = f.readline()
+                if not line: break
+                with lock:
+                    if '"error"' in line: refused += 1
+                    else: answered += 1
+            s.close()
+        except OSError:
+            with lock: refused += 1
+            time.sleep(0.01)
+threads = [threading.Thread(target=worker, args=(k,)) for k in range(100)]
+for t in threads: t.start()
+for t in threads: t.join()
+tick1 = ask('{"v":1,"cmd":"status"}')["result"]["ticks"]
+print(f"{tick0} {tick1} {answered} {refused}")
+PY
+}
 start=$(date +%s)
 i=0
 failed_cmds=0
+flooded=""
 while :; do
     now=$(date +%s)
     t=$((now - start))
@@ -105,6 +150,11 @@ while :; do
         echo "t=$t: '$step' failed" >> "$dir/schedule.log"
     fi
     i=$((i + 1))
+    if [ -z "$flooded" ] && [ "$t" -ge $((duration / 2)) ] && [ "$flood_s" -gt 0 ]; then
+        flooded="$(flood "$flood_s")"
+        echo "flood: $flooded (tick0 tick1 answered refused)" >> "$dir/schedule.log"
+        continue
+    fi
     sleep 2
 done
 cli stats > "$dir/stats.txt" 2>&1 || true
@@ -119,9 +169,11 @@ trap - EXIT
 
 # The recording, read independently (python) and with the project's reader.
 set +e
-python3 - "$rec" "$dir/rss.tsv" "$growth_kib" "$rc" "$failed_cmds" <<'PY' | tee "$dir/report.txt"
+python3 - "$rec" "$dir/rss.tsv" "$growth_kib" "$rc" "$failed_cmds" "${flooded:-0 0 0 0}" <<'PY' | tee "$dir/report.txt"
 import csv, sys, statistics
 rec, rss_path, growth_kib, rc, failed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+f0, f1, answered, refused = (int(x) for x in sys.argv[6].split())
+in_flood = out_flood = 0
 ok = True
 rows = dropped = gaps = 0
 first = last = prev = None
@@ -139,6 +191,10 @@ with open(rec, newline="") as f:
         dropped += int(row[di])
         if int(row[ei]) & (1 << 9):
             events_overrun += 1
+            if f0 <= tick <= f1:
+                in_flood += 1
+            else:
+                out_flood += 1
         if first is None:
             first = tick
         if prev is not None and row[ci] == min(channels) and tick != prev + 1:
@@ -149,6 +205,11 @@ with open(rec, newline="") as f:
 expected = (last - first + 1) * len(channels) if rows else 0
 print(f"recording: {rows} rows, ticks {first}..{last} on {len(channels)} channel(s): "
       f"{expected} expected, {gaps} gaps, {dropped} frames dropped, {events_overrun} overrun ticks")
+if f1 > f0:
+    n_in = f1 - f0 + 1
+    print(f"flood of 100 clients over ticks {f0}..{f1} ({n_in / 20000:.1f} s): {answered} requests "
+          f"answered, {refused} refused; overrun ticks {in_flood} inside "
+          f"({in_flood / n_in:.2e} per tick), {out_flood} outside")
 if dropped != 0 or rows != expected or gaps != 0:
     ok = False
     print("FAIL: frames were dropped or ticks are missing")

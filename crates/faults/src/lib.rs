@@ -92,6 +92,11 @@ impl<D> Probe<D> {
         self.written.iter().map(|o| o.u_volts[channel]).collect()
     }
 
+    /// Forgets the outputs recorded so far (long runs).
+    pub fn clear_written(&mut self) {
+        self.written.clear();
+    }
+
     /// The wrapped backend.
     pub fn inner(&self) -> &D {
         &self.inner
