@@ -127,6 +127,7 @@ pub struct LoopTask<D: Backend> {
     shared: Arc<RtShared>,
     overrun_limit: u64,
     stopping: bool,
+    slack_set: bool,
 }
 
 impl<D: Backend> LoopTask<D> {
@@ -147,6 +148,7 @@ impl<D: Backend> LoopTask<D> {
             shared,
             overrun_limit,
             stopping: false,
+            slack_set: false,
         }
     }
 
@@ -215,6 +217,14 @@ impl<D: Backend> LoopTask<D> {
 
 impl<D: Backend> Task for LoopTask<D> {
     fn tick(&mut self, info: &TickInfo) -> TickControl {
+        if !self.slack_set {
+            // Once, on the first tick, on this thread: a thread that did not get SCHED_FIFO
+            // has 50 us of timer slack by default, which would make every wake-up of a
+            // 50 us period late. (SCHED_FIFO threads have none.) The only syscall of the
+            // task besides the backend's, and only here.
+            self.slack_set = true;
+            let _ = nix::sys::prctl::set_timerslack(1);
+        }
         for _ in 0..COMMANDS_PER_TICK {
             // Room for the waveform a command may hand back, or the command waits.
             if self.garbage.slots() == 0 {
