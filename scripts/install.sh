@@ -2,25 +2,27 @@
 # Install selfsense on a bench PC: the binaries (release, with the Comedi backend), the
 # systemd unit, a config, the service user and group, and the udev rule for /dev/comedi*.
 #
-#   sudo scripts/install.sh            # Comedi bench: /etc/selfsense/selfsensed.toml from
-#                                      # config/selfsensed-comedi.toml (edit it, then start)
-#   sudo scripts/install.sh --sim      # no card: the simulated plant config, no libcomedi
+#   scripts/install.sh            # Comedi bench: /etc/selfsense/selfsensed.toml from
+#                                 # config/selfsensed-comedi.toml (edit it, then start)
+#   scripts/install.sh --sim      # no card: the simulated plant config, no libcomedi
 #
+# Run it as yourself: it builds with your cargo, then runs its install part with sudo.
 # Environment: PREFIX (default /usr/local). Existing files in /etc/selfsense are kept.
 # Build needs: cargo; with Comedi also libcomedi-dev (Debian). Run it from the repository.
 set -euo pipefail
+self="$(cd "$(dirname "$0")" && pwd)/$(basename "$0")"
 cd "$(dirname "$0")/.."
 PREFIX=${PREFIX:-/usr/local}
 SIM=0
+BUILT=0
 for a in "$@"; do
 	case $a in
 	--sim) SIM=1 ;;
-	-h | --help) sed -n '2,12p' "$0"; exit 0 ;;
+	--built) BUILT=1 ;;
+	-h | --help) sed -n '2,11p' "$self"; exit 0 ;;
 	*) echo "install.sh: unknown option $a" >&2; exit 2 ;;
 	esac
 done
-[ "$(id -u)" = 0 ] || { echo "install.sh: run as root (sudo)" >&2; exit 1; }
-
 features=()
 if [ $SIM = 0 ]; then
 	if ! pkg-config --exists comedilib 2>/dev/null && [ ! -e /usr/include/comedilib.h ]; then
@@ -29,14 +31,16 @@ if [ $SIM = 0 ]; then
 	fi
 	features=(--features selfsense-daemon/comedi,selfsense-cli/comedi)
 fi
-# Build as the invoking user when run through sudo, so target/ stays theirs.
-build=(cargo build --release --locked -p selfsense-daemon -p selfsense-cli "${features[@]}")
-if [ -n "${SUDO_USER:-}" ] && [ "$SUDO_USER" != root ]; then
-	sudo -u "$SUDO_USER" -H "${build[@]}"
-else
-	"${build[@]}"
-fi
 target=${CARGO_TARGET_DIR:-target}/release
+if [ $BUILT = 0 ]; then
+	command -v cargo >/dev/null || { echo "install.sh: cargo not found: run it as the user who has Rust (it calls sudo itself)" >&2; exit 1; }
+	cargo build --release --locked -p selfsense-daemon -p selfsense-cli "${features[@]}"
+	if [ "$(id -u)" != 0 ]; then
+		exec sudo env PREFIX="$PREFIX" CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-}" "$self" --built "$@"
+	fi
+fi
+[ "$(id -u)" = 0 ] || { echo "install.sh: the install part needs root" >&2; exit 1; }
+[ -x "$target/selfsensed" ] || { echo "install.sh: $target/selfsensed missing" >&2; exit 1; }
 
 install -d "$PREFIX/bin" "$PREFIX/share/doc/selfsense"
 install -m 0755 "$target/selfsensed" "$target/selfsense" "$PREFIX/bin/"

@@ -337,7 +337,7 @@ fn sigterm_during_recording_closes_the_file() {
         "5um",
     ]);
     d.run_ticks(10_000);
-    d.signal("TERM");
+    d.signal(nix::sys::signal::Signal::SIGTERM);
     let st = d.wait_exit();
     assert!(st.success(), "exit {st}:\n{}", d.log());
     assert!(!d.socket.exists());
@@ -373,7 +373,7 @@ fn kill_9_keeps_the_recording_up_to_the_last_second() {
     d.run_ticks((1.5 * d.rate_hz) as u64);
     // The logger has seen `mark` (it is not behind): the flush interval has passed since.
     let seen = d.status();
-    d.signal("KILL");
+    d.signal(nix::sys::signal::Signal::SIGKILL);
     let st = d.wait_exit();
     assert!(!st.success());
     let (frames, _warnings) = read_recording(&rec);

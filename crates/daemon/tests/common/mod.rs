@@ -250,13 +250,9 @@ impl Daemon {
     }
 
     /// Sends a signal to the daemon.
-    pub fn signal(&self, sig: &str) {
+    pub fn signal(&self, sig: nix::sys::signal::Signal) {
         let pid = self.child.as_ref().expect("running").id();
-        let st = Command::new("kill")
-            .args([&format!("-{sig}"), &pid.to_string()])
-            .status()
-            .expect("kill");
-        assert!(st.success());
+        nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig).expect("kill");
     }
 }
 
