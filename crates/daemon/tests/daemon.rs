@@ -492,3 +492,36 @@ fn debug_panic_needs_the_config_switch() {
     d.ok(&["shutdown"]);
     assert!(d.wait_exit().success());
 }
+
+/// Under systemd: `READY=1` once the loop runs, then `WATCHDOG=1` pings (while the loop's
+/// heartbeat advances), `STOPPING=1` at shutdown.
+#[test]
+fn sd_notify_ready_watchdog_stopping() {
+    let _machine = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("notify.sock");
+    let rx = std::os::unix::net::UnixDatagram::bind(&path).unwrap();
+    rx.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    let mut d = Daemon::start(Opts {
+        env: vec![
+            ("NOTIFY_SOCKET".into(), path.display().to_string()),
+            ("WATCHDOG_USEC".into(), "200000".into()),
+        ],
+        ..Opts::default()
+    });
+    let mut buf = [0u8; 512];
+    let mut got = Vec::new();
+    while !got.iter().any(|m: &String| m.starts_with("WATCHDOG=1")) {
+        let n = rx.recv(&mut buf).expect("a notification");
+        got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+    }
+    assert!(got[0].starts_with("READY=1"), "{got:?}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+    loop {
+        let n = rx.recv(&mut buf).expect("STOPPING=1");
+        if buf[..n].starts_with(b"STOPPING=1") {
+            break;
+        }
+    }
+}

@@ -86,6 +86,8 @@ pub struct Opts {
     pub channels: usize,
     /// Extra `[daemon]` lines.
     pub daemon: String,
+    /// Extra environment of the daemon.
+    pub env: Vec<(String, String)>,
 }
 
 impl Default for Opts {
@@ -93,6 +95,7 @@ impl Default for Opts {
         Self {
             channels: 1,
             daemon: String::new(),
+            env: Vec::new(),
         }
     }
 }
@@ -116,6 +119,7 @@ impl Daemon {
         std::fs::write(&cfg, text).expect("writing the config");
         let log = std::fs::File::create(dir.path().join("selfsensed.log")).expect("log");
         let child = Command::new(selfsensed())
+            .envs(opts.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .arg("--config")
             .arg(&cfg)
             .stdin(Stdio::null())
