@@ -148,7 +148,7 @@ impl Signals {
     }
 }
 
-/// The sample period from the time column: the mean step, which every step must match to
+/// The sample period from the time column: the median step, which every step must match to
 /// 1 % (a uniformly sampled record).
 fn sample_period(source: &str, t: &[f64]) -> Result<f64, IdentifyError> {
     if t.len() < 10 {
@@ -157,14 +157,16 @@ fn sample_period(source: &str, t: &[f64]) -> Result<f64, IdentifyError> {
             message: format!("{} rows: too short to identify anything", t.len()),
         });
     }
-    let ts = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+    let mut steps: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    steps.sort_by(f64::total_cmp);
+    let ts = steps[steps.len() / 2];
     for k in 1..t.len() {
         let d = t[k] - t[k - 1];
         if (d - ts).abs() > 0.01 * ts {
             return Err(IdentifyError::Data {
                 file: source.to_owned(),
                 message: format!(
-                    "row {} (line {}), column t_s: step {d:e} s, but the record's mean step is {ts:e} s: identification needs uniform sampling without gaps",
+                    "row {} (line {}), column t_s: step {d:e} s, but the record's median step is {ts:e} s: identification needs uniform sampling without gaps",
                     k + 1,
                     k + 2
                 ),
@@ -172,4 +174,65 @@ fn sample_period(source: &str, t: &[f64]) -> Result<f64, IdentifyError> {
         }
     }
     Ok(ts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn csv(name: &str, text: &str) -> std::path::PathBuf {
+        let p = std::env::temp_dir().join(format!(
+            "selfsense-identify-{}-{name}.csv",
+            std::process::id()
+        ));
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+
+    #[test]
+    fn errors_name_the_file_the_line_and_the_column() {
+        let p = csv("bad-cell", "t_s,u_v,uo_v,y_um\n0.0,0,0,0\n0.001,1,x,0\n");
+        let e = Signals::read_csv(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("bad-cell") && e.contains("line 3") && e.contains("uo_v"),
+            "{e}"
+        );
+        let p = csv("no-uo", "t_s,u_v,y_um\n0.0,0,0\n");
+        let e = Signals::read_csv(&p).unwrap_err().to_string();
+        assert!(e.contains("no-uo") && e.contains("uo_v"), "{e}");
+        let mut text = String::from("t_s,u_v,uo_v\n");
+        for k in 0..20 {
+            let t = if k < 12 {
+                k as f64 * 1e-3
+            } else {
+                (k + 1) as f64 * 1e-3
+            };
+            text.push_str(&format!("{t},0,0\n"));
+        }
+        let p = csv("gap", &text);
+        let e = Signals::read_csv(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("gap") && e.contains("line 14") && e.contains("t_s"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn units_in_the_header_are_converted() {
+        let mut text = String::from("t_s,u_v,uo_v,y_um,f_mn,events\n");
+        for k in 0..20 {
+            let ev = if k == 5 { INVALID_EVENTS & 64 } else { 0 };
+            text.push_str(&format!(
+                "{},{k},0.5,{},{},{ev}\n",
+                k as f64 * 1e-3,
+                2.0 * k as f64,
+                0.5
+            ));
+        }
+        let p = csv("units", &text);
+        let s = Signals::read_csv(&p).unwrap();
+        assert!((s.ts_s - 1e-3).abs() < 1e-15);
+        assert!((s.y_m[3] - 6e-6).abs() < 1e-18 && (s.f_n[3] - 0.5e-3).abs() < 1e-18);
+        assert!(s.invalid[5] && !s.invalid[4]);
+    }
 }

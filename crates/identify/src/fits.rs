@@ -337,17 +337,40 @@ pub(crate) fn fit_creep(
             .collect();
         let mut t = zb.clone();
         demean(&mut cols, &mut t, &group, &|_| true);
-        let a = DMatrix::from_fn(t.len(), cols.len(), |i, j| cols[j][i]);
-        let b = DVector::from_vec(t.clone());
-        let x = lstsq(&a, &b);
-        let fit = &a * &x;
-        let res: Vec<f64> = t.iter().zip(fit.iter()).map(|(d, f)| d - f).collect();
-        let ss = res.iter().map(|v| v * v).sum::<f64>();
-        (
-            x.iter().copied().collect(),
-            ss,
-            fit.iter().copied().collect(),
-        )
+        // A few columns: normal equations (scaled), solved by the SVD.
+        let n = cols.len();
+        let scale: Vec<f64> = cols
+            .iter()
+            .map(|c| {
+                c.iter()
+                    .map(|v| v * v)
+                    .sum::<f64>()
+                    .sqrt()
+                    .max(f64::MIN_POSITIVE)
+            })
+            .collect();
+        let ata = DMatrix::from_fn(n, n, |i, j| {
+            cols[i]
+                .iter()
+                .zip(&cols[j])
+                .map(|(a, b)| a * b)
+                .sum::<f64>()
+                / (scale[i] * scale[j])
+        });
+        let atb = DVector::from_fn(n, |i, _| {
+            cols[i].iter().zip(&t).map(|(a, b)| a * b).sum::<f64>() / scale[i]
+        });
+        let xs = lstsq(&ata, &atb);
+        let x: Vec<f64> = xs.iter().zip(&scale).map(|(v, sc)| v / sc).collect();
+        let mut ss = 0.0;
+        let fit: Vec<f64> = (0..t.len())
+            .map(|r| {
+                let f: f64 = (0..n).map(|j| x[j] * cols[j][r]).sum();
+                ss += (t[r] - f).powi(2);
+                f
+            })
+            .collect();
+        (x, ss, fit)
     };
     // Variable projection over ln tau, several starts spread over the record's length.
     let mut best: Option<(Vec<f64>, f64)> = None;
@@ -566,37 +589,69 @@ pub(crate) fn fit_dynamics(
             .iter()
             .map(|b| m.simulate(b, ts))
             .collect::<Option<_>>()?;
-        let ncol = resp.len() + nseg;
-        let a = DMatrix::from_fn(rows.len(), ncol, |i, j| {
-            let r = rows[i];
-            if j < resp.len() {
-                resp[j][r]
-            } else if segment[r] == j - resp.len() {
-                1.0
-            } else {
-                0.0
+        // Normal equations accumulated row by row (columns: the responses, then one
+        // indicator per segment), columns scaled to unit norm.
+        let nr = resp.len();
+        let ncol = nr + nseg;
+        let mut ata = DMatrix::<f64>::zeros(ncol, ncol);
+        let mut atb = DVector::<f64>::zeros(ncol);
+        let mut row = vec![0.0; ncol];
+        for r in rows {
+            for (j, v) in row.iter_mut().enumerate().take(nr) {
+                *v = resp[j][*r];
             }
-        });
-        let b = DVector::from_iterator(rows.len(), rows.iter().map(|r| data[*r]));
-        let x = lstsq(&a, &b);
-        let fit = &a * &x;
-        let res: Vec<f64> = b.iter().zip(fit.iter()).map(|(d, f)| d - f).collect();
-        let ss = res.iter().map(|v| v * v).sum::<f64>();
+            for v in row[nr..].iter_mut() {
+                *v = 0.0;
+            }
+            row[nr + segment[*r]] = 1.0;
+            let d = data[*r];
+            for i in 0..ncol {
+                let ri = row[i];
+                if ri == 0.0 {
+                    continue;
+                }
+                atb[i] += ri * d;
+                for j in i..ncol {
+                    ata[(i, j)] += ri * row[j];
+                }
+            }
+        }
+        for i in 0..ncol {
+            for j in 0..i {
+                ata[(i, j)] = ata[(j, i)];
+            }
+        }
+        let scale: Vec<f64> = (0..ncol)
+            .map(|j| ata[(j, j)].sqrt().max(f64::MIN_POSITIVE))
+            .collect();
+        let an = DMatrix::from_fn(ncol, ncol, |i, j| ata[(i, j)] / (scale[i] * scale[j]));
+        let bn = DVector::from_fn(ncol, |i, _| atb[i] / scale[i]);
+        let xs = match an.clone().cholesky() {
+            Some(ch) => ch.solve(&bn),
+            None => lstsq(&an, &bn),
+        };
+        let x: Vec<f64> = xs.iter().zip(&scale).map(|(v, sc)| v / sc).collect();
+        let mut ss = 0.0;
+        let mut fit = Vec::with_capacity(rows.len());
+        for r in rows {
+            let mut f = x[nr + segment[*r]];
+            for (j, rj) in resp.iter().enumerate() {
+                f += x[j] * rj[*r];
+            }
+            ss += (data[*r] - f).powi(2);
+            fit.push(f);
+        }
         if !ss.is_finite() {
             return None;
         }
-        Some((
-            x.iter().copied().collect(),
-            fit.iter().copied().collect(),
-            ss,
-        ))
+        Some((x, fit, ss))
     };
     let mut start = init.clone();
     if scan_resonance && !start.poles_pairs.is_empty() {
         // The lightly damped mode makes the cost ripple in frequency: scan it first.
         let mut best = (f64::INFINITY, 1.0);
-        for i in -40..=40 {
-            let f = 1.0 + 0.0025 * i as f64;
+        for i in -20..=20 {
+            let f = 1.0 + 0.005 * i as f64;
             let mut m = init.clone();
             m.poles_pairs[0].0 *= f;
             if let Some((_, _, ss)) = solve(&m) {

@@ -234,18 +234,30 @@ impl PoleZero {
             let g = (e - Complex::real(1.0)) / *p;
             modes.push((c, e, g, p.im > 0.0));
         }
-        let mut x = vec![Complex::default(); modes.len()];
+        // Real arithmetic on (re, im) pairs: this loop is the fits' inner loop.
+        let m: Vec<[f64; 7]> = modes
+            .iter()
+            .map(|(c, e, g, pair)| {
+                let w = if *pair { 2.0 } else { 1.0 };
+                [w * c.re, w * c.im, e.re, e.im, g.re, g.im, 0.0]
+            })
+            .collect();
+        let mut xr = vec![0.0; m.len()];
+        let mut xi = vec![0.0; m.len()];
         let mut y = Vec::with_capacity(b.len());
         for k in 0..b.len() {
             let mut acc = d * b[k];
-            for (m, (c, _, _, pair)) in x.iter().zip(&modes) {
-                let v = (*c * *m).re;
-                acc += if *pair { 2.0 * v } else { v };
+            for j in 0..m.len() {
+                acc += m[j][0] * xr[j] - m[j][1] * xi[j];
             }
             y.push(acc);
             if let Some(next) = b.get(k + 1) {
-                for (m, (_, e, g, _)) in x.iter_mut().zip(&modes) {
-                    *m = *e * *m + *g * *next;
+                for j in 0..m.len() {
+                    let (er, ei, gr, gi) = (m[j][2], m[j][3], m[j][4], m[j][5]);
+                    let nr = er * xr[j] - ei * xi[j] + gr * next;
+                    let ni = er * xi[j] + ei * xr[j] + gi * next;
+                    xr[j] = nr;
+                    xi[j] = ni;
                 }
             }
         }
