@@ -67,7 +67,7 @@ CFG
 export SELFSENSE_SOCKET="$sock"
 cli() { "$bin/selfsense" "$@"; }
 
-"$bin/selfsensed" "$dir/selfsensed.toml" </dev/null >"$dir/selfsensed.out" 2>"$dir/selfsensed.log" &
+"$bin/selfsensed" --config "$dir/selfsensed.toml" </dev/null >"$dir/selfsensed.out" 2>"$dir/selfsensed.log" &
 pid=$!
 cleanup() { kill "$pid" 2>/dev/null || true; }
 trap cleanup EXIT
