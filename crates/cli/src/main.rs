@@ -9,6 +9,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod client;
+mod identify;
 mod replay;
 mod report;
 mod simulate;
@@ -51,6 +52,10 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Identify the self-sensing parameters (d_p and D, H, s_p, beta, the Prandtl-Ishlinskii
+    /// weights, the creep) from recordings of the identify-* experiments, and write the
+    /// model sections in the config's form.
+    Identify(identify::IdentifyArgs),
     /// Mixed-sensitivity H-infinity synthesis (Glover-Doyle, gamma bisection) for the
     /// model's plant d_p D(s): prints gamma, poles, zeros, margins, step metrics, and the
     /// [controller] section to load.
@@ -90,6 +95,7 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Cmd::Identify(a) => identify::run(&a),
         Cmd::Synth(a) => synth::run(&a),
         Cmd::Replay(a) => replay::run(&a),
         Cmd::Daemon(c) => client::run(c),
