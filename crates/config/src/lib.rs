@@ -633,12 +633,17 @@ mod tests {
         let o = &plan.observer;
         let alpha = (o.c_reference_f - o.c_feedback_f * o.charge_amp.tf.dc_gain()) / o.d_p_m_per_v;
         assert!((alpha - o.alpha_c_per_m).abs() < 1e-6 * alpha, "{alpha}");
-        // The PI weights carry the linear part: they sum to alpha d_p.
+        // The PI weights carry the linear part: non-negative, summing to alpha d_p (the
+        // identified ones 0.9 % short: the identification sweep never yields the plant's
+        // plays above 126 V, docs/identification.md).
         let sum: f64 = o.hysteresis_weights_c_per_v.iter().sum();
-        assert!(
-            (sum - o.alpha_c_per_m * o.d_p_m_per_v).abs() < 1e-4 * sum,
-            "{sum}"
-        );
+        let adp = o.alpha_c_per_m * o.d_p_m_per_v;
+        assert!(o.hysteresis_weights_c_per_v.iter().all(|w| *w >= 0.0));
+        assert!((sum - adp).abs() < 0.015 * adp, "{sum} vs {adp}");
+        // The identified creep is there and is about 2 % of the free charge.
+        let creep = o.creep.as_ref().expect("[creep]");
+        let share = creep.tf.dc_gain() / adp;
+        assert!((share - 0.02).abs() < 0.002, "{share}");
         assert_eq!(plan.output.u_max_v, 150.0);
     }
 
