@@ -230,6 +230,12 @@ pub struct RawLimits {
     pub y_ref_max_um: f64,
     /// V/s.
     pub ramp_down_v_per_s: f64,
+    /// Optional force limit protecting the manipulated object, mN: in control, past it the
+    /// voltage is held (or backed off, with `force_backoff_v_per_s`).
+    pub force_limit_mn: Option<f64>,
+    /// With `force_limit_mn`: move the voltage away from the force at this rate, V/s,
+    /// instead of holding it.
+    pub force_backoff_v_per_s: Option<f64>,
 }
 
 /// The actuator model file, as written.
@@ -273,6 +279,17 @@ pub struct ActuatorPlan {
     pub y_ref_min_m: f64,
     /// Allowed references, metres.
     pub y_ref_max_m: f64,
+    /// The optional force limit.
+    pub force_limit: Option<ForceLimitPlan>,
+}
+
+/// The optional force limit of `[limits]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceLimitPlan {
+    /// Largest |F_hat|, newtons.
+    pub max_abs_n: f64,
+    /// Back off at this rate, V/s; None: hold the voltage.
+    pub back_off_v_per_s: Option<f64>,
 }
 
 /// Reads, overrides and validates an actuator model file.
@@ -590,6 +607,22 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
     if lo >= hi {
         return Err(c.invalid("limits.y_ref_max_um", "must be above y_ref_min_um"));
     }
+    let force_limit = match l.force_limit_mn {
+        Some(f) => Some(ForceLimitPlan {
+            max_abs_n: c.positive("limits.force_limit_mn", f)? * 1e-3,
+            back_off_v_per_s: match l.force_backoff_v_per_s {
+                Some(r) => Some(c.positive("limits.force_backoff_v_per_s", r)?),
+                None => None,
+            },
+        }),
+        None if l.force_backoff_v_per_s.is_some() => {
+            return Err(c.invalid(
+                "limits.force_backoff_v_per_s",
+                "only meaningful with limits.force_limit_mn",
+            ))
+        }
+        None => None,
+    };
     Ok(ActuatorPlan {
         source: path.to_owned(),
         text,
@@ -599,6 +632,7 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         output,
         y_ref_min_m: lo,
         y_ref_max_m: hi,
+        force_limit,
     })
 }
 
@@ -664,6 +698,24 @@ mod tests {
             e.contains("charge_amp.transfer.discretisation") && e.contains("bilinear"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_optional_force_limit_is_read_in_si() {
+        assert_eq!(parse_actuator(p(), PAPER, &[]).unwrap().force_limit, None);
+        let text = PAPER.replace("# force_limit_mn = 5.0", "force_limit_mn = 5.0");
+        let f = parse_actuator(p(), &text, &[])
+            .unwrap()
+            .force_limit
+            .unwrap();
+        assert!((f.max_abs_n - 5e-3).abs() < 1e-15);
+        assert_eq!(f.back_off_v_per_s, None);
+        let bad = PAPER.replace(
+            "# force_backoff_v_per_s = 50.0",
+            "force_backoff_v_per_s = 50.0",
+        );
+        let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
+        assert!(e.contains("limits.force_backoff_v_per_s"), "{e}");
     }
 
     #[test]

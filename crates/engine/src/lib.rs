@@ -78,6 +78,44 @@ pub enum LeaveControl {
     RampToZero,
 }
 
+/// What control does while |F_hat| is past the force limit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ForceLimitAction {
+    /// Hold the present voltage.
+    Hold,
+    /// Move the voltage away from the force (against the sign of F_hat) at this rate, V/s.
+    BackOff {
+        /// The rate, V/s (positive).
+        v_per_s: f64,
+    },
+}
+
+/// The optional force limit, protecting the manipulated object: in control, while
+/// |F_hat| exceeds `max_abs_n` (and until it falls below `release_fraction` of it), the
+/// controller's output is replaced by the action, the controller is preset to the voltage
+/// applied (no windup, bumpless release), and each frame carries `events::FORCE_LIMIT`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceLimit {
+    /// Largest |F_hat| allowed, newtons (positive).
+    pub max_abs_n: f64,
+    /// Release below this fraction of `max_abs_n` (0 to 1; hysteresis against chatter).
+    pub release_fraction: f64,
+    /// What control does past the limit.
+    pub action: ForceLimitAction,
+}
+
+/// The force limit of a model's `[limits]` (`force_limit_mn`), released at 80 % of it.
+fn plan_force_limit(plan: &ActuatorPlan) -> Option<ForceLimit> {
+    plan.force_limit.map(|f| ForceLimit {
+        max_abs_n: f.max_abs_n,
+        release_fraction: 0.8,
+        action: match f.back_off_v_per_s {
+            Some(v_per_s) => ForceLimitAction::BackOff { v_per_s },
+            None => ForceLimitAction::Hold,
+        },
+    })
+}
+
 /// Engine-wide options.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EngineOptions {
@@ -89,6 +127,8 @@ pub struct EngineOptions {
     pub io_error_limit: u32,
     /// What leaving control does to the voltage.
     pub leave_control: LeaveControl,
+    /// The optional force limit (None: no limit).
+    pub force_limit: Option<ForceLimit>,
 }
 
 impl Default for EngineOptions {
@@ -98,6 +138,7 @@ impl Default for EngineOptions {
             auto_reset_fraction: Some(0.9),
             io_error_limit: 10,
             leave_control: LeaveControl::Hold,
+            force_limit: None,
         }
     }
 }
@@ -172,6 +213,8 @@ struct Channel {
     reset_ticks_left: u32,
     mode_changed: bool,
     last_y_hat_m: f64,
+    /// The force limit is acting (control only).
+    force_limited: bool,
 }
 
 /// The loop's per-tick core over a backend `D`.
@@ -188,6 +231,8 @@ pub struct Engine<D: Daq> {
     io_error_limit: u32,
     io_errors_in_a_row: u32,
     leave_control: LeaveControl,
+    /// The force limit with the back-off rate turned into volts per tick.
+    force_limit: Option<(ForceLimit, f64)>,
 }
 
 impl<D: Daq> Engine<D> {
@@ -243,6 +288,7 @@ impl<D: Daq> Engine<D> {
                 reset_ticks_left: 0,
                 mode_changed: false,
                 last_y_hat_m: 0.0,
+                force_limited: false,
             });
         }
         Ok(Self {
@@ -258,6 +304,16 @@ impl<D: Daq> Engine<D> {
             io_error_limit: opts.io_error_limit,
             io_errors_in_a_row: 0,
             leave_control: opts.leave_control,
+            force_limit: opts
+                .force_limit
+                .or_else(|| plan_force_limit(&plans[0]))
+                .map(|f| {
+                    let step = match f.action {
+                        ForceLimitAction::Hold => 0.0,
+                        ForceLimitAction::BackOff { v_per_s } => v_per_s.abs() * ts_s,
+                    };
+                    (f, step)
+                }),
         })
     }
 
@@ -340,6 +396,7 @@ impl<D: Daq> Engine<D> {
                         }
                         Mode::Off | Mode::Fault => {}
                     }
+                    c.force_limited = false;
                     c.mode = mode;
                     c.mode_changed = true;
                 }
@@ -382,12 +439,20 @@ impl<D: Daq> Engine<D> {
                 None
             }
             Command::ClearFault => {
+                let n = self.reset_ticks;
                 for c in &mut self.channels {
                     if c.mode == Mode::Fault {
                         c.mode = Mode::Off;
                         c.mode_changed = true;
                         c.stage.resume();
                         c.controller.reset();
+                        if !c.observer.is_finite() {
+                            // A non-finite state stays non-finite: start the observer
+                            // afresh and re-baseline it on a charge-amplifier reset.
+                            c.observer.reset();
+                            c.last_y_hat_m = 0.0;
+                            c.reset_ticks_left = n;
+                        }
                     }
                 }
                 None
@@ -430,11 +495,18 @@ impl<D: Daq> Engine<D> {
         for (i, c) in self.channels.iter_mut().enumerate() {
             let uo = self.inputs.uo_volts[i];
             let resetting = c.reset_ticks_left > 0;
-            let est = c.observer.step(c.u_held_v, uo, resetting || io_events != 0);
-            if let Some(f) = self.auto_reset_fraction {
-                if !resetting && uo.abs() > f * c.rail_v {
-                    c.reset_ticks_left = self.reset_ticks;
-                }
+            // A sample beyond the automatic-reset threshold is not trusted either: it may be
+            // a rail the ADC reads one code short of (`|U_o| >= rail` misses it), and the
+            // reset that follows would re-baseline the observer on it.
+            let auto_reset = !resetting
+                && self
+                    .auto_reset_fraction
+                    .is_some_and(|f| uo.abs() > f * c.rail_v);
+            let est = c
+                .observer
+                .step(c.u_held_v, uo, resetting || auto_reset || io_events != 0);
+            if auto_reset {
+                c.reset_ticks_left = self.reset_ticks;
             }
             let mut ev = io_events;
             let mut y_ref = f64::NAN;
@@ -444,8 +516,29 @@ impl<D: Daq> Engine<D> {
                         Some(v) => v,
                         None => c.reference.eval(t_s - c.ref_origin_s),
                     };
-                    c.controller
-                        .step(y_ref - est.y_hat_m, c.stage.last_v(), &c.limits)
+                    let f = est.f_hat_n;
+                    let limit = self.force_limit.filter(|(fl, _)| {
+                        let threshold = if c.force_limited {
+                            fl.max_abs_n * fl.release_fraction
+                        } else {
+                            fl.max_abs_n
+                        };
+                        f.abs() > threshold
+                    });
+                    c.force_limited = limit.is_some();
+                    match limit {
+                        Some((_, back_off_step_v)) => {
+                            ev |= events::FORCE_LIMIT;
+                            // Away from the force: a positive F_hat (the tip pressing along
+                            // +y) is relieved by a lower voltage.
+                            let v = c.stage.last_v() - back_off_step_v.copysign(f);
+                            c.controller.bumpless_start(v);
+                            v
+                        }
+                        None => c
+                            .controller
+                            .step(y_ref - est.y_hat_m, c.stage.last_v(), &c.limits),
+                    }
                 }
                 Mode::Observe => match c.volt_hold {
                     Some(v) => v,
