@@ -12,8 +12,10 @@
 #   loopback         the safe backend end to end (example `loopback`): open errors, codes
 #                    vs comedilib, sample-then-write in one insn list, clamp, periodic loop
 #                    at RATE_HZ with latency statistics, 0 V code on drop and on panic
-#   daemon           selfsensed + selfsense CLI (scripts/vm/guest-daemon.sh), when their
-#                    binaries are given (SELFSENSED_BIN, SELFSENSE_BIN, DAEMON_CONFIG)
+#   daemon           the real selfsensed (feature comedi) as the service user, driven by the
+#                    selfsense CLI (scripts/vm/guest-daemon.sh, config scripts/vm/selfsensed-vm.toml):
+#                    status active, probe, observe at 2 V, control with a 1 um step, a CSV
+#                    recording with a row per tick, stats, shutdown exit 0 and AO 0 at 0 V
 #   cyclictest       the guest's own latency figures
 # and prints one verdict line; exit status 0 only if everything passed.
 #
@@ -24,9 +26,16 @@
 #   CT_LOOPS             cyclictest loops (default 4 s worth at the loop period)
 #   SMP=2 MEM=512        guest CPUs / MiB
 #   VM_TIMEOUT=240       hard limit of the guest run, seconds
-#   BUILD=1              build the examples (cargo, release); 0: use PROBE_BIN/LOOPBACK_BIN
-#   PROBE_BIN, LOOPBACK_BIN                 prebuilt examples (default: target/release/examples)
-#   SELFSENSED_BIN, SELFSENSE_BIN, DAEMON_CONFIG   the daemon, the CLI, its config (optional)
+#   BUILD=1              build the examples, selfsensed and selfsense in one cargo run
+#                        (profile $PROFILE, features hardware/comedi); 0: use the *_BIN below
+#   PROFILE=vm           cargo profile (root Cargo.toml: release without the single-unit LTO)
+#   PROBE_BIN, LOOPBACK_BIN        the examples (default: $CARGO_TARGET_DIR/$PROFILE/examples)
+#   DAEMON=1             run the daemon step; 0: skip it
+#   SELFSENSED_BIN, SELFSENSE_BIN  the daemon and the CLI, both with feature comedi
+#                                  (default: $CARGO_TARGET_DIR/$PROFILE/)
+#   DAEMON_CONFIG        the daemon's config (default scripts/vm/selfsensed-vm.toml; its
+#                        sample_rate_hz is set to RATE_HZ); DAEMON_OBS_S=2 DAEMON_CTL_S=2
+#                        seconds in observe and in control
 #   CACHE=/var/cache/selfsense-vm   kernel package and its unpacked kernel and comedi modules
 #   KEEP=0               keep the work directory
 set -euo pipefail
@@ -39,6 +48,10 @@ SMP=${SMP:-2}
 MEM=${MEM:-512}
 VM_TIMEOUT=${VM_TIMEOUT:-240}
 BUILD=${BUILD:-1}
+PROFILE=${PROFILE:-vm}
+DAEMON=${DAEMON:-1}
+DAEMON_OBS_S=${DAEMON_OBS_S:-2}
+DAEMON_CTL_S=${DAEMON_CTL_S:-2}
 CACHE=${CACHE:-/var/cache/selfsense-vm}
 KEEP=${KEEP:-0}
 
@@ -83,13 +96,33 @@ log "accelerator $ACCEL, loop rate $RATE_HZ Hz"
 
 # ------------------------------------------------------------------ binaries
 if [ "$BUILD" = 1 ]; then
-	log "building the examples (release, feature hardware)"
-	cargo build --release --locked -q -p selfsense-comedi --features hardware --examples \
-		|| verdict FAIL "cargo build of the comedi examples failed"
+	command -v cargo >/dev/null || verdict FAIL "cargo not found (BUILD=1 needs the Rust toolchain)"
+	if [ "$DAEMON" = 1 ]; then
+		log "building the examples, selfsensed and selfsense (profile $PROFILE, features hardware, comedi)"
+		cargo build --profile "$PROFILE" --locked -q -p selfsense-comedi -p selfsense-daemon -p selfsense-cli \
+			--features selfsense-comedi/hardware,selfsense-daemon/comedi,selfsense-cli/comedi --bins --examples \
+			|| verdict FAIL "cargo build of the VM binaries failed"
+	else
+		log "building the examples (profile $PROFILE, feature hardware)"
+		cargo build --profile "$PROFILE" --locked -q -p selfsense-comedi --features hardware --examples \
+			|| verdict FAIL "cargo build of the comedi examples failed"
+	fi
+	log "build done"
 fi
 TARGET=${CARGO_TARGET_DIR:-$ROOT/target}
-PROBE_BIN=${PROBE_BIN:-$TARGET/release/examples/probe}
-LOOPBACK_BIN=${LOOPBACK_BIN:-$TARGET/release/examples/loopback}
+PDIR=$TARGET/$PROFILE
+[ "$PROFILE" = dev ] && PDIR=$TARGET/debug
+PROBE_BIN=${PROBE_BIN:-$PDIR/examples/probe}
+LOOPBACK_BIN=${LOOPBACK_BIN:-$PDIR/examples/loopback}
+if [ "$DAEMON" = 1 ]; then
+	SELFSENSED_BIN=${SELFSENSED_BIN:-$PDIR/selfsensed}
+	SELFSENSE_BIN=${SELFSENSE_BIN:-$PDIR/selfsense}
+	DAEMON_CONFIG=${DAEMON_CONFIG:-$ROOT/scripts/vm/selfsensed-vm.toml}
+	[ -f "$DAEMON_CONFIG" ] || verdict FAIL "daemon config $DAEMON_CONFIG not found"
+	[ -f "$ROOT/config/paper-actuator.toml" ] || verdict FAIL "config/paper-actuator.toml not found"
+else
+	SELFSENSED_BIN="" SELFSENSE_BIN="" DAEMON_CONFIG=""
+fi
 for b in "$PROBE_BIN" "$LOOPBACK_BIN" ${SELFSENSED_BIN:+"$SELFSENSED_BIN"} ${SELFSENSE_BIN:+"$SELFSENSE_BIN"}; do
 	[ -x "$b" ] || verdict FAIL "binary $b not found"
 done
@@ -148,7 +181,15 @@ copy_bin "$PROBE_BIN" /usr/bin/selfsense-comedi-probe
 copy_bin "$LOOPBACK_BIN" /usr/bin/selfsense-comedi-loopback
 [ -n "${SELFSENSED_BIN:-}" ] && copy_bin "$SELFSENSED_BIN" /usr/bin/selfsensed
 [ -n "${SELFSENSE_BIN:-}" ] && copy_bin "$SELFSENSE_BIN" /usr/bin/selfsense
-[ -n "${DAEMON_CONFIG:-}" ] && install -D -m644 "$DAEMON_CONFIG" "$R/etc/selfsense/selfsense.toml"
+if [ -n "${DAEMON_CONFIG:-}" ]; then
+	# The loop rate of this run; the rest of the config as committed.
+	sed -E "s/^sample_rate_hz *= *[0-9.eE+]+/sample_rate_hz = $RATE_HZ.0/" "$DAEMON_CONFIG" >"$W/selfsense.toml"
+	grep -q "^sample_rate_hz = $RATE_HZ.0" "$W/selfsense.toml" || verdict FAIL "$DAEMON_CONFIG has no [daemon] sample_rate_hz line to set"
+	install -D -m644 "$W/selfsense.toml" "$R/etc/selfsense/selfsense.toml"
+	# libcomedi must come along (copy_bin follows ldd): a daemon without it is a stub build.
+	ldd "$SELFSENSED_BIN" | grep -q 'libcomedi\.so' || verdict FAIL "$SELFSENSED_BIN does not link libcomedi (build with --features comedi)"
+	[ -n "$(find "$R" -name 'libcomedi.so*' -print -quit)" ] || verdict FAIL "libcomedi.so not copied into the initramfs"
+fi
 [ -f "$ROOT/config/paper-actuator.toml" ] && install -D -m644 "$ROOT/config/paper-actuator.toml" "$R/etc/selfsense/paper-actuator.toml"
 # The service user of the udev rule, for the permission step.
 printf 'root:x:0:0:root:/:/bin/sh\nselfsense:x:990:990:selfsense:/var/lib/selfsense:/bin/sh\n' >"$R/etc/passwd"
@@ -176,6 +217,8 @@ PERIOD_US=$PERIOD_US
 LOOP_SECONDS=$LOOP_SECONDS
 CT_LOOPS=$CT_LOOPS
 ACCEL=$ACCEL
+DAEMON_OBS_S=$DAEMON_OBS_S
+DAEMON_CTL_S=$DAEMON_CTL_S
 EOF_ENV
 install -m755 "$ROOT/scripts/vm/guest-init.sh" "$R/init"
 install -m755 "$ROOT/scripts/vm/guest-daemon.sh" "$R/etc/guest-daemon.sh"
@@ -206,5 +249,6 @@ if grep -q '@@FAIL' "$L"; then
 	verdict FAIL "$(grep -c '@@FAIL' "$L") guest checks failed: $(grep '@@FAIL' "$L" | head -3 | sed 's/^\[vm\] @@FAIL //' | paste -sd ';')"
 fi
 grep -q '@@LOOPBACK PASS' "$L" || verdict FAIL "loopback test did not pass"
+if [ "$DAEMON" = 1 ]; then grep -q '@@DAEMON PASS' "$L" || verdict FAIL "daemon step did not pass"; fi
 grep -q '@@DONE fail=0' "$L" || verdict FAIL "a guest step failed"
 verdict PASS "probe, permissions, loopback$(grep -q '@@DAEMON PASS' "$L" && echo ', daemon'), cyclictest on $KVER"
