@@ -26,10 +26,12 @@ cli() { # what args...
 $D "selfsensed --config /etc/selfsense/selfsense.toml --check" || bad "daemon: selfsensed --check refuses the config"
 $D "exec selfsensed --config /etc/selfsense/selfsense.toml > /tmp/selfsensed.log 2>&1" &
 DPID=$!
+# Running and not yet a zombie (kill -0 succeeds on an unreaped child).
+alive() { [ -e /proc/$DPID ] && [ "$(cut -d' ' -f3 /proc/$DPID/stat 2>/dev/null)" != Z ]; }
 i=0
 until $D "selfsense status" > /tmp/status.txt 2>&1; do
 	i=$((i + 1))
-	if [ $i -ge 100 ] || ! kill -0 $DPID 2>/dev/null; then bad "daemon: no answer to 'selfsense status' (daemon alive: $(kill -0 $DPID 2>/dev/null && echo yes || echo no))"; break; fi
+	if [ $i -ge 100 ] || ! alive; then bad "daemon: no answer to 'selfsense status' (daemon alive: $(alive && echo yes || echo no))"; break; fi
 	sleep 0.2
 done
 sed 's/^/  /' /tmp/status.txt
@@ -92,6 +94,9 @@ if $D "selfsense stats" > /tmp/stats.txt 2>&1; then sed 's/^/@@DAEMON stats /' /
 grep -q '^loop: [1-9][0-9]* ticks' /tmp/stats.txt || bad "daemon: stats show no ticks"
 grep '^real-time' /tmp/status-control.txt | sed 's/^/@@DAEMON /'
 cli shutdown shutdown
+i=0
+while alive && [ $i -lt 100 ]; do sleep 0.1; i=$((i + 1)); done
+if alive; then bad "daemon: still running 10 s after shutdown"; kill -9 $DPID; fi
 wait $DPID; rc=$?
 [ $rc = 0 ] || bad "daemon: exit status $rc after shutdown"
 sed 's/^/@@DAEMON log /' /tmp/selfsensed.log | tail -20
