@@ -83,3 +83,35 @@ fn back_off_relieves_the_force() {
     let peak = peak_force(&f[2000..]);
     assert!(peak < 1.5e-3, "peak {peak}");
 }
+
+/// The limit as the model file sets it (`[limits] force_limit_mn`), with the engine's
+/// default options: the same protection, released at 80 % of the limit.
+#[test]
+fn the_model_files_force_limit_protects_with_default_options() {
+    let text = include_str!("../../../config/paper-actuator.toml")
+        .replace("# force_limit_mn = 5.0", "force_limit_mn = 1.0");
+    let plan = selfsense_config::parse_actuator(
+        std::path::Path::new("force.toml"),
+        &text,
+        &["observer.contact.mode=\"auto\"".into()],
+    )
+    .unwrap();
+    assert!(plan.force_limit.is_some());
+    let params = PlantParams {
+        contact: Some(Contact::new(4e-6, 1000.0)),
+        ..PlantParams::default()
+    };
+    let mut e = sim_engine(&[(plan, params)], EngineOptions::default());
+    e.apply(Command::SetMode {
+        channel: None,
+        mode: Mode::Control,
+    });
+    e.apply(Command::SetReference {
+        channel: 0,
+        wave: Box::new(Waveform::Constant(10e-6)),
+    });
+    let f = run(&mut e, 10_000);
+    assert!(f.iter().any(|x| x.events & events::FORCE_LIMIT != 0));
+    let peak = peak_force(&f[2000..]);
+    assert!(peak < 1.5e-3, "peak {peak}");
+}
