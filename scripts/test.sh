@@ -29,6 +29,15 @@ else
   step "SKIPPED: Comedi backend tests (install libcomedi-dev, or run as root)"
 fi
 
+if pkg-config --exists hdf5 2>/dev/null || [ -e /usr/include/hdf5/serial/hdf5.h ]; then
+  step "HDF5 recordings against libhdf5 (feature hdf5 of selfsense-record and selfsense-daemon)"
+  cargo clippy -p selfsense-record -p selfsense-daemon --all-targets --features hdf5 --locked -- -D warnings
+  cargo test -p selfsense-record --features hdf5 --locked
+  cargo test -p selfsense-daemon --features hdf5 --locked
+else
+  step "SKIPPED: HDF5 recording tests (install libhdf5-dev, or run as root)"
+fi
+
 if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   step "PREEMPT_RT VM with the comedi_test driver"
   bash scripts/comedi-vm-test.sh

@@ -120,7 +120,9 @@ pub enum RecordCmd {
     Start {
         /// Where (made absolute; `x` and `x.csv` both write x.csv and x.meta.json).
         path: Option<PathBuf>,
-        /// File format.
+        /// `csv`: the CSV and its sidecar. `hdf5`: the CSV as always plus x.h5 next to it
+        /// (chunked datasets, the config and versions as attributes); needs a daemon built
+        /// with `--features hdf5` (Debian libhdf5-dev).
         #[arg(long, default_value = "csv", value_parser = ["csv", "hdf5"])]
         format: String,
         #[command(flatten)]
@@ -182,7 +184,7 @@ pub enum DaemonCmd {
     /// `ref ramp 10um --rate 5um/s`, `ref sine --amplitude 2um --frequency 5Hz`,
     /// `ref file traj.csv`.
     Ref(RefArgs),
-    /// Record to CSV: `record start [PATH]`, `record stop`.
+    /// Record to CSV (plus HDF5 with `--format hdf5`): `record start [PATH]`, `record stop`.
     #[command(subcommand)]
     Record(RecordCmd),
     /// Discharge the charge amplifier's feedback capacitor.
@@ -469,6 +471,9 @@ fn status_text(r: &StatusReport, raw: &Value) -> String {
         )),
         None => out.push_str("recording: no\n"),
     }
+    if let Some(h5) = raw.get("recording_hdf5").and_then(Value::as_str) {
+        out.push_str(&format!("recording HDF5: {h5}\n"));
+    }
     if let Some(e) = raw.get("recording_error").and_then(Value::as_str) {
         out.push_str(&format!("recording ERROR: {e}\n"));
     }
@@ -599,10 +604,13 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
                     ("path", path.map(|p| json!(p))),
                 ]),
             )?;
-            println!(
-                "recording to {}",
-                v.get("path").and_then(Value::as_str).unwrap_or("?")
-            );
+            let csv = v.get("path").and_then(Value::as_str).unwrap_or("?");
+            if v.get("format").and_then(Value::as_str) == Some("hdf5") {
+                let h5 = Path::new(csv).with_extension("h5");
+                println!("recording to {csv} and {}", h5.display());
+            } else {
+                println!("recording to {csv}");
+            }
         }
         DaemonCmd::Record(RecordCmd::Stop { conn }) => {
             let v = simple(&conn, "record-stop", Map::new())?;

@@ -6,11 +6,18 @@
 //! ring fill, and the loop counts the frames it could not push (`Frame::dropped`, the
 //! recording's `dropped` column and sidecar); a failing disk stops the recording with an
 //! error shown in `status`.
+//!
+//! With the cargo feature `hdf5`, `record start --format hdf5` writes, on this same thread,
+//! `<name>.h5` ([`selfsense_record::Hdf5Recorder`], the same frames) next to the CSV, which is
+//! written as always. An HDF5 error stops only the HDF5 file (reported in `status` as
+//! `recording_error`); the CSV goes on.
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
+#[cfg(feature = "hdf5")]
+use std::time::Instant;
 
 use selfsense_engine::Garbage;
 use selfsense_proto::request::RecordFormat;
@@ -40,6 +47,8 @@ pub struct RecorderState {
     pub error: Option<String>,
     /// The last recording closed.
     pub last: Option<PathBuf>,
+    /// The HDF5 file written next to the active CSV (format `hdf5`).
+    pub hdf5: Option<PathBuf>,
 }
 
 /// State shared between the logger and the socket server.
@@ -101,7 +110,7 @@ impl LoggerShared {
 
 /// A request to the logger.
 pub enum LoggerMsg {
-    /// Start recording to `dir/name.csv`.
+    /// Start recording to `dir/name.csv` (and, format `hdf5`, `dir/name.h5`).
     Start {
         /// Directory.
         dir: PathBuf,
@@ -109,13 +118,15 @@ pub enum LoggerMsg {
         name: String,
         /// Metadata.
         info: RecordingInfo,
+        /// CSV alone, or CSV plus HDF5.
+        format: RecordFormat,
         /// Where the answer goes.
         reply: mpsc::Sender<Result<PathBuf, String>>,
     },
     /// Stop recording.
     Stop {
-        /// The closed file, or why not.
-        reply: mpsc::Sender<Result<PathBuf, String>>,
+        /// The closed CSV and the recording's format, or why not.
+        reply: mpsc::Sender<Result<(PathBuf, RecordFormat), String>>,
     },
     /// Add a watch subscriber: one frame every `every_ticks` ticks.
     Watch {
@@ -138,6 +149,65 @@ struct Subscriber {
 struct Recording {
     rec: CsvRecorder,
     format: RecordFormat,
+    #[cfg(feature = "hdf5")]
+    h5: Option<Hdf5Part>,
+}
+
+/// The HDF5 file of a `hdf5` recording.
+#[cfg(feature = "hdf5")]
+struct Hdf5Part {
+    rec: selfsense_record::Hdf5Recorder,
+    /// When the idle logger last flushed it.
+    last_flush: Instant,
+}
+
+impl Recording {
+    /// Writes one frame to the CSV and (format `hdf5`) to the HDF5 file. Errors other than
+    /// "stopped after an earlier error" are reported once, in `status`.
+    fn write_frame(&mut self, f: &Frame, shared: &LoggerShared) {
+        if let Err(e) = self.rec.write_frame(f) {
+            if !matches!(e, selfsense_record::RecordError::Stopped) {
+                let msg = format!("recording stopped: {e}");
+                eprintln!("selfsensed: {msg}");
+                shared.with_recorder(|s| s.error = Some(msg));
+            }
+        }
+        #[cfg(feature = "hdf5")]
+        if let Some(h) = self.h5.as_mut() {
+            if let Err(e) = h.rec.write_frame(f) {
+                hdf5_error(&e, shared);
+            }
+        }
+    }
+
+    /// The idle logger's flush: the CSV when due, the HDF5 file at most once a second.
+    fn flush_if_due(&mut self, shared: &LoggerShared) {
+        if let Err(e) = self.rec.flush_if_due() {
+            if !matches!(e, selfsense_record::RecordError::Stopped) {
+                let msg = format!("recording stopped: {e}");
+                shared.with_recorder(|s| s.error = Some(msg));
+            }
+        }
+        #[cfg(feature = "hdf5")]
+        if let Some(h) = self.h5.as_mut() {
+            if h.last_flush.elapsed() >= Duration::from_secs(1) {
+                h.last_flush = Instant::now();
+                if let Err(e) = h.rec.flush() {
+                    hdf5_error(&e, shared);
+                }
+            }
+        }
+    }
+}
+
+/// Reports an HDF5 error (not the repeats after it) in `status`; the CSV goes on.
+#[cfg(feature = "hdf5")]
+fn hdf5_error(e: &selfsense_record::Hdf5Error, shared: &LoggerShared) {
+    if !matches!(e, selfsense_record::Hdf5Error::Stopped) {
+        let msg = format!("HDF5 recording stopped (the CSV continues): {e}");
+        eprintln!("selfsensed: {msg}");
+        shared.with_recorder(|s| s.error = Some(msg));
+    }
 }
 
 /// What the logger thread owns.
@@ -196,13 +266,7 @@ impl Logger {
                 n += 1;
                 self.shared.set_latest(&f);
                 if let Some(r) = recording.as_mut() {
-                    if let Err(e) = r.rec.write_frame(&f) {
-                        if !matches!(e, selfsense_record::RecordError::Stopped) {
-                            let msg = format!("recording stopped: {e}");
-                            eprintln!("selfsensed: {msg}");
-                            self.shared.with_recorder(|s| s.error = Some(msg));
-                        }
-                    }
+                    r.write_frame(&f, &self.shared);
                 }
                 if !subs.is_empty() {
                     tick_frames.push(f);
@@ -218,12 +282,7 @@ impl Logger {
             while self.garbage.try_recv().is_some() {}
             if n == 0 {
                 if let Some(r) = recording.as_mut() {
-                    if let Err(e) = r.rec.flush_if_due() {
-                        if !matches!(e, selfsense_record::RecordError::Stopped) {
-                            let msg = format!("recording stopped: {e}");
-                            self.shared.with_recorder(|s| s.error = Some(msg));
-                        }
-                    }
+                    r.flush_if_due(&self.shared);
                 }
                 if finishing {
                     break;
@@ -266,8 +325,18 @@ impl Logger {
     fn close(&self, r: Recording) -> Result<PathBuf, String> {
         let path = r.rec.csv_path().to_owned();
         let result = r.rec.finish();
+        #[cfg(feature = "hdf5")]
+        if let Some(h) = r.h5 {
+            let h5_path = h.rec.path().to_owned();
+            if let Err(e) = h.rec.finish() {
+                let msg = format!("closing the HDF5 file {}: {e}", h5_path.display());
+                eprintln!("selfsensed: {msg}");
+                self.shared.with_recorder(|s| s.error = Some(msg));
+            }
+        }
         self.shared.with_recorder(|s| {
             s.active = None;
+            s.hdf5 = None;
             s.last = Some(path.clone());
         });
         if let Some(stats) = &self.stats {
@@ -287,6 +356,68 @@ impl Logger {
         }
     }
 
+    /// Opens the files of a new recording: the HDF5 file first (it refuses to overwrite), then
+    /// the CSV; if the CSV cannot be created the new HDF5 file is removed again.
+    fn start(
+        &self,
+        dir: &Path,
+        name: &str,
+        info: &RecordingInfo,
+        format: RecordFormat,
+        recording: &mut Option<Recording>,
+    ) -> Result<PathBuf, String> {
+        #[cfg(feature = "hdf5")]
+        let h5 = match format {
+            RecordFormat::Csv => None,
+            RecordFormat::Hdf5 => {
+                let rec = selfsense_record::Hdf5Recorder::create(
+                    dir,
+                    name,
+                    info,
+                    RecorderOptions::APPEND,
+                )
+                .map_err(|e| format!("cannot start the HDF5 recording: {e}"))?;
+                Some(Hdf5Part {
+                    rec,
+                    last_flush: Instant::now(),
+                })
+            }
+        };
+        #[cfg(not(feature = "hdf5"))]
+        if format == RecordFormat::Hdf5 {
+            return Err(NO_HDF5.into());
+        }
+        let rec = match CsvRecorder::create(dir, name, info, RecorderOptions::APPEND) {
+            Ok(rec) => rec,
+            Err(e) => {
+                #[cfg(feature = "hdf5")]
+                if let Some(h) = h5 {
+                    let p = h.rec.path().to_owned();
+                    drop(h);
+                    let _ = std::fs::remove_file(p);
+                }
+                return Err(format!("cannot start the recording: {e}"));
+            }
+        };
+        let path = rec.csv_path().to_owned();
+        #[cfg(feature = "hdf5")]
+        let h5_path = h5.as_ref().map(|h| h.rec.path().to_owned());
+        #[cfg(not(feature = "hdf5"))]
+        let h5_path: Option<PathBuf> = None;
+        self.shared.with_recorder(|s| {
+            s.active = Some((path.clone(), format));
+            s.hdf5 = h5_path;
+            s.error = None;
+        });
+        *recording = Some(Recording {
+            rec,
+            format,
+            #[cfg(feature = "hdf5")]
+            h5,
+        });
+        Ok(path)
+    }
+
     fn message(
         &mut self,
         m: LoggerMsg,
@@ -299,6 +430,7 @@ impl Logger {
                 dir,
                 name,
                 info,
+                format,
                 reply,
             } => {
                 if let Some(r) = recording.as_ref() {
@@ -308,28 +440,12 @@ impl Logger {
                     )));
                     return;
                 }
-                match CsvRecorder::create(&dir, &name, &info, RecorderOptions::APPEND) {
-                    Ok(rec) => {
-                        let path = rec.csv_path().to_owned();
-                        self.shared.with_recorder(|s| {
-                            s.active = Some((path.clone(), RecordFormat::Csv));
-                            s.error = None;
-                        });
-                        *recording = Some(Recording {
-                            rec,
-                            format: RecordFormat::Csv,
-                        });
-                        let _ = reply.send(Ok(path));
-                    }
-                    Err(e) => {
-                        let _ = reply.send(Err(format!("cannot start the recording: {e}")));
-                    }
-                }
+                let _ = reply.send(self.start(&dir, &name, &info, format, recording));
             }
             LoggerMsg::Stop { reply } => match recording.take() {
                 Some(r) => {
-                    let _ = r.format;
-                    let _ = reply.send(self.close(r));
+                    let format = r.format;
+                    let _ = reply.send(self.close(r).map(|p| (p, format)));
                 }
                 None => {
                     let _ = reply.send(Err("not recording: nothing to stop".into()));
@@ -345,6 +461,11 @@ impl Logger {
         }
     }
 }
+
+/// The answer to `record start --format hdf5` of a daemon built without the feature.
+pub const NO_HDF5: &str = "this selfsensed was built without HDF5 support: record with format \
+     csv (the default), or rebuild the daemon with `cargo build -p selfsense-daemon --features \
+     hdf5` (needs the system's libhdf5: Debian libhdf5-dev)";
 
 /// `dir/name.csv` -> `dir/name.timing.json`: the loop's timing when the recording closed.
 pub fn timing_path_for(csv: &Path) -> PathBuf {

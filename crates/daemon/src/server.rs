@@ -246,6 +246,7 @@ impl ServerCtx {
             "ticks": self.control.heartbeat(),
             "recording_error": rec.error,
             "last_recording": rec.last.map(|p| p.display().to_string()),
+            "recording_hdf5": rec.hdf5.map(|p| p.display().to_string()),
             "modes": modes.iter().map(|m| m.as_str()).collect::<Vec<_>>(),
         });
         (report, extra)
@@ -380,11 +381,9 @@ impl ServerCtx {
     }
 
     fn record_start(&self, path: Option<&str>, format: RecordFormat) -> Result<Payload, ErrorBody> {
+        #[cfg(not(feature = "hdf5"))]
         if format == RecordFormat::Hdf5 {
-            return Err(err(
-                ErrorCode::NotPermitted,
-                "HDF5 recording is not in this build: use format csv (the default)",
-            ));
+            return Err(err(ErrorCode::NotPermitted, crate::logger::NO_HDF5));
         }
         let (dir, name) = resolve_record_path(path, &self.recording_dir)?;
         if path.is_none() {
@@ -403,6 +402,7 @@ impl ServerCtx {
             dir,
             name,
             info: self.recording_info.clone(),
+            format,
             reply: tx,
         })?;
         match rx.recv_timeout(Duration::from_secs(10)) {
@@ -419,9 +419,9 @@ impl ServerCtx {
         let (tx, rx) = mpsc::channel();
         self.logger_send(LoggerMsg::Stop { reply: tx })?;
         match rx.recv_timeout(Duration::from_secs(30)) {
-            Ok(Ok(p)) => Ok(Payload::Recording(ProtoRec {
+            Ok(Ok((p, format))) => Ok(Payload::Recording(ProtoRec {
                 path: p.display().to_string(),
-                format: RecordFormat::Csv,
+                format,
             })),
             Ok(Err(m)) => Err(err(ErrorCode::BadState, m)),
             Err(_) => Err(err(ErrorCode::Internal, "the logger did not answer")),

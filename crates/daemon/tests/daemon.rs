@@ -236,8 +236,19 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
     assert_eq!(code(&v), "bad-value", "{v}");
     let v = raw(&mut s, br#"{"v":1,"cmd":"record-stop"}"#);
     assert_eq!(code(&v), "bad-state", "{v}");
-    let v = raw(&mut s, br#"{"v":1,"cmd":"record-start","format":"hdf5"}"#);
-    assert_eq!(code(&v), "not-permitted", "{v}");
+    // Built without the feature `hdf5`: refused, saying how to get it (tests/hdf5.rs covers
+    // the feature).
+    #[cfg(not(feature = "hdf5"))]
+    {
+        let v = raw(&mut s, br#"{"v":1,"cmd":"record-start","format":"hdf5"}"#);
+        assert_eq!(code(&v), "not-permitted", "{v}");
+        let m = v["error"]["message"].as_str().unwrap();
+        assert!(
+            m.contains("without HDF5 support") && m.contains("--features hdf5"),
+            "{m}"
+        );
+        assert!(m.contains("libhdf5-dev"), "{m}");
+    }
     let v = raw(&mut s, br#"{"v":1,"cmd":"limits","u_max_v":500}"#);
     assert_eq!(code(&v), "unknown-field", "{v}");
     // The same connection still works after all that.
