@@ -572,6 +572,9 @@ impl<D: Daq> Engine<D> {
             if est.uo_at_rail {
                 ev |= events::UO_AT_RAIL;
             }
+            if auto_reset {
+                ev |= events::AUTO_RESET;
+            }
             if resetting {
                 ev |= events::RESET_RELAY;
                 relays |= 1 << i;

@@ -14,9 +14,10 @@ use crate::columns::{resolve, ColumnMap, Role};
 use crate::ReplayError;
 
 /// The event bits of a recording that drove the observer's `resetting` input in the engine:
-/// the reset relay, and an I/O error (the engine bridges over a failed exchange).
+/// the reset relay, the sample that triggered the automatic reset, and an I/O error (the
+/// engine bridges over a failed exchange).
 pub const RESETTING_EVENTS: u32 =
-    events::RESET_RELAY | events::IO_READ_ERROR | events::IO_WRITE_ERROR;
+    events::RESET_RELAY | events::AUTO_RESET | events::IO_READ_ERROR | events::IO_WRITE_ERROR;
 
 /// Which kind of file the input is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]

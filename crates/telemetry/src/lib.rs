@@ -75,6 +75,9 @@ pub mod events {
     pub const FORCE_LIMIT: u32 = 1 << 11;
     /// The output is ramping to 0 V (stop or fault).
     pub const RAMPING_DOWN: u32 = 1 << 12;
+    /// The automatic charge-amplifier reset triggered on this sample: the observer treated
+    /// it as a reset sample (not trusted), and the relay closes from the next tick.
+    pub const AUTO_RESET: u32 = 1 << 13;
 }
 
 /// One channel's record of one tick. `Copy`, fixed size, no heap.
