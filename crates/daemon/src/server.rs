@@ -987,6 +987,25 @@ pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListe
                 dir.display()
             );
         }
+        let dir = if dir.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            dir
+        };
+        let mode = std::fs::metadata(dir)
+            .with_context(|| format!("reading the mode of {}", dir.display()))?
+            .permissions()
+            .mode();
+        if mode & 0o002 != 0 {
+            anyhow::bail!(
+                "{}: refusing a control socket in {}, which others can write to (mode {:o}): \
+                 anyone could replace the socket; use a directory such as /run/selfsense \
+                 (RuntimeDirectory=selfsense) or chmod o-w it",
+                path.display(),
+                dir.display(),
+                mode & 0o7777
+            );
+        }
     }
     let listener =
         UnixListener::bind(path).with_context(|| format!("binding {}", path.display()))?;
@@ -997,4 +1016,29 @@ pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListe
             .with_context(|| format!("chgrp {name} {}", path.display()))?;
     }
     Ok(listener)
+}
+
+#[cfg(test)]
+mod bind_tests {
+    use super::bind;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_socket_directory_that_others_can_write_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let open = dir.path().join("open");
+        std::fs::create_dir(&open).unwrap();
+        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = bind(&open.join("s.sock"), None).unwrap_err().to_string();
+        assert!(e.contains("others can write"), "{e}");
+        assert!(!open.join("s.sock").exists());
+        // The same directory without o+w is accepted, and the socket is 0660.
+        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o750)).unwrap();
+        let _l = bind(&open.join("s.sock"), None).unwrap();
+        let m = std::fs::metadata(open.join("s.sock"))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(m & 0o777, 0o660);
+    }
 }
