@@ -75,56 +75,62 @@ impl SosFilter {
         Self { gain, sections }
     }
 
-    /// Pairs the poles and zeros of `zpk` into sections: poles nearest the unit circle first,
-    /// each with the zeros nearest to it.
+    /// Pairs the poles and zeros of `zpk` into sections:
+    /// - complex pole pairs stay together; real poles are sorted by their distance from z = 1
+    ///   and paired closest with farthest, so that no section holds two poles near 1 (its
+    ///   `1 + a1 + a2 = (1 - p1)(1 - p2)` would lose digits);
+    /// - each complex zero pair goes to the free two-pole group with the nearest pole, then
+    ///   each real zero (those nearest 1 first) to the group with room and the nearest pole,
+    ///   so that near-cancelling poles and zeros share a section.
+    ///
+    /// It always succeeds when there are no more zeros than poles.
     pub fn from_zpk(zpk: &DiscreteZpk) -> Result<Self, DspError> {
+        let non_causal = || DspError::NonCausal {
+            zeros: zpk.zeros.len(),
+            poles: zpk.poles.len(),
+        };
         if zpk.zeros.len() > zpk.poles.len() {
-            return Err(DspError::NonCausal {
-                zeros: zpk.zeros.len(),
-                poles: zpk.poles.len(),
-            });
+            return Err(non_causal());
         }
         if !zpk.gain.is_finite() || zpk.poles.iter().chain(&zpk.zeros).any(|r| !r.is_finite()) {
             return Err(DspError::NotFinite("discrete pole, zero or gain"));
         }
-        let mut pole_groups = groups(&zpk.poles);
-        pole_groups.sort_by(|a, b| max_abs(b).total_cmp(&max_abs(a)));
-        let mut zero_units = groups(&zpk.zeros)
-            .into_iter()
-            .flat_map(|g| {
-                if g.len() == 2 && g[0].im == 0.0 {
-                    vec![vec![g[0]], vec![g[1]]]
-                } else {
-                    vec![g]
-                }
-            })
-            .collect::<Vec<_>>();
-        // Complex zero pairs first, each to the nearest free two-pole group (there are
-        // always enough: a pair needs two poles and there are no more zeros than poles),
-        // then the real zeros to the nearest groups with room left.
-        let mut assigned: Vec<Vec<Complex>> = vec![Vec::new(); pole_groups.len()];
-        zero_units.sort_by_key(|u| core::cmp::Reverse(u.len()));
-        for unit in zero_units.drain(..) {
-            let best = pole_groups
-                .iter()
-                .enumerate()
-                .filter(|(i, pg)| pg.len() - assigned[*i].len() >= unit.len())
-                .min_by(|(_, a), (_, b)| dist(&unit, centre(a)).total_cmp(&dist(&unit, centre(b))))
-                .map(|(i, _)| i);
-            match best {
-                Some(i) => assigned[i].extend(unit),
-                None => {
-                    return Err(DspError::NonCausal {
-                        zeros: zpk.zeros.len(),
-                        poles: zpk.poles.len(),
-                    })
-                }
-            }
+        let from_one = |r: &Complex| (*r - Complex::real(1.0)).abs();
+        let (pole_pairs, mut pole_reals) = split(&zpk.poles);
+        pole_reals.sort_by(|a, b| from_one(a).total_cmp(&from_one(b)));
+        let mut groups: Vec<Vec<Complex>> = pole_pairs.iter().map(|p| vec![p[0], p[1]]).collect();
+        let n = pole_reals.len();
+        for i in 0..n / 2 {
+            groups.push(vec![pole_reals[i], pole_reals[n - 1 - i]]);
         }
-        let sections = pole_groups
+        if n % 2 == 1 {
+            groups.push(vec![pole_reals[n / 2]]);
+        }
+        groups.sort_by(|a, b| max_abs(b).total_cmp(&max_abs(a)));
+        let nearest = |g: &[Complex], z: Complex| {
+            g.iter()
+                .map(|p| (*p - z).abs())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mut zeros: Vec<Vec<Complex>> = vec![Vec::new(); groups.len()];
+        let (zero_pairs, mut zero_reals) = split(&zpk.zeros);
+        for zp in &zero_pairs {
+            let best = (0..groups.len())
+                .filter(|&i| groups[i].len() == 2 && zeros[i].is_empty())
+                .min_by(|&i, &j| nearest(&groups[i], zp[0]).total_cmp(&nearest(&groups[j], zp[0])));
+            zeros[best.ok_or_else(non_causal)?].extend_from_slice(zp);
+        }
+        zero_reals.sort_by(|a, b| from_one(a).total_cmp(&from_one(b)));
+        for zr in &zero_reals {
+            let best = (0..groups.len())
+                .filter(|&i| zeros[i].len() < groups[i].len())
+                .min_by(|&i, &j| nearest(&groups[i], *zr).total_cmp(&nearest(&groups[j], *zr)));
+            zeros[best.ok_or_else(non_causal)?].push(*zr);
+        }
+        let sections = groups
             .iter()
-            .zip(&assigned)
-            .map(|(pg, zs)| section(pg, zs))
+            .zip(&zeros)
+            .map(|(p, z)| section(p, z))
             .collect();
         Ok(Self {
             gain: zpk.gain,
@@ -224,38 +230,25 @@ impl SosFilter {
     }
 }
 
-fn centre(g: &[Complex]) -> Complex {
-    g.iter().fold(Complex::default(), |a, p| a + *p) * (1.0 / g.len() as f64)
-}
-
 fn max_abs(g: &[Complex]) -> f64 {
     g.iter().map(|c| c.abs()).fold(0.0, f64::max)
 }
 
-fn dist(u: &[Complex], c: Complex) -> f64 {
-    u.iter()
-        .map(|z| (*z - c).abs())
-        .fold(f64::INFINITY, f64::min)
-}
-
-/// Conjugate pairs stay together; real roots pair up in order.
-fn groups(roots: &[Complex]) -> Vec<Vec<Complex>> {
-    let mut out = Vec::new();
+/// Conjugate pairs (adjacent, as `pair_conjugates` leaves them) and real roots.
+fn split(roots: &[Complex]) -> (Vec<[Complex; 2]>, Vec<Complex>) {
+    let mut pairs = Vec::new();
     let mut reals = Vec::new();
     let mut i = 0;
     while i < roots.len() {
         if roots[i].im != 0.0 && i + 1 < roots.len() {
-            out.push(vec![roots[i], roots[i + 1]]);
+            pairs.push([roots[i], roots[i + 1]]);
             i += 2;
         } else {
-            reals.push(roots[i]);
+            reals.push(Complex::real(roots[i].re));
             i += 1;
         }
     }
-    for ch in reals.chunks(2) {
-        out.push(ch.to_vec());
-    }
-    out
+    (pairs, reals)
 }
 
 fn section(poles: &[Complex], zeros: &[Complex]) -> Biquad {
