@@ -156,6 +156,70 @@ impl ObserverParams {
             reset_settle_s: 1e-3,
         }
     }
+
+    /// The smallest `|dU_o / dU|` the model allows while U moves monotonically (free
+    /// motion), dimensionless; 0 when the model allows U_o to stand still while U moves.
+    /// The engine's stuck-U_o check derives its threshold on U from it.
+    ///
+    /// From the static observer (MODEL.md section 3) in free motion,
+    /// `C U_o = C_r U - Gamma(U) - Q_DA - Q_cr - L` with
+    /// `Q_cr = k_DA/(1 + tau_DA s) U - C (H(s) - H(0)) U + F_tfcr(s) U`, so a monotone move
+    /// dU gives `C dU_o = (C_r - w - k_DA(f) - F_tfcr(f)) dU + C (H(f) - H(0)) dU`, where
+    /// `w` is the slope of Gamma: between its smallest and largest prefix sum of the play
+    /// weights in threshold order (right after a reversal only the r = 0 play moves; a long
+    /// move moves them all), and `f` the frequency content, between DC and the high-frequency
+    /// limit. The bound is the smallest |value| of the four corners; 0 when they differ in
+    /// sign. The leakage L is a slow drift, not a gain. In contact the force's charge
+    /// `beta dF` adds to `w dU` with the same sign: the gain only grows. For the paper's
+    /// actuator: 0.112 (right after a reversal, fast: `(C_r - w_0)/C + H(inf) - H(0)`).
+    pub fn min_uo_gain(&self) -> f64 {
+        let mut sum = 0.0;
+        let (mut w_min, mut w_max) = (f64::INFINITY, f64::NEG_INFINITY);
+        if self
+            .hysteresis_thresholds_v
+            .first()
+            .is_some_and(|r| *r > 0.0)
+        {
+            // No r = 0 play: right after a reversal Gamma does not move at all.
+            (w_min, w_max) = (0.0, 0.0);
+        }
+        for w in &self.hysteresis_weights_c_per_v {
+            sum += w;
+            w_min = w_min.min(sum);
+            w_max = w_max.max(sum);
+        }
+        if !w_min.is_finite() {
+            (w_min, w_max) = (0.0, 0.0);
+        }
+        let h0 = self.charge_amp.tf.dc_gain();
+        let (creep_dc, creep_hf) = match &self.creep {
+            Some(c) => (c.tf.dc_gain(), c.tf.hf_gain()),
+            None => (0.0, 0.0),
+        };
+        // (Q_DA + creep at that end, H at that end), C/V and dimensionless.
+        let ends = [
+            (self.k_da_c_per_v + creep_dc, h0),
+            (creep_hf, self.charge_amp.tf.hf_gain()),
+        ];
+        let c = self.c_feedback_f;
+        let mut lo = f64::INFINITY;
+        let mut signs = [false; 2];
+        for w in [w_min, w_max] {
+            for (q, h) in ends {
+                let g = (self.c_reference_f - w - q) / c + h - h0;
+                if !g.is_finite() || g == 0.0 {
+                    return 0.0;
+                }
+                signs[usize::from(g > 0.0)] = true;
+                lo = lo.min(g.abs());
+            }
+        }
+        if signs[0] && signs[1] {
+            0.0
+        } else {
+            lo
+        }
+    }
 }
 
 #[cfg(test)]
@@ -171,5 +235,26 @@ mod tests {
         assert!((sum - adp).abs() < 1e-6 * adp, "{sum} vs {adp}");
         assert_eq!(p.hysteresis_thresholds_v.len(), 15);
         assert_eq!(p.hysteresis_thresholds_v[14], 140.0);
+    }
+
+    #[test]
+    fn min_uo_gain_is_the_slope_after_a_reversal_at_high_frequency() {
+        // Hand-computed from the paper defaults: w_0 = 1.505971e-8 C/V, no creep,
+        // H(inf) - H(0) = -0.158 + 0.18965 (gain -0.158, zeros 5.9e4, 236, 13.7 over poles
+        // 5.5e4, 224, 12.9). Corners: (8.2e-9 - w - q)/47e-9 + h - H(0) with w in
+        // {w_0, 1.71133e-8}, (q, h) in {(k_DA, H(0)), (0, H(inf))}.
+        let p = ObserverParams::paper_defaults(50e-6);
+        let h0: f64 = -0.158 * (5.9e4 * 236.0 * 13.7) / (5.5e4 * 224.0 * 12.9);
+        let fast_after_reversal: f64 = (8.2e-9 - 1.505971e-8) / 47e-9 + (-0.158 - h0);
+        assert!(
+            (fast_after_reversal + 0.1143).abs() < 1e-3,
+            "{fast_after_reversal}"
+        );
+        let g = p.min_uo_gain();
+        assert!((g - fast_after_reversal.abs()).abs() < 1e-9, "{g}");
+        // A reference capacitor inside the range of Gamma's slopes: U_o may stand still.
+        let mut q = p.clone();
+        q.c_reference_f = 1.6e-8;
+        assert_eq!(q.min_uo_gain(), 0.0);
     }
 }
