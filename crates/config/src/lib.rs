@@ -236,6 +236,29 @@ pub struct RawLimits {
     /// With `force_limit_mn`: move the voltage away from the force at this rate, V/s,
     /// instead of holding it.
     pub force_backoff_v_per_s: Option<f64>,
+    /// The stuck-U_o check's window, ms (default 10; 0 turns the check off).
+    #[serde(default = "default_uo_stuck_window_ms")]
+    pub uo_stuck_window_ms: f64,
+    /// U_o "did not move" while it stays within this of where it was, mV (default 1.5:
+    /// five codes of a 16-bit ADC on +/-10 V).
+    #[serde(default = "default_uo_stuck_tolerance_mv")]
+    pub uo_stuck_tolerance_mv: f64,
+    /// Fault when the observer bridges (ignores U_o) for longer than this in a row, ms
+    /// (default 100; 0 turns the limit off).
+    #[serde(default = "default_max_bridging_ms")]
+    pub max_bridging_ms: f64,
+}
+
+fn default_uo_stuck_window_ms() -> f64 {
+    10.0
+}
+
+fn default_uo_stuck_tolerance_mv() -> f64 {
+    1.5
+}
+
+fn default_max_bridging_ms() -> f64 {
+    100.0
 }
 
 /// The actuator model file, as written.
@@ -281,6 +304,22 @@ pub struct ActuatorPlan {
     pub y_ref_max_m: f64,
     /// The optional force limit.
     pub force_limit: Option<ForceLimitPlan>,
+    /// The stuck-U_o check (None: off).
+    pub uo_stuck: Option<UoStuckPlan>,
+    /// Fault after the observer bridged this long in a row, seconds (None: never).
+    pub max_bridging_s: Option<f64>,
+}
+
+/// The stuck-U_o check of `[limits]`: when U moves by more than the model says U_o must
+/// show (`10 * tolerance_v / ObserverParams::min_uo_gain`) within `window_s` while U_o
+/// stays within `tolerance_v`, and U_o still has not moved `window_s` later, the engine
+/// faults.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UoStuckPlan {
+    /// The window, seconds.
+    pub window_s: f64,
+    /// How far U_o may wander and still count as not moving, volts.
+    pub tolerance_v: f64,
 }
 
 /// The optional force limit of `[limits]`.
@@ -623,6 +662,34 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         }
         None => None,
     };
+    let non_negative = |key: &str, v: f64| {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(c.invalid(
+                key,
+                format!("must be 0 (off) or a positive number, got {v}"),
+            ))
+        }
+    };
+    let window_s = non_negative("limits.uo_stuck_window_ms", l.uo_stuck_window_ms)? * 1e-3;
+    let tolerance_v = c.positive("limits.uo_stuck_tolerance_mv", l.uo_stuck_tolerance_mv)? * 1e-3;
+    if window_s > 0.0 && window_s < 2.0 * ts_s {
+        return Err(c.invalid(
+            "limits.uo_stuck_window_ms",
+            format!(
+                "{} ms is shorter than two ticks ({} ms): use 0 to turn the check off",
+                l.uo_stuck_window_ms,
+                2e3 * ts_s
+            ),
+        ));
+    }
+    let uo_stuck = (window_s > 0.0).then_some(UoStuckPlan {
+        window_s,
+        tolerance_v,
+    });
+    let max_bridging_s = non_negative("limits.max_bridging_ms", l.max_bridging_ms)? * 1e-3;
+    let max_bridging_s = (max_bridging_s > 0.0).then_some(max_bridging_s);
     Ok(ActuatorPlan {
         source: path.to_owned(),
         text,
@@ -633,6 +700,8 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         y_ref_min_m: lo,
         y_ref_max_m: hi,
         force_limit,
+        uo_stuck,
+        max_bridging_s,
     })
 }
 
@@ -716,6 +785,51 @@ mod tests {
         );
         let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
         assert!(e.contains("limits.force_backoff_v_per_s"), "{e}");
+    }
+
+    #[test]
+    fn the_stuck_and_bridging_limits_have_defaults_and_can_be_turned_off() {
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        let s = plan.uo_stuck.unwrap();
+        assert!((s.window_s - 10e-3).abs() < 1e-15 && (s.tolerance_v - 1.5e-3).abs() < 1e-15);
+        assert_eq!(plan.max_bridging_s, Some(0.1));
+        // Absent keys take the same defaults.
+        let bare: String = PAPER
+            .lines()
+            .filter(|l| {
+                ![
+                    "uo_stuck_window_ms",
+                    "uo_stuck_tolerance_mv",
+                    "max_bridging_ms",
+                ]
+                .iter()
+                .any(|k| l.starts_with(k))
+            })
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let b = parse_actuator(p(), &bare, &[]).unwrap();
+        assert_eq!(
+            (b.uo_stuck, b.max_bridging_s),
+            (plan.uo_stuck, plan.max_bridging_s)
+        );
+        let off = parse_actuator(
+            p(),
+            PAPER,
+            &[
+                "limits.uo_stuck_window_ms=0".into(),
+                "limits.max_bridging_ms=0".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!((off.uo_stuck, off.max_bridging_s), (None, None));
+        let e = parse_actuator(p(), PAPER, &["limits.max_bridging_ms=-1".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("limits.max_bridging_ms"), "{e}");
+        let e = parse_actuator(p(), PAPER, &["limits.uo_stuck_window_ms=0.01".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("shorter than two ticks"), "{e}");
     }
 
     #[test]
