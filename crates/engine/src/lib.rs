@@ -15,6 +15,15 @@
 //! holds the present estimate. Replaced waveforms are handed back so the caller frees them
 //! off the real-time thread.
 //!
+//! Every channel faults (ramps to 0 V, latched until [`Command::ClearFault`]) on a
+//! non-finite estimate or output, on more than `io_error_limit` failed exchanges in a row,
+//! on a stuck U_o (U moved, U_o did not: `[limits] uo_stuck_window_ms`, event
+//! `UO_STUCK`), on bridging longer than `[limits] max_bridging_ms` (event
+//! `BRIDGING_TIMEOUT`), and on [`Command::Fault`]; [`Engine::fault_reason`] says which
+//! came first. After persistent write errors the DAC keeps its last code whatever the
+//! engine asks: [`Engine::output_lost`] tells the caller to give up on the backend
+//! (`docs/safety.md`, rows R6, R7, R9).
+//!
 //! RT contract: `tick` and `apply` allocate nothing, take no lock, log nothing, and make no
 //! system call but the backend's I/O.
 #![forbid(unsafe_code)]
@@ -116,6 +125,172 @@ fn plan_force_limit(plan: &ActuatorPlan) -> Option<ForceLimit> {
     })
 }
 
+/// Why the engine entered the fault state: the first cause since the last
+/// [`Command::ClearFault`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FaultReason {
+    /// [`Command::Fault`] (the daemon's overrun fault uses it too).
+    Commanded,
+    /// A channel's estimate or output stage went non-finite.
+    NonFinite {
+        /// The first channel that did.
+        channel: u8,
+    },
+    /// More than `io_error_limit` failed exchanges in a row, the last a read error.
+    ReadErrors,
+    /// More than `io_error_limit` failed exchanges in a row, the last a write error (or
+    /// the device gone): the DAC keeps the last code it took, whatever the engine asks;
+    /// see [`Engine::output_lost`].
+    WriteErrors,
+    /// U moved and U_o did not (stuck charge amplifier, ADC or cable, or no voltage at the
+    /// piezo): event `UO_STUCK`.
+    UoStuck {
+        /// The channel.
+        channel: u8,
+    },
+    /// The observer bridged (ignored U_o) for longer than `max_bridging_ms` in a row:
+    /// event `BRIDGING_TIMEOUT`.
+    BridgingTimeout {
+        /// The channel.
+        channel: u8,
+    },
+}
+
+impl FaultReason {
+    /// A compact code (for an atomic shared with another thread): the kind in the high
+    /// byte, the channel in the low byte. Never 0.
+    pub const fn code(self) -> u16 {
+        match self {
+            FaultReason::Commanded => 0x100,
+            FaultReason::NonFinite { channel } => 0x200 | channel as u16,
+            FaultReason::ReadErrors => 0x300,
+            FaultReason::WriteErrors => 0x400,
+            FaultReason::UoStuck { channel } => 0x500 | channel as u16,
+            FaultReason::BridgingTimeout { channel } => 0x600 | channel as u16,
+        }
+    }
+
+    /// The reason of a [`code`](Self::code) (None for 0 or an unknown code).
+    pub const fn from_code(code: u16) -> Option<Self> {
+        let channel = (code & 0xff) as u8;
+        match code >> 8 {
+            1 => Some(FaultReason::Commanded),
+            2 => Some(FaultReason::NonFinite { channel }),
+            3 => Some(FaultReason::ReadErrors),
+            4 => Some(FaultReason::WriteErrors),
+            5 => Some(FaultReason::UoStuck { channel }),
+            6 => Some(FaultReason::BridgingTimeout { channel }),
+            _ => None,
+        }
+    }
+}
+
+impl core::fmt::Display for FaultReason {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            FaultReason::Commanded => write!(f, "fault commanded"),
+            FaultReason::NonFinite { channel } => {
+                write!(f, "channel {channel}: non-finite estimate or output")
+            }
+            FaultReason::ReadErrors => write!(f, "repeated ADC read errors"),
+            FaultReason::WriteErrors => write!(
+                f,
+                "repeated DAC write errors: the outputs no longer follow the loop"
+            ),
+            FaultReason::UoStuck { channel } => write!(
+                f,
+                "channel {channel}: U_o did not follow U (stuck charge amplifier, ADC or \
+                 cable, or no voltage at the piezo)"
+            ),
+            FaultReason::BridgingTimeout { channel } => write!(
+                f,
+                "channel {channel}: the observer ignored U_o for too long (U_o at a rail \
+                 or unreadable)"
+            ),
+        }
+    }
+}
+
+/// The stuck-U_o check of one channel: O(1) work and no allocation per tick.
+///
+/// The anchor is the last trusted sample where U_o moved (by more than `tol_v`) or the
+/// window expired. While U_o stays within `tol_v` of it, the check tracks the range of U
+/// since the anchor; once that exceeds `du_v` (pending), U_o has `window_ticks` more ticks
+/// to move (an HV amplifier's lag), else the check trips. With U_o alive the range of U_o
+/// over any stretch is at least `g` times the range of U (`g` =
+/// `ObserverParams::min_uo_gain`: between the times of U's minimum and maximum Gamma's
+/// plays move by 0 to the range), and `du_v = 10 tol_v / g`: it never trips. Untrusted
+/// samples (bridged, a failed exchange and the tick after it) drop the anchor.
+#[derive(Debug, Clone, Copy)]
+struct StuckCheck {
+    du_v: f64,
+    tol_v: f64,
+    window_ticks: u32,
+    anchored: bool,
+    uo_a: f64,
+    u_min: f64,
+    u_max: f64,
+    age: u32,
+    pending: u32,
+}
+
+impl StuckCheck {
+    /// How many tolerances of U_o the threshold on U's range is worth.
+    const MARGIN: f64 = 10.0;
+
+    fn new(window_ticks: u32, tol_v: f64, gain: f64) -> Option<Self> {
+        let du_v = Self::MARGIN * tol_v / gain;
+        (window_ticks > 0 && du_v.is_finite() && du_v > 0.0).then_some(Self {
+            du_v,
+            tol_v,
+            window_ticks,
+            anchored: false,
+            uo_a: 0.0,
+            u_min: 0.0,
+            u_max: 0.0,
+            age: 0,
+            pending: 0,
+        })
+    }
+
+    fn anchor(&mut self, u: f64, uo: f64) {
+        self.anchored = true;
+        self.uo_a = uo;
+        self.u_min = u;
+        self.u_max = u;
+        self.age = 0;
+        self.pending = 0;
+    }
+
+    /// One sample: `u` held over the interval that ended at `uo`. True when it trips.
+    #[inline]
+    fn step(&mut self, u: f64, uo: f64, trusted: bool) -> bool {
+        if !trusted {
+            self.anchored = false;
+            return false;
+        }
+        if !self.anchored || (uo - self.uo_a).abs() > self.tol_v {
+            self.anchor(u, uo);
+            return false;
+        }
+        self.u_min = self.u_min.min(u);
+        self.u_max = self.u_max.max(u);
+        self.age = self.age.saturating_add(1);
+        if self.pending > 0 {
+            self.pending += 1;
+            if self.pending > self.window_ticks {
+                self.anchor(u, uo);
+                return true;
+            }
+        } else if self.u_max - self.u_min > self.du_v {
+            self.pending = 1;
+        } else if self.age >= self.window_ticks {
+            self.anchor(u, uo);
+        }
+        false
+    }
+}
+
 /// Engine-wide options.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EngineOptions {
@@ -215,6 +390,17 @@ struct Channel {
     last_y_hat_m: f64,
     /// The force limit is acting (control only).
     force_limited: bool,
+    /// The stuck-U_o check (None: off).
+    stuck: Option<StuckCheck>,
+    /// Fault after more than this many bridged ticks in a row (None: never).
+    max_bridging_ticks: Option<u32>,
+    /// Bridged ticks in a row.
+    bridged_in_a_row: u32,
+}
+
+/// A duration in whole ticks (at least 1).
+fn ticks_of(t_s: f64, ts_s: f64) -> u32 {
+    (t_s / ts_s).round().clamp(1.0, f64::from(u32::MAX / 2)) as u32
 }
 
 /// The loop's per-tick core over a backend `D`.
@@ -230,6 +416,13 @@ pub struct Engine<D: Daq> {
     auto_reset_fraction: Option<f64>,
     io_error_limit: u32,
     io_errors_in_a_row: u32,
+    /// Failed exchanges in a row whose error was a write (or the device gone).
+    write_errors_in_a_row: u32,
+    /// The previous exchange failed (its outputs may not have been written).
+    io_error_before: bool,
+    /// The outputs of the last successful exchange, volts.
+    confirmed_v: [f64; MAX_CHANNELS],
+    fault_reason: Option<FaultReason>,
     leave_control: LeaveControl,
     /// The force limit with the back-off rate turned into volts per tick.
     force_limit: Option<(ForceLimit, f64)>,
@@ -289,6 +482,15 @@ impl<D: Daq> Engine<D> {
                 mode_changed: false,
                 last_y_hat_m: 0.0,
                 force_limited: false,
+                stuck: p.uo_stuck.and_then(|s| {
+                    StuckCheck::new(
+                        ticks_of(s.window_s, ts_s),
+                        s.tolerance_v,
+                        p.observer.min_uo_gain(),
+                    )
+                }),
+                max_bridging_ticks: p.max_bridging_s.map(|t| ticks_of(t, ts_s)),
+                bridged_in_a_row: 0,
             });
         }
         Ok(Self {
@@ -303,6 +505,10 @@ impl<D: Daq> Engine<D> {
             auto_reset_fraction: opts.auto_reset_fraction,
             io_error_limit: opts.io_error_limit,
             io_errors_in_a_row: 0,
+            write_errors_in_a_row: 0,
+            io_error_before: false,
+            confirmed_v: [0.0; MAX_CHANNELS],
+            fault_reason: None,
             leave_control: opts.leave_control,
             force_limit: opts
                 .force_limit
@@ -355,6 +561,34 @@ impl<D: Daq> Engine<D> {
     /// True when every output has reached 0 V.
     pub fn outputs_at_zero(&self) -> bool {
         self.channels.iter().all(|c| c.u_now_v == 0.0)
+    }
+
+    /// Why the engine is in fault: the first cause since the last clear (None: no fault
+    /// since). RT-safe: yes.
+    pub fn fault_reason(&self) -> Option<FaultReason> {
+        self.fault_reason
+    }
+
+    /// True when more than `io_error_limit` exchanges in a row failed to write (a write
+    /// error, or the device gone): the engine has faulted, but the DAC keeps the last code
+    /// it took ([`confirmed_voltage`](Self::confirmed_voltage)) and the ramp to 0 V never
+    /// reaches the piezo. The caller must treat the backend as lost: try
+    /// [`Daq::safe_state`], stop, and rely on the hardware interlock (the HV amplifier's
+    /// enable line). False again once a write succeeds. RT-safe: yes.
+    pub fn output_lost(&self) -> bool {
+        self.write_errors_in_a_row > self.io_error_limit
+    }
+
+    /// The voltage of a channel as of the last successful exchange (what the DAC holds
+    /// when the exchanges since failed), volts.
+    pub fn confirmed_voltage(&self, channel: usize) -> f64 {
+        self.confirmed_v[channel]
+    }
+
+    /// The stuck-U_o check's threshold on the range of U, volts (None: the check is off,
+    /// by the model file or because the model lets U_o stand still while U moves).
+    pub fn uo_stuck_threshold_v(&self, channel: usize) -> Option<f64> {
+        self.channels[channel].stuck.map(|s| s.du_v)
     }
 
     fn each(&mut self, channel: Option<u8>) -> core::ops::Range<usize> {
@@ -435,10 +669,11 @@ impl<D: Daq> Engine<D> {
                 None
             }
             Command::Fault => {
-                self.fault_all();
+                self.fault_all(FaultReason::Commanded);
                 None
             }
             Command::ClearFault => {
+                self.fault_reason = None;
                 let n = self.reset_ticks;
                 for c in &mut self.channels {
                     if c.mode == Mode::Fault {
@@ -460,7 +695,8 @@ impl<D: Daq> Engine<D> {
         }
     }
 
-    fn fault_all(&mut self) {
+    fn fault_all(&mut self, reason: FaultReason) {
+        self.fault_reason.get_or_insert(reason);
         for c in &mut self.channels {
             if c.mode != Mode::Fault {
                 c.mode = Mode::Fault;
@@ -477,21 +713,40 @@ impl<D: Daq> Engine<D> {
             self.outputs.u_volts[i] = c.u_now_v;
         }
         let previous = self.inputs;
+        let io_error_before = self.io_error_before;
         if let Err(e) = self.daq.exchange(&self.outputs, &mut self.inputs) {
-            io_events = match e.kind() {
+            let kind = e.kind();
+            io_events = match kind {
                 selfsense_hal::ErrorKind::Write => events::IO_WRITE_ERROR,
                 _ => events::IO_READ_ERROR,
             };
+            let write = matches!(
+                kind,
+                selfsense_hal::ErrorKind::Write | selfsense_hal::ErrorKind::Disconnected
+            );
             self.inputs = previous;
-            self.io_errors_in_a_row += 1;
+            self.io_errors_in_a_row = self.io_errors_in_a_row.saturating_add(1);
+            self.write_errors_in_a_row = if write {
+                self.write_errors_in_a_row.saturating_add(1)
+            } else {
+                0
+            };
+            self.io_error_before = true;
             if self.io_errors_in_a_row > self.io_error_limit {
-                self.fault_all();
+                self.fault_all(if write {
+                    FaultReason::WriteErrors
+                } else {
+                    FaultReason::ReadErrors
+                });
             }
         } else {
             self.io_errors_in_a_row = 0;
+            self.write_errors_in_a_row = 0;
+            self.io_error_before = false;
+            self.confirmed_v = self.outputs.u_volts;
         }
         let mut relays = 0_u8;
-        let mut any_fault = false;
+        let mut any_fault: Option<FaultReason> = None;
         for (i, c) in self.channels.iter_mut().enumerate() {
             let uo = self.inputs.uo_volts[i];
             let resetting = c.reset_ticks_left > 0;
@@ -561,7 +816,29 @@ impl<D: Daq> Engine<D> {
             }
             if oe.non_finite_input || !est.y_hat_m.is_finite() || !est.f_hat_n.is_finite() {
                 ev |= events::NON_FINITE;
-                any_fault = true;
+                any_fault.get_or_insert(FaultReason::NonFinite { channel: i as u8 });
+            }
+            // A sample after a failed exchange may show the voltage of the tick before (the
+            // DAC kept its code): not trusted by the stuck check either.
+            let trusted = !est.bridging && io_events == 0 && !io_error_before;
+            if let Some(s) = c.stuck.as_mut() {
+                if s.step(c.u_held_v, uo, trusted) {
+                    ev |= events::UO_STUCK;
+                    any_fault.get_or_insert(FaultReason::UoStuck { channel: i as u8 });
+                }
+            }
+            if est.bridging {
+                c.bridged_in_a_row = c.bridged_in_a_row.saturating_add(1);
+            } else {
+                c.bridged_in_a_row = 0;
+            }
+            if let Some(max) = c.max_bridging_ticks {
+                // Every tick past the limit out of fault (again after a clear: the count
+                // runs on while the bridging does).
+                if c.bridged_in_a_row > max && c.mode != Mode::Fault {
+                    ev |= events::BRIDGING_TIMEOUT;
+                    any_fault.get_or_insert(FaultReason::BridgingTimeout { channel: i as u8 });
+                }
             }
             if est.in_contact {
                 ev |= events::CONTACT;
@@ -607,9 +884,10 @@ impl<D: Daq> Engine<D> {
             c.u_held_v = c.u_now_v;
             c.u_now_v = next;
         }
-        if any_fault {
-            // NaN or infinity anywhere: the safe state, latched.
-            self.fault_all();
+        if let Some(reason) = any_fault {
+            // NaN or infinity anywhere, a stuck U_o, bridging for too long: the safe state,
+            // latched.
+            self.fault_all(reason);
         }
         self.outputs.reset_relays = relays;
         self.tick += 1;
@@ -803,7 +1081,120 @@ mod tests {
             "U_o reached a rail"
         );
         assert!(frames.iter().any(|f| f.events & events::RESET_RELAY != 0));
+        // Neither the resets' bridging (~3 ms each) nor the ramp trips the stuck-U_o
+        // check or the bridging limit.
+        assert!(frames.iter().all(|f| f.mode == Mode::Observe));
+        assert_eq!(e.fault_reason(), None);
         let last = frames[frames.len() - 1];
         assert!((last.y_hat_m - last.y_true_m).abs() < 0.3e-6, "{:?}", last);
+    }
+
+    /// The check with the paper model's numbers: 10 ms at 20 kHz, 1.5 mV, g = 0.112.
+    fn check() -> StuckCheck {
+        StuckCheck::new(200, 1.5e-3, 0.112).unwrap()
+    }
+
+    /// U_o = g U, quantised to 16-bit codes on +/-10 V: the slowest a live U_o can be.
+    fn live_uo(u: f64) -> f64 {
+        let lsb = 20.0 / 65536.0;
+        (-0.112 * u / lsb).round() * lsb
+    }
+
+    #[test]
+    fn a_live_uo_never_trips_the_stuck_check_whatever_u_does() {
+        let mut s = check();
+        // Steps, ramps of every speed (down to 1 V/s), a 1 kHz sine, and tiny dithering:
+        // U_o always moves by g times what U does.
+        let mut u = 0.0_f64;
+        for k in 0..200_000_u32 {
+            let t = f64::from(k) * 50e-6;
+            u = match k / 20_000 {
+                0 => 20.0,
+                1 => 20.0 + t,
+                2 => 40.0 * (2.0 * std::f64::consts::PI * 1000.0 * t).sin(),
+                3 => u + if k % 2 == 0 { 0.05 } else { -0.05 },
+                4 => 5.0 + 0.01 * f64::from(k % 400),
+                _ => 30.0 - 0.5 * t,
+            };
+            assert!(!s.step(u, live_uo(u), true), "tripped at tick {k}, U = {u}");
+        }
+    }
+
+    #[test]
+    fn a_stuck_uo_trips_one_window_after_u_moves_past_the_threshold() {
+        let mut s = check();
+        let du = s.du_v;
+        assert!((du - 0.1339).abs() < 1e-3, "{du}");
+        // Anchored; U creeps up to just below the threshold: nothing.
+        for k in 0..150 {
+            assert!(!s.step(f64::from(k) * du / 150.0 * 0.99, -2.0, true));
+        }
+        // Past it: 200 ticks to show a move of U_o, then the trip, once.
+        let trips: Vec<u32> = (0..1000_u32)
+            .filter(|_| s.step(du * 1.5, -2.0, true))
+            .collect();
+        assert_eq!(trips, vec![200]);
+        // A slow HV amplifier (20 ms lag) after a step of 1.5 thresholds: the check is
+        // pending at once, U_o passes the tolerance some 30 ticks later, well within the
+        // window, which cancels it.
+        let mut s = check();
+        s.step(0.0, 0.0, true);
+        for k in 1..2000_u32 {
+            let lagged = du * 1.5 * (1.0 - (-f64::from(k) / 400.0).exp());
+            assert!(!s.step(du * 1.5, -0.112 * lagged, true), "tick {k}");
+            if k == 1 {
+                assert_eq!(s.pending, 1);
+            }
+        }
+    }
+
+    #[test]
+    fn slow_moves_and_untrusted_samples_restart_the_stuck_check() {
+        // 0.9 threshold per window for ever: each window starts afresh.
+        let mut s = check();
+        for k in 0..100_000_u32 {
+            let u = f64::from(k) * s.du_v * 0.9 / 200.0;
+            assert!(!s.step(u, 1.0, true), "tick {k}");
+        }
+        // A step seen across bridged samples only (the reset relay): no trip.
+        let mut s = check();
+        s.step(0.0, 1.0, true);
+        for _ in 0..100 {
+            assert!(!s.step(20.0, 1.0, false));
+        }
+        for _ in 0..1000 {
+            assert!(!s.step(20.0, 1.0, true));
+        }
+    }
+
+    #[test]
+    fn fault_reasons_round_trip_through_their_codes() {
+        for r in [
+            FaultReason::Commanded,
+            FaultReason::NonFinite { channel: 3 },
+            FaultReason::ReadErrors,
+            FaultReason::WriteErrors,
+            FaultReason::UoStuck { channel: 7 },
+            FaultReason::BridgingTimeout { channel: 1 },
+        ] {
+            assert_ne!(r.code(), 0);
+            assert_eq!(FaultReason::from_code(r.code()), Some(r));
+        }
+        assert_eq!(FaultReason::from_code(0), None);
+        assert_eq!(FaultReason::from_code(0x900), None);
+    }
+
+    #[test]
+    fn the_paper_model_gives_the_stuck_threshold_and_a_commanded_fault_its_reason() {
+        let mut e = engine(EngineOptions::default());
+        // 10 x 1.5 mV / 0.1122 (the shipped model's smallest |dU_o/dU|).
+        let du = e.uo_stuck_threshold_v(0).unwrap();
+        assert!((du - 0.1337).abs() < 1e-3, "{du}");
+        e.apply(Command::Fault);
+        e.apply(Command::Fault);
+        assert_eq!(e.fault_reason(), Some(FaultReason::Commanded));
+        assert!(!e.output_lost());
+        e.apply(Command::ClearFault);
+        assert_eq!(e.fault_reason(), None);
     }
 }

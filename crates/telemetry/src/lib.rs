@@ -78,6 +78,15 @@ pub mod events {
     /// The automatic charge-amplifier reset triggered on this sample: the observer treated
     /// it as a reset sample (not trusted), and the relay closes from the next tick.
     pub const AUTO_RESET: u32 = 1 << 13;
+    /// U_o did not follow U (the engine's stuck-U_o check, `[limits] uo_stuck_window_ms`):
+    /// U moved by more than the model says U_o must show, while U_o stayed within
+    /// `uo_stuck_tolerance_mv`, and U_o still had not moved one window later. Set on the
+    /// tick the check trips: every channel faults (a stuck charge amplifier or ADC, or no
+    /// voltage at the piezo).
+    pub const UO_STUCK: u32 = 1 << 14;
+    /// The observer bridged (ignored U_o) for longer than `[limits] max_bridging_ms` in a
+    /// row: set on the tick the limit is passed; every channel faults.
+    pub const BRIDGING_TIMEOUT: u32 = 1 << 15;
 }
 
 /// One channel's record of one tick. `Copy`, fixed size, no heap.
