@@ -84,11 +84,14 @@ fn main() {
     println!(
         "{hours} h at {volts} V in {:.0} s of wall time: {resets} automatic resets, max |U_o| \
          {max_uo:.3} V (rail 10 V), largest y_hat step on a bridged tick {:.1} nm; y_hat - y_true \
-         (1 s means, after the first minute): {:.1} .. {:.1} nm, drift from minute 1: {:.1} nm",
+         (1 s means, after the first minute): {:.1} .. {:.1} nm, drift from minute 1: {:.1} nm; \
+         mode at the end: {} (fault reason: {})",
         started.elapsed().as_secs_f64(),
         max_jump * 1e9,
         err_min * 1e9,
         err_max * 1e9,
         (err_max - err_min).max(0.0) * 1e9,
+        e.mode(0).as_str(),
+        e.fault_reason().map_or("none".into(), |r| r.to_string()),
     );
 }

@@ -7,7 +7,7 @@
 //! fault from tick 4000 (0.2 s), io_error_limit 10 (the default), ramp-down 2000 V/s
 //! (0.1 V per tick at 20 kHz).
 
-use selfsense_engine::{Command, Engine, EngineOptions, Waveform};
+use selfsense_engine::{Command, Engine, EngineOptions, FaultReason, Waveform};
 use selfsense_faults::{max_step, paper_plan, run, sim_engine, Probe, UoOverride};
 use selfsense_plant::{
     FaultInjection, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
@@ -141,6 +141,9 @@ fn r3_adc_read_errors_beyond_the_limit_fault_ramp_to_zero_and_latch() {
         e.daq().inner().channel_truth(0).map(|t| t.u_piezo_v),
         Some(0.0)
     );
+    // The reason status shows; the writes went through: the output is not lost.
+    assert_eq!(e.fault_reason(), Some(FaultReason::ReadErrors));
+    assert!(!e.output_lost());
     // Latched: a mode command does nothing until ClearFault, which leaves to off.
     e.apply(Command::SetMode {
         channel: None,
@@ -195,7 +198,7 @@ fn r5_dac_write_error_once_is_reported_and_control_continues() {
 }
 
 #[test]
-fn r6_persistent_dac_write_error_faults_but_the_piezo_keeps_its_last_voltage() {
+fn r6_persistent_dac_write_error_faults_and_reports_the_output_lost() {
     let mut e = in_control(
         FaultInjection {
             dac_write_error: Some(FaultWindow::persistent(START as u64)),
@@ -203,26 +206,37 @@ fn r6_persistent_dac_write_error_faults_but_the_piezo_keeps_its_last_voltage() {
         },
         &[],
     );
-    let f = run(&mut e, 6000);
+    let f = run(&mut e, START + 10);
+    // Ten failed writes in a row are tolerated: no fault, the output not yet lost.
     assert_eq!(f[START + 9].mode, Mode::Control);
-    assert_eq!(f[START + 10].mode, Mode::Fault);
-    assert!(any(&f[START + 10..], events::IO_WRITE_ERROR));
+    assert!(!e.output_lost());
+    let f = run(&mut e, 2000);
+    assert_eq!(f[0].mode, Mode::Fault);
+    assert!(f.iter().all(|x| x.events & events::IO_WRITE_ERROR != 0));
     // The engine ramps what it asks for to 0 V ...
     assert_ramps_to_zero(&e, START + 10, 170);
     // ... but the DAC holds the code it had when writes began to fail: the piezo stays
-    // at ~16.4 V. Only the daemon (exit, hardware enable line) can do more; see the row.
+    // at ~16.4 V. The engine says so, for the daemon to give up on the backend (exit 5,
+    // daemon test `persistent_dac_write_errors_exit_5_naming_the_interlock`).
     let u_piezo = e
         .daq()
         .inner()
         .channel_truth(0)
         .map_or(0.0, |t| t.u_piezo_v);
     assert!((u_piezo - 16.4).abs() < 0.2, "{u_piezo}");
+    assert!(e.output_lost());
+    assert_eq!(e.fault_reason(), Some(FaultReason::WriteErrors));
+    assert!(
+        (e.confirmed_voltage(0) - u_piezo).abs() < 0.01,
+        "{}",
+        e.confirmed_voltage(0)
+    );
     assert_output_invariants(&e);
 }
 
 #[test]
-fn r7_stuck_uo_is_not_detected_and_the_estimate_is_wrong() {
-    // Observe at 20 V; U_o freezes at 0.2 s for good, and the voltage then steps to 40 V.
+fn r7_stuck_uo_faults_one_window_after_u_moves_and_ramps_to_zero() {
+    // Observe at 20 V; U_o freezes at 0.2 s for good, and the voltage steps to 40 V there.
     let params = PlantParams {
         faults: FaultInjection {
             uo_stuck: Some(FaultWindow::persistent(START as u64)),
@@ -231,28 +245,40 @@ fn r7_stuck_uo_is_not_detected_and_the_estimate_is_wrong() {
         ..PlantParams::default()
     };
     let mut e = sim_engine(&[(paper_plan(&[]), params)], EngineOptions::default());
+    // The model's threshold: 10 x 1.5 mV over the smallest |dU_o/dU| = 0.1122.
+    let du = e.uo_stuck_threshold_v(0).unwrap();
+    assert!((du - 0.1337).abs() < 0.001, "{du}");
     observe_at(&mut e, 20.0);
     let before = run(&mut e, START);
+    assert!(!any(&before, events::UO_STUCK));
     e.apply(Command::SetVoltage {
         channel: 0,
         wave: Box::new(Waveform::Constant(40.0)),
     });
-    let after = run(&mut e, 4000);
-    assert!(
-        max_err(&before[3800..]) < 0.3e-6,
-        "{}",
-        max_err(&before[3800..])
-    );
-    // Nothing is flagged (but the slew limit of the step), the mode stays, U_o does not
-    // move ...
-    assert!(after
-        .iter()
-        .all(|x| x.events & !events::SLEW_LIMITED == 0 && x.mode == Mode::Observe));
+    let after = run(&mut e, 1000);
     assert!(after.iter().all(|x| x.uo_v == after[0].uo_v));
-    // ... and y_hat sees only the C_r U part of the 20 V step: ~7 of its ~14 um.
-    let last = after[after.len() - 1];
-    let err = last.y_true_m - last.y_hat_m;
-    assert!((5e-6..9e-6).contains(&err), "{err}");
+    // The first slew step (10 V) computed at the step's tick is written at the next
+    // exchange and held until the sample after it: U has moved in row 2. U_o is given one
+    // window (10 ms, 200 ticks) to follow, then the check trips.
+    assert_eq!(after[1].u_v, 20.0);
+    assert!((after[2].u_v - 30.0).abs() < 1e-9, "{}", after[2].u_v);
+    let trip = after
+        .iter()
+        .position(|x| x.events & events::UO_STUCK != 0)
+        .expect("UO_STUCK");
+    assert_eq!(trip, 2 + 200, "tripped {trip} ticks after the step");
+    assert!(after[..trip].iter().all(|x| x.mode == Mode::Observe));
+    assert_eq!(after[trip + 1].mode, Mode::Fault);
+    assert!(after[trip + 1].events & events::MODE_CHANGE != 0);
+    assert_eq!(e.fault_reason(), Some(FaultReason::UoStuck { channel: 0 }));
+    let reason = e.fault_reason().unwrap().to_string();
+    assert!(reason.contains("U_o did not follow U"), "{reason}");
+    // 40 V at 0.1 V per tick: 400 ticks to 0 V; the piezo gets there (the DAC works).
+    assert_ramps_to_zero(&e, START + trip + 1, 405);
+    assert_eq!(
+        e.daq().inner().channel_truth(0).map(|t| t.u_piezo_v),
+        Some(0.0)
+    );
     assert_output_invariants(&e);
 }
 
@@ -327,7 +353,7 @@ fn r8b_fixed_uo_at_the_positive_rail_is_bridged_and_reset_without_losing_y() {
 }
 
 #[test]
-fn r9_persistent_rail_bridges_for_ever_without_a_fault() {
+fn r9_persistent_rail_faults_after_100_ms_of_bridging() {
     let mut e = in_control(
         FaultInjection {
             uo_at_rail: Some(RailFault {
@@ -341,11 +367,30 @@ fn r9_persistent_rail_bridges_for_ever_without_a_fault() {
     let f = run(&mut e, 8000);
     let after = &f[START..];
     assert!(after.iter().all(|x| x.events & events::BRIDGING != 0));
-    assert!(after.iter().all(|x| x.mode == Mode::Control));
-    // The automatic reset keeps firing (relay closed again and again).
-    assert!(count(after, events::RESET_RELAY) > 100);
-    // y_hat runs on the model of U alone: right here, at a constant reference.
-    assert!(max_err(after) < 0.5e-6, "{}", max_err(after));
+    // 100 ms = 2000 ticks of bridging are tolerated (control on the model of U, y_hat
+    // right at a constant reference; the automatic reset fires again and again) ...
+    let limit = 2000;
+    assert!(after[..limit].iter().all(|x| x.mode == Mode::Control));
+    assert!(count(&after[..limit], events::RESET_RELAY) > 100);
+    assert!(
+        max_err(&after[..limit]) < 0.5e-6,
+        "{}",
+        max_err(&after[..limit])
+    );
+    // ... the 2001st faults, flagged on its row; every later row is in fault.
+    assert_eq!(count(after, events::BRIDGING_TIMEOUT), 1);
+    assert!(after[limit].events & events::BRIDGING_TIMEOUT != 0);
+    assert!(after[limit + 1..].iter().all(|x| x.mode == Mode::Fault));
+    assert_eq!(
+        e.fault_reason(),
+        Some(FaultReason::BridgingTimeout { channel: 0 })
+    );
+    assert_ramps_to_zero(&e, START + limit + 1, 170);
+    // Latched while the rail lasts: a clear faults again at the next tick.
+    e.apply(Command::ClearFault);
+    let f = run(&mut e, 10);
+    assert!(f[0].events & events::BRIDGING_TIMEOUT != 0);
+    assert!(f[1..].iter().all(|x| x.mode == Mode::Fault));
     assert_output_invariants(&e);
 }
 
