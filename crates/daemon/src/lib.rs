@@ -15,7 +15,10 @@
 //!
 //! Exit codes of `selfsensed`: 0 clean shutdown; 1 runtime error; 2 bad arguments or config;
 //! 3 the RT thread panicked (outputs were put in their safe state first); 4 real-time refused
-//! while driving hardware without `--allow-non-rt`.
+//! while driving hardware without `--allow-non-rt`; 5 the outputs were lost (more than
+//! `io_error_limit` DAC write errors in a row: the DAC keeps its last code, the backend's safe
+//! state was tried once, and only the hardware interlock, the HV amplifier's enable line,
+//! can take the voltage off the piezo; `docs/safety.md` row R6).
 #![forbid(unsafe_code)]
 
 pub mod config;
@@ -52,6 +55,9 @@ pub const EXIT_CONFIG: u8 = 2;
 pub const EXIT_PANIC: u8 = 3;
 /// Exit code: real-time refused on hardware.
 pub const EXIT_NOT_RT: u8 = 4;
+/// Exit code: the outputs were lost (persistent DAC write errors); the piezo may still hold
+/// its last voltage.
+pub const EXIT_OUTPUT_LOST: u8 = 5;
 
 /// Command-line options of `selfsensed`.
 #[derive(Debug, Clone, clap::Parser)]
@@ -396,7 +402,11 @@ fn run_with<D: Backend>(
         }
         last_beat = beat;
     }
-    say(format!("{why}: ramping the outputs to 0 V and stopping"));
+    if rt_shared.output_lost() {
+        say("the loop ended: the outputs are lost (DAC write errors)");
+    } else {
+        say(format!("{why}: ramping the outputs to 0 V and stopping"));
+    }
     notify::notify("STOPPING=1");
     if !handle.is_finished() {
         if let Ok(mut tx) = ctx.commands.lock() {
@@ -427,6 +437,27 @@ fn run_with<D: Backend>(
     let _ = std::fs::remove_file(&plan.socket);
     say(timing_report(&final_timing));
     let code = match exit {
+        Some((LoopExit::Stopped, task)) if rt_shared.output_lost() => {
+            let e = task.engine();
+            let held: Vec<String> = (0..e.channels())
+                .map(|i| format!("channel {i} {:.3} V", e.confirmed_voltage(i)))
+                .collect();
+            say(format!(
+                "ERROR: output lost: more than {} DAC write errors in a row; the DAC keeps \
+                 the last code it took ({}), so the piezo may still be under voltage. The \
+                 backend's safe state (0 V) was tried once and {}. Rely on the hardware \
+                 interlock: disable the HV amplifier (its enable line) before touching the \
+                 actuator, fix the DAQ, then restart selfsensed",
+                plan.engine.io_error_limit,
+                held.join(", "),
+                if rt_shared.safe_state_failed() {
+                    "failed too"
+                } else {
+                    "was accepted"
+                }
+            ));
+            EXIT_OUTPUT_LOST
+        }
         Some((LoopExit::Stopped | LoopExit::StopRequested, task)) => {
             let zero = task.engine().outputs_at_zero();
             say(format!(

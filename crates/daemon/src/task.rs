@@ -8,11 +8,16 @@
 //! A [`RtCommand::Shutdown`] sets every channel off; the loop stops once all outputs are at
 //! 0 V. RT-safe: [`LoopTask::tick`] allocates nothing, takes no lock and makes no syscall
 //! but the backend's I/O (`tests/no_alloc.rs` counts).
+//!
+//! When the engine reports its outputs lost (persistent DAC write errors:
+//! `Engine::output_lost`), the task publishes it ([`RtShared::output_lost`]) and ends the
+//! loop at once; the runner then calls the backend's safe state once (its result in
+//! [`RtShared::safe_state_failed`]) and the daemon exits with `EXIT_OUTPUT_LOST`.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU16, AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
 
-use selfsense_engine::{Command, Engine, Garbage};
+use selfsense_engine::{Command, Engine, FaultReason, Garbage};
 use selfsense_hal::Daq;
 use selfsense_rt::ring::{CommandReceiver, CommandSender, TelemetryProducer};
 use selfsense_rt::runner::{Task, TickControl};
@@ -87,6 +92,9 @@ pub enum FaultCause {
 pub struct RtShared {
     fault_cause: AtomicU8,
     fault_overruns: AtomicU64,
+    engine_fault: AtomicU16,
+    output_lost: AtomicBool,
+    safe_state_failed: AtomicBool,
     outputs_at_zero: AtomicBool,
     stopping: AtomicBool,
 }
@@ -105,6 +113,21 @@ impl RtShared {
     /// The consecutive overruns that caused an overrun fault.
     pub fn fault_overruns(&self) -> u64 {
         self.fault_overruns.load(Ordering::Acquire)
+    }
+
+    /// The engine's own reason for its fault (None: no fault since the last clear).
+    pub fn engine_fault(&self) -> Option<FaultReason> {
+        FaultReason::from_code(self.engine_fault.load(Ordering::Acquire))
+    }
+
+    /// The engine reported its outputs lost (persistent DAC write errors): the loop ended.
+    pub fn output_lost(&self) -> bool {
+        self.output_lost.load(Ordering::Acquire)
+    }
+
+    /// The backend's safe state failed when the loop ended.
+    pub fn safe_state_failed(&self) -> bool {
+        self.safe_state_failed.load(Ordering::Acquire)
     }
 
     /// Every output was at 0 V after the last tick.
@@ -186,6 +209,7 @@ impl<D: Backend> LoopTask<D> {
                     self.shared
                         .fault_cause
                         .store(FaultCause::None as u8, Ordering::Release);
+                    self.shared.engine_fault.store(0, Ordering::Release);
                 }
                 // During shutdown only the ramp down counts.
                 if !self.stopping {
@@ -258,6 +282,16 @@ impl<D: Backend> Task for LoopTask<D> {
                 ..*f
             });
         }
+        if let Some(r) = self.engine.fault_reason() {
+            self.shared.engine_fault.store(r.code(), Ordering::Release);
+        }
+        if self.engine.output_lost() {
+            // The DAC takes no more writes: the ramp to 0 V would never reach the piezo. End
+            // the loop now; the runner tries the backend's safe state once.
+            self.shared.output_lost.store(true, Ordering::Release);
+            self.set_cause(FaultCause::Engine);
+            return TickControl::Stop;
+        }
         if any_fault {
             self.set_cause(FaultCause::Engine);
         }
@@ -271,7 +305,12 @@ impl<D: Backend> Task for LoopTask<D> {
     }
 
     fn safe_state(&mut self) {
-        let _ = self.engine.daq_mut().safe_state();
-        self.shared.outputs_at_zero.store(true, Ordering::Release);
+        let failed = self.engine.daq_mut().safe_state().is_err();
+        self.shared
+            .safe_state_failed
+            .store(failed, Ordering::Release);
+        self.shared
+            .outputs_at_zero
+            .store(!failed, Ordering::Release);
     }
 }
