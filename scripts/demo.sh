@@ -6,7 +6,7 @@
 #   scripts/demo.sh [OUT_DIR]       (default: demo-out)
 #
 # The experiment: observe with a 10 V open-loop step, switch to control (bumpless), steps of
-# the displacement reference to 5 and 10 um, an object at 8 um pressed by the tip (force
+# the displacement reference to 2 and 10 um, an object at 8 um pressed by the tip (force
 # estimated live), released, a ramp down to 2 um, back to observe, then shutdown (the
 # outputs ramp to 0 V). Prints the live view for a moment, a status, a table of step and
 # estimation metrics, and writes OUT_DIR/demo.csv (+ .meta.json, .timing.json),
@@ -47,7 +47,7 @@ s ref 10V                               # observe: open-loop voltage step
 sleep 0.5
 s mode control                          # bumpless: holds the present estimate
 sleep 0.2
-s ref step 5um
+s ref step 2um
 sleep 0.5
 s ref step 10um
 sleep 0.5

@@ -722,10 +722,10 @@ pub fn subscribe(path: &Path, rate_hz: f64) -> Result<Client> {
 }
 
 /// The metrics to compute for a daemon recording, read from the recording itself. A segment
-/// is a run of rows with the same mode and contact flag (the observer's); each segment of
-/// channel 0 longer than 20 ms is an estimation-error window. Every change of `y_ref_m` of
-/// at least 10 nm while in control is a step, evaluated up to the next change or the end of
-/// its segment.
+/// is a run of rows with the same mode and contact (the observer's flag, or a true force on
+/// the simulated plant); each segment of channel 0 longer than 20 ms is an estimation-error
+/// window. Every change of `y_ref_m` of at least 10 nm while in control is a step, evaluated
+/// up to the next change or the end of its segment.
 pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> {
     use selfsense_record::{MetricsSpec, StepWindow, Window};
     use selfsense_telemetry::{events, Mode};
@@ -791,14 +791,18 @@ pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> 
             );
         }
         let ch = &mut chans[c];
-        ch.last_t = f.t_s;
-        let contact = f.events & events::CONTACT != 0;
+        // A segment (and the step inside it) ends where the contact changes: the one the
+        // observer reports, or on the simulated plant the true one (a force appears), so a
+        // step's window never runs into an object the observer has not seen yet.
+        let contact =
+            f.events & events::CONTACT != 0 || (f.f_true_n.is_finite() && f.f_true_n != 0.0);
         let changed = ch
             .seg
             .is_none_or(|s| s.mode != f.mode || s.contact != contact);
         if changed {
-            close_seg(&mut spec, c, ch.seg, f.t_s);
-            close_step(&mut spec, ch.step.take(), f.t_s);
+            // The windows end on the segment's last row: this row belongs to the next one.
+            close_seg(&mut spec, c, ch.seg, ch.last_t);
+            close_step(&mut spec, ch.step.take(), ch.last_t);
             ch.seg = Some(Seg {
                 mode: f.mode,
                 contact,
@@ -808,11 +812,12 @@ pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> 
         if f.mode == Mode::Control && f.y_ref_m.is_finite() {
             let prev = ch.last_ref;
             if !changed && prev.is_finite() && (f.y_ref_m - prev).abs() > 1e-12 {
-                close_step(&mut spec, ch.step.take(), f.t_s);
+                close_step(&mut spec, ch.step.take(), ch.last_t);
                 ch.step = Some((f.t_s, prev, f.y_ref_m));
             }
         }
         ch.last_ref = f.y_ref_m;
+        ch.last_t = f.t_s;
     }
     for (c, ch) in chans.iter_mut().enumerate() {
         close_step(&mut spec, ch.step.take(), ch.last_t);
@@ -871,4 +876,69 @@ pub fn summary_text(s: &selfsense_record::Summary) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
+    use selfsense_telemetry::{Frame, Mode};
+
+    /// A daemon-like recording at 20 kHz: control at 0 um, a step to 10 um at 0.1 s, a true
+    /// contact force from 0.3 s (the observer reports no contact), a step back at 0.5 s.
+    fn recording(dir: &Path) -> PathBuf {
+        let info = RecordingInfo {
+            experiment: "spec".into(),
+            software_version: "test".into(),
+            sample_rate_hz: 20_000.0,
+            channels: vec![0],
+            config: String::new(),
+        };
+        let mut rec = CsvRecorder::create(dir, "r", &info, RecorderOptions::ATOMIC).unwrap();
+        for tick in 0..14_000u64 {
+            let t = tick as f64 / 20_000.0;
+            let y_ref = if (0.1..0.5).contains(&t) { 10e-6 } else { 0.0 };
+            let force = if (0.3..0.6).contains(&t) { 1e-3 } else { 0.0 };
+            rec.write_frame(&Frame {
+                tick,
+                t_s: t,
+                mode: Mode::Control,
+                y_ref_m: y_ref,
+                y_hat_m: y_ref,
+                y_true_m: y_ref,
+                f_true_n: force,
+                ..Frame::EMPTY
+            })
+            .unwrap();
+        }
+        rec.finish().unwrap().csv_path
+    }
+
+    #[test]
+    fn a_step_window_ends_where_the_true_contact_starts() {
+        let dir = tempfile::tempdir().unwrap();
+        let spec = spec_from_recording(&recording(dir.path())).unwrap();
+        let steps: Vec<_> = spec
+            .steps
+            .iter()
+            .map(|s| (s.t_start_s, s.t_end_s, s.to_m))
+            .collect();
+        assert_eq!(steps.len(), 2, "{steps:?}");
+        // The 0 -> 10 um step is evaluated up to the last row before the contact at 0.3 s,
+        // not to 0.5 s.
+        let last = |t: f64| t - 1.0 / 20_000.0;
+        assert!((steps[0].0 - 0.1).abs() < 1e-9 && (steps[0].1 - last(0.3)).abs() < 1e-9);
+        assert_eq!(steps[0].2, 10e-6);
+        // The step back at 0.5 s happens in contact and ends where the force goes, 0.6 s.
+        assert!((steps[1].0 - 0.5).abs() < 1e-9 && (steps[1].1 - last(0.6)).abs() < 1e-9);
+        let names: Vec<_> = spec.error_windows.iter().map(|w| w.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "control 0.000-0.300 s",
+                "control contact 0.300-0.600 s",
+                "control 0.600-0.700 s"
+            ]
+        );
+    }
 }
