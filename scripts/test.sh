@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The project's test command: formatting, lints, every test of the workspace, the Comedi
 # backend against the real comedilib, and (in CI, or with SELFSENSE_VM_TEST=1) the Comedi
-# backend and the daemon against the real comedi_test kernel driver in a PREEMPT_RT VM.
+# backend and the daemon against the real comedi_test kernel driver in a PREEMPT_RT VM, then
+# a short soak of the daemon (scripts/soak.sh, 60 s).
 #
 # Needs Debian's libcomedi-dev for the Comedi tests; as root it installs what is missing
 # (scripts/deps.sh), otherwise it says what it skips.
@@ -41,6 +42,10 @@ fi
 if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   step "PREEMPT_RT VM with the comedi_test driver"
   bash scripts/comedi-vm-test.sh
+  # The short soak reuses the VM step's optimised binaries (profile vm, which also run the
+  # simulated plant): 60 s at 20 kHz, recording, schedule, 100 flooding clients, the report.
+  step "short soak: selfsensed on the simulated plant at 20 kHz for 60 s (scripts/soak.sh)"
+  SOAK_SHORT=1 SOAK_BIN="${CARGO_TARGET_DIR:-target}/vm" bash scripts/soak.sh
 else
   step "SKIPPED: PREEMPT_RT VM test (runs in CI; locally: sudo SELFSENSE_VM_TEST=1 scripts/test.sh)"
 fi
