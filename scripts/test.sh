@@ -2,7 +2,7 @@
 # The project's test command: formatting, lints, every test of the workspace, the Comedi
 # backend against the real comedilib, and (in CI, or with SELFSENSE_VM_TEST=1) the Comedi
 # backend and the daemon against the real comedi_test kernel driver in a PREEMPT_RT VM, then
-# a short soak of the daemon (scripts/soak.sh, 60 s).
+# a short soak of the daemon (scripts/soak.sh, 60 s) and the 1-hour drift check (simulated time).
 #
 # Needs Debian's libcomedi-dev for the Comedi tests; as root it installs what is missing
 # (scripts/deps.sh), otherwise it says what it skips.
@@ -46,6 +46,9 @@ if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   # simulated plant): 60 s at 20 kHz, recording, schedule, 100 flooding clients, the report.
   step "short soak: selfsensed on the simulated plant at 20 kHz for 60 s (scripts/soak.sh)"
   SOAK_SHORT=1 SOAK_BIN="${CARGO_TARGET_DIR:-target}/vm" bash scripts/soak.sh
+  step "charge-amplifier drift: one simulated hour of observation at 40 V, drift within 20 nm"
+  cargo build --profile vm --locked -q -p selfsense-faults --example drift
+  "${CARGO_TARGET_DIR:-target}/vm/examples/drift" 1 40 20 | tail -2
 else
   step "SKIPPED: PREEMPT_RT VM test (runs in CI; locally: sudo SELFSENSE_VM_TEST=1 scripts/test.sh)"
 fi

@@ -7,7 +7,11 @@
 //! Prints one line a minute and a summary: resets, the largest |U_o|, the largest jump of
 //! y_hat across a reset, and the drift of y_hat - y_true.
 //!
-//!     cargo run --release -p selfsense-faults --example drift -- [HOURS] [VOLTS]
+//!     cargo run --release -p selfsense-faults --example drift -- [HOURS] [VOLTS] [MAX_DRIFT_NM]
+//!
+//! With MAX_DRIFT_NM (CI passes 20 for the 1-hour run) it is a check: exit status 1 unless at
+//! least one automatic reset happened, U_o never reached the rail, no bridged tick moved
+//! y_hat by more than MAX_DRIFT_NM / 2 and the drift stayed within MAX_DRIFT_NM.
 
 use selfsense_engine::{Command, EngineOptions, Waveform};
 use selfsense_faults::{paper_plan, sim_engine};
@@ -18,6 +22,16 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let hours: f64 = args.next().and_then(|a| a.parse().ok()).unwrap_or(1.0);
     let volts: f64 = args.next().and_then(|a| a.parse().ok()).unwrap_or(40.0);
+    let bound_nm: Option<f64> = match args.next() {
+        None => None,
+        Some(a) => match a.parse::<f64>() {
+            Ok(v) if v > 0.0 => Some(v),
+            _ => {
+                eprintln!("drift: MAX_DRIFT_NM must be a positive number of nanometres, got {a:?}");
+                std::process::exit(2);
+            }
+        },
+    };
     let mut e = sim_engine(
         &[(paper_plan(&[]), PlantParams::default())],
         EngineOptions::default(),
@@ -91,4 +105,30 @@ fn main() {
         err_max * 1e9,
         (err_max - err_min).max(0.0) * 1e9,
     );
+    if let Some(bound) = bound_nm {
+        let drift_nm = (err_max - err_min).max(0.0) * 1e9;
+        let mut failed = Vec::new();
+        if resets == 0 {
+            failed.push("no automatic reset happened".to_owned());
+        }
+        if max_uo >= 9.99 {
+            failed.push(format!("U_o reached the rail ({max_uo:.3} V)"));
+        }
+        if max_jump * 1e9 > bound / 2.0 {
+            failed.push(format!(
+                "a bridged tick moved y_hat by {:.1} nm (> {:.1} nm)",
+                max_jump * 1e9,
+                bound / 2.0
+            ));
+        }
+        if drift_nm.is_nan() || drift_nm > bound {
+            failed.push(format!("drift {drift_nm:.1} nm > {bound} nm"));
+        }
+        if failed.is_empty() {
+            println!("DRIFT OK: within {bound} nm");
+        } else {
+            println!("DRIFT FAIL: {}", failed.join("; "));
+            std::process::exit(1);
+        }
+    }
 }
