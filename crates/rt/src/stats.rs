@@ -111,6 +111,25 @@ impl Histogram {
         self.buckets.get(i).map_or(0, |b| b.load(Relaxed))
     }
 
+    /// The non-empty buckets as `[lowest ns, highest ns, count]`, in increasing order (the
+    /// overflow bucket's highest is `u64::MAX`). Two snapshots taken apart give, bucket by
+    /// bucket, the distribution of the samples recorded between them: how `scripts/soak.sh`
+    /// compares the lateness during a client flood with the lateness outside it.
+    /// Allocates: for the non-RT side only.
+    pub fn nonzero_buckets(&self) -> Vec<[u64; 3]> {
+        self.buckets
+            .iter()
+            .enumerate()
+            .filter_map(|(i, b)| {
+                let n = b.load(Relaxed);
+                (n > 0).then(|| {
+                    let (lo, hi) = bucket_range(i);
+                    [lo, hi, n]
+                })
+            })
+            .collect()
+    }
+
     /// Min, percentiles, max, mean. Reads every bucket once (no allocation).
     /// RT-safe: yes, but it reads 2.7 k counters: meant for the non-RT side.
     pub fn summary(&self) -> LatencySummary {
@@ -267,6 +286,16 @@ impl StatsReader {
     pub fn ticks(&self) -> u64 {
         self.s.ticks.load(Relaxed)
     }
+
+    /// The wake-up lateness histogram (bucket counts: [`Histogram::nonzero_buckets`]).
+    pub fn lateness(&self) -> &Histogram {
+        &self.s.lateness
+    }
+
+    /// The compute-time histogram.
+    pub fn compute(&self) -> &Histogram {
+        &self.s.compute
+    }
 }
 
 #[cfg(test)]
@@ -355,6 +384,27 @@ mod tests {
         w.record(u64::MAX / 2);
         assert_eq!(r.histogram().bucket_count(OVERFLOW), 1);
         assert_eq!(r.summary().max_ns, u64::MAX / 2);
+    }
+
+    #[test]
+    fn nonzero_buckets_difference_is_the_distribution_between_snapshots() {
+        let (mut w, r) = histogram();
+        for v in [10, 10, 300, 5_000] {
+            w.record(v);
+        }
+        let before = r.histogram().nonzero_buckets();
+        assert_eq!(before.len(), 3);
+        assert_eq!(before[0], [10, 10, 1 + 1]);
+        // 300 ns lies in a 2 ns wide bucket above the exact range, 5 us in a 32 ns one.
+        assert_eq!(before[1], [300, 301, 1]);
+        assert_eq!(before[2], [4_992, 5_023, 1]);
+        w.record(5_010);
+        w.record(u64::MAX);
+        let after = r.histogram().nonzero_buckets();
+        assert_eq!(after[2], [4_992, 5_023, 2]);
+        assert_eq!(after[3], [1 << TOP_EXP, u64::MAX, 1]);
+        let total: u64 = after.iter().map(|b| b[2]).sum();
+        assert_eq!(total, r.summary().count);
     }
 
     #[test]
