@@ -178,7 +178,8 @@ pub struct RawDaemon {
     /// How long a charge-amplifier reset keeps the relay closed, ms.
     #[serde(default = "default_reset_ms")]
     pub reset_duration_ms: f64,
-    /// Accept `debug-panic` on the socket (tests of the panic path only).
+    /// Accept the debug commands on the socket (`debug-panic`, `debug-delay`,
+    /// `debug-logger-stall`: tests of the fault paths only).
     #[serde(default)]
     pub debug_commands: bool,
 }
@@ -217,6 +218,10 @@ pub struct RawSim {
     /// `selfsense_plant::PlantParams` overrides, applied to every channel.
     #[serde(default)]
     pub plant: Option<toml::Table>,
+    /// An injected compute delay in every tick from the start, us (0 to 10000; tests of the
+    /// overrun fault: a delay beyond the period overruns every tick). Default 0.
+    #[serde(default)]
+    pub compute_delay_us: u32,
 }
 
 /// `[backend]` as written.
@@ -304,8 +309,10 @@ pub struct DaemonPlan {
     pub client_idle_timeout: Duration,
     /// Engine options.
     pub engine: EngineOptions,
-    /// `debug-panic` accepted.
+    /// `debug-panic`, `debug-delay`, `debug-logger-stall` accepted.
     pub debug_commands: bool,
+    /// `[backend.sim] compute_delay_us`: spin this long in every tick, us (0: no delay).
+    pub compute_delay_us: u32,
     /// The backend.
     pub backend: BackendPlan,
     /// One validated actuator plan per channel.
@@ -492,6 +499,7 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         ));
         channels.push(plan);
     }
+    let mut compute_delay_us = 0;
     let backend = match raw.backend.kind.as_str() {
         "sim" => {
             if raw.backend.comedi.is_some() {
@@ -501,6 +509,17 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
                 ));
             }
             let sim = raw.backend.sim.clone().unwrap_or_default();
+            if sim.compute_delay_us > crate::task::MAX_COMPUTE_DELAY_US {
+                return Err(invalid(
+                    "backend.sim.compute_delay_us",
+                    format!(
+                        "{}: use 0 to {} us",
+                        sim.compute_delay_us,
+                        crate::task::MAX_COMPUTE_DELAY_US
+                    ),
+                ));
+            }
+            compute_delay_us = sim.compute_delay_us;
             let mut base = match &sim.plant {
                 Some(t) => PlantParams::deserialize(toml::Value::Table(t.clone()))
                     .map_err(|e| invalid("backend.sim.plant", e.to_string()))?,
@@ -574,6 +593,7 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         client_idle_timeout: Duration::from_secs_f64(d.client_idle_timeout_s),
         engine,
         debug_commands: d.debug_commands,
+        compute_delay_us,
         backend,
         channels,
     })
@@ -671,6 +691,16 @@ mod tests {
             panic!("sim")
         };
         assert_eq!((v[0].seed, v[0].substeps_per_tick), (42, 2));
+        assert_eq!(p.compute_delay_us, 0);
+        let p = try_parse(&format!("{MIN}[backend.sim]\ncompute_delay_us = 80\n")).unwrap();
+        assert_eq!(p.compute_delay_us, 80);
+        let e = try_parse(&format!("{MIN}[backend.sim]\ncompute_delay_us = 20000\n"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("backend.sim.compute_delay_us") && e.contains("0 to 10000"),
+            "{e}"
+        );
         let e = try_parse(&format!(
             "{MIN}[backend.sim.plant]\nsubsteps_per_tick = 0\n"
         ))

@@ -231,7 +231,8 @@ fn run_with<D: Backend>(
         telemetry_tx,
         rt_shared.clone(),
         plan.overrun_limit,
-    );
+    )
+    .with_compute_delay_us(plan.compute_delay_us);
     let loop_config = LoopConfig {
         period_ns: plan.period_ns(),
         rt: plan.rt.clone(),

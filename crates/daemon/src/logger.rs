@@ -7,12 +7,17 @@
 //! recording's `dropped` column and sidecar); a failing disk stops the recording with an
 //! error shown in `status`.
 //!
+//! A debug switch ([`LoggerMsg::DebugStall`], the socket's `debug-logger-stall` behind
+//! `daemon.debug_commands`) makes this thread sleep after every batch it writes: a stalled
+//! logger, for tests of the drop accounting.
+//!
 //! With the cargo feature `hdf5`, `record start --format hdf5` writes, on this same thread,
 //! `<name>.h5` ([`selfsense_record::Hdf5Recorder`], the same frames) next to the CSV, which is
 //! written as always. An HDF5 error stops only the HDF5 file (reported in `status` as
 //! `recording_error`); the CSV goes on.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -57,6 +62,8 @@ pub struct LoggerShared {
     pub latest: Mutex<Latest>,
     /// Recorder state.
     pub recorder: Mutex<RecorderState>,
+    /// The debug stall per batch now, ms (0: none).
+    pub stall_ms: AtomicU64,
 }
 
 impl LoggerShared {
@@ -69,6 +76,7 @@ impl LoggerShared {
                 dropped_total: 0,
             }),
             recorder: Mutex::new(RecorderState::default()),
+            stall_ms: AtomicU64::new(0),
         }
     }
 
@@ -135,9 +143,18 @@ pub enum LoggerMsg {
         /// The subscriber's queue (frames are dropped when it is full).
         tx: SyncSender<WatchFrame>,
     },
+    /// Sleep this long after every batch of frames popped from the ring (a stalled logger,
+    /// for tests; zero ends it). The stall ends with [`LoggerMsg::Finish`].
+    DebugStall {
+        /// The sleep per batch.
+        per_batch: Duration,
+    },
     /// Drain the ring to the end, close the recording and end the thread.
     Finish,
 }
+
+/// The longest sleep per batch `DebugStall` takes.
+pub const MAX_STALL: Duration = Duration::from_secs(10);
 
 struct Subscriber {
     every: u64,
@@ -249,9 +266,16 @@ impl Logger {
         let mut subs: Vec<Subscriber> = Vec::new();
         let mut tick_frames: Vec<Frame> = Vec::with_capacity(self.channels);
         let mut finishing = false;
+        let mut stall = Duration::ZERO;
         loop {
             loop {
                 match self.rx.try_recv() {
+                    Ok(LoggerMsg::DebugStall { per_batch }) => {
+                        stall = per_batch.min(MAX_STALL);
+                        self.shared
+                            .stall_ms
+                            .store(stall.as_millis() as u64, Ordering::Release);
+                    }
                     Ok(m) => self.message(m, &mut recording, &mut subs, &mut finishing),
                     Err(mpsc::TryRecvError::Empty) => break,
                     Err(mpsc::TryRecvError::Disconnected) => {
@@ -280,6 +304,13 @@ impl Logger {
                 }
             }
             while self.garbage.try_recv().is_some() {}
+            if finishing && !stall.is_zero() {
+                stall = Duration::ZERO;
+                self.shared.stall_ms.store(0, Ordering::Release);
+            }
+            if n > 0 && !stall.is_zero() {
+                std::thread::sleep(stall);
+            }
             if n == 0 {
                 if let Some(r) = recording.as_mut() {
                     r.flush_if_due(&self.shared);
@@ -458,6 +489,8 @@ impl Logger {
                 dropped: 0,
             }),
             LoggerMsg::Finish => *finishing = true,
+            // Taken in `run`.
+            LoggerMsg::DebugStall { .. } => {}
         }
     }
 }

@@ -1,5 +1,8 @@
 //! The control socket: a Unix stream socket speaking the line-delimited JSON protocol of
-//! `selfsense-proto` (v1), plus two daemon extensions (`sim-contact`, `clear-fault`).
+//! `selfsense-proto` (v1), plus the daemon's extensions ([`EXTENSION_COMMANDS`]): the
+//! simulated scene and faults (`sim-contact`, `sim-fault`), `contact-mode`, `clear-fault`, and
+//! the debug switches behind `daemon.debug_commands` (`debug-panic`, `debug-delay`,
+//! `debug-logger-stall`).
 //!
 //! One accept thread; one thread per client, at most `max_clients` (more are answered with
 //! an error and closed). Every request is validated and prepared here, off the RT thread:
@@ -37,11 +40,18 @@ use selfsense_telemetry::{events, Mode};
 use serde_json::Value;
 
 use crate::logger::{LoggerMsg, LoggerShared};
-use crate::task::{FaultCause, RtCommand, RtShared, SimContact};
+use crate::task::{FaultCause, RtCommand, RtShared, SimContact, MAX_COMPUTE_DELAY_US};
 
 /// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS`.
-pub const EXTENSION_COMMANDS: &[&str] =
-    &["sim-contact", "contact-mode", "clear-fault", "debug-panic"];
+pub const EXTENSION_COMMANDS: &[&str] = &[
+    "sim-contact",
+    "sim-fault",
+    "contact-mode",
+    "clear-fault",
+    "debug-panic",
+    "debug-delay",
+    "debug-logger-stall",
+];
 
 /// The largest reference file read, bytes.
 pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
@@ -248,6 +258,8 @@ impl ServerCtx {
             "last_recording": rec.last.map(|p| p.display().to_string()),
             "recording_hdf5": rec.hdf5.map(|p| p.display().to_string()),
             "modes": modes.iter().map(|m| m.as_str()).collect::<Vec<_>>(),
+            "compute_delay_us": self.rt.compute_delay_us(),
+            "logger_stall_ms": self.logger.stall_ms.load(Ordering::Acquire),
         });
         (report, extra)
     }
@@ -529,7 +541,10 @@ impl ServerCtx {
     ) -> Result<Payload, ErrorBody> {
         let allowed: &[&str] = match cmd {
             "sim-contact" => &["channel", "position", "k_env_n_per_m"],
+            "sim-fault" => &["channel", "faults", "clear", "origin"],
             "contact-mode" => &["channel", "mode"],
+            "debug-delay" => &["compute_delay_us"],
+            "debug-logger-stall" => &["stall_ms"],
             _ => &[],
         };
         for k in map.keys() {
@@ -560,17 +575,36 @@ impl ServerCtx {
                 }
             },
         };
+        if cmd.starts_with("debug-") && !self.debug_commands {
+            return Err(err(
+                ErrorCode::NotPermitted,
+                format!("{cmd} is for tests: set daemon.debug_commands = true"),
+            ));
+        }
         match cmd {
             "debug-panic" => {
-                if !self.debug_commands {
-                    return Err(err(
-                        ErrorCode::NotPermitted,
-                        "debug-panic is for tests: set daemon.debug_commands = true",
-                    ));
-                }
                 self.send(RtCommand::DebugPanic)?;
                 Ok(Payload::Ack)
             }
+            "debug-delay" => {
+                let us = debug_number(
+                    map,
+                    cmd,
+                    "compute_delay_us",
+                    u64::from(MAX_COMPUTE_DELAY_US),
+                )?;
+                self.send(RtCommand::DebugDelay { us: us as u32 })?;
+                Ok(Payload::Ack)
+            }
+            "debug-logger-stall" => {
+                let max = crate::logger::MAX_STALL.as_millis() as u64;
+                let ms = debug_number(map, cmd, "stall_ms", max)?;
+                self.logger_send(LoggerMsg::DebugStall {
+                    per_batch: Duration::from_millis(ms),
+                })?;
+                Ok(Payload::Ack)
+            }
+            "sim-fault" => self.sim_fault(channel, map),
             "contact-mode" => {
                 self.check_channel(channel)?;
                 let text = match map.get("mode") {
@@ -671,6 +705,95 @@ impl ServerCtx {
         }
     }
 
+    /// `sim-fault`: replaces the fault table of the simulated channel(s), validated here.
+    fn sim_fault(
+        &self,
+        channel: Option<u8>,
+        map: &serde_json::Map<String, Value>,
+    ) -> Result<Payload, ErrorBody> {
+        if self.backend != "sim" {
+            return Err(err(
+                ErrorCode::NotPermitted,
+                format!(
+                    "sim-fault injects faults into the simulated plant: this daemon drives the \
+                     {} backend",
+                    self.backend
+                ),
+            ));
+        }
+        let range = self.check_channel(channel)?;
+        let clear = match map.get("clear") {
+            None | Some(Value::Null) => false,
+            Some(Value::Bool(b)) => *b,
+            Some(_) => {
+                return Err(err(
+                    ErrorCode::BadField,
+                    "field 'clear' of 'sim-fault' must be true or false",
+                ))
+            }
+        };
+        let table = match map.get("faults") {
+            None | Some(Value::Null) => None,
+            Some(v @ Value::Object(_)) => Some(v),
+            Some(_) => {
+                return Err(err(
+                    ErrorCode::BadField,
+                    "field 'faults' of 'sim-fault' must be an object, the fault table of \
+                     [backend.sim.plant] faults, e.g. {\"adc_read_error\":{\"start_tick\":0,\
+                     \"ticks\":20}}",
+                ))
+            }
+        };
+        let faults = match (clear, table) {
+            (true, Some(_)) => {
+                return Err(err(
+                    ErrorCode::BadValue,
+                    "sim-fault takes either 'faults' (a table to set) or \"clear\": true, not \
+                     both",
+                ))
+            }
+            (true, None) => selfsense_plant::FaultInjection::default(),
+            (false, None) => {
+                return Err(err(
+                    ErrorCode::MissingField,
+                    "command 'sim-fault' needs field 'faults' (e.g. {\"adc_read_error\":\
+                     {\"start_tick\":0,\"ticks\":20}}), or \"clear\": true",
+                ))
+            }
+            (false, Some(t)) => {
+                let f: selfsense_plant::FaultInjection = serde_json::from_value(t.clone())
+                    .map_err(|e| err(ErrorCode::BadValue, format!("faults: {e}")))?;
+                f.validate("faults")
+                    .map_err(|e| err(ErrorCode::BadValue, e.to_string()))?;
+                f
+            }
+        };
+        let from_now = match map.get("origin") {
+            None | Some(Value::Null) => true,
+            Some(Value::String(s)) if s == "now" => true,
+            Some(Value::String(s)) if s == "start" => false,
+            Some(v) => {
+                return Err(err(
+                    ErrorCode::BadValue,
+                    format!(
+                        "origin {} is not one: use \"now\" (windows count from the tick that \
+                         applies the command, the default) or \"start\" (from tick 0, the \
+                         recording's tick column)",
+                        clip(&v.to_string())
+                    ),
+                ))
+            }
+        };
+        for ch in range {
+            self.send(RtCommand::SimFaults {
+                channel: ch as u8,
+                faults,
+                from_now,
+            })?;
+        }
+        Ok(Payload::Ack)
+    }
+
     /// Answers one line. `None` for a blank line.
     fn answer(
         &self,
@@ -728,6 +851,31 @@ impl ServerCtx {
             }
             .encode_line(),
         )
+    }
+}
+
+/// A required integer field `name` of a debug command, 0 to `max`.
+fn debug_number(
+    map: &serde_json::Map<String, Value>,
+    cmd: &str,
+    name: &str,
+    max: u64,
+) -> Result<u64, ErrorBody> {
+    match map.get(name) {
+        None | Some(Value::Null) => Err(err(
+            ErrorCode::MissingField,
+            format!("command '{cmd}' needs field '{name}' (0 to {max}; 0 ends it)"),
+        )),
+        Some(v) => match v.as_u64() {
+            Some(n) if n <= max => Ok(n),
+            _ => Err(err(
+                ErrorCode::BadValue,
+                format!(
+                    "{name} of '{cmd}' must be an integer from 0 to {max} (0 ends it), got {}",
+                    clip(&v.to_string())
+                ),
+            )),
+        },
     }
 }
 

@@ -8,12 +8,20 @@
 //! A [`RtCommand::Shutdown`] sets every channel off; the loop stops once all outputs are at
 //! 0 V. RT-safe: [`LoopTask::tick`] allocates nothing, takes no lock and makes no syscall
 //! but the backend's I/O (`tests/no_alloc.rs` counts).
+//!
+//! Injection on a live daemon (issue 7): [`RtCommand::SimFaults`] replaces a simulated
+//! channel's fault table (a `Copy` value: nothing to free on the RT thread), with its windows
+//! shifted to the present tick when asked; [`RtCommand::DebugDelay`] makes every tick spin on
+//! the monotonic clock for a bounded time (no sleep: an overrun storm for tests of the overrun
+//! fault). A shutdown ends the delay.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, AtomicU8, Ordering};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use selfsense_engine::{Command, Engine, Garbage};
 use selfsense_hal::Daq;
+use selfsense_plant::{FaultInjection, FaultWindow};
 use selfsense_rt::ring::{CommandReceiver, CommandSender, TelemetryProducer};
 use selfsense_rt::runner::{Task, TickControl};
 use selfsense_rt::TickInfo;
@@ -21,6 +29,9 @@ use selfsense_telemetry::{events, Frame, Mode};
 
 /// Commands applied per tick at most (the rest wait for the next tick).
 pub const COMMANDS_PER_TICK: usize = 4;
+
+/// The longest compute delay a tick can be given, us (200 periods of 50 us).
+pub const MAX_COMPUTE_DELAY_US: u32 = 10_000;
 
 /// An object at the tip of a simulated channel.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -39,12 +50,52 @@ pub trait Backend: Daq + Send + 'static {
         let _ = (channel, contact);
         false
     }
+
+    /// Replaces the fault table of a simulated channel; with `from_now` every window's
+    /// `start_tick` counts from the next exchange instead of the first. Returns false where
+    /// the backend cannot (real hardware) or the table is invalid (the server validates it
+    /// first). RT-safe: yes.
+    fn set_sim_faults(&mut self, channel: usize, faults: FaultInjection, from_now: bool) -> bool {
+        let _ = (channel, faults, from_now);
+        false
+    }
+}
+
+/// `faults` with every window's `start_tick` moved on by `by` ticks (saturating). RT-safe:
+/// yes.
+pub fn shift_faults(mut faults: FaultInjection, by: u64) -> FaultInjection {
+    let shift = |w: &mut FaultWindow| w.start_tick = w.start_tick.saturating_add(by);
+    if let Some(w) = faults.adc_read_error.as_mut() {
+        shift(w);
+    }
+    if let Some(w) = faults.dac_write_error.as_mut() {
+        shift(w);
+    }
+    if let Some(w) = faults.uo_stuck.as_mut() {
+        shift(w);
+    }
+    if let Some(f) = faults.uo_at_rail.as_mut() {
+        shift(&mut f.window);
+    }
+    if let Some(f) = faults.noise_burst.as_mut() {
+        shift(&mut f.window);
+    }
+    faults
 }
 
 impl Backend for selfsense_plant::SimulatedPlant {
     fn set_sim_contact(&mut self, channel: usize, contact: Option<SimContact>) -> bool {
         let c = contact.map(|c| selfsense_plant::Contact::new(c.y_c_m, c.k_env_n_per_m));
         self.set_contact(channel, c).is_ok()
+    }
+
+    fn set_sim_faults(&mut self, channel: usize, faults: FaultInjection, from_now: bool) -> bool {
+        let faults = if from_now {
+            shift_faults(faults, self.ticks_done())
+        } else {
+            faults
+        };
+        self.set_faults(channel, faults).is_ok()
     }
 }
 
@@ -62,10 +113,27 @@ pub enum RtCommand {
         /// The object, or none.
         contact: Option<SimContact>,
     },
+    /// Replace the simulated channel's fault table (`selfsense_plant::FaultInjection`,
+    /// validated by the sender).
+    SimFaults {
+        /// Channel.
+        channel: u8,
+        /// The new table (all `None`: no fault).
+        faults: FaultInjection,
+        /// Windows count from the tick that applies the command (else from tick 0, the
+        /// recording's `tick` column).
+        from_now: bool,
+    },
     /// Ramp every output to 0 V, then end the loop.
     Shutdown,
     /// Panic inside the tick (tests of the panic path; `daemon.debug_commands` only).
     DebugPanic,
+    /// Spin this long in every tick from now on, us (at most [`MAX_COMPUTE_DELAY_US`]; 0
+    /// ends it): an injected compute delay (`daemon.debug_commands` only).
+    DebugDelay {
+        /// The delay, us.
+        us: u32,
+    },
 }
 
 /// Why the loop is in fault, as the RT side knows it.
@@ -89,6 +157,7 @@ pub struct RtShared {
     fault_overruns: AtomicU64,
     outputs_at_zero: AtomicBool,
     stopping: AtomicBool,
+    compute_delay_us: AtomicU32,
 }
 
 impl RtShared {
@@ -116,6 +185,11 @@ impl RtShared {
     pub fn stopping(&self) -> bool {
         self.stopping.load(Ordering::Acquire)
     }
+
+    /// The injected compute delay of every tick, us (0: none).
+    pub fn compute_delay_us(&self) -> u32 {
+        self.compute_delay_us.load(Ordering::Acquire)
+    }
 }
 
 /// The RT task over backend `D`.
@@ -128,6 +202,7 @@ pub struct LoopTask<D: Backend> {
     overrun_limit: u64,
     stopping: bool,
     slack_set: bool,
+    delay: Duration,
 }
 
 impl<D: Backend> LoopTask<D> {
@@ -149,7 +224,26 @@ impl<D: Backend> LoopTask<D> {
             overrun_limit,
             stopping: false,
             slack_set: false,
+            delay: Duration::ZERO,
         }
+    }
+
+    /// Starts with a compute delay of `us` per tick (clamped to [`MAX_COMPUTE_DELAY_US`]):
+    /// `[backend.sim] compute_delay_us`.
+    pub fn with_compute_delay_us(mut self, us: u32) -> Self {
+        self.set_delay(us);
+        self
+    }
+
+    fn set_delay(&mut self, us: u32) {
+        let us = us.min(MAX_COMPUTE_DELAY_US);
+        self.delay = Duration::from_micros(u64::from(us));
+        self.shared.compute_delay_us.store(us, Ordering::Release);
+    }
+
+    /// The compute delay per tick now.
+    pub fn compute_delay(&self) -> Duration {
+        self.delay
     }
 
     /// The engine (for tests).
@@ -202,8 +296,20 @@ impl<D: Backend> LoopTask<D> {
                     .daq_mut()
                     .set_sim_contact(channel as usize, contact);
             }
+            RtCommand::SimFaults {
+                channel,
+                faults,
+                from_now,
+            } => {
+                let _ = self
+                    .engine
+                    .daq_mut()
+                    .set_sim_faults(channel as usize, faults, from_now);
+            }
             RtCommand::DebugPanic => panic!("debug-panic requested over the socket"),
+            RtCommand::DebugDelay { us } => self.set_delay(us),
             RtCommand::Shutdown => {
+                self.set_delay(0);
                 self.stopping = true;
                 self.shared.stopping.store(true, Ordering::Release);
                 self.apply(Command::SetMode {
@@ -260,6 +366,14 @@ impl<D: Backend> Task for LoopTask<D> {
         }
         if any_fault {
             self.set_cause(FaultCause::Engine);
+        }
+        if !self.delay.is_zero() {
+            // The injected compute delay: spin on the monotonic clock (vDSO, no syscall, no
+            // sleep), as a slow tick would.
+            let t0 = Instant::now();
+            while t0.elapsed() < self.delay {
+                std::hint::spin_loop();
+            }
         }
         let zero = self.engine.outputs_at_zero();
         self.shared.outputs_at_zero.store(zero, Ordering::Release);

@@ -1,7 +1,8 @@
 //! The daemon's whole tick allocates nothing: `LoopTask::tick` over the simulated plant with
 //! the paper's model (engine tick, observer, controller, output stage), commands drained from
 //! the mailbox and applied (mode switches, a new reference whose old waveform goes back
-//! through the garbage queue, the simulated contact, a charge-amplifier reset), telemetry
+//! through the garbage queue, the simulated contact, a charge-amplifier reset, a live fault
+//! table, an injected compute delay), telemetry
 //! pushed into the ring (with the ring full, so the drop path runs too), the overrun fault,
 //! and the shutdown ramp. A counting global allocator sees every allocation of the process;
 //! this binary holds one test so that nothing else allocates meanwhile.
@@ -13,7 +14,7 @@ use std::sync::Arc;
 use selfsense_daemon::config;
 use selfsense_daemon::task::{LoopTask, RtCommand, RtShared, SimContact};
 use selfsense_engine::{Command, Engine, Waveform};
-use selfsense_plant::SimulatedPlant;
+use selfsense_plant::{FaultInjection, FaultWindow, SimulatedPlant};
 use selfsense_rt::ring::{command_mailbox, telemetry_ring};
 use selfsense_rt::runner::{Task, TickControl};
 use selfsense_rt::TickInfo;
@@ -84,6 +85,23 @@ fn the_whole_tick_allocates_nothing() {
         RtCommand::SimContact {
             channel: 1,
             contact: None,
+        },
+        // A live fault table (5 bridged read errors from now), then a short compute delay,
+        // both ended again.
+        RtCommand::SimFaults {
+            channel: 0,
+            faults: FaultInjection {
+                adc_read_error: Some(FaultWindow::ticks(0, 5)),
+                ..FaultInjection::default()
+            },
+            from_now: true,
+        },
+        RtCommand::DebugDelay { us: 2 },
+        RtCommand::DebugDelay { us: 0 },
+        RtCommand::SimFaults {
+            channel: 0,
+            faults: FaultInjection::default(),
+            from_now: false,
         },
     ];
     for c in commands {
