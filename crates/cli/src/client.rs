@@ -13,6 +13,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Args, Subcommand};
 use selfsense_proto::status::{LatencySummary, LoopState, LoopTiming, StatusReport};
+use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::{Payload, ServerMessage};
 use serde_json::{json, Map, Value};
 
@@ -151,6 +152,71 @@ pub enum SimCmd {
         #[command(flatten)]
         conn: Conn,
     },
+    /// Inject the simulated plant's faults into the running loop (the table of
+    /// `[backend.sim.plant] faults`): `sim fault adc-read-error --ticks 20`,
+    /// `sim fault uo-at-rail --rail negative --ticks 20`, `sim fault noise-burst --rms 50mV
+    /// --ticks 2000`, `sim fault table 'uo_stuck = { start_tick = 0 }'`, `sim fault clear`.
+    /// Each call replaces the channel's whole fault table. Windows count from the tick that
+    /// applies the command (`--from-start`: from tick 0, the recording's tick column).
+    Fault(FaultArgs),
+}
+
+/// `sim fault KIND ...`.
+#[derive(Debug, Clone, Args)]
+pub struct FaultArgs {
+    /// What to inject: adc-read-error, dac-write-error, uo-stuck, uo-at-rail, noise-burst;
+    /// `table` (a whole fault table, TOML); `clear` (no fault).
+    #[arg(value_parser = ["adc-read-error", "dac-write-error", "uo-stuck", "uo-at-rail",
+        "noise-burst", "table", "clear"])]
+    pub kind: String,
+    /// With `table`: the table in the config's TOML form, e.g.
+    /// 'adc_read_error = { start_tick = 0, ticks = 20 }', or a file holding it.
+    pub table: Option<String>,
+    /// First tick of the fault, counted from now (or from tick 0 with --from-start).
+    #[arg(long, default_value_t = 0)]
+    pub start: u64,
+    /// Length in ticks (20 kHz: 20 ticks = 1 ms); absent: persistent.
+    #[arg(long)]
+    pub ticks: Option<u64>,
+    /// Repeat every this many ticks (needs --ticks).
+    #[arg(long, requires = "ticks")]
+    pub every: Option<u64>,
+    /// Count --start from tick 0 (the recording's tick column), not from now.
+    #[arg(long)]
+    pub from_start: bool,
+    /// uo-at-rail: which rail.
+    #[arg(long, value_parser = ["positive", "negative"])]
+    pub rail: Option<String>,
+    /// noise-burst: the added noise, rms, with its unit (50mV).
+    #[arg(long)]
+    pub rms: Option<String>,
+    /// Channel (default: all).
+    #[arg(long)]
+    pub channel: Option<u8>,
+    #[command(flatten)]
+    conn: Conn,
+}
+
+/// `debug ...`: the daemon's test switches (need `daemon.debug_commands = true`).
+#[derive(Debug, Clone, Subcommand)]
+pub enum DebugCmd {
+    /// Spin this long inside every tick (80us; 0 ends it): a delay beyond the period
+    /// (50 us at 20 kHz) overruns every tick, and after daemon.overrun_limit overruns in a row
+    /// the outputs ramp to 0 V (fault).
+    Delay {
+        /// The delay per tick with its unit, at most 10ms.
+        delay: String,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Make the logger thread sleep this long after every batch it writes (200ms; 0 ends
+    /// it): the telemetry ring fills and the loop counts the frames it drops.
+    LoggerStall {
+        /// The sleep per batch with its unit, at most 10s.
+        stall: String,
+        #[command(flatten)]
+        conn: Conn,
+    },
 }
 
 /// The subcommands that talk to `selfsensed`.
@@ -233,6 +299,10 @@ pub enum DaemonCmd {
     /// The simulated plant's scenario.
     #[command(subcommand)]
     Sim(SimCmd),
+    /// Test switches of the daemon (compute delay, logger stall); they need
+    /// daemon.debug_commands = true.
+    #[command(subcommand)]
+    Debug(DebugCmd),
     /// Ramp the outputs to 0 V and stop the daemon.
     Shutdown {
         #[command(flatten)]
@@ -477,7 +547,100 @@ fn status_text(r: &StatusReport, raw: &Value) -> String {
     if let Some(e) = raw.get("recording_error").and_then(Value::as_str) {
         out.push_str(&format!("recording ERROR: {e}\n"));
     }
+    if let Some(us) = raw.get("compute_delay_us").and_then(Value::as_u64) {
+        if us > 0 {
+            out.push_str(&format!("DEBUG: compute delay of {us} us in every tick\n"));
+        }
+    }
+    if let Some(ms) = raw.get("logger_stall_ms").and_then(Value::as_u64) {
+        if ms > 0 {
+            out.push_str(&format!(
+                "DEBUG: the logger sleeps {ms} ms after every batch\n"
+            ));
+        }
+    }
     out
+}
+
+/// The request fields of `sim fault`.
+pub fn fault_fields(a: &FaultArgs) -> Result<Map<String, Value>> {
+    let kind = a.kind.as_str();
+    let single = !matches!(kind, "table" | "clear");
+    if !single && (a.start != 0 || a.ticks.is_some() || a.from_start) {
+        bail!("sim fault {kind}: --start, --ticks, --every and --from-start apply to a single fault (adc-read-error, ...), not to {kind}");
+    }
+    if a.rail.is_some() && kind != "uo-at-rail" {
+        bail!("sim fault {kind}: --rail applies to uo-at-rail only");
+    }
+    if a.rms.is_some() && kind != "noise-burst" {
+        bail!("sim fault {kind}: --rms applies to noise-burst only");
+    }
+    if a.table.is_some() && kind != "table" {
+        bail!(
+            "sim fault {kind} takes no table: give the fault's window with --start/--ticks, or use `sim fault table '...'`"
+        );
+    }
+    let mut window = Map::new();
+    window.insert("start_tick".into(), json!(a.start));
+    if let Some(n) = a.ticks {
+        window.insert("ticks".into(), json!(n));
+    }
+    if let Some(n) = a.every {
+        window.insert("repeat_every_ticks".into(), json!(n));
+    }
+    let window = Value::Object(window);
+    let faults = match kind {
+        "clear" => None,
+        "table" => {
+            let text = a.table.as_deref().ok_or_else(|| {
+                anyhow!("sim fault table: give the table, e.g. 'adc_read_error = {{ start_tick = 0, ticks = 20 }}', or a file holding it")
+            })?;
+            let text = if Path::new(text).is_file() {
+                std::fs::read_to_string(text).with_context(|| format!("reading {text}"))?
+            } else {
+                text.to_string()
+            };
+            let t: toml::Table = toml::from_str(&text)
+                .map_err(|e| anyhow!("sim fault table: not a TOML table: {e}"))?;
+            Some(serde_json::to_value(t)?)
+        }
+        "adc-read-error" => Some(json!({ "adc_read_error": window })),
+        "dac-write-error" => Some(json!({ "dac_write_error": window })),
+        "uo-stuck" => Some(json!({ "uo_stuck": window })),
+        "uo-at-rail" => Some(json!({ "uo_at_rail": {
+            "window": window,
+            "rail": a.rail.as_deref().unwrap_or("positive"),
+        }})),
+        _ => {
+            let rms = a
+                .rms
+                .as_deref()
+                .ok_or_else(|| anyhow!("sim fault noise-burst needs --rms, e.g. --rms 50mV"))?;
+            let rms_v =
+                parse_expect("--rms", rms, Dimension::Voltage).map_err(|e| anyhow!("{e}"))?;
+            Some(json!({ "noise_burst": { "window": window, "rms_v": rms_v } }))
+        }
+    };
+    Ok(fields(&[
+        ("faults", faults),
+        ("clear", (kind == "clear").then_some(json!(true))),
+        ("origin", a.from_start.then(|| json!("start"))),
+        ("channel", a.channel.map(|c| json!(c))),
+    ]))
+}
+
+/// `80us` -> 80 (us), bounded by `max` in `unit`s.
+fn duration_in(text: &str, what: &str, unit_s: f64, unit: &str, max: u64) -> Result<u64> {
+    let s = if text.trim() == "0" {
+        0.0
+    } else {
+        parse_expect(what, text, Dimension::Time).map_err(|e| anyhow!("{e}"))?
+    };
+    let n = (s / unit_s).round();
+    if !(n >= 0.0 && n <= max as f64) {
+        bail!("{what} {text} is out of range: 0 to {max} {unit}");
+    }
+    Ok(n as u64)
 }
 
 fn status_of(v: &Value) -> Result<StatusReport> {
@@ -691,6 +854,36 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             } else {
                 print_ack(&format!("object at {position}, {stiffness} N/m"));
             }
+        }
+        DaemonCmd::Sim(SimCmd::Fault(a)) => {
+            let f = fault_fields(&a)?;
+            let what = match a.kind.as_str() {
+                "clear" => "faults cleared".to_string(),
+                _ => format!(
+                    "fault table set: {}",
+                    f.get("faults").map(Value::to_string).unwrap_or_default()
+                ),
+            };
+            simple(&a.conn, "sim-fault", f)?;
+            print_ack(&what);
+        }
+        DaemonCmd::Debug(DebugCmd::Delay { delay, conn }) => {
+            let us = duration_in(&delay, "delay", 1e-6, "us", 10_000)?;
+            simple(
+                &conn,
+                "debug-delay",
+                fields(&[("compute_delay_us", Some(json!(us)))]),
+            )?;
+            print_ack(&format!("compute delay {us} us per tick"));
+        }
+        DaemonCmd::Debug(DebugCmd::LoggerStall { stall, conn }) => {
+            let ms = duration_in(&stall, "stall", 1e-3, "ms", 10_000)?;
+            simple(
+                &conn,
+                "debug-logger-stall",
+                fields(&[("stall_ms", Some(json!(ms)))]),
+            )?;
+            print_ack(&format!("logger stall {ms} ms per batch"));
         }
         DaemonCmd::Shutdown { conn } => {
             simple(&conn, "shutdown", Map::new())?;
