@@ -88,6 +88,12 @@ pub struct Opts {
     pub daemon: String,
     /// Extra environment of the daemon.
     pub env: Vec<(String, String)>,
+    /// `daemon.overrun_limit` (0 here by default: a loaded test machine must not fault).
+    pub overrun_limit: u64,
+    /// `daemon.ring_frames`.
+    pub ring_frames: usize,
+    /// Shell commands run before the daemon is exec'd (`ulimit -f 64;`), if any.
+    pub shell_prefix: Option<String>,
 }
 
 impl Default for Opts {
@@ -96,6 +102,9 @@ impl Default for Opts {
             channels: 1,
             daemon: String::new(),
             env: Vec::new(),
+            overrun_limit: 0,
+            ring_frames: 262_144,
+            shell_prefix: None,
         }
     }
 }
@@ -106,10 +115,12 @@ impl Daemon {
         let dir = tempfile::tempdir().expect("tempdir");
         let socket = dir.path().join("selfsensed.sock");
         let mut text = format!(
-            "[daemon]\nsocket = {socket:?}\nrecording_dir = {rec:?}\nring_frames = 262144\n\
-             overrun_limit = 0\nlock_memory = false\nclient_idle_timeout_s = 2.0\n{extra}\n\
+            "[daemon]\nsocket = {socket:?}\nrecording_dir = {rec:?}\nring_frames = {ring}\n\
+             overrun_limit = {limit}\nlock_memory = false\nclient_idle_timeout_s = 2.0\n{extra}\n\
              [backend]\nkind = \"sim\"\n[backend.sim]\nseed = 3\n",
             rec = dir.path(),
+            ring = opts.ring_frames,
+            limit = opts.overrun_limit,
             extra = opts.daemon
         );
         for _ in 0..opts.channels {
@@ -118,7 +129,18 @@ impl Daemon {
         let cfg = dir.path().join("selfsensed.toml");
         std::fs::write(&cfg, text).expect("writing the config");
         let log = std::fs::File::create(dir.path().join("selfsensed.log")).expect("log");
-        let child = Command::new(selfsensed())
+        let mut cmd = match &opts.shell_prefix {
+            None => Command::new(selfsensed()),
+            Some(prefix) => {
+                // sh execs the daemon: the child's pid is the daemon's.
+                let mut c = Command::new("sh");
+                c.arg("-c")
+                    .arg(format!("{prefix} exec \"$0\" \"$@\""))
+                    .arg(selfsensed());
+                c
+            }
+        };
+        let child = cmd
             .envs(opts.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .arg("--config")
             .arg(&cfg)
@@ -221,6 +243,23 @@ impl Daemon {
     /// Ticks run so far.
     pub fn ticks(&self) -> u64 {
         self.status()["ticks"].as_u64().expect("ticks")
+    }
+
+    /// Polls the status until `pred` holds (bounded: 60 s of wall time); returns it.
+    pub fn wait_status(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        let t0 = Instant::now();
+        loop {
+            let st = self.status();
+            if pred(&st) {
+                return st;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "waited 60 s for {what}; status {st}\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
     }
 
     /// Waits until the loop has run `n` more ticks (bounded: 120 s of wall time).

@@ -1,0 +1,511 @@
+//! Fault injection on a live daemon (docs/safety.md): the simulated plant's faults set over
+//! the socket (`sim-fault`), an overrun storm (R15, `debug-delay`), a stalled logger (R17,
+//! `debug-logger-stall`) and a full disk (R18: a real full tmpfs when run as root, and a file
+//! size limit, which fails the same write, without root). The real `selfsensed` on the
+//! simulated plant, driven by the real `selfsense` CLI; no timing is asserted: waits poll the
+//! status, checks read the recording.
+
+mod common;
+
+use std::path::Path;
+
+use common::{assert_ticks_accounted, read_recording, serial, Daemon, Opts};
+use selfsense_telemetry::{events, Frame, Mode};
+use serde_json::Value;
+
+/// The ramp-down step per tick: 2000 V/s at 20 kHz.
+const RAMP_STEP_V: f64 = 0.1;
+
+fn code(v: &Value) -> &str {
+    v["error"]["code"].as_str().unwrap_or("none")
+}
+
+fn message(v: &Value) -> String {
+    v["error"]["message"].as_str().unwrap_or("").to_string()
+}
+
+fn state(st: &Value) -> &str {
+    st["loop_state"]["state"].as_str().unwrap_or("?")
+}
+
+fn debug_daemon(extra: Opts) -> Daemon {
+    Daemon::start(Opts {
+        daemon: "debug_commands = true\n".into(),
+        ..extra
+    })
+}
+
+/// `sim fault` on a running loop: a 5-tick ADC read error is bridged on exactly 5 rows
+/// (R1/R2 live), a persistent one faults the loop at the 11th (R3/R4 live), `sim fault clear`
+/// then `clear-fault` bring the channel to `off`; bad tables get precise errors.
+#[test]
+fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let rec = d.dir.path().join("simfault.csv");
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["ref", "16V"]);
+    d.run_ticks(2_000);
+    let out = d.ok(&["sim", "fault", "adc-read-error", "--ticks", "5"]);
+    assert!(out.contains("adc_read_error"), "{out}");
+    d.run_ticks(2_000);
+    assert_eq!(state(&d.status()), "active");
+    // Persistent: the 11th error in a row faults every channel.
+    d.ok(&["sim", "fault", "adc-read-error"]);
+    let st = d.wait_status("the read-error fault", |s| state(s) == "fault");
+    let reason = st["loop_state"]["reason"].as_str().unwrap_or("");
+    assert!(reason.contains("repeated I/O errors"), "{st}");
+    // Mode commands are refused while in fault.
+    let e = d.fails(&["mode", "observe"]);
+    assert!(e.contains("clear it first"), "{e}");
+    d.ok(&["sim", "fault", "clear"]);
+    d.run_ticks(500);
+    d.ok(&["clear-fault"]);
+    let st = d.wait_status("off after clear-fault", |s| state(s) == "inactive");
+    assert_eq!(st["modes"][0], "off", "{st}");
+    d.run_ticks(1_000);
+    // Still off: the cleared table injects nothing more.
+    assert_eq!(state(&d.status()), "inactive");
+
+    // Bad input, each with its error; nothing reaches the loop.
+    let bad = [
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":{"adc_reed_error":{"start_tick":0}}}"#,
+            "bad-value",
+            "adc_reed_error",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":{"adc_read_error":{"start_tick":0,"ticks":0}}}"#,
+            "bad-value",
+            "faults.adc_read_error.ticks",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":{"uo_stuck":{"start_tick":0,"repeat_every_ticks":9}}}"#,
+            "bad-value",
+            "persistent fault cannot repeat",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":{},"clear":true}"#,
+            "bad-value",
+            "not both",
+        ),
+        (r#"{"v":1,"cmd":"sim-fault"}"#, "missing-field", "'faults'"),
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":[1]}"#,
+            "bad-field",
+            "must be an object",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","clear":true,"origin":"later"}"#,
+            "bad-value",
+            "origin",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","clear":true,"channel":3}"#,
+            "bad-value",
+            "channel 3 does not exist",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","clear":true,"when":1}"#,
+            "unknown-field",
+            "allowed fields are v, id, cmd, channel, faults, clear, origin",
+        ),
+        (
+            r#"{"v":1,"cmd":"debug-delay","compute_delay_us":80}"#,
+            "not-permitted",
+            "daemon.debug_commands = true",
+        ),
+        (
+            r#"{"v":1,"cmd":"debug-logger-stall","stall_ms":80}"#,
+            "not-permitted",
+            "daemon.debug_commands = true",
+        ),
+    ];
+    for (line, want, text) in bad {
+        let v = d.try_request(line).unwrap();
+        assert_eq!(code(&v), want, "{line}: {v}");
+        assert!(message(&v).contains(text), "{line}: {v}");
+    }
+    let e = d.fails(&["sim", "fault", "noise-burst", "--ticks", "5"]);
+    assert!(e.contains("needs --rms"), "{e}");
+    let e = d.fails(&["sim", "fault", "noise-burst", "--rms", "50", "--ticks", "5"]);
+    assert!(e.contains("no unit"), "{e}");
+    let e = d.fails(&["sim", "fault", "table", "adc_read_error = {"]);
+    assert!(e.contains("not a TOML table"), "{e}");
+    let e = d.fails(&["sim", "fault", "uo-stuck", "--every", "10"]);
+    assert!(e.contains("--ticks"), "{e}");
+    // The table form, as in the config: a negative rail for 20 ticks, from now.
+    d.ok(&["mode", "observe"]);
+    d.ok(&["ref", "16V"]);
+    d.run_ticks(1_000);
+    d.ok(&[
+        "sim",
+        "fault",
+        "table",
+        "uo_at_rail = { window = { start_tick = 0, ticks = 20 }, rail = \"negative\" }",
+    ]);
+    d.run_ticks(2_000);
+    d.ok(&["record", "stop"]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+
+    let (frames, warnings) = read_recording(&rec);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    assert_ticks_accounted(&frames, 1);
+    let read_errors: Vec<&Frame> = frames
+        .iter()
+        .filter(|f| f.events & events::IO_READ_ERROR != 0)
+        .collect();
+    // The 5-tick window: 5 consecutive rows, bridged, in observe.
+    let first = read_errors.first().expect("no read error was injected");
+    let burst: Vec<&&Frame> = read_errors
+        .iter()
+        .take_while(|f| f.tick < first.tick + 100)
+        .collect();
+    assert_eq!(
+        burst.len(),
+        5,
+        "{:?}",
+        burst.iter().map(|f| f.tick).collect::<Vec<_>>()
+    );
+    for (k, f) in burst.iter().enumerate() {
+        assert_eq!(f.tick, first.tick + k as u64);
+        assert_eq!(f.mode, Mode::Observe);
+        assert!(f.events & events::BRIDGING != 0);
+    }
+    // The persistent one: 10 errors are bridged, the 11th row is in fault.
+    let start = read_errors[5].tick;
+    let run: Vec<&Frame> = frames
+        .iter()
+        .filter(|f| f.tick >= start && f.tick < start + 11)
+        .collect();
+    assert!(run.iter().all(|f| f.events & events::IO_READ_ERROR != 0));
+    assert!(run[..10].iter().all(|f| f.mode == Mode::Observe));
+    assert_eq!(run[10].mode, Mode::Fault, "tick {}", run[10].tick);
+    // The railed window: 20 rows from the first railed one, each railed or bridged (the
+    // automatic reset closes the relay, RESET_RELAY, within them), none after; the loop went
+    // on in observe.
+    let i0 = frames
+        .iter()
+        .position(|f| f.events & events::UO_AT_RAIL != 0)
+        .expect("no railed row");
+    let window = &frames[i0..i0 + 20];
+    assert!(window.iter().all(
+        |f| f.events & (events::UO_AT_RAIL | events::BRIDGING) != 0 && f.mode == Mode::Observe
+    ));
+    assert!(frames[i0..i0 + 60]
+        .iter()
+        .any(|f| f.events & events::RESET_RELAY != 0));
+    assert!(frames[i0 + 20..]
+        .iter()
+        .all(|f| f.events & events::UO_AT_RAIL == 0 && f.mode == Mode::Observe));
+}
+
+/// R15, G6: a compute delay beyond the 50 us period makes every tick overrun; after
+/// `overrun_limit` (20) in a row the loop faults and the outputs ramp to 0 V; without the
+/// delay, `clear-fault` brings the channel to `off`.
+#[test]
+fn overrun_storm_faults_and_ramps_to_zero() {
+    let _machine = serial();
+    let mut d = debug_daemon(Opts {
+        overrun_limit: 20,
+        ..Opts::default()
+    });
+    let rec = d.dir.path().join("storm.csv");
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["ref", "20V"]);
+    d.run_ticks(3_000);
+    // Control, bumpless from 20 V: the controller holds the present estimate.
+    d.ok(&["mode", "control"]);
+    d.ok(&["contact-mode", "free"]);
+    d.run_ticks(2_000);
+    let before = d.status();
+    assert_eq!(before["modes"][0], "control", "{before}");
+    let u0 = before["channels"][0]["u_v"].as_f64().unwrap();
+    assert!(u0 > 15.0, "U {u0} V before the storm");
+    let overruns_before = before["timing"]["overruns"].as_u64().unwrap();
+    let out = d.ok(&["debug", "delay", "80us"]);
+    assert!(out.contains("80 us"), "{out}");
+    let st = d.wait_status("the overrun fault", |s| state(s) == "fault");
+    let reason = st["loop_state"]["reason"].as_str().unwrap_or("");
+    assert!(
+        reason.contains("20 consecutive overruns (limit 20): outputs ramped to 0 V"),
+        "{st}"
+    );
+    assert_eq!(st["compute_delay_us"], 80, "{st}");
+    let text = d.ok(&["status"]);
+    assert!(
+        text.contains("FAULT: 20 consecutive overruns") && text.contains("DEBUG: compute delay"),
+        "{text}"
+    );
+    // The ramp to 0 V goes on while every tick still overruns.
+    let st = d.wait_status("0 V", |s| {
+        s["channels"][0]["u_v"]
+            .as_f64()
+            .is_some_and(|u| u.abs() < 1e-9)
+    });
+    let t = &st["timing"];
+    assert!(
+        t["overruns"].as_u64().unwrap() >= overruns_before + 20,
+        "{t}"
+    );
+    assert!(t["max_consecutive_overruns"].as_u64().unwrap() >= 20, "{t}");
+    assert!(t["skipped_periods"].as_u64().unwrap() > 0, "{t}");
+    // The delay ends; clear-fault leaves the channel off at 0 V.
+    d.ok(&["debug", "delay", "0"]);
+    d.run_ticks(1_000);
+    d.ok(&["clear-fault"]);
+    let st = d.wait_status("off after clear-fault", |s| state(s) == "inactive");
+    assert_eq!(st["modes"][0], "off", "{st}");
+    assert_eq!(st["compute_delay_us"], 0, "{st}");
+    d.run_ticks(1_000);
+    d.ok(&["record", "stop"]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+
+    let (frames, warnings) = read_recording(&rec);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    assert_ticks_accounted(&frames, 1);
+    let i_fault = frames
+        .iter()
+        .position(|f| f.mode == Mode::Fault)
+        .expect("no fault row");
+    // The fault row ends a run of at least 20 rows flagged OVERRUN (itself included), the
+    // earlier ones still in control.
+    let run = frames[..=i_fault]
+        .iter()
+        .rev()
+        .take_while(|f| f.events & events::OVERRUN != 0)
+        .count();
+    assert!(run >= 20, "{run} overrun rows before the fault");
+    assert!(frames[i_fault - 19..i_fault]
+        .iter()
+        .all(|f| f.mode == Mode::Control));
+    // In fault: U falls by one ramp step per row at most, monotonically, to 0 V.
+    let faulted: Vec<&Frame> = frames[i_fault..]
+        .iter()
+        .take_while(|f| f.mode == Mode::Fault)
+        .collect();
+    assert!(faulted.len() > 150, "{} fault rows", faulted.len());
+    for w in faulted.windows(2) {
+        let du = w[1].u_v.abs() - w[0].u_v.abs();
+        assert!(
+            du <= 1e-9 && -du <= RAMP_STEP_V + 1e-9,
+            "tick {}: U {} -> {} V",
+            w[1].tick,
+            w[0].u_v,
+            w[1].u_v
+        );
+    }
+    let at_zero = faulted
+        .iter()
+        .position(|f| f.u_v.abs() < 1e-9)
+        .expect("0 V");
+    let expect = (frames[i_fault].u_v.abs() / RAMP_STEP_V).ceil() as usize;
+    assert!(
+        at_zero.abs_diff(expect) <= 2,
+        "0 V after {at_zero} rows, expected {expect}"
+    );
+    assert!(faulted[at_zero..].iter().all(|f| f.u_v.abs() < 1e-9));
+    // After clear-fault: off at 0 V.
+    let last = frames.last().unwrap();
+    assert_eq!(last.mode, Mode::Off);
+    assert!(last.u_v.abs() < 1e-9, "last U {} V", last.u_v);
+}
+
+/// R17, G7: the logger sleeps 200 ms after every batch with a 1024-frame ring (51 ms of
+/// ticks): the loop runs on without waiting, the ring overflows, and every lost frame is
+/// counted where it was lost (the `dropped` column), in the sidecar and in `status`.
+#[test]
+fn stalled_logger_drops_frames_and_counts_every_one() {
+    let _machine = serial();
+    let mut d = debug_daemon(Opts {
+        overrun_limit: 20,
+        ring_frames: 1024,
+        ..Opts::default()
+    });
+    let rec = d.dir.path().join("stall.csv");
+    d.ok(&["ref", "10V"]);
+    d.run_ticks(2_000);
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.run_ticks(2_000);
+    let dropped0 = d.status()["telemetry_dropped"].as_u64().unwrap();
+    let out = d.ok(&["debug", "logger-stall", "200ms"]);
+    assert!(out.contains("200 ms"), "{out}");
+    let t0 = d.ticks();
+    // One second of loop time: about five batches of at most 1024 frames get through.
+    d.run_ticks(20_000);
+    let st = d.status();
+    assert_eq!(st["logger_stall_ms"], 200, "{st}");
+    assert_eq!(state(&st), "active", "{st}");
+    d.ok(&["debug", "logger-stall", "0"]);
+    let st = d.wait_status("the logger to catch up", |s| {
+        s["logger_stall_ms"] == 0 && s["telemetry_dropped"].as_u64().unwrap() > dropped0
+    });
+    let dropped = st["telemetry_dropped"].as_u64().unwrap() - dropped0;
+    assert!(dropped > 10_000, "only {dropped} frames dropped");
+    d.run_ticks(2_000);
+    let st = d.status();
+    assert_eq!(state(&st), "active", "{st}");
+    assert!(st["ticks"].as_u64().unwrap() >= t0 + 22_000);
+    d.ok(&["record", "stop"]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+
+    let (frames, warnings) = read_recording(&rec);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    // Rows + dropped = ticks elapsed, and each gap is its row's dropped count.
+    assert_ticks_accounted(&frames, 1);
+    let in_file: u64 = frames.iter().map(|f| u64::from(f.dropped)).sum();
+    assert!(
+        in_file >= dropped,
+        "{in_file} dropped in the file, {dropped} in status"
+    );
+    let gaps = frames.iter().filter(|f| f.dropped > 0).count();
+    assert!(gaps >= 3, "{gaps} gaps");
+    let ticks = frames.last().unwrap().tick - frames[0].tick + 1;
+    assert!(
+        (frames.len() as u64) < ticks / 2,
+        "{} rows for {ticks} ticks",
+        frames.len()
+    );
+    // The loop never waited for the logger: no fault, the voltage held throughout.
+    assert!(frames
+        .iter()
+        .all(|f| f.mode == Mode::Observe && (f.u_v - 10.0).abs() < 1e-9));
+    let meta = selfsense_record::RecordingMeta::read(&d.dir.path().join("stall.meta.json"))
+        .expect("sidecar");
+    assert!(meta.complete, "{meta:?}");
+    assert_eq!(meta.frames, frames.len() as u64);
+    assert_eq!(meta.ring_dropped_frames, in_file, "{meta:?}");
+    assert_eq!(meta.dropped_frames, in_file);
+    assert_eq!(meta.writer_dropped_frames, 0);
+}
+
+/// What a full disk must leave: an error in `status` naming the cause, the loop running on,
+/// a CSV whose rows are whole and consecutive up to the failed write, and a new recording that
+/// works once there is room. `fill` starts the recording in `dir` and returns the cause's
+/// text; `free` makes room again.
+fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
+    let rec = dir.join("full.csv");
+    d.ok(&["ref", "12V"]);
+    d.run_ticks(1_000);
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    let st = d.wait_status("the recording error", |s| s["recording_error"].is_string());
+    let e = st["recording_error"].as_str().unwrap();
+    assert!(
+        e.contains("recording stopped") && e.contains(cause) && e.contains("full.csv"),
+        "{e}"
+    );
+    let text = d.ok(&["status"]);
+    assert!(
+        text.contains("recording ERROR: recording stopped"),
+        "{text}"
+    );
+    // The loop goes on.
+    let t = d.ticks();
+    d.run_ticks(4_000);
+    let st = d.status();
+    assert_eq!(state(&st), "active", "{st}");
+    assert!(d.ticks() >= t + 4_000);
+    // Stopping closes the files; the incomplete recording is reported.
+    let e = d.fails(&["record", "stop"]);
+    assert!(e.contains("incomplete") || e.contains(cause), "{e}");
+    // Every row in the file is whole (a cut last line at most, which the reader skips with a
+    // warning), and the rows are consecutive ticks from the start.
+    let bytes = std::fs::read(&rec).unwrap();
+    let text = String::from_utf8_lossy(&bytes);
+    let lines: Vec<&str> = text.split_terminator('\n').collect();
+    let header = lines[0].split(',').count();
+    let whole = if bytes.ends_with(b"\n") {
+        lines.len()
+    } else {
+        lines.len() - 1
+    };
+    for (i, l) in lines[..whole].iter().enumerate() {
+        assert_eq!(l.split(',').count(), header, "line {} is cut: {l}", i + 1);
+    }
+    let (frames, warnings) = read_recording(&rec);
+    assert!(warnings.len() <= 1, "{warnings:?}");
+    assert_eq!(frames.len(), whole - 1);
+    assert!(frames.len() > 500, "{} rows", frames.len());
+    assert_ticks_accounted(&frames, 1);
+    assert_eq!(frames.iter().map(|f| u64::from(f.dropped)).sum::<u64>(), 0);
+    assert!(frames.iter().all(|f| (f.u_v - 12.0).abs() < 1e-9));
+    // Room again: a new recording starts (the error is cleared) and closes complete.
+    free();
+    let rec2 = dir.join("again.csv");
+    d.ok(&["record", "start", rec2.to_str().unwrap()]);
+    let st = d.status();
+    assert!(st["recording_error"].is_null(), "{st}");
+    d.run_ticks(2_000);
+    d.ok(&["record", "stop"]);
+    let meta = selfsense_record::RecordingMeta::read(&dir.join("again.meta.json")).unwrap();
+    assert!(meta.complete, "{meta:?}");
+    let (frames, _) = read_recording(&rec2);
+    assert!(frames.len() >= 2_000);
+    assert_ticks_accounted(&frames, 1);
+}
+
+fn is_root() -> bool {
+    nix::unistd::geteuid().is_root()
+}
+
+/// R18, G8 on a real full file system: a 4 MiB tmpfs, 3.5 MiB of it taken by a filler file,
+/// fills during the recording (ENOSPC). Needs root to mount (CI runs as root); skipped
+/// otherwise, with the reason printed. The file-size-limit test covers the path without root.
+#[test]
+fn full_disk_stops_the_recording_with_an_error_and_the_loop_goes_on() {
+    if !is_root() {
+        eprintln!("skipped: mounting a tmpfs needs root (the file-size-limit test covers it)");
+        return;
+    }
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let mnt = d.dir.path().join("small");
+    std::fs::create_dir(&mnt).unwrap();
+    let ok = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=4m,mode=0755", "tmpfs"])
+        .arg(&mnt)
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    if !ok {
+        eprintln!("skipped: mount -t tmpfs failed (no CAP_SYS_ADMIN in this container?)");
+        return;
+    }
+    struct Unmount<'a>(&'a Path);
+    impl Drop for Unmount<'_> {
+        fn drop(&mut self) {
+            let _ = std::process::Command::new("umount")
+                .arg("-l")
+                .arg(self.0)
+                .status();
+        }
+    }
+    let _unmount = Unmount(&mnt);
+    let filler = mnt.join("filler");
+    std::fs::write(&filler, vec![0u8; 3584 * 1024]).unwrap();
+    full_disk_case(&d, &mnt, "No space left on device", || {
+        std::fs::remove_file(&filler).unwrap();
+        std::fs::remove_file(mnt.join("full.csv")).unwrap();
+    });
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
+
+/// R18 without root: the daemon runs under a 4 MiB file size limit (RLIMIT_FSIZE, SIGXFSZ
+/// ignored), so a recording's write fails past it (EFBIG) as on a full disk; a new file starts
+/// from 0 bytes again.
+#[test]
+fn file_size_limit_stops_the_recording_like_a_full_disk() {
+    let _machine = serial();
+    // `ulimit -f` counts 512-byte blocks in dash, 1024-byte ones in bash: 4 or 8 MiB.
+    let mut d = Daemon::start(Opts {
+        shell_prefix: Some("trap '' XFSZ; ulimit -f 8192;".into()),
+        ..Opts::default()
+    });
+    full_disk_case(&d, d.dir.path(), "File too large", || {});
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
