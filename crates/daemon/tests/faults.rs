@@ -270,24 +270,27 @@ fn overrun_storm_faults_and_ramps_to_zero() {
         .iter()
         .position(|f| f.mode == Mode::Fault)
         .expect("no fault row");
-    // The fault row ends a run of at least 20 rows flagged OVERRUN (itself included), the
+    // The fault row ends a run of exactly 20 rows flagged OVERRUN (itself included), the
     // earlier ones still in control.
     let run = frames[..=i_fault]
         .iter()
         .rev()
         .take_while(|f| f.events & events::OVERRUN != 0)
         .count();
-    assert!(run >= 20, "{run} overrun rows before the fault");
+    assert_eq!(run, 20, "overrun rows ending at the fault row");
     assert!(frames[i_fault - 19..i_fault]
         .iter()
         .all(|f| f.mode == Mode::Control));
-    // In fault: U falls by one ramp step per row at most, monotonically, to 0 V.
+    // In fault: U falls by one ramp step per row at most, monotonically, to 0 V. (A row's
+    // `u_v` is the voltage in effect at its sample, written the tick before: the first fault
+    // row still shows control's last output, the ramp starts on the row after it.)
     let faulted: Vec<&Frame> = frames[i_fault..]
         .iter()
         .take_while(|f| f.mode == Mode::Fault)
         .collect();
     assert!(faulted.len() > 150, "{} fault rows", faulted.len());
-    for w in faulted.windows(2) {
+    let ramp = &faulted[1..];
+    for w in ramp.windows(2) {
         let du = w[1].u_v.abs() - w[0].u_v.abs();
         assert!(
             du <= 1e-9 && -du <= RAMP_STEP_V + 1e-9,
@@ -297,16 +300,17 @@ fn overrun_storm_faults_and_ramps_to_zero() {
             w[1].u_v
         );
     }
-    let at_zero = faulted
-        .iter()
-        .position(|f| f.u_v.abs() < 1e-9)
-        .expect("0 V");
-    let expect = (frames[i_fault].u_v.abs() / RAMP_STEP_V).ceil() as usize;
+    let at_zero = ramp.iter().position(|f| f.u_v.abs() < 1e-9).expect("0 V");
+    let expect = (ramp[0].u_v.abs() / RAMP_STEP_V).ceil() as usize;
     assert!(
-        at_zero.abs_diff(expect) <= 2,
+        at_zero.abs_diff(expect) <= 1,
         "0 V after {at_zero} rows, expected {expect}"
     );
-    assert!(faulted[at_zero..].iter().all(|f| f.u_v.abs() < 1e-9));
+    assert!(ramp[at_zero..].iter().all(|f| f.u_v.abs() < 1e-9));
+    eprintln!(
+        "measured: fault at tick {} after {run} overrun rows; {} V to 0 V in {at_zero} rows",
+        frames[i_fault].tick, ramp[0].u_v
+    );
     // After clear-fault: off at 0 V.
     let last = frames.last().unwrap();
     assert_eq!(last.mode, Mode::Off);
@@ -380,6 +384,11 @@ fn stalled_logger_drops_frames_and_counts_every_one() {
     assert_eq!(meta.ring_dropped_frames, in_file, "{meta:?}");
     assert_eq!(meta.dropped_frames, in_file);
     assert_eq!(meta.writer_dropped_frames, 0);
+    eprintln!(
+        "measured: {} rows and {in_file} dropped frames over {ticks} ticks, {gaps} gaps; \
+         status counted {dropped} during the stall",
+        frames.len()
+    );
 }
 
 /// What a full disk must leave: an error in `status` naming the cause, the loop running on,
@@ -392,7 +401,7 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     d.run_ticks(1_000);
     d.ok(&["record", "start", rec.to_str().unwrap()]);
     let st = d.wait_status("the recording error", |s| s["recording_error"].is_string());
-    let e = st["recording_error"].as_str().unwrap();
+    let e = st["recording_error"].as_str().unwrap().to_string();
     assert!(
         e.contains("recording stopped") && e.contains(cause) && e.contains("full.csv"),
         "{e}"
@@ -409,8 +418,11 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     assert_eq!(state(&st), "active", "{st}");
     assert!(d.ticks() >= t + 4_000);
     // Stopping closes the files; the incomplete recording is reported.
-    let e = d.fails(&["record", "stop"]);
-    assert!(e.contains("incomplete") || e.contains(cause), "{e}");
+    let stop_err = d.fails(&["record", "stop"]);
+    assert!(
+        stop_err.contains("incomplete") || stop_err.contains(cause),
+        "{stop_err}"
+    );
     // Every row in the file is whole (a cut last line at most, which the reader skips with a
     // warning), and the rows are consecutive ticks from the start.
     let bytes = std::fs::read(&rec).unwrap();
@@ -432,6 +444,12 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     assert_ticks_accounted(&frames, 1);
     assert_eq!(frames.iter().map(|f| u64::from(f.dropped)).sum::<u64>(), 0);
     assert!(frames.iter().all(|f| (f.u_v - 12.0).abs() < 1e-9));
+    eprintln!(
+        "measured: {} whole rows ({} bytes) before the failed write: {e}; record stop: {}",
+        frames.len(),
+        bytes.len(),
+        stop_err.trim()
+    );
     // Room again: a new recording starts (the error is cleared) and closes complete.
     free();
     let rec2 = dir.join("again.csv");
