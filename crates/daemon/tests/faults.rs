@@ -444,6 +444,14 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     assert_ticks_accounted(&frames, 1);
     assert_eq!(frames.iter().map(|f| u64::from(f.dropped)).sum::<u64>(), 0);
     assert!(frames.iter().all(|f| (f.u_v - 12.0).abs() < 1e-9));
+    // The sidecar: the final one records the error and the rows if there was room for it,
+    // else the start one stays; either way it does not claim a complete recording.
+    let meta = selfsense_record::RecordingMeta::read(&dir.join("full.meta.json")).unwrap();
+    assert!(!meta.complete, "{meta:?}");
+    if meta.error.is_some() {
+        assert_eq!(meta.frames, frames.len() as u64, "{meta:?}");
+        assert!(meta.writer_dropped_frames > 0, "{meta:?}");
+    }
     eprintln!(
         "measured: {} whole rows ({} bytes) before the failed write: {e}; record stop: {}",
         frames.len(),
