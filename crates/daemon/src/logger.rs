@@ -154,7 +154,7 @@ pub enum LoggerMsg {
 }
 
 /// The longest sleep per batch `DebugStall` takes.
-pub const MAX_STALL: Duration = Duration::from_secs(10);
+pub const MAX_STALL: Duration = Duration::from_millis(selfsense_proto::request::MAX_DEBUG_STALL_MS);
 
 struct Subscriber {
     every: u64,

@@ -1,8 +1,8 @@
 //! The control socket: a Unix stream socket speaking the line-delimited JSON protocol of
-//! `selfsense-proto` (v1), plus the daemon's extensions ([`EXTENSION_COMMANDS`]): the
-//! simulated scene and faults (`sim-contact`, `sim-fault`), `contact-mode`, `clear-fault`, and
-//! the debug switches behind `daemon.debug_commands` (`debug-panic`, `debug-delay`,
-//! `debug-logger-stall`).
+//! `selfsense-proto` (v1), which also decodes the daemon's extensions
+//! ([`EXTENSION_COMMANDS`]): the simulated scene and faults (`sim-contact`, `sim-fault`),
+//! `contact-mode`, `clear-fault`, and the debug switches behind `daemon.debug_commands`
+//! (`debug-panic`, `debug-delay`, `debug-logger-stall`).
 //!
 //! One accept thread; one thread per client, at most `max_clients` (more are answered with
 //! an error and closed). Every request is validated and prepared here, off the RT thread:
@@ -23,14 +23,14 @@ use std::time::{Duration, Instant};
 
 use selfsense_engine::{Command as EngineCommand, Table, Waveform as EngineWave};
 use selfsense_proto::request::{
-    Command, Mode as ProtoMode, RampPace, RecordFormat, Reference, Request, Signal, Waveform,
+    Command, FaultOrigin, Mode as ProtoMode, RampPace, RecordFormat, Reference, Request, Signal,
+    Waveform,
 };
 use selfsense_proto::status::{
     ChannelStatus, ContactState, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
     StatusReport,
 };
 use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
-use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
 use selfsense_record::RecordingInfo;
 use selfsense_rt::ring::CommandSender;
@@ -42,16 +42,12 @@ use serde_json::Value;
 use crate::logger::{LoggerMsg, LoggerShared};
 use crate::task::{FaultCause, RtCommand, RtShared, SimContact, MAX_COMPUTE_DELAY_US};
 
-/// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS`.
-pub const EXTENSION_COMMANDS: &[&str] = &[
-    "sim-contact",
-    "sim-fault",
-    "contact-mode",
-    "clear-fault",
-    "debug-panic",
-    "debug-delay",
-    "debug-logger-stall",
-];
+/// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS` (decoded by the
+/// protocol crate like the others).
+pub use selfsense_proto::request::EXTENSION_COMMANDS;
+
+/// The simulated object's stiffness when `sim-contact` gives none, N/m.
+pub const DEFAULT_K_ENV_N_PER_M: f64 = 2000.0;
 
 /// The largest reference file read, bytes.
 pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
@@ -524,6 +520,55 @@ impl ServerCtx {
                 let _ = tx.send(MainEvent::Shutdown);
                 Ok(Payload::Ack)
             }
+            Command::SimContact {
+                position_m,
+                k_env_n_per_m,
+                channel,
+            } => self.sim_contact(*position_m, *k_env_n_per_m, *channel),
+            Command::SimFault {
+                faults,
+                origin,
+                channel,
+            } => self.sim_fault(faults.as_ref(), *origin, *channel),
+            Command::ContactMode { mode, channel } => {
+                self.check_channel(*channel)?;
+                // The protocol's three names are the config's.
+                let mode =
+                    selfsense_config::parse_contact_mode(mode.as_str()).ok_or_else(|| {
+                        err(
+                            ErrorCode::Internal,
+                            "contact mode without an engine meaning",
+                        )
+                    })?;
+                self.send(RtCommand::Engine(EngineCommand::SetContactMode {
+                    channel: *channel,
+                    mode,
+                }))?;
+                Ok(Payload::Ack)
+            }
+            Command::ClearFault => {
+                self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
+                Ok(Payload::Ack)
+            }
+            Command::DebugPanic => {
+                self.debug_allowed(&req.command)?;
+                self.send(RtCommand::DebugPanic)?;
+                Ok(Payload::Ack)
+            }
+            Command::DebugDelay { compute_delay_us } => {
+                self.debug_allowed(&req.command)?;
+                self.send(RtCommand::DebugDelay {
+                    us: (*compute_delay_us).min(MAX_COMPUTE_DELAY_US),
+                })?;
+                Ok(Payload::Ack)
+            }
+            Command::DebugLoggerStall { stall_ms } => {
+                self.debug_allowed(&req.command)?;
+                self.logger_send(LoggerMsg::DebugStall {
+                    per_batch: Duration::from_millis(*stall_ms),
+                })?;
+                Ok(Payload::Ack)
+            }
             other => Err(err(
                 ErrorCode::UnknownCommand,
                 format!(
@@ -534,182 +579,43 @@ impl ServerCtx {
         }
     }
 
-    fn extension(
+    /// `sim-contact`: moves (or removes) the simulated object.
+    fn sim_contact(
         &self,
-        cmd: &str,
-        map: &serde_json::Map<String, Value>,
+        position_m: Option<f64>,
+        k_env_n_per_m: Option<f64>,
+        channel: Option<u8>,
     ) -> Result<Payload, ErrorBody> {
-        let allowed: &[&str] = match cmd {
-            "sim-contact" => &["channel", "position", "k_env_n_per_m"],
-            "sim-fault" => &["channel", "faults", "clear", "origin"],
-            "contact-mode" => &["channel", "mode"],
-            "debug-delay" => &["compute_delay_us"],
-            "debug-logger-stall" => &["stall_ms"],
-            _ => &[],
-        };
-        for k in map.keys() {
-            if !["v", "id", "cmd"].contains(&k.as_str()) && !allowed.contains(&k.as_str()) {
-                let takes = if allowed.is_empty() {
-                    "it takes no fields besides v, id, cmd".to_string()
-                } else {
-                    format!("allowed fields are v, id, cmd, {}", allowed.join(", "))
-                };
-                return Err(err(
-                    ErrorCode::UnknownField,
-                    format!("unknown field '{}' for command '{cmd}': {takes}", clip(k)),
-                ));
-            }
-        }
-        if self.stopping.load(Ordering::Acquire) {
-            return Err(err(ErrorCode::BadState, "the daemon is shutting down"));
-        }
-        let channel = match map.get("channel") {
-            None | Some(Value::Null) => None,
-            Some(v) => match v.as_u64() {
-                Some(c) if c <= 255 => Some(c as u8),
-                _ => {
-                    return Err(err(
-                        ErrorCode::BadField,
-                        format!("field 'channel' of '{cmd}' must be a non-negative integer"),
-                    ))
-                }
-            },
-        };
-        if cmd.starts_with("debug-") && !self.debug_commands {
+        if self.backend != "sim" {
             return Err(err(
                 ErrorCode::NotPermitted,
-                format!("{cmd} is for tests: set daemon.debug_commands = true"),
+                format!(
+                    "sim-contact moves the simulated object: this daemon drives the {} backend",
+                    self.backend
+                ),
             ));
         }
-        match cmd {
-            "debug-panic" => {
-                self.send(RtCommand::DebugPanic)?;
-                Ok(Payload::Ack)
-            }
-            "debug-delay" => {
-                let us = debug_number(
-                    map,
-                    cmd,
-                    "compute_delay_us",
-                    u64::from(MAX_COMPUTE_DELAY_US),
-                )?;
-                self.send(RtCommand::DebugDelay { us: us as u32 })?;
-                Ok(Payload::Ack)
-            }
-            "debug-logger-stall" => {
-                let max = crate::logger::MAX_STALL.as_millis() as u64;
-                let ms = debug_number(map, cmd, "stall_ms", max)?;
-                self.logger_send(LoggerMsg::DebugStall {
-                    per_batch: Duration::from_millis(ms),
-                })?;
-                Ok(Payload::Ack)
-            }
-            "sim-fault" => self.sim_fault(channel, map),
-            "contact-mode" => {
-                self.check_channel(channel)?;
-                let text = match map.get("mode") {
-                    Some(Value::String(s)) => s.as_str(),
-                    Some(_) => {
-                        return Err(err(
-                            ErrorCode::BadField,
-                            "field 'mode' of 'contact-mode' must be a string",
-                        ))
-                    }
-                    None => {
-                        return Err(err(
-                            ErrorCode::MissingField,
-                            "command 'contact-mode' needs field 'mode'",
-                        ))
-                    }
-                };
-                let mode = selfsense_config::parse_contact_mode(text).ok_or_else(|| {
-                    err(
-                        ErrorCode::BadValue,
-                        format!(
-                            "contact mode '{}' is not one: use auto, free or contact",
-                            clip(text)
-                        ),
-                    )
-                })?;
-                self.send(RtCommand::Engine(EngineCommand::SetContactMode {
-                    channel,
-                    mode,
-                }))?;
-                Ok(Payload::Ack)
-            }
-            "clear-fault" => {
-                self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
-                Ok(Payload::Ack)
-            }
-            _ => {
-                if self.backend != "sim" {
-                    return Err(err(
-                        ErrorCode::NotPermitted,
-                        format!(
-                            "sim-contact moves the simulated object: this daemon drives the \
-                             {} backend",
-                            self.backend
-                        ),
-                    ));
-                }
-                let channel =
-                    match map.get("channel") {
-                        None | Some(Value::Null) => None,
-                        Some(v) => match v.as_u64() {
-                            Some(c) if c <= 255 => Some(c as u8),
-                            _ => return Err(err(
-                                ErrorCode::BadField,
-                                "field 'channel' of 'sim-contact' must be a non-negative integer",
-                            )),
-                        },
-                    };
-                let range = self.check_channel(channel)?;
-                let contact = match map.get("position") {
-                    None | Some(Value::Null) => None,
-                    Some(Value::String(s)) => {
-                        let y = parse_expect("position", s, Dimension::Length)
-                            .map_err(|e| err(ErrorCode::BadValue, e.to_string()))?;
-                        let k = match map.get("k_env_n_per_m") {
-                            None | Some(Value::Null) => 2000.0,
-                            Some(v) => match v.as_f64() {
-                                Some(k) if k.is_finite() && k >= 0.0 => k,
-                                _ => {
-                                    return Err(err(
-                                        ErrorCode::BadValue,
-                                        "k_env_n_per_m must be a number >= 0 (N/m)",
-                                    ))
-                                }
-                            },
-                        };
-                        Some(SimContact {
-                            y_c_m: y,
-                            k_env_n_per_m: k,
-                        })
-                    }
-                    Some(_) => {
-                        return Err(err(
-                            ErrorCode::BadField,
-                            "field 'position' of 'sim-contact' must be a string with a unit \
-                             (\"8um\"), or null to remove the object",
-                        ))
-                    }
-                };
-                for ch in range {
-                    self.send(RtCommand::SimContact {
-                        channel: ch as u8,
-                        contact,
-                    })?;
-                }
-                Ok(Payload::Ack)
-            }
+        let range = self.check_channel(channel)?;
+        let contact = position_m.map(|y| SimContact {
+            y_c_m: y,
+            k_env_n_per_m: k_env_n_per_m.unwrap_or(DEFAULT_K_ENV_N_PER_M),
+        });
+        for ch in range {
+            self.send(RtCommand::SimContact {
+                channel: ch as u8,
+                contact,
+            })?;
         }
+        Ok(Payload::Ack)
     }
 
-    /// `sim-fault`: replaces the fault table of the simulated channel(s), validated here.
+    /// `sim-fault`: replaces the fault table of the simulated channel(s), checked here against
+    /// the simulated plant's type.
     fn sim_fault(
         &self,
+        table: Option<&serde_json::Map<String, Value>>,
+        origin: FaultOrigin,
         channel: Option<u8>,
-        map: &serde_json::Map<String, Value>,
     ) -> Result<Payload, ErrorBody> {
         if self.backend != "sim" {
             return Err(err(
@@ -722,76 +628,39 @@ impl ServerCtx {
             ));
         }
         let range = self.check_channel(channel)?;
-        let clear = match map.get("clear") {
-            None | Some(Value::Null) => false,
-            Some(Value::Bool(b)) => *b,
-            Some(_) => {
-                return Err(err(
-                    ErrorCode::BadField,
-                    "field 'clear' of 'sim-fault' must be true or false",
-                ))
-            }
-        };
-        let table = match map.get("faults") {
-            None | Some(Value::Null) => None,
-            Some(v @ Value::Object(_)) => Some(v),
-            Some(_) => {
-                return Err(err(
-                    ErrorCode::BadField,
-                    "field 'faults' of 'sim-fault' must be an object, the fault table of \
-                     [backend.sim.plant] faults, e.g. {\"adc_read_error\":{\"start_tick\":0,\
-                     \"ticks\":20}}",
-                ))
-            }
-        };
-        let faults = match (clear, table) {
-            (true, Some(_)) => {
-                return Err(err(
-                    ErrorCode::BadValue,
-                    "sim-fault takes either 'faults' (a table to set) or \"clear\": true, not \
-                     both",
-                ))
-            }
-            (true, None) => selfsense_plant::FaultInjection::default(),
-            (false, None) => {
-                return Err(err(
-                    ErrorCode::MissingField,
-                    "command 'sim-fault' needs field 'faults' (e.g. {\"adc_read_error\":\
-                     {\"start_tick\":0,\"ticks\":20}}), or \"clear\": true",
-                ))
-            }
-            (false, Some(t)) => {
-                let f: selfsense_plant::FaultInjection = serde_json::from_value(t.clone())
-                    .map_err(|e| err(ErrorCode::BadValue, format!("faults: {e}")))?;
+        let faults = match table {
+            None => selfsense_plant::FaultInjection::default(),
+            Some(t) => {
+                let f: selfsense_plant::FaultInjection =
+                    serde_json::from_value(Value::Object(t.clone()))
+                        .map_err(|e| err(ErrorCode::BadValue, format!("faults: {e}")))?;
                 f.validate("faults")
                     .map_err(|e| err(ErrorCode::BadValue, e.to_string()))?;
                 f
-            }
-        };
-        let from_now = match map.get("origin") {
-            None | Some(Value::Null) => true,
-            Some(Value::String(s)) if s == "now" => true,
-            Some(Value::String(s)) if s == "start" => false,
-            Some(v) => {
-                return Err(err(
-                    ErrorCode::BadValue,
-                    format!(
-                        "origin {} is not one: use \"now\" (windows count from the tick that \
-                         applies the command, the default) or \"start\" (from tick 0, the \
-                         recording's tick column)",
-                        clip(&v.to_string())
-                    ),
-                ))
             }
         };
         for ch in range {
             self.send(RtCommand::SimFaults {
                 channel: ch as u8,
                 faults,
-                from_now,
+                from_now: origin == FaultOrigin::Now,
             })?;
         }
         Ok(Payload::Ack)
+    }
+
+    fn debug_allowed(&self, cmd: &Command) -> Result<(), ErrorBody> {
+        if self.debug_commands {
+            Ok(())
+        } else {
+            Err(err(
+                ErrorCode::NotPermitted,
+                format!(
+                    "{} is for tests: set daemon.debug_commands = true",
+                    cmd.name()
+                ),
+            ))
+        }
     }
 
     /// Answers one line. `None` for a blank line.
@@ -802,18 +671,6 @@ impl ServerCtx {
     ) -> Option<String> {
         if line.iter().all(|b| b.is_ascii_whitespace()) {
             return None;
-        }
-        // Extensions first: a JSON object whose cmd is one of ours, with v = 1.
-        if let Ok(Value::Object(map)) = serde_json::from_slice::<Value>(line) {
-            if let Some(Value::String(cmd)) = map.get("cmd") {
-                if EXTENSION_COMMANDS.contains(&cmd.as_str())
-                    && map.get("v").and_then(Value::as_u64) == Some(1)
-                {
-                    let id = map.get("id").and_then(Value::as_u64);
-                    let out = self.extension(cmd, &map);
-                    return Some(ServerMessage::Response { id, outcome: out }.encode_line());
-                }
-            }
         }
         let req = match Request::decode(line) {
             Ok(r) => r,
@@ -851,39 +708,6 @@ impl ServerCtx {
             }
             .encode_line(),
         )
-    }
-}
-
-/// A required integer field `name` of a debug command, 0 to `max`.
-fn debug_number(
-    map: &serde_json::Map<String, Value>,
-    cmd: &str,
-    name: &str,
-    max: u64,
-) -> Result<u64, ErrorBody> {
-    match map.get(name) {
-        None | Some(Value::Null) => Err(err(
-            ErrorCode::MissingField,
-            format!("command '{cmd}' needs field '{name}' (0 to {max}; 0 ends it)"),
-        )),
-        Some(v) => match v.as_u64() {
-            Some(n) if n <= max => Ok(n),
-            _ => Err(err(
-                ErrorCode::BadValue,
-                format!(
-                    "{name} of '{cmd}' must be an integer from 0 to {max} (0 ends it), got {}",
-                    clip(&v.to_string())
-                ),
-            )),
-        },
-    }
-}
-
-fn clip(s: &str) -> String {
-    if s.chars().count() > 64 {
-        s.chars().take(64).collect::<String>() + "..."
-    } else {
-        s.to_string()
     }
 }
 

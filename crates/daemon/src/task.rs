@@ -31,7 +31,7 @@ use selfsense_telemetry::{events, Frame, Mode};
 pub const COMMANDS_PER_TICK: usize = 4;
 
 /// The longest compute delay a tick can be given, us (200 periods of 50 us).
-pub const MAX_COMPUTE_DELAY_US: u32 = 10_000;
+pub const MAX_COMPUTE_DELAY_US: u32 = selfsense_proto::request::MAX_DEBUG_DELAY_US;
 
 /// An object at the tip of a simulated channel.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -17,6 +17,19 @@
 //! | `watch` | `rate_hz`: 1 to 50, or 0 to stop |
 //! | `shutdown` | |
 //!
+//! The daemon's extensions ([`EXTENSION_COMMANDS`]; the simulated backend's and the debug
+//! switches, which `selfsensed` accepts only with `daemon.debug_commands = true`):
+//!
+//! | cmd | fields |
+//! |---|---|
+//! | `sim-contact` | `position`: `"8um"`, or null/absent to remove the object; `k_env_n_per_m`? (N/m, >= 0); `channel`? |
+//! | `sim-fault` | `faults`: the fault table of `[backend.sim.plant] faults` (an object, checked by the daemon against the simulated plant's type), or `clear`: true; `origin`?: `now` (default) or `start`; `channel`? |
+//! | `contact-mode` | `mode`: `auto`, `free` or `contact`; `channel`? |
+//! | `clear-fault` | |
+//! | `debug-panic` | |
+//! | `debug-delay` | `compute_delay_us`: 0 to [`MAX_DEBUG_DELAY_US`] |
+//! | `debug-logger-stall` | `stall_ms`: 0 to [`MAX_DEBUG_STALL_MS`] |
+//!
 //! ```
 //! use selfsense_proto::request::{Command, Request, Waveform, Signal};
 //! let r = Request::decode(br#"{"v":1,"id":4,"cmd":"ref","channel":0,"ref":"5 um"}"#).unwrap();
@@ -47,6 +60,23 @@ pub const COMMANDS: &[&str] = &[
     "watch",
     "shutdown",
 ];
+
+/// The daemon's extensions, as spelled in `cmd` (decoded like [`COMMANDS`]; an unknown
+/// command's error lists [`COMMANDS`] alone, and the daemon adds these).
+pub const EXTENSION_COMMANDS: &[&str] = &[
+    "sim-contact",
+    "sim-fault",
+    "contact-mode",
+    "clear-fault",
+    "debug-panic",
+    "debug-delay",
+    "debug-logger-stall",
+];
+
+/// The longest `debug-delay` per tick, us (200 periods of 50 us).
+pub const MAX_DEBUG_DELAY_US: u32 = 10_000;
+/// The longest `debug-logger-stall` per batch, ms.
+pub const MAX_DEBUG_STALL_MS: u64 = 10_000;
 
 /// The highest `watch` rate, Hz.
 pub const MAX_WATCH_HZ: f64 = 50.0;
@@ -103,6 +133,58 @@ impl RecordFormat {
         match self {
             RecordFormat::Csv => "csv",
             RecordFormat::Hdf5 => "hdf5",
+        }
+    }
+}
+
+/// The contact state declared to the observer (`contact-mode`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContactMode {
+    /// Detect contact from the estimated force.
+    Auto,
+    /// Declared free motion.
+    Free,
+    /// Declared contact.
+    Contact,
+}
+
+impl ContactMode {
+    fn parse(s: &str) -> Option<ContactMode> {
+        match s {
+            "auto" => Some(ContactMode::Auto),
+            "free" => Some(ContactMode::Free),
+            "contact" => Some(ContactMode::Contact),
+            _ => None,
+        }
+    }
+
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ContactMode::Auto => "auto",
+            ContactMode::Free => "free",
+            ContactMode::Contact => "contact",
+        }
+    }
+}
+
+/// Where the windows of a `sim-fault` table count from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub enum FaultOrigin {
+    /// From the tick that applies the command.
+    #[default]
+    Now,
+    /// From tick 0 (the recording's `tick` column).
+    Start,
+}
+
+impl FaultOrigin {
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FaultOrigin::Now => "now",
+            FaultOrigin::Start => "start",
         }
     }
 }
@@ -262,6 +344,45 @@ pub enum Command {
     },
     /// Ramp the outputs down and stop the daemon.
     Shutdown,
+    /// Extension: put an object at the simulated tip, or remove it.
+    SimContact {
+        /// The object's surface, m; `None` removes the object.
+        position_m: Option<f64>,
+        /// Its stiffness, N/m (the daemon's default when `None`).
+        k_env_n_per_m: Option<f64>,
+        /// The channel, all when `None`.
+        channel: Option<u8>,
+    },
+    /// Extension: replace the simulated plant's fault table.
+    SimFault {
+        /// The table (`[backend.sim.plant] faults` as JSON); `None` clears every fault.
+        faults: Option<Map<String, Value>>,
+        /// Where its windows count from.
+        origin: FaultOrigin,
+        /// The channel, all when `None`.
+        channel: Option<u8>,
+    },
+    /// Extension: declare the contact state to the observer.
+    ContactMode {
+        /// The state.
+        mode: ContactMode,
+        /// The channel, all when `None`.
+        channel: Option<u8>,
+    },
+    /// Extension: leave the fault state (channels go to off).
+    ClearFault,
+    /// Extension (debug): panic inside the tick.
+    DebugPanic,
+    /// Extension (debug): spin this long inside every tick (0 ends it).
+    DebugDelay {
+        /// Us, at most [`MAX_DEBUG_DELAY_US`].
+        compute_delay_us: u32,
+    },
+    /// Extension (debug): the logger sleeps this long after every batch (0 ends it).
+    DebugLoggerStall {
+        /// Ms, at most [`MAX_DEBUG_STALL_MS`].
+        stall_ms: u64,
+    },
 }
 
 impl Command {
@@ -277,6 +398,13 @@ impl Command {
             Command::Limits => "limits",
             Command::Watch { .. } => "watch",
             Command::Shutdown => "shutdown",
+            Command::SimContact { .. } => "sim-contact",
+            Command::SimFault { .. } => "sim-fault",
+            Command::ContactMode { .. } => "contact-mode",
+            Command::ClearFault => "clear-fault",
+            Command::DebugPanic => "debug-panic",
+            Command::DebugDelay { .. } => "debug-delay",
+            Command::DebugLoggerStall { .. } => "debug-logger-stall",
         }
     }
 }
@@ -441,6 +569,124 @@ impl Request {
                 }
             }),
             "shutdown" => f.only(&[]).map(|()| Command::Shutdown),
+            "sim-contact" => f
+                .only(&["channel", "position", "k_env_n_per_m"])
+                .and_then(|()| {
+                    let position_m = match f.opt("position") {
+                        None => None,
+                        Some(v @ Value::String(_)) => {
+                            Some(f.quantity_value(v, "position", &[Dimension::Length])?.value)
+                        }
+                        Some(v) => {
+                            return Err(f.bad_type(
+                                "position",
+                                "a string with a unit (\"8um\"), or null to remove the object",
+                                v,
+                            ))
+                        }
+                    };
+                    let k_env_n_per_m = match f.opt("k_env_n_per_m") {
+                        None => None,
+                        Some(v) => match v.as_f64() {
+                            Some(k) if k.is_finite() && k >= 0.0 => Some(k),
+                            _ => {
+                                return Err(f.bad_value(
+                                    "k_env_n_per_m must be a number >= 0 (N/m)".into(),
+                                ))
+                            }
+                        },
+                    };
+                    Ok(Command::SimContact {
+                        position_m,
+                        k_env_n_per_m,
+                        channel: f.channel()?,
+                    })
+                }),
+            "sim-fault" => f
+                .only(&["channel", "faults", "clear", "origin"])
+                .and_then(|()| {
+                    let clear = match f.opt("clear") {
+                        None => false,
+                        Some(Value::Bool(b)) => *b,
+                        Some(v) => return Err(f.bad_type("clear", "true or false", v)),
+                    };
+                    let table = match f.opt("faults") {
+                        None => None,
+                        Some(Value::Object(m)) => Some(m.clone()),
+                        Some(v) => {
+                            return Err(f.bad_type(
+                                "faults",
+                                "an object, the fault table of [backend.sim.plant] faults, e.g. \
+                                 {\"adc_read_error\":{\"start_tick\":0,\"ticks\":20}}",
+                                v,
+                            ))
+                        }
+                    };
+                    let faults = match (clear, table) {
+                        (true, Some(_)) => {
+                            return Err(f.bad_value(
+                                "sim-fault takes either 'faults' (a table to set) or \"clear\": \
+                                 true, not both"
+                                    .into(),
+                            ))
+                        }
+                        (true, None) => None,
+                        (false, None) => {
+                            return Err(f.err(
+                                ErrorCode::MissingField,
+                                "command 'sim-fault' needs field 'faults' (e.g. \
+                                 {\"adc_read_error\":{\"start_tick\":0,\"ticks\":20}}), or \
+                                 \"clear\": true"
+                                    .into(),
+                            ))
+                        }
+                        (false, Some(t)) => Some(t),
+                    };
+                    let origin = match f.opt("origin") {
+                        None => FaultOrigin::Now,
+                        Some(Value::String(s)) if s == "now" => FaultOrigin::Now,
+                        Some(Value::String(s)) if s == "start" => FaultOrigin::Start,
+                        Some(v) => {
+                            return Err(f.bad_value(format!(
+                                "origin {} is not one: use \"now\" (windows count from the tick \
+                                 that applies the command, the default) or \"start\" (from tick \
+                                 0, the recording's tick column)",
+                                clip(&v.to_string())
+                            )))
+                        }
+                    };
+                    Ok(Command::SimFault {
+                        faults,
+                        origin,
+                        channel: f.channel()?,
+                    })
+                }),
+            "contact-mode" => f.only(&["channel", "mode"]).and_then(|()| {
+                let s = f.req_str("mode")?;
+                let mode = ContactMode::parse(s).ok_or_else(|| {
+                    f.bad_value(format!(
+                        "contact mode '{}' is not one: use auto, free or contact",
+                        clip(s)
+                    ))
+                })?;
+                Ok(Command::ContactMode {
+                    mode,
+                    channel: f.channel()?,
+                })
+            }),
+            "clear-fault" => f.only(&[]).map(|()| Command::ClearFault),
+            "debug-panic" => f.only(&[]).map(|()| Command::DebugPanic),
+            "debug-delay" => f.only(&["compute_delay_us"]).and_then(|()| {
+                let us = f.bounded("compute_delay_us", u64::from(MAX_DEBUG_DELAY_US))?;
+                Ok(Command::DebugDelay {
+                    compute_delay_us: us as u32,
+                })
+            }),
+            "debug-logger-stall" => f.only(&["stall_ms"]).and_then(|()| {
+                Ok(Command::DebugLoggerStall {
+                    stall_ms: f.bounded("stall_ms", MAX_DEBUG_STALL_MS)?,
+                })
+            }),
             other => Err(err(
                 ErrorCode::UnknownCommand,
                 format!(
@@ -467,7 +713,50 @@ impl Request {
             }
         };
         match &self.command {
-            Command::Status | Command::RecordStop | Command::Limits | Command::Shutdown => {}
+            Command::Status
+            | Command::RecordStop
+            | Command::Limits
+            | Command::Shutdown
+            | Command::ClearFault
+            | Command::DebugPanic => {}
+            Command::SimContact {
+                position_m,
+                k_env_n_per_m,
+                channel: c,
+            } => {
+                m.insert(
+                    "position".into(),
+                    position_m.map_or(Value::Null, |p| q(p, Dimension::Length)),
+                );
+                if let Some(k) = k_env_n_per_m {
+                    m.insert("k_env_n_per_m".into(), Value::from(*k));
+                }
+                channel(&mut m, c);
+            }
+            Command::SimFault {
+                faults,
+                origin,
+                channel: c,
+            } => {
+                match faults {
+                    Some(t) => m.insert("faults".into(), Value::Object(t.clone())),
+                    None => m.insert("clear".into(), Value::Bool(true)),
+                };
+                if *origin != FaultOrigin::Now {
+                    m.insert("origin".into(), Value::from(origin.as_str()));
+                }
+                channel(&mut m, c);
+            }
+            Command::ContactMode { mode, channel: c } => {
+                m.insert("mode".into(), Value::from(mode.as_str()));
+                channel(&mut m, c);
+            }
+            Command::DebugDelay { compute_delay_us } => {
+                m.insert("compute_delay_us".into(), Value::from(*compute_delay_us));
+            }
+            Command::DebugLoggerStall { stall_ms } => {
+                m.insert("stall_ms".into(), Value::from(*stall_ms));
+            }
             Command::Mode { mode, channel: c } => {
                 m.insert("mode".into(), Value::from(mode.as_str()));
                 channel(&mut m, c);
@@ -674,6 +963,27 @@ impl<'a> Fields<'a> {
             return Err(self.bad_value(format!("{name} contains a NUL character")));
         }
         Ok(p.to_string())
+    }
+
+    /// A required integer field, 0 to `max`.
+    fn bounded(&self, name: &str, max: u64) -> Result<u64, DecodeError> {
+        let v = self.opt(name).ok_or_else(|| {
+            self.err(
+                ErrorCode::MissingField,
+                format!(
+                    "command '{}' needs field '{name}' (0 to {max}; 0 ends it)",
+                    self.cmd
+                ),
+            )
+        })?;
+        match v.as_u64() {
+            Some(n) if n <= max => Ok(n),
+            _ => Err(self.bad_value(format!(
+                "{name} of '{}' must be an integer from 0 to {max} (0 ends it), got {}",
+                self.cmd,
+                clip(&v.to_string())
+            ))),
+        }
     }
 
     fn channel(&self) -> Result<Option<u8>, DecodeError> {

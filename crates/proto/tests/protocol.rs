@@ -5,7 +5,8 @@ use proptest::prelude::*;
 use selfsense_proto::error::ErrorCode;
 use selfsense_proto::reader::{Incoming, ReadError, RequestReader};
 use selfsense_proto::request::{
-    Command, Mode, RampPace, RecordFormat, Reference, Request, Signal, Waveform,
+    Command, ContactMode, FaultOrigin, Mode, RampPace, RecordFormat, Reference, Request, Signal,
+    Waveform, EXTENSION_COMMANDS,
 };
 use selfsense_proto::response::{Payload, ServerMessage};
 use selfsense_proto::status::{
@@ -151,6 +152,132 @@ fn every_command_decodes_from_its_documented_form() {
         // And back: encode, decode, same request.
         let again = Request::decode(got.encode_line().trim_end().as_bytes()).unwrap();
         assert_eq!(again, got, "{line}");
+    }
+}
+
+/// The daemon's extensions, in the wire forms the CLI has always sent.
+#[test]
+fn every_extension_decodes_from_its_documented_form() {
+    let table = |s: &str| match serde_json::from_str::<serde_json::Value>(s).unwrap() {
+        serde_json::Value::Object(m) => m,
+        _ => unreachable!(),
+    };
+    let cases: Vec<(&str, Command)> = vec![
+        (
+            r#"{"v":1,"cmd":"sim-contact","position":"8um","k_env_n_per_m":2000,"channel":1}"#,
+            Command::SimContact {
+                position_m: Some(8e-6),
+                k_env_n_per_m: Some(2000.0),
+                channel: Some(1),
+            },
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-contact","position":null,"k_env_n_per_m":2000}"#,
+            Command::SimContact {
+                position_m: None,
+                k_env_n_per_m: Some(2000.0),
+                channel: None,
+            },
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":{"adc_read_error":{"start_tick":0,"ticks":20}}}"#,
+            Command::SimFault {
+                faults: Some(table(r#"{"adc_read_error":{"start_tick":0,"ticks":20}}"#)),
+                origin: FaultOrigin::Now,
+                channel: None,
+            },
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","clear":true,"origin":"start","channel":0}"#,
+            Command::SimFault {
+                faults: None,
+                origin: FaultOrigin::Start,
+                channel: Some(0),
+            },
+        ),
+        (
+            r#"{"v":1,"cmd":"contact-mode","mode":"free"}"#,
+            Command::ContactMode {
+                mode: ContactMode::Free,
+                channel: None,
+            },
+        ),
+        (r#"{"v":1,"cmd":"clear-fault"}"#, Command::ClearFault),
+        (r#"{"v":1,"cmd":"debug-panic"}"#, Command::DebugPanic),
+        (
+            r#"{"v":1,"cmd":"debug-delay","compute_delay_us":80}"#,
+            Command::DebugDelay {
+                compute_delay_us: 80,
+            },
+        ),
+        (
+            r#"{"v":1,"cmd":"debug-logger-stall","stall_ms":200}"#,
+            Command::DebugLoggerStall { stall_ms: 200 },
+        ),
+    ];
+    for (line, want) in &cases {
+        let got = decode(line).unwrap_or_else(|e| panic!("{line}: {e:?}"));
+        assert_eq!(&got.command, want, "{line}");
+        assert!(EXTENSION_COMMANDS.contains(&got.command.name()));
+        let again = Request::decode(got.encode_line().trim_end().as_bytes()).unwrap();
+        assert_eq!(again, got, "{line}");
+    }
+    let bad: &[(&str, ErrorCode, &str)] = &[
+        (
+            r#"{"v":1,"cmd":"sim-contact","position":"8"}"#,
+            ErrorCode::BadValue,
+            "position '8' has no unit",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-contact","position":"8um","k_env_n_per_m":-1}"#,
+            ErrorCode::BadValue,
+            "k_env_n_per_m must be a number >= 0 (N/m)",
+        ),
+        (
+            r#"{"v":1,"cmd":"contact-mode","mode":"maybe"}"#,
+            ErrorCode::BadValue,
+            "contact mode 'maybe' is not one: use auto, free or contact",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":{},"clear":true}"#,
+            ErrorCode::BadValue,
+            "not both",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault"}"#,
+            ErrorCode::MissingField,
+            "command 'sim-fault' needs field 'faults'",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","faults":3}"#,
+            ErrorCode::BadField,
+            "field 'faults' of 'sim-fault' must be an object",
+        ),
+        (
+            r#"{"v":1,"cmd":"sim-fault","clear":true,"origin":"later"}"#,
+            ErrorCode::BadValue,
+            "origin \"later\" is not one",
+        ),
+        (
+            r#"{"v":1,"cmd":"debug-delay","compute_delay_us":10001}"#,
+            ErrorCode::BadValue,
+            "compute_delay_us of 'debug-delay' must be an integer from 0 to 10000 (0 ends it), got 10001",
+        ),
+        (
+            r#"{"v":1,"cmd":"debug-logger-stall"}"#,
+            ErrorCode::MissingField,
+            "command 'debug-logger-stall' needs field 'stall_ms'",
+        ),
+        (
+            r#"{"v":1,"cmd":"clear-fault","channel":0}"#,
+            ErrorCode::UnknownField,
+            "unknown field 'channel' for command 'clear-fault': it takes no fields besides v, id, cmd",
+        ),
+    ];
+    for (line, code, text) in bad {
+        let (c, m) = err(line);
+        assert_eq!(c, *code, "{line}: {m}");
+        assert!(m.contains(text), "{line}: {m}");
     }
 }
 
@@ -500,10 +627,58 @@ fn arb_command() -> impl Strategy<Value = Command> {
         )
             .prop_map(|(path, format)| Command::RecordStart { path, format }),
         Just(Command::RecordStop),
-        channel.prop_map(|channel| Command::ResetChargeAmp { channel }),
+        channel
+            .clone()
+            .prop_map(|channel| Command::ResetChargeAmp { channel }),
         Just(Command::Limits),
         prop_oneof![Just(0.0), 1.0..=50.0f64].prop_map(|rate_hz| Command::Watch { rate_hz }),
         Just(Command::Shutdown),
+        (
+            proptest::option::of(-1e-4..1e-4f64),
+            proptest::option::of(0.0..1e6f64),
+            channel.clone()
+        )
+            .prop_map(|(position_m, k_env_n_per_m, channel)| Command::SimContact {
+                position_m,
+                k_env_n_per_m,
+                channel,
+            }),
+        (
+            proptest::option::of((0u64..1_000_000, proptest::option::of(1u64..100))),
+            any::<bool>(),
+            channel.clone()
+        )
+            .prop_map(|(w, start, channel)| Command::SimFault {
+                faults: w.map(|(s, n)| {
+                    let mut win = serde_json::Map::new();
+                    win.insert("start_tick".into(), s.into());
+                    if let Some(n) = n {
+                        win.insert("ticks".into(), n.into());
+                    }
+                    let mut t = serde_json::Map::new();
+                    t.insert("uo_stuck".into(), serde_json::Value::Object(win));
+                    t
+                }),
+                origin: if start {
+                    FaultOrigin::Start
+                } else {
+                    FaultOrigin::Now
+                },
+                channel,
+            }),
+        (
+            prop_oneof![
+                Just(ContactMode::Auto),
+                Just(ContactMode::Free),
+                Just(ContactMode::Contact)
+            ],
+            channel.clone()
+        )
+            .prop_map(|(mode, channel)| Command::ContactMode { mode, channel }),
+        Just(Command::ClearFault),
+        Just(Command::DebugPanic),
+        (0u32..=10_000).prop_map(|compute_delay_us| Command::DebugDelay { compute_delay_us }),
+        (0u64..=10_000).prop_map(|stall_ms| Command::DebugLoggerStall { stall_ms }),
     ]
 }
 
