@@ -1065,3 +1065,158 @@ pub fn summary_text(s: &selfsense_record::Summary) -> String {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use selfsense_proto::request::{Command, FaultOrigin, Request};
+
+    fn args(kind: &str) -> FaultArgs {
+        FaultArgs {
+            kind: kind.into(),
+            table: None,
+            start: 0,
+            ticks: None,
+            every: None,
+            from_start: false,
+            rail: None,
+            rms: None,
+            channel: None,
+            conn: Conn { socket: None },
+        }
+    }
+
+    /// What the daemon would decode from the CLI's fields.
+    fn decoded(f: Map<String, Value>) -> Command {
+        let mut m = Map::new();
+        m.insert("v".into(), json!(1));
+        m.insert("cmd".into(), json!("sim-fault"));
+        m.extend(f);
+        Request::from_value(&Value::Object(m)).unwrap().command
+    }
+
+    fn table(c: Command) -> (Value, FaultOrigin, Option<u8>) {
+        match c {
+            Command::SimFault {
+                faults,
+                origin,
+                channel,
+            } => (faults.map_or(Value::Null, Value::Object), origin, channel),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn sim_fault_forms_send_the_config_table() {
+        let a = FaultArgs {
+            start: 100,
+            ticks: Some(20),
+            every: Some(1000),
+            channel: Some(1),
+            ..args("adc-read-error")
+        };
+        let (t, origin, channel) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(
+            t,
+            json!({"adc_read_error": {"start_tick": 100, "ticks": 20, "repeat_every_ticks": 1000}})
+        );
+        assert_eq!((origin, channel), (FaultOrigin::Now, Some(1)));
+        let a = FaultArgs {
+            from_start: true,
+            ..args("uo-stuck")
+        };
+        let (t, origin, _) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(t, json!({"uo_stuck": {"start_tick": 0}}));
+        assert_eq!(origin, FaultOrigin::Start);
+        let a = FaultArgs {
+            rail: Some("negative".into()),
+            ticks: Some(20),
+            ..args("uo-at-rail")
+        };
+        let (t, _, _) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(
+            t,
+            json!({"uo_at_rail": {"window": {"start_tick": 0, "ticks": 20}, "rail": "negative"}})
+        );
+        let a = FaultArgs {
+            rms: Some("50mV".into()),
+            ticks: Some(2000),
+            ..args("noise-burst")
+        };
+        let (t, _, _) = table(decoded(fault_fields(&a).unwrap()));
+        let rms = t["noise_burst"]["rms_v"].as_f64().unwrap();
+        assert!((rms - 0.05).abs() < 1e-15, "{t}");
+        let (t, _, _) = table(decoded(fault_fields(&args("dac-write-error")).unwrap()));
+        assert_eq!(t, json!({"dac_write_error": {"start_tick": 0}}));
+        let a = FaultArgs {
+            table: Some(
+                "adc_read_error = { start_tick = 5, ticks = 2 }\nnoise_burst = { window = { \
+                 start_tick = 0 }, rms_v = 0.01 }"
+                    .into(),
+            ),
+            ..args("table")
+        };
+        let (t, _, _) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(
+            t,
+            json!({"adc_read_error": {"start_tick": 5, "ticks": 2},
+                   "noise_burst": {"window": {"start_tick": 0}, "rms_v": 0.01}})
+        );
+        let (t, _, _) = table(decoded(fault_fields(&args("clear")).unwrap()));
+        assert_eq!(t, Value::Null);
+    }
+
+    #[test]
+    fn sim_fault_bad_arguments_say_what_is_wrong() {
+        let e = |a: FaultArgs| fault_fields(&a).unwrap_err().to_string();
+        assert!(e(args("noise-burst")).contains("needs --rms"));
+        assert!(e(FaultArgs {
+            rms: Some("50".into()),
+            ..args("noise-burst")
+        })
+        .contains("no unit"));
+        assert!(e(FaultArgs {
+            rms: Some("5um".into()),
+            ..args("noise-burst")
+        })
+        .contains("voltage"));
+        assert!(e(FaultArgs {
+            rail: Some("negative".into()),
+            ..args("uo-stuck")
+        })
+        .contains("--rail applies to uo-at-rail only"));
+        assert!(e(FaultArgs {
+            ticks: Some(3),
+            ..args("clear")
+        })
+        .contains("not to clear"));
+        assert!(e(args("table")).contains("give the table"));
+        assert!(e(FaultArgs {
+            table: Some("x = ".into()),
+            ..args("table")
+        })
+        .contains("not a TOML table"));
+        assert!(e(FaultArgs {
+            table: Some("a = 1".into()),
+            ..args("uo-stuck")
+        })
+        .contains("takes no table"));
+    }
+
+    #[test]
+    fn debug_durations_take_units_and_bounds() {
+        assert_eq!(
+            duration_in("80us", "delay", 1e-6, "us", 10_000).unwrap(),
+            80
+        );
+        assert_eq!(duration_in("0", "delay", 1e-6, "us", 10_000).unwrap(), 0);
+        assert_eq!(
+            duration_in("0.2 s", "stall", 1e-3, "ms", 10_000).unwrap(),
+            200
+        );
+        let e = duration_in("20ms", "delay", 1e-6, "us", 10_000).unwrap_err();
+        assert!(e.to_string().contains("0 to 10000 us"), "{e}");
+        let e = duration_in("80", "delay", 1e-6, "us", 10_000).unwrap_err();
+        assert!(e.to_string().contains("no unit"), "{e}");
+    }
+}
