@@ -11,8 +11,10 @@
 #
 # Midway, 100 clients flood the socket for SOAK_FLOOD_S seconds (default min(10, DURATION/4)):
 # status requests as fast as they are answered, plus clients that connect and never read.
-# The report compares overrun ticks inside and outside the flood's tick window (the loop
-# must not notice the flood).
+# The report compares overrun ticks inside and outside the flood's tick window, and the
+# wake-up lateness percentiles of the ticks during the flood with those of the others, from
+# the loop's own histograms (`selfsense stats --histograms` before and after the flood,
+# differenced bucket by bucket): the loop must not notice the flood.
 #
 # Checks: frames dropped by the telemetry ring = 0 (the `dropped` column); ticks recorded =
 # ticks expected (consecutive tick numbers, one row per channel and tick, from the first row
@@ -96,14 +98,15 @@ rss_of() { awk '/^VmRSS:/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo 0;
 echo -e "t_s\trss_kib" > "$dir/rss.tsv"
 flood_s="${SOAK_FLOOD_S:-$(( duration / 4 < 10 ? duration / 4 : 10 ))}"
 flood() {
-    python3 - "$sock" "$1" <<'PY'
+    python3 - "$sock" "$1" "$dir/hist-flood.json" <<'PY'
 import json, socket, sys, threading, time
-path, secs = sys.argv[1], float(sys.argv[2])
+path, secs, hist = sys.argv[1], float(sys.argv[2]), sys.argv[3]
 def ask(line):
     s = socket.socket(socket.AF_UNIX); s.settimeout(30); s.connect(path)
     s.sendall((line + "\n").encode()); f = s.makefile()
     v = json.loads(f.readline()); s.close(); return v
-tick0 = ask('{"v":1,"cmd":"status"}')["result"]["ticks"]
+h0 = ask('{"v":1,"cmd":"latency-histograms"}')["result"]
+tick0 = h0["ticks"]
 stop = time.time() + secs
 answered = refused = 0
 lock = threading.Lock()
@@ -129,7 +132,10 @@ def worker(k):
 threads = [threading.Thread(target=worker, args=(k,)) for k in range(100)]
 for t in threads: t.start()
 for t in threads: t.join()
-tick1 = ask('{"v":1,"cmd":"status"}')["result"]["ticks"]
+h1 = ask('{"v":1,"cmd":"latency-histograms"}')["result"]
+tick1 = h1["ticks"]
+with open(hist, "w") as out:
+    json.dump({"flood_start": h0, "flood_end": h1}, out)
 print(f"{tick0} {tick1} {answered} {refused}")
 PY
 }
@@ -158,6 +164,7 @@ while :; do
     sleep 2
 done
 cli stats > "$dir/stats.txt" 2>&1 || true
+cli stats --histograms > "$dir/hist-end.json" 2>&1 || true
 cli status --json > "$dir/status.json" 2>&1 || true
 cli record stop >>"$dir/schedule.log" 2>&1
 cli shutdown >>"$dir/schedule.log" 2>&1 || true
@@ -169,8 +176,8 @@ trap - EXIT
 
 # The recording, read independently (python) and with the project's reader.
 set +e
-python3 - "$rec" "$dir/rss.tsv" "$growth_kib" "$rc" "$failed_cmds" "${flooded:-0 0 0 0}" <<'PY' | tee "$dir/report.txt"
-import csv, sys, statistics
+python3 - "$rec" "$dir/rss.tsv" "$growth_kib" "$rc" "$failed_cmds" "${flooded:-0 0 0 0}" "$dir" <<'PY' | tee "$dir/report.txt"
+import csv, json, os, sys, statistics
 rec, rss_path, growth_kib, rc, failed = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
 f0, f1, answered, refused = (int(x) for x in sys.argv[6].split())
 in_flood = out_flood = 0
@@ -210,6 +217,39 @@ if f1 > f0:
     print(f"flood of 100 clients over ticks {f0}..{f1} ({n_in / 20000:.1f} s): {answered} requests "
           f"answered, {refused} refused; overrun ticks {in_flood} inside "
           f"({in_flood / n_in:.2e} per tick), {out_flood} outside")
+# Wake-up lateness during the flood against the rest of the run, from the loop's own
+# histograms (bucket counts only grow: end - start of the flood is the flood's ticks).
+def buckets(h):
+    return {(b[0], b[1]): b[2] for b in h["wake_lateness"]}
+def pct(bs, qs):
+    total = sum(bs.values())
+    if total == 0:
+        return None
+    out, cum, items = [], 0, sorted(bs.items())
+    for q in qs:
+        rank, cum = max(1, -(-q * total // 1)), 0
+        for (lo, hi), n in items:
+            cum += n
+            if cum >= rank:
+                out.append(hi if hi < 2**63 else lo)
+                break
+    return total, out
+run_dir = sys.argv[7]
+try:
+    fl = json.load(open(os.path.join(run_dir, "hist-flood.json")))
+    end = json.load(open(os.path.join(run_dir, "hist-end.json")))
+    a, b, e = buckets(fl["flood_start"]), buckets(fl["flood_end"]), buckets(end)
+    inside = {k: b.get(k, 0) - a.get(k, 0) for k in b}
+    outside = {k: e.get(k, 0) - inside.get(k, 0) for k in e}
+    qs = [0.5, 0.99, 0.999, 0.9999]
+    for name, bs in (("during the flood", inside), ("outside the flood", outside)):
+        r = pct(bs, qs)
+        if r:
+            n, (p50, p99, p999, p9999) = r
+            print(f"wake-up lateness {name}: {n} ticks, p50 {p50 / 1e3:.1f} us, p99 "
+                  f"{p99 / 1e3:.1f} us, p99.9 {p999 / 1e3:.1f} us, p99.99 {p9999 / 1e3:.1f} us")
+except (OSError, ValueError, KeyError) as err:
+    print(f"(no flood latency comparison: {err})")
 if dropped != 0 or rows != expected or gaps != 0:
     ok = False
     print("FAIL: frames were dropped or ticks are missing")

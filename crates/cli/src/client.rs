@@ -232,6 +232,10 @@ pub enum DaemonCmd {
     },
     /// The loop's latency statistics (wake-up lateness, compute time, overruns).
     Stats {
+        /// Print the raw histograms instead (JSON: every non-empty bucket as [lowest ns,
+        /// highest ns, count]; two answers taken apart difference to the ticks between them).
+        #[arg(long)]
+        histograms: bool,
         #[command(flatten)]
         conn: Conn,
     },
@@ -670,7 +674,17 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
                 print!("{}", status_text(&status_of(&v)?, &v));
             }
         }
-        DaemonCmd::Stats { conn } => {
+        DaemonCmd::Stats {
+            histograms: true,
+            conn,
+        } => {
+            let v = simple(&conn, "latency-histograms", Map::new())?;
+            println!("{}", serde_json::to_string(&v)?);
+        }
+        DaemonCmd::Stats {
+            histograms: false,
+            conn,
+        } => {
             let v = simple(&conn, "status", Map::new())?;
             let s = status_of(&v)?;
             match s.timing {

@@ -33,7 +33,7 @@ use std::time::{Duration, Instant};
 use selfsense_engine::{Command, Engine};
 use selfsense_proto::status::{LatencySummary, Limits, LoopTiming};
 use selfsense_record::RecordingInfo;
-use selfsense_rt::ring::{command_mailbox, telemetry_ring};
+use selfsense_rt::ring::{command_mailbox, telemetry_ring_prefaulted};
 use selfsense_rt::runner::{spawn_loop, LoopConfig, LoopExit, RtPolicy, SpawnError};
 use selfsense_rt::MonotonicClock;
 
@@ -220,7 +220,8 @@ fn run_with<D: Backend>(
         channel: None,
         mode: plan.start_mode,
     });
-    let (telemetry_tx, telemetry_rx) = telemetry_ring(plan.ring_frames);
+    let (telemetry_tx, telemetry_rx) =
+        telemetry_ring_prefaulted(plan.ring_frames, selfsense_telemetry::Frame::EMPTY);
     let (cmd_tx, cmd_rx) = command_mailbox::<RtCommand>(64);
     let (garbage_tx, garbage_rx) = command_mailbox(256);
     let rt_shared = Arc::new(RtShared::default());

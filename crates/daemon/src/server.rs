@@ -27,8 +27,8 @@ use selfsense_proto::request::{
     Waveform,
 };
 use selfsense_proto::status::{
-    ChannelStatus, ContactState, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
-    StatusReport,
+    ChannelStatus, ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant,
+    RecordingInfo as ProtoRec, StatusReport,
 };
 use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
@@ -549,6 +549,16 @@ impl ServerCtx {
             Command::ClearFault => {
                 self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
                 Ok(Payload::Ack)
+            }
+            Command::LatencyHistograms => {
+                let t = self.stats.snapshot();
+                Ok(Payload::LatencyHistograms(LatencyHistograms {
+                    period_ns: t.period_ns,
+                    ticks: t.ticks,
+                    overruns: t.overruns,
+                    wake_lateness: self.stats.lateness().nonzero_buckets(),
+                    compute: self.stats.compute().nonzero_buckets(),
+                }))
             }
             Command::DebugPanic => {
                 self.debug_allowed(&req.command)?;

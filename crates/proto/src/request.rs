@@ -71,6 +71,7 @@ pub const EXTENSION_COMMANDS: &[&str] = &[
     "debug-panic",
     "debug-delay",
     "debug-logger-stall",
+    "latency-histograms",
 ];
 
 /// The longest `debug-delay` per tick, us (200 periods of 50 us).
@@ -371,6 +372,8 @@ pub enum Command {
     },
     /// Extension: leave the fault state (channels go to off).
     ClearFault,
+    /// Extension: the loop's latency histograms (bucket counts), to difference two answers.
+    LatencyHistograms,
     /// Extension (debug): panic inside the tick.
     DebugPanic,
     /// Extension (debug): spin this long inside every tick (0 ends it).
@@ -402,6 +405,7 @@ impl Command {
             Command::SimFault { .. } => "sim-fault",
             Command::ContactMode { .. } => "contact-mode",
             Command::ClearFault => "clear-fault",
+            Command::LatencyHistograms => "latency-histograms",
             Command::DebugPanic => "debug-panic",
             Command::DebugDelay { .. } => "debug-delay",
             Command::DebugLoggerStall { .. } => "debug-logger-stall",
@@ -675,6 +679,7 @@ impl Request {
                 })
             }),
             "clear-fault" => f.only(&[]).map(|()| Command::ClearFault),
+            "latency-histograms" => f.only(&[]).map(|()| Command::LatencyHistograms),
             "debug-panic" => f.only(&[]).map(|()| Command::DebugPanic),
             "debug-delay" => f.only(&["compute_delay_us"]).and_then(|()| {
                 let us = f.bounded("compute_delay_us", u64::from(MAX_DEBUG_DELAY_US))?;
@@ -718,6 +723,7 @@ impl Request {
             | Command::Limits
             | Command::Shutdown
             | Command::ClearFault
+            | Command::LatencyHistograms
             | Command::DebugPanic => {}
             Command::SimContact {
                 position_m,

@@ -12,7 +12,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{DecodeError, ErrorBody, ErrorCode};
-use crate::status::{Limits, RecordingInfo, StatusReport, WatchFrame};
+use crate::status::{LatencyHistograms, Limits, RecordingInfo, StatusReport, WatchFrame};
 use crate::PROTOCOL_VERSION;
 
 /// The result of a successful request.
@@ -32,6 +32,8 @@ pub enum Payload {
         /// Frame rate, Hz.
         rate_hz: f64,
     },
+    /// Answer to `latency-histograms`.
+    LatencyHistograms(LatencyHistograms),
 }
 
 /// One line from the daemon.

@@ -108,6 +108,24 @@ pub struct LatencySummary {
     pub mean_ns: f64,
 }
 
+/// The loop's latency histograms, the answer to `latency-histograms`: every non-empty bucket
+/// as `[lowest ns, highest ns, count]`, in increasing order. The counts only grow, so two
+/// answers taken apart give, bucket by bucket, the distribution of the ticks between them
+/// (`scripts/soak.sh` compares the ticks during a client flood with the others this way).
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct LatencyHistograms {
+    /// The tick period, ns.
+    pub period_ns: u64,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Ticks that ended after the next deadline.
+    pub overruns: u64,
+    /// Wake-up lateness buckets.
+    pub wake_lateness: Vec<[u64; 3]>,
+    /// Compute-time buckets.
+    pub compute: Vec<[u64; 3]>,
+}
+
 /// Timing of the real-time loop, as `selfsense status` and the end-of-run report show it.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct LoopTiming {

@@ -10,8 +10,8 @@ use selfsense_proto::request::{
 };
 use selfsense_proto::response::{Payload, ServerMessage};
 use selfsense_proto::status::{
-    ChannelStatus, ContactState, LatencySummary, Limits, LoopState, LoopTiming, RealtimeGrant,
-    RecordingInfo, StatusReport, WatchChannel, WatchFrame,
+    ChannelStatus, ContactState, LatencyHistograms, LatencySummary, Limits, LoopState, LoopTiming,
+    RealtimeGrant, RecordingInfo, StatusReport, WatchChannel, WatchFrame,
 };
 
 fn decode(s: &str) -> Result<Request, (ErrorCode, String)> {
@@ -203,6 +203,10 @@ fn every_extension_decodes_from_its_documented_form() {
             },
         ),
         (r#"{"v":1,"cmd":"clear-fault"}"#, Command::ClearFault),
+        (
+            r#"{"v":1,"cmd":"latency-histograms"}"#,
+            Command::LatencyHistograms,
+        ),
         (r#"{"v":1,"cmd":"debug-panic"}"#, Command::DebugPanic),
         (
             r#"{"v":1,"cmd":"debug-delay","compute_delay_us":80}"#,
@@ -475,6 +479,16 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
             }),
         ),
         ServerMessage::ok(Some(3), Payload::Watching { rate_hz: 20.0 }),
+        ServerMessage::ok(
+            Some(5),
+            Payload::LatencyHistograms(LatencyHistograms {
+                period_ns: 50_000,
+                ticks: 3,
+                overruns: 1,
+                wake_lateness: vec![[4_992, 5_023, 2], [1 << 27, u64::MAX, 1]],
+                compute: vec![[700, 701, 3]],
+            }),
+        ),
         ServerMessage::error(Some(4), ErrorCode::NotPermitted, "y_ref 70 um above 60 um"),
         ServerMessage::Frame(WatchFrame {
             tick: 20_000,

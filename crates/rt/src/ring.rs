@@ -49,6 +49,25 @@ pub fn telemetry_ring<T: Copy>(capacity: usize) -> (TelemetryProducer<T>, Teleme
     )
 }
 
+/// A telemetry ring of `capacity` frames whose every slot has been written once with `fill`
+/// (and read back), so that its pages are resident before the loop starts: without locked
+/// memory the RT thread would otherwise take a page fault on each new page during the first
+/// lap of the ring (13 s for 262,144 frames at 20 kHz) and the process's RSS would climb
+/// over that lap. Returns the ring empty. Allocates once. RT-safe: no.
+pub fn telemetry_ring_prefaulted<T: Copy>(
+    capacity: usize,
+    fill: T,
+) -> (TelemetryProducer<T>, TelemetryConsumer<T>) {
+    let (mut tx, mut rx) = telemetry_ring(capacity);
+    for _ in 0..capacity {
+        if tx.tx.push(fill).is_err() {
+            break;
+        }
+    }
+    while rx.rx.pop().is_ok() {}
+    (tx, rx)
+}
+
 impl<T: Copy> TelemetryProducer<T> {
     /// Push a frame. When the ring is full, drop it, count it, and return [`Full`].
     /// On success the pending drop count returns to 0. RT-safe: yes (wait-free).
