@@ -13,6 +13,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Context, Result};
 use clap::{Args, Subcommand};
 use selfsense_proto::status::{LatencySummary, LoopState, LoopTiming, StatusReport};
+use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::{Payload, ServerMessage};
 use serde_json::{json, Map, Value};
 
@@ -151,6 +152,71 @@ pub enum SimCmd {
         #[command(flatten)]
         conn: Conn,
     },
+    /// Inject the simulated plant's faults into the running loop (the table of
+    /// `[backend.sim.plant] faults`): `sim fault adc-read-error --ticks 20`,
+    /// `sim fault uo-at-rail --rail negative --ticks 20`, `sim fault noise-burst --rms 50mV
+    /// --ticks 2000`, `sim fault table 'uo_stuck = { start_tick = 0 }'`, `sim fault clear`.
+    /// Each call replaces the channel's whole fault table. Windows count from the tick that
+    /// applies the command (`--from-start`: from tick 0, the recording's tick column).
+    Fault(FaultArgs),
+}
+
+/// `sim fault KIND ...`.
+#[derive(Debug, Clone, Args)]
+pub struct FaultArgs {
+    /// What to inject: adc-read-error, dac-write-error, uo-stuck, uo-at-rail, noise-burst;
+    /// `table` (a whole fault table, TOML); `clear` (no fault).
+    #[arg(value_parser = ["adc-read-error", "dac-write-error", "uo-stuck", "uo-at-rail",
+        "noise-burst", "table", "clear"])]
+    pub kind: String,
+    /// With `table`: the table in the config's TOML form, e.g.
+    /// 'adc_read_error = { start_tick = 0, ticks = 20 }', or a file holding it.
+    pub table: Option<String>,
+    /// First tick of the fault, counted from now (or from tick 0 with --from-start).
+    #[arg(long, default_value_t = 0)]
+    pub start: u64,
+    /// Length in ticks (20 kHz: 20 ticks = 1 ms); absent: persistent.
+    #[arg(long)]
+    pub ticks: Option<u64>,
+    /// Repeat every this many ticks (needs --ticks).
+    #[arg(long, requires = "ticks")]
+    pub every: Option<u64>,
+    /// Count --start from tick 0 (the recording's tick column), not from now.
+    #[arg(long)]
+    pub from_start: bool,
+    /// uo-at-rail: which rail.
+    #[arg(long, value_parser = ["positive", "negative"])]
+    pub rail: Option<String>,
+    /// noise-burst: the added noise, rms, with its unit (50mV).
+    #[arg(long)]
+    pub rms: Option<String>,
+    /// Channel (default: all).
+    #[arg(long)]
+    pub channel: Option<u8>,
+    #[command(flatten)]
+    conn: Conn,
+}
+
+/// `debug ...`: the daemon's test switches (need `daemon.debug_commands = true`).
+#[derive(Debug, Clone, Subcommand)]
+pub enum DebugCmd {
+    /// Spin this long inside every tick (80us; 0 ends it): a delay beyond the period
+    /// (50 us at 20 kHz) overruns every tick, and after daemon.overrun_limit overruns in a row
+    /// the outputs ramp to 0 V (fault).
+    Delay {
+        /// The delay per tick with its unit, at most 10ms.
+        delay: String,
+        #[command(flatten)]
+        conn: Conn,
+    },
+    /// Make the logger thread sleep this long after every batch it writes (200ms; 0 ends
+    /// it): the telemetry ring fills and the loop counts the frames it drops.
+    LoggerStall {
+        /// The sleep per batch with its unit, at most 10s.
+        stall: String,
+        #[command(flatten)]
+        conn: Conn,
+    },
 }
 
 /// The subcommands that talk to `selfsensed`.
@@ -166,6 +232,10 @@ pub enum DaemonCmd {
     },
     /// The loop's latency statistics (wake-up lateness, compute time, overruns).
     Stats {
+        /// Print the raw histograms instead (JSON: every non-empty bucket as [lowest ns,
+        /// highest ns, count]; two answers taken apart difference to the ticks between them).
+        #[arg(long)]
+        histograms: bool,
         #[command(flatten)]
         conn: Conn,
     },
@@ -233,6 +303,10 @@ pub enum DaemonCmd {
     /// The simulated plant's scenario.
     #[command(subcommand)]
     Sim(SimCmd),
+    /// Test switches of the daemon (compute delay, logger stall); they need
+    /// daemon.debug_commands = true.
+    #[command(subcommand)]
+    Debug(DebugCmd),
     /// Ramp the outputs to 0 V and stop the daemon.
     Shutdown {
         #[command(flatten)]
@@ -477,7 +551,100 @@ fn status_text(r: &StatusReport, raw: &Value) -> String {
     if let Some(e) = raw.get("recording_error").and_then(Value::as_str) {
         out.push_str(&format!("recording ERROR: {e}\n"));
     }
+    if let Some(us) = raw.get("compute_delay_us").and_then(Value::as_u64) {
+        if us > 0 {
+            out.push_str(&format!("DEBUG: compute delay of {us} us in every tick\n"));
+        }
+    }
+    if let Some(ms) = raw.get("logger_stall_ms").and_then(Value::as_u64) {
+        if ms > 0 {
+            out.push_str(&format!(
+                "DEBUG: the logger sleeps {ms} ms after every batch\n"
+            ));
+        }
+    }
     out
+}
+
+/// The request fields of `sim fault`.
+pub fn fault_fields(a: &FaultArgs) -> Result<Map<String, Value>> {
+    let kind = a.kind.as_str();
+    let single = !matches!(kind, "table" | "clear");
+    if !single && (a.start != 0 || a.ticks.is_some() || a.from_start) {
+        bail!("sim fault {kind}: --start, --ticks, --every and --from-start apply to a single fault (adc-read-error, ...), not to {kind}");
+    }
+    if a.rail.is_some() && kind != "uo-at-rail" {
+        bail!("sim fault {kind}: --rail applies to uo-at-rail only");
+    }
+    if a.rms.is_some() && kind != "noise-burst" {
+        bail!("sim fault {kind}: --rms applies to noise-burst only");
+    }
+    if a.table.is_some() && kind != "table" {
+        bail!(
+            "sim fault {kind} takes no table: give the fault's window with --start/--ticks, or use `sim fault table '...'`"
+        );
+    }
+    let mut window = Map::new();
+    window.insert("start_tick".into(), json!(a.start));
+    if let Some(n) = a.ticks {
+        window.insert("ticks".into(), json!(n));
+    }
+    if let Some(n) = a.every {
+        window.insert("repeat_every_ticks".into(), json!(n));
+    }
+    let window = Value::Object(window);
+    let faults = match kind {
+        "clear" => None,
+        "table" => {
+            let text = a.table.as_deref().ok_or_else(|| {
+                anyhow!("sim fault table: give the table, e.g. 'adc_read_error = {{ start_tick = 0, ticks = 20 }}', or a file holding it")
+            })?;
+            let text = if Path::new(text).is_file() {
+                std::fs::read_to_string(text).with_context(|| format!("reading {text}"))?
+            } else {
+                text.to_string()
+            };
+            let t: toml::Table = toml::from_str(&text)
+                .map_err(|e| anyhow!("sim fault table: not a TOML table: {e}"))?;
+            Some(serde_json::to_value(t)?)
+        }
+        "adc-read-error" => Some(json!({ "adc_read_error": window })),
+        "dac-write-error" => Some(json!({ "dac_write_error": window })),
+        "uo-stuck" => Some(json!({ "uo_stuck": window })),
+        "uo-at-rail" => Some(json!({ "uo_at_rail": {
+            "window": window,
+            "rail": a.rail.as_deref().unwrap_or("positive"),
+        }})),
+        _ => {
+            let rms = a
+                .rms
+                .as_deref()
+                .ok_or_else(|| anyhow!("sim fault noise-burst needs --rms, e.g. --rms 50mV"))?;
+            let rms_v =
+                parse_expect("--rms", rms, Dimension::Voltage).map_err(|e| anyhow!("{e}"))?;
+            Some(json!({ "noise_burst": { "window": window, "rms_v": rms_v } }))
+        }
+    };
+    Ok(fields(&[
+        ("faults", faults),
+        ("clear", (kind == "clear").then_some(json!(true))),
+        ("origin", a.from_start.then(|| json!("start"))),
+        ("channel", a.channel.map(|c| json!(c))),
+    ]))
+}
+
+/// `80us` -> 80 (us), bounded by `max` in `unit`s.
+fn duration_in(text: &str, what: &str, unit_s: f64, unit: &str, max: u64) -> Result<u64> {
+    let s = if text.trim() == "0" {
+        0.0
+    } else {
+        parse_expect(what, text, Dimension::Time).map_err(|e| anyhow!("{e}"))?
+    };
+    let n = (s / unit_s).round();
+    if !(n >= 0.0 && n <= max as f64) {
+        bail!("{what} {text} is out of range: 0 to {max} {unit}");
+    }
+    Ok(n as u64)
 }
 
 fn status_of(v: &Value) -> Result<StatusReport> {
@@ -507,7 +674,17 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
                 print!("{}", status_text(&status_of(&v)?, &v));
             }
         }
-        DaemonCmd::Stats { conn } => {
+        DaemonCmd::Stats {
+            histograms: true,
+            conn,
+        } => {
+            let v = simple(&conn, "latency-histograms", Map::new())?;
+            println!("{}", serde_json::to_string(&v)?);
+        }
+        DaemonCmd::Stats {
+            histograms: false,
+            conn,
+        } => {
             let v = simple(&conn, "status", Map::new())?;
             let s = status_of(&v)?;
             match s.timing {
@@ -692,6 +869,36 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
                 print_ack(&format!("object at {position}, {stiffness} N/m"));
             }
         }
+        DaemonCmd::Sim(SimCmd::Fault(a)) => {
+            let f = fault_fields(&a)?;
+            let what = match a.kind.as_str() {
+                "clear" => "faults cleared".to_string(),
+                _ => format!(
+                    "fault table set: {}",
+                    f.get("faults").map(Value::to_string).unwrap_or_default()
+                ),
+            };
+            simple(&a.conn, "sim-fault", f)?;
+            print_ack(&what);
+        }
+        DaemonCmd::Debug(DebugCmd::Delay { delay, conn }) => {
+            let us = duration_in(&delay, "delay", 1e-6, "us", 10_000)?;
+            simple(
+                &conn,
+                "debug-delay",
+                fields(&[("compute_delay_us", Some(json!(us)))]),
+            )?;
+            print_ack(&format!("compute delay {us} us per tick"));
+        }
+        DaemonCmd::Debug(DebugCmd::LoggerStall { stall, conn }) => {
+            let ms = duration_in(&stall, "stall", 1e-3, "ms", 10_000)?;
+            simple(
+                &conn,
+                "debug-logger-stall",
+                fields(&[("stall_ms", Some(json!(ms)))]),
+            )?;
+            print_ack(&format!("logger stall {ms} ms per batch"));
+        }
         DaemonCmd::Shutdown { conn } => {
             simple(&conn, "shutdown", Map::new())?;
             print_ack("shutting down (outputs ramp to 0 V)");
@@ -722,10 +929,10 @@ pub fn subscribe(path: &Path, rate_hz: f64) -> Result<Client> {
 }
 
 /// The metrics to compute for a daemon recording, read from the recording itself. A segment
-/// is a run of rows with the same mode and contact flag (the observer's); each segment of
-/// channel 0 longer than 20 ms is an estimation-error window. Every change of `y_ref_m` of
-/// at least 10 nm while in control is a step, evaluated up to the next change or the end of
-/// its segment.
+/// is a run of rows with the same mode and contact (the observer's flag, or a true force on
+/// the simulated plant); each segment of channel 0 longer than 20 ms is an estimation-error
+/// window. Every change of `y_ref_m` of at least 10 nm while in control is a step, evaluated
+/// up to the next change or the end of its segment.
 pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> {
     use selfsense_record::{MetricsSpec, StepWindow, Window};
     use selfsense_telemetry::{events, Mode};
@@ -791,14 +998,18 @@ pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> 
             );
         }
         let ch = &mut chans[c];
-        ch.last_t = f.t_s;
-        let contact = f.events & events::CONTACT != 0;
+        // A segment (and the step inside it) ends where the contact changes: the one the
+        // observer reports, or on the simulated plant the true one (a force appears), so a
+        // step's window never runs into an object the observer has not seen yet.
+        let contact =
+            f.events & events::CONTACT != 0 || (f.f_true_n.is_finite() && f.f_true_n != 0.0);
         let changed = ch
             .seg
             .is_none_or(|s| s.mode != f.mode || s.contact != contact);
         if changed {
-            close_seg(&mut spec, c, ch.seg, f.t_s);
-            close_step(&mut spec, ch.step.take(), f.t_s);
+            // The windows end on the segment's last row: this row belongs to the next one.
+            close_seg(&mut spec, c, ch.seg, ch.last_t);
+            close_step(&mut spec, ch.step.take(), ch.last_t);
             ch.seg = Some(Seg {
                 mode: f.mode,
                 contact,
@@ -808,11 +1019,12 @@ pub fn spec_from_recording(csv: &Path) -> Result<selfsense_record::MetricsSpec> 
         if f.mode == Mode::Control && f.y_ref_m.is_finite() {
             let prev = ch.last_ref;
             if !changed && prev.is_finite() && (f.y_ref_m - prev).abs() > 1e-12 {
-                close_step(&mut spec, ch.step.take(), f.t_s);
+                close_step(&mut spec, ch.step.take(), ch.last_t);
                 ch.step = Some((f.t_s, prev, f.y_ref_m));
             }
         }
         ch.last_ref = f.y_ref_m;
+        ch.last_t = f.t_s;
     }
     for (c, ch) in chans.iter_mut().enumerate() {
         close_step(&mut spec, ch.step.take(), ch.last_t);
@@ -871,4 +1083,219 @@ pub fn summary_text(s: &selfsense_record::Summary) -> String {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use selfsense_proto::request::{Command, FaultOrigin, Request};
+    use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
+    use selfsense_telemetry::{Frame, Mode};
+
+    /// A daemon-like recording at 20 kHz: control at 0 um, a step to 10 um at 0.1 s, a true
+    /// contact force from 0.3 s (the observer reports no contact), a step back at 0.5 s.
+    fn recording(dir: &Path) -> PathBuf {
+        let info = RecordingInfo {
+            experiment: "spec".into(),
+            software_version: "test".into(),
+            sample_rate_hz: 20_000.0,
+            channels: vec![0],
+            config: String::new(),
+        };
+        let mut rec = CsvRecorder::create(dir, "r", &info, RecorderOptions::ATOMIC).unwrap();
+        for tick in 0..14_000u64 {
+            let t = tick as f64 / 20_000.0;
+            let y_ref = if (0.1..0.5).contains(&t) { 10e-6 } else { 0.0 };
+            let force = if (0.3..0.6).contains(&t) { 1e-3 } else { 0.0 };
+            rec.write_frame(&Frame {
+                tick,
+                t_s: t,
+                mode: Mode::Control,
+                y_ref_m: y_ref,
+                y_hat_m: y_ref,
+                y_true_m: y_ref,
+                f_true_n: force,
+                ..Frame::EMPTY
+            })
+            .unwrap();
+        }
+        rec.finish().unwrap().csv_path
+    }
+
+    #[test]
+    fn a_step_window_ends_where_the_true_contact_starts() {
+        let dir = tempfile::tempdir().unwrap();
+        let spec = spec_from_recording(&recording(dir.path())).unwrap();
+        let steps: Vec<_> = spec
+            .steps
+            .iter()
+            .map(|s| (s.t_start_s, s.t_end_s, s.to_m))
+            .collect();
+        assert_eq!(steps.len(), 2, "{steps:?}");
+        // The 0 -> 10 um step is evaluated up to the last row before the contact at 0.3 s,
+        // not to 0.5 s.
+        let last = |t: f64| t - 1.0 / 20_000.0;
+        assert!((steps[0].0 - 0.1).abs() < 1e-9 && (steps[0].1 - last(0.3)).abs() < 1e-9);
+        assert_eq!(steps[0].2, 10e-6);
+        // The step back at 0.5 s happens in contact and ends where the force goes, 0.6 s.
+        assert!((steps[1].0 - 0.5).abs() < 1e-9 && (steps[1].1 - last(0.6)).abs() < 1e-9);
+        let names: Vec<_> = spec.error_windows.iter().map(|w| w.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "control 0.000-0.300 s",
+                "control contact 0.300-0.600 s",
+                "control 0.600-0.700 s"
+            ]
+        );
+    }
+
+    fn args(kind: &str) -> FaultArgs {
+        FaultArgs {
+            kind: kind.into(),
+            table: None,
+            start: 0,
+            ticks: None,
+            every: None,
+            from_start: false,
+            rail: None,
+            rms: None,
+            channel: None,
+            conn: Conn { socket: None },
+        }
+    }
+
+    /// What the daemon would decode from the CLI's fields.
+    fn decoded(f: Map<String, Value>) -> Command {
+        let mut m = Map::new();
+        m.insert("v".into(), json!(1));
+        m.insert("cmd".into(), json!("sim-fault"));
+        m.extend(f);
+        Request::from_value(&Value::Object(m)).unwrap().command
+    }
+
+    fn table(c: Command) -> (Value, FaultOrigin, Option<u8>) {
+        match c {
+            Command::SimFault {
+                faults,
+                origin,
+                channel,
+            } => (faults.map_or(Value::Null, Value::Object), origin, channel),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn sim_fault_forms_send_the_config_table() {
+        let a = FaultArgs {
+            start: 100,
+            ticks: Some(20),
+            every: Some(1000),
+            channel: Some(1),
+            ..args("adc-read-error")
+        };
+        let (t, origin, channel) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(
+            t,
+            json!({"adc_read_error": {"start_tick": 100, "ticks": 20, "repeat_every_ticks": 1000}})
+        );
+        assert_eq!((origin, channel), (FaultOrigin::Now, Some(1)));
+        let a = FaultArgs {
+            from_start: true,
+            ..args("uo-stuck")
+        };
+        let (t, origin, _) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(t, json!({"uo_stuck": {"start_tick": 0}}));
+        assert_eq!(origin, FaultOrigin::Start);
+        let a = FaultArgs {
+            rail: Some("negative".into()),
+            ticks: Some(20),
+            ..args("uo-at-rail")
+        };
+        let (t, _, _) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(
+            t,
+            json!({"uo_at_rail": {"window": {"start_tick": 0, "ticks": 20}, "rail": "negative"}})
+        );
+        let a = FaultArgs {
+            rms: Some("50mV".into()),
+            ticks: Some(2000),
+            ..args("noise-burst")
+        };
+        let (t, _, _) = table(decoded(fault_fields(&a).unwrap()));
+        let rms = t["noise_burst"]["rms_v"].as_f64().unwrap();
+        assert!((rms - 0.05).abs() < 1e-15, "{t}");
+        let (t, _, _) = table(decoded(fault_fields(&args("dac-write-error")).unwrap()));
+        assert_eq!(t, json!({"dac_write_error": {"start_tick": 0}}));
+        let a = FaultArgs {
+            table: Some(
+                "adc_read_error = { start_tick = 5, ticks = 2 }\nnoise_burst = { window = { \
+                 start_tick = 0 }, rms_v = 0.01 }"
+                    .into(),
+            ),
+            ..args("table")
+        };
+        let (t, _, _) = table(decoded(fault_fields(&a).unwrap()));
+        assert_eq!(
+            t,
+            json!({"adc_read_error": {"start_tick": 5, "ticks": 2},
+                   "noise_burst": {"window": {"start_tick": 0}, "rms_v": 0.01}})
+        );
+        let (t, _, _) = table(decoded(fault_fields(&args("clear")).unwrap()));
+        assert_eq!(t, Value::Null);
+    }
+
+    #[test]
+    fn sim_fault_bad_arguments_say_what_is_wrong() {
+        let e = |a: FaultArgs| fault_fields(&a).unwrap_err().to_string();
+        assert!(e(args("noise-burst")).contains("needs --rms"));
+        assert!(e(FaultArgs {
+            rms: Some("50".into()),
+            ..args("noise-burst")
+        })
+        .contains("no unit"));
+        assert!(e(FaultArgs {
+            rms: Some("5um".into()),
+            ..args("noise-burst")
+        })
+        .contains("voltage"));
+        assert!(e(FaultArgs {
+            rail: Some("negative".into()),
+            ..args("uo-stuck")
+        })
+        .contains("--rail applies to uo-at-rail only"));
+        assert!(e(FaultArgs {
+            ticks: Some(3),
+            ..args("clear")
+        })
+        .contains("not to clear"));
+        assert!(e(args("table")).contains("give the table"));
+        assert!(e(FaultArgs {
+            table: Some("x = ".into()),
+            ..args("table")
+        })
+        .contains("not a TOML table"));
+        assert!(e(FaultArgs {
+            table: Some("a = 1".into()),
+            ..args("uo-stuck")
+        })
+        .contains("takes no table"));
+    }
+
+    #[test]
+    fn debug_durations_take_units_and_bounds() {
+        assert_eq!(
+            duration_in("80us", "delay", 1e-6, "us", 10_000).unwrap(),
+            80
+        );
+        assert_eq!(duration_in("0", "delay", 1e-6, "us", 10_000).unwrap(), 0);
+        assert_eq!(
+            duration_in("0.2 s", "stall", 1e-3, "ms", 10_000).unwrap(),
+            200
+        );
+        let e = duration_in("20ms", "delay", 1e-6, "us", 10_000).unwrap_err();
+        assert!(e.to_string().contains("0 to 10000 us"), "{e}");
+        let e = duration_in("80", "delay", 1e-6, "us", 10_000).unwrap_err();
+        assert!(e.to_string().contains("no unit"), "{e}");
+    }
 }

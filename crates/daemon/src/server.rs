@@ -1,5 +1,8 @@
 //! The control socket: a Unix stream socket speaking the line-delimited JSON protocol of
-//! `selfsense-proto` (v1), plus two daemon extensions (`sim-contact`, `clear-fault`).
+//! `selfsense-proto` (v1), which also decodes the daemon's extensions
+//! ([`EXTENSION_COMMANDS`]): the simulated scene and faults (`sim-contact`, `sim-fault`),
+//! `contact-mode`, `clear-fault`, and the debug switches behind `daemon.debug_commands`
+//! (`debug-panic`, `debug-delay`, `debug-logger-stall`).
 //!
 //! One accept thread; one thread per client, at most `max_clients` (more are answered with
 //! an error and closed). Every request is validated and prepared here, off the RT thread:
@@ -20,14 +23,14 @@ use std::time::{Duration, Instant};
 
 use selfsense_engine::{Command as EngineCommand, Table, Waveform as EngineWave};
 use selfsense_proto::request::{
-    Command, Mode as ProtoMode, RampPace, RecordFormat, Reference, Request, Signal, Waveform,
+    Command, FaultOrigin, Mode as ProtoMode, RampPace, RecordFormat, Reference, Request, Signal,
+    Waveform,
 };
 use selfsense_proto::status::{
-    ChannelStatus, ContactState, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
-    StatusReport,
+    ChannelStatus, ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant,
+    RecordingInfo as ProtoRec, StatusReport,
 };
 use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
-use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
 use selfsense_record::RecordingInfo;
 use selfsense_rt::ring::CommandSender;
@@ -37,11 +40,14 @@ use selfsense_telemetry::{events, Mode};
 use serde_json::Value;
 
 use crate::logger::{LoggerMsg, LoggerShared};
-use crate::task::{FaultCause, RtCommand, RtShared, SimContact};
+use crate::task::{FaultCause, RtCommand, RtShared, SimContact, MAX_COMPUTE_DELAY_US};
 
-/// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS`.
-pub const EXTENSION_COMMANDS: &[&str] =
-    &["sim-contact", "contact-mode", "clear-fault", "debug-panic"];
+/// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS` (decoded by the
+/// protocol crate like the others).
+pub use selfsense_proto::request::EXTENSION_COMMANDS;
+
+/// The simulated object's stiffness when `sim-contact` gives none, N/m.
+pub const DEFAULT_K_ENV_N_PER_M: f64 = 2000.0;
 
 /// The largest reference file read, bytes.
 pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
@@ -248,6 +254,8 @@ impl ServerCtx {
             "last_recording": rec.last.map(|p| p.display().to_string()),
             "recording_hdf5": rec.hdf5.map(|p| p.display().to_string()),
             "modes": modes.iter().map(|m| m.as_str()).collect::<Vec<_>>(),
+            "compute_delay_us": self.rt.compute_delay_us(),
+            "logger_stall_ms": self.logger.stall_ms.load(Ordering::Acquire),
         });
         (report, extra)
     }
@@ -512,6 +520,65 @@ impl ServerCtx {
                 let _ = tx.send(MainEvent::Shutdown);
                 Ok(Payload::Ack)
             }
+            Command::SimContact {
+                position_m,
+                k_env_n_per_m,
+                channel,
+            } => self.sim_contact(*position_m, *k_env_n_per_m, *channel),
+            Command::SimFault {
+                faults,
+                origin,
+                channel,
+            } => self.sim_fault(faults.as_ref(), *origin, *channel),
+            Command::ContactMode { mode, channel } => {
+                self.check_channel(*channel)?;
+                // The protocol's three names are the config's.
+                let mode =
+                    selfsense_config::parse_contact_mode(mode.as_str()).ok_or_else(|| {
+                        err(
+                            ErrorCode::Internal,
+                            "contact mode without an engine meaning",
+                        )
+                    })?;
+                self.send(RtCommand::Engine(EngineCommand::SetContactMode {
+                    channel: *channel,
+                    mode,
+                }))?;
+                Ok(Payload::Ack)
+            }
+            Command::ClearFault => {
+                self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
+                Ok(Payload::Ack)
+            }
+            Command::LatencyHistograms => {
+                let t = self.stats.snapshot();
+                Ok(Payload::LatencyHistograms(LatencyHistograms {
+                    period_ns: t.period_ns,
+                    ticks: t.ticks,
+                    overruns: t.overruns,
+                    wake_lateness: self.stats.lateness().nonzero_buckets(),
+                    compute: self.stats.compute().nonzero_buckets(),
+                }))
+            }
+            Command::DebugPanic => {
+                self.debug_allowed(&req.command)?;
+                self.send(RtCommand::DebugPanic)?;
+                Ok(Payload::Ack)
+            }
+            Command::DebugDelay { compute_delay_us } => {
+                self.debug_allowed(&req.command)?;
+                self.send(RtCommand::DebugDelay {
+                    us: (*compute_delay_us).min(MAX_COMPUTE_DELAY_US),
+                })?;
+                Ok(Payload::Ack)
+            }
+            Command::DebugLoggerStall { stall_ms } => {
+                self.debug_allowed(&req.command)?;
+                self.logger_send(LoggerMsg::DebugStall {
+                    per_batch: Duration::from_millis(*stall_ms),
+                })?;
+                Ok(Payload::Ack)
+            }
             other => Err(err(
                 ErrorCode::UnknownCommand,
                 format!(
@@ -522,152 +589,87 @@ impl ServerCtx {
         }
     }
 
-    fn extension(
+    /// `sim-contact`: moves (or removes) the simulated object.
+    fn sim_contact(
         &self,
-        cmd: &str,
-        map: &serde_json::Map<String, Value>,
+        position_m: Option<f64>,
+        k_env_n_per_m: Option<f64>,
+        channel: Option<u8>,
     ) -> Result<Payload, ErrorBody> {
-        let allowed: &[&str] = match cmd {
-            "sim-contact" => &["channel", "position", "k_env_n_per_m"],
-            "contact-mode" => &["channel", "mode"],
-            _ => &[],
-        };
-        for k in map.keys() {
-            if !["v", "id", "cmd"].contains(&k.as_str()) && !allowed.contains(&k.as_str()) {
-                let takes = if allowed.is_empty() {
-                    "it takes no fields besides v, id, cmd".to_string()
-                } else {
-                    format!("allowed fields are v, id, cmd, {}", allowed.join(", "))
-                };
-                return Err(err(
-                    ErrorCode::UnknownField,
-                    format!("unknown field '{}' for command '{cmd}': {takes}", clip(k)),
-                ));
-            }
+        if self.backend != "sim" {
+            return Err(err(
+                ErrorCode::NotPermitted,
+                format!(
+                    "sim-contact moves the simulated object: this daemon drives the {} backend",
+                    self.backend
+                ),
+            ));
         }
-        if self.stopping.load(Ordering::Acquire) {
-            return Err(err(ErrorCode::BadState, "the daemon is shutting down"));
+        let range = self.check_channel(channel)?;
+        let contact = position_m.map(|y| SimContact {
+            y_c_m: y,
+            k_env_n_per_m: k_env_n_per_m.unwrap_or(DEFAULT_K_ENV_N_PER_M),
+        });
+        for ch in range {
+            self.send(RtCommand::SimContact {
+                channel: ch as u8,
+                contact,
+            })?;
         }
-        let channel = match map.get("channel") {
-            None | Some(Value::Null) => None,
-            Some(v) => match v.as_u64() {
-                Some(c) if c <= 255 => Some(c as u8),
-                _ => {
-                    return Err(err(
-                        ErrorCode::BadField,
-                        format!("field 'channel' of '{cmd}' must be a non-negative integer"),
-                    ))
-                }
-            },
+        Ok(Payload::Ack)
+    }
+
+    /// `sim-fault`: replaces the fault table of the simulated channel(s), checked here against
+    /// the simulated plant's type.
+    fn sim_fault(
+        &self,
+        table: Option<&serde_json::Map<String, Value>>,
+        origin: FaultOrigin,
+        channel: Option<u8>,
+    ) -> Result<Payload, ErrorBody> {
+        if self.backend != "sim" {
+            return Err(err(
+                ErrorCode::NotPermitted,
+                format!(
+                    "sim-fault injects faults into the simulated plant: this daemon drives the \
+                     {} backend",
+                    self.backend
+                ),
+            ));
+        }
+        let range = self.check_channel(channel)?;
+        let faults = match table {
+            None => selfsense_plant::FaultInjection::default(),
+            Some(t) => {
+                let f: selfsense_plant::FaultInjection =
+                    serde_json::from_value(Value::Object(t.clone()))
+                        .map_err(|e| err(ErrorCode::BadValue, format!("faults: {e}")))?;
+                f.validate("faults")
+                    .map_err(|e| err(ErrorCode::BadValue, e.to_string()))?;
+                f
+            }
         };
-        match cmd {
-            "debug-panic" => {
-                if !self.debug_commands {
-                    return Err(err(
-                        ErrorCode::NotPermitted,
-                        "debug-panic is for tests: set daemon.debug_commands = true",
-                    ));
-                }
-                self.send(RtCommand::DebugPanic)?;
-                Ok(Payload::Ack)
-            }
-            "contact-mode" => {
-                self.check_channel(channel)?;
-                let text = match map.get("mode") {
-                    Some(Value::String(s)) => s.as_str(),
-                    Some(_) => {
-                        return Err(err(
-                            ErrorCode::BadField,
-                            "field 'mode' of 'contact-mode' must be a string",
-                        ))
-                    }
-                    None => {
-                        return Err(err(
-                            ErrorCode::MissingField,
-                            "command 'contact-mode' needs field 'mode'",
-                        ))
-                    }
-                };
-                let mode = selfsense_config::parse_contact_mode(text).ok_or_else(|| {
-                    err(
-                        ErrorCode::BadValue,
-                        format!(
-                            "contact mode '{}' is not one: use auto, free or contact",
-                            clip(text)
-                        ),
-                    )
-                })?;
-                self.send(RtCommand::Engine(EngineCommand::SetContactMode {
-                    channel,
-                    mode,
-                }))?;
-                Ok(Payload::Ack)
-            }
-            "clear-fault" => {
-                self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
-                Ok(Payload::Ack)
-            }
-            _ => {
-                if self.backend != "sim" {
-                    return Err(err(
-                        ErrorCode::NotPermitted,
-                        format!(
-                            "sim-contact moves the simulated object: this daemon drives the \
-                             {} backend",
-                            self.backend
-                        ),
-                    ));
-                }
-                let channel =
-                    match map.get("channel") {
-                        None | Some(Value::Null) => None,
-                        Some(v) => match v.as_u64() {
-                            Some(c) if c <= 255 => Some(c as u8),
-                            _ => return Err(err(
-                                ErrorCode::BadField,
-                                "field 'channel' of 'sim-contact' must be a non-negative integer",
-                            )),
-                        },
-                    };
-                let range = self.check_channel(channel)?;
-                let contact = match map.get("position") {
-                    None | Some(Value::Null) => None,
-                    Some(Value::String(s)) => {
-                        let y = parse_expect("position", s, Dimension::Length)
-                            .map_err(|e| err(ErrorCode::BadValue, e.to_string()))?;
-                        let k = match map.get("k_env_n_per_m") {
-                            None | Some(Value::Null) => 2000.0,
-                            Some(v) => match v.as_f64() {
-                                Some(k) if k.is_finite() && k >= 0.0 => k,
-                                _ => {
-                                    return Err(err(
-                                        ErrorCode::BadValue,
-                                        "k_env_n_per_m must be a number >= 0 (N/m)",
-                                    ))
-                                }
-                            },
-                        };
-                        Some(SimContact {
-                            y_c_m: y,
-                            k_env_n_per_m: k,
-                        })
-                    }
-                    Some(_) => {
-                        return Err(err(
-                            ErrorCode::BadField,
-                            "field 'position' of 'sim-contact' must be a string with a unit \
-                             (\"8um\"), or null to remove the object",
-                        ))
-                    }
-                };
-                for ch in range {
-                    self.send(RtCommand::SimContact {
-                        channel: ch as u8,
-                        contact,
-                    })?;
-                }
-                Ok(Payload::Ack)
-            }
+        for ch in range {
+            self.send(RtCommand::SimFaults {
+                channel: ch as u8,
+                faults,
+                from_now: origin == FaultOrigin::Now,
+            })?;
+        }
+        Ok(Payload::Ack)
+    }
+
+    fn debug_allowed(&self, cmd: &Command) -> Result<(), ErrorBody> {
+        if self.debug_commands {
+            Ok(())
+        } else {
+            Err(err(
+                ErrorCode::NotPermitted,
+                format!(
+                    "{} is for tests: set daemon.debug_commands = true",
+                    cmd.name()
+                ),
+            ))
         }
     }
 
@@ -679,18 +681,6 @@ impl ServerCtx {
     ) -> Option<String> {
         if line.iter().all(|b| b.is_ascii_whitespace()) {
             return None;
-        }
-        // Extensions first: a JSON object whose cmd is one of ours, with v = 1.
-        if let Ok(Value::Object(map)) = serde_json::from_slice::<Value>(line) {
-            if let Some(Value::String(cmd)) = map.get("cmd") {
-                if EXTENSION_COMMANDS.contains(&cmd.as_str())
-                    && map.get("v").and_then(Value::as_u64) == Some(1)
-                {
-                    let id = map.get("id").and_then(Value::as_u64);
-                    let out = self.extension(cmd, &map);
-                    return Some(ServerMessage::Response { id, outcome: out }.encode_line());
-                }
-            }
         }
         let req = match Request::decode(line) {
             Ok(r) => r,
@@ -728,14 +718,6 @@ impl ServerCtx {
             }
             .encode_line(),
         )
-    }
-}
-
-fn clip(s: &str) -> String {
-    if s.chars().count() > 64 {
-        s.chars().take(64).collect::<String>() + "..."
-    } else {
-        s.to_string()
     }
 }
 
