@@ -162,11 +162,12 @@ impl ServerCtx {
                 self.rt.fault_overruns(),
                 self.overrun_limit
             ),
-            FaultCause::Engine => {
-                "a channel faulted (non-finite estimate or repeated I/O errors): outputs \
-                 ramped to 0 V"
-                    .into()
-            }
+            FaultCause::Engine => match self.rt.engine_fault() {
+                Some(r) => format!("{r}: outputs ramped to 0 V"),
+                None => "a channel faulted (non-finite estimate or repeated I/O errors): \
+                         outputs ramped to 0 V"
+                    .into(),
+            },
             FaultCause::Commanded => "fault commanded".into(),
             FaultCause::None => "fault".into(),
         }

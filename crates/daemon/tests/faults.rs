@@ -54,7 +54,11 @@ fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
     d.ok(&["sim", "fault", "adc-read-error"]);
     let st = d.wait_status("the read-error fault", |s| state(s) == "fault");
     let reason = st["loop_state"]["reason"].as_str().unwrap_or("");
-    assert!(reason.contains("repeated I/O errors"), "{st}");
+    // The engine's first cause, not a generic text.
+    assert!(
+        reason.starts_with("repeated ADC read errors: outputs ramped to 0 V"),
+        "{st}"
+    );
     // Mode commands are refused while in fault.
     let e = d.fails(&["mode", "observe"]);
     assert!(e.contains("clear it first"), "{e}");
