@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 use selfsense_control::{ControllerSpec, OutputLimits};
 use selfsense_dsp::{ContinuousTf, Discretisation};
 use selfsense_observer::{
-    ContactMode, ContactParams, DynamicsForm, FilterSpec, ForceCorrection, ObserverParams,
+    ChargeAmpInput, ContactMode, ContactParams, DynamicsForm, FilterSpec, ForceCorrection,
+    ObserverParams,
 };
 use serde::Deserialize;
 
@@ -149,11 +150,19 @@ pub struct RawObserver {
     pub force_correction: String,
     /// `loop` or `rational`.
     pub dynamics: String,
+    /// What the charge amplifier's slow dynamics act on in the force channel:
+    /// `quasi-static` (default) or `voltage` (MODEL.md's literal form).
+    #[serde(default = "default_charge_amp_input")]
+    pub charge_amp_dynamics_on: String,
     /// Contact detection.
     pub contact: RawContact,
     /// Bridge after a charge-amplifier reset, ms (default 1).
     #[serde(default = "default_settle_ms")]
     pub reset_settle_ms: f64,
+}
+
+fn default_charge_amp_input() -> String {
+    "quasi-static".into()
 }
 
 fn default_settle_ms() -> f64 {
@@ -512,6 +521,16 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
             ))
         }
     };
+    let charge_amp_input = match o.charge_amp_dynamics_on.as_str() {
+        "quasi-static" => ChargeAmpInput::QuasiStatic,
+        "voltage" => ChargeAmpInput::Voltage,
+        other => {
+            return Err(c.invalid(
+                "observer.charge_amp_dynamics_on",
+                format!("\"{other}\": use \"quasi-static\" or \"voltage\""),
+            ))
+        }
+    };
     let ct = &o.contact;
     let mode = parse_contact_mode(&ct.mode).ok_or_else(|| {
         c.invalid(
@@ -548,6 +567,7 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         hysteresis_weights_c_per_v: h.weights_c_per_v.clone(),
         creep,
         force_correction,
+        charge_amp_input,
         dynamics_form,
         contact: ContactParams {
             mode,
@@ -765,6 +785,29 @@ mod tests {
         let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
         assert!(
             e.contains("charge_amp.transfer.discretisation") && e.contains("bilinear"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn the_charge_amp_dynamics_input_defaults_to_quasi_static_and_is_checked() {
+        let q = |text: &str| parse_actuator(p(), text, &[]).map(|a| a.observer.charge_amp_input);
+        assert_eq!(q(PAPER).unwrap(), ChargeAmpInput::QuasiStatic);
+        let without = PAPER.replace("charge_amp_dynamics_on = \"quasi-static\"\n", "");
+        assert_ne!(without, PAPER);
+        assert_eq!(q(&without).unwrap(), ChargeAmpInput::QuasiStatic);
+        let literal = PAPER.replace(
+            "charge_amp_dynamics_on = \"quasi-static\"",
+            "charge_amp_dynamics_on = \"voltage\"",
+        );
+        assert_eq!(q(&literal).unwrap(), ChargeAmpInput::Voltage);
+        let bad = PAPER.replace(
+            "charge_amp_dynamics_on = \"quasi-static\"",
+            "charge_amp_dynamics_on = \"u\"",
+        );
+        let e = q(&bad).unwrap_err().to_string();
+        assert!(
+            e.contains("observer.charge_amp_dynamics_on") && e.contains("\"quasi-static\""),
             "{e}"
         );
     }

@@ -22,6 +22,22 @@ pub enum ForceCorrection {
     Paper,
 }
 
+/// What the charge amplifier's slow dynamics `C (H(s) - H(0))` act on in the force channel's
+/// creep charge `Q_cr` (observer-spec.md step 6; docs/observer-spec.md explains the choice).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ChargeAmpInput {
+    /// MODEL.md's literal form: on the voltage, `C (H(s) - H(0)) U`. Exact only while the
+    /// free charge is linear in U; after a fast step of a hysteretic actuator F_s carries
+    /// `C (H(s) - H(0)) (U_eq - U) / beta` while H's slow poles settle (0.24 mN at 0.1-0.2 s
+    /// after a 20 V step of the paper actuator).
+    Voltage,
+    /// On the model's quasi-static equivalent voltage `U_eq = (Gamma(U) + creep(U)) / (alpha
+    /// d_p)`, the input the charge amplifier really filters (MODEL.md section 6: the charge
+    /// is `(C_r - C H(s)) U_eq + ...`). Equal to [`Voltage`](Self::Voltage) for a linear
+    /// actuator without creep. The default.
+    QuasiStatic,
+}
+
 /// How the dynamics observer Delta is realised (both are the same discrete filter).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DynamicsForm {
@@ -96,6 +112,8 @@ pub struct ObserverParams {
     pub creep: Option<FilterSpec>,
     /// Corrected or paper form of the estimate.
     pub force_correction: ForceCorrection,
+    /// What `C (H(s) - H(0))` filters in the force channel.
+    pub charge_amp_input: ChargeAmpInput,
     /// Loop or rational realisation of Delta.
     pub dynamics_form: DynamicsForm,
     /// Contact detection and blending.
@@ -144,6 +162,7 @@ impl ObserverParams {
             hysteresis_weights_c_per_v: weights,
             creep: None,
             force_correction: ForceCorrection::Corrected,
+            charge_amp_input: ChargeAmpInput::QuasiStatic,
             dynamics_form: DynamicsForm::Loop,
             contact: ContactParams {
                 mode: ContactMode::Auto,

@@ -4,7 +4,7 @@
 use selfsense_dsp::{CompensatedSum, ContinuousTf, Discretisation, PrandtlIshlinskii, SosFilter};
 
 use crate::filters::{build, build_tf, finite, non_zero, positive};
-use crate::{ObserverError, ObserverParams};
+use crate::{ChargeAmpInput, ObserverError, ObserverParams};
 
 /// The charge side shared by both observers: measured charge, leakage, dielectric
 /// absorption.
@@ -141,6 +141,8 @@ pub struct StaticObserver {
     hd: SosFilter,
     creep: Option<SosFilter>,
     hysteresis: PrandtlIshlinskii,
+    /// `1 / (alpha d_p)`: free charge to `U_eq`, V/C; 0 to filter `U` itself.
+    inv_alpha_dp: f64,
 }
 
 /// The model parts of one tick.
@@ -178,6 +180,12 @@ impl StaticObserver {
             hd,
             creep,
             hysteresis,
+            inv_alpha_dp: match p.charge_amp_input {
+                ChargeAmpInput::Voltage => 0.0,
+                ChargeAmpInput::QuasiStatic => {
+                    1.0 / (alpha * non_zero("d_p_m_per_v", p.d_p_m_per_v)?)
+                }
+            },
         })
     }
 
@@ -186,12 +194,18 @@ impl StaticObserver {
     fn advance(&mut self, u: f64) -> Parts {
         let (l, qda) = self.charge.advance(u);
         let g = self.hysteresis.step(u);
-        let hd = self.hd.step(u);
         let cr = match &mut self.creep {
             Some(f) => f.step(u),
             None => 0.0,
         };
-        let qcr = qda - self.c * (hd - self.h0 * u) + cr;
+        // What H's slow dynamics act on: U_eq from the free-charge model, or U itself.
+        let x = if self.inv_alpha_dp != 0.0 {
+            (g + cr) * self.inv_alpha_dp
+        } else {
+            u
+        };
+        let hd = self.hd.step(x);
+        let qcr = qda - self.c * (hd - self.h0 * x) + cr;
         Parts { l, qda, qcr, g }
     }
 

@@ -14,7 +14,8 @@ use std::path::PathBuf;
 
 use selfsense_dsp::Complex;
 use selfsense_observer::{
-    CompleteObserver, ContactMode, DynamicsForm, DynamicsObserver, ForceCorrection, ObserverParams,
+    ChargeAmpInput, CompleteObserver, ContactMode, DynamicsForm, DynamicsObserver, ForceCorrection,
+    ObserverParams,
 };
 use serde_json::Value;
 
@@ -51,6 +52,8 @@ fn run_observer(file: &str, form: DynamicsForm) -> Vec<(&'static str, f64)> {
     let ts = num(meta, "Ts");
     let mut p = ObserverParams::paper_defaults(ts);
     p.dynamics_form = form;
+    // scripts/golden/generate.py implements MODEL.md's literal Q_cr: H's slow dynamics on U.
+    p.charge_amp_input = ChargeAmpInput::Voltage;
     // The golden runs force c (0 or 1, no detection, no blend): declared modes start there.
     let c = num(meta, "c");
     p.contact.mode = if c == 0.0 {
