@@ -6,10 +6,11 @@
 #   scripts/demo.sh [OUT_DIR]       (default: demo-out)
 #
 # The experiment: observe with a 10 V open-loop step, switch to control (bumpless), steps of
-# the displacement reference to 2 and 10 um, an object at 8 um pressed by the tip (force
-# estimated live), released, a ramp down to 2 um, back to observe, then shutdown (the
-# outputs ramp to 0 V). Prints the live view for a moment, a status, a table of step and
-# estimation metrics, and writes OUT_DIR/demo.csv (+ .meta.json, .timing.json),
+# the displacement reference to 2 and 10 um, an object at 8 um pressed by the tip (the
+# observer detects the contact itself from F_hat; the force is estimated live), released, a
+# ramp down to 2 um, back to observe, then shutdown (the outputs ramp to 0 V). Prints the
+# live view for a moment, a status, a table of step and estimation metrics, and writes
+# OUT_DIR/demo.csv (+ .meta.json, .timing.json),
 # OUT_DIR/summary.json and the PNG plots.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,7 +43,7 @@ s() { echo "\$ selfsense $*"; "$bin/selfsense" "$@"; }
 
 echo "== the experiment"
 s record start "$OUT/demo.csv"
-s contact-mode free                     # nothing touches the tip yet: the user declares it
+s contact-mode auto                     # the observer detects contact from F_hat (default)
 s ref 10V                               # observe: open-loop voltage step
 sleep 0.5
 s mode control                          # bumpless: holds the present estimate
@@ -51,13 +52,11 @@ s ref step 2um
 sleep 0.5
 s ref step 10um
 sleep 0.5
-s contact-mode auto                     # let the observer detect the contact
 s sim contact 8um --stiffness 2000      # an object at 8 um: the tip at 10 um presses it
 sleep 0.3
 s watch --plain --rate 20 --count 6     # y_hat, F_hat and U, live
 s sim contact off
 sleep 0.3
-s contact-mode free
 s ref ramp 2um --duration 300ms
 sleep 0.5
 s mode observe
