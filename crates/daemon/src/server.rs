@@ -597,15 +597,7 @@ impl ServerCtx {
         k_env_n_per_m: Option<f64>,
         channel: Option<u8>,
     ) -> Result<Payload, ErrorBody> {
-        if self.backend != "sim" {
-            return Err(err(
-                ErrorCode::NotPermitted,
-                format!(
-                    "sim-contact moves the simulated object: this daemon drives the {} backend",
-                    self.backend
-                ),
-            ));
-        }
+        self.sim_only("sim-contact moves the simulated object")?;
         let range = self.check_channel(channel)?;
         let contact = position_m.map(|y| SimContact {
             y_c_m: y,
@@ -620,6 +612,17 @@ impl ServerCtx {
         Ok(Payload::Ack)
     }
 
+    /// Refuses a simulated-plant command (`what` it does) on any other backend.
+    fn sim_only(&self, what: &str) -> Result<(), ErrorBody> {
+        if self.backend == "sim" {
+            return Ok(());
+        }
+        Err(err(
+            ErrorCode::NotPermitted,
+            format!("{what}: this daemon drives the {} backend", self.backend),
+        ))
+    }
+
     /// `sim-fault`: replaces the fault table of the simulated channel(s), checked here against
     /// the simulated plant's type.
     fn sim_fault(
@@ -628,16 +631,7 @@ impl ServerCtx {
         origin: FaultOrigin,
         channel: Option<u8>,
     ) -> Result<Payload, ErrorBody> {
-        if self.backend != "sim" {
-            return Err(err(
-                ErrorCode::NotPermitted,
-                format!(
-                    "sim-fault injects faults into the simulated plant: this daemon drives the \
-                     {} backend",
-                    self.backend
-                ),
-            ));
-        }
+        self.sim_only("sim-fault injects faults into the simulated plant")?;
         let range = self.check_channel(channel)?;
         let faults = match table {
             None => selfsense_plant::FaultInjection::default(),

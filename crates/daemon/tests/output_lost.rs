@@ -5,56 +5,19 @@
 
 mod common;
 
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
-
-use common::{
-    assert_ticks_accounted, model, read_recording, selfsense, selfsensed, serial, Daemon,
-};
+use common::{assert_ticks_accounted, read_recording, selfsense, serial, Daemon, Opts};
 use selfsense_telemetry::{events, Mode};
 
 /// The first failed write: 4 s into the run, time enough to start the recording.
 const FAULT_TICK: u64 = 80_000;
 
 fn start_with_plant_faults() -> Daemon {
-    let dir = tempfile::tempdir().expect("tempdir");
-    let socket = dir.path().join("selfsensed.sock");
-    let text = format!(
-        "[daemon]\nsocket = {socket:?}\nrecording_dir = {rec:?}\nring_frames = 262144\n\
-         overrun_limit = 0\nlock_memory = false\nclient_idle_timeout_s = 2.0\n\
-         [backend]\nkind = \"sim\"\n[backend.sim]\nseed = 3\n\
-         [backend.sim.plant.faults]\ndac_write_error = {{ start_tick = {FAULT_TICK} }}\n\
-         [[channel]]\nmodel = {model:?}\n",
-        rec = dir.path(),
-        model = model()
-    );
-    let cfg = dir.path().join("selfsensed.toml");
-    std::fs::write(&cfg, text).expect("writing the config");
-    let log = std::fs::File::create(dir.path().join("selfsensed.log")).expect("log");
-    let child = Command::new(selfsensed())
-        .arg("--config")
-        .arg(&cfg)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .expect("starting selfsensed");
-    let d = Daemon {
-        dir,
-        socket,
-        child: Some(child),
-        rate_hz: 20_000.0,
-    };
-    let t0 = Instant::now();
-    while !(d.socket.exists() && d.try_request(r#"{"v":1,"cmd":"status"}"#).is_ok()) {
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "selfsensed did not answer within 60 s:\n{}",
-            d.log()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    d
+    Daemon::start(Opts {
+        sim: format!(
+            "[backend.sim.plant.faults]\ndac_write_error = {{ start_tick = {FAULT_TICK} }}"
+        ),
+        ..Opts::default()
+    })
 }
 
 #[test]

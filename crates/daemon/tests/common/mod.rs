@@ -94,6 +94,8 @@ pub struct Opts {
     pub ring_frames: usize,
     /// Shell commands run before the daemon is exec'd (`ulimit -f 64;`), if any.
     pub shell_prefix: Option<String>,
+    /// Extra tables after `[backend.sim]` (a `[backend.sim.plant.faults]` table).
+    pub sim: String,
 }
 
 impl Default for Opts {
@@ -105,6 +107,7 @@ impl Default for Opts {
             overrun_limit: 0,
             ring_frames: 262_144,
             shell_prefix: None,
+            sim: String::new(),
         }
     }
 }
@@ -117,11 +120,12 @@ impl Daemon {
         let mut text = format!(
             "[daemon]\nsocket = {socket:?}\nrecording_dir = {rec:?}\nring_frames = {ring}\n\
              overrun_limit = {limit}\nlock_memory = false\nclient_idle_timeout_s = 2.0\n{extra}\n\
-             [backend]\nkind = \"sim\"\n[backend.sim]\nseed = 3\n",
+             [backend]\nkind = \"sim\"\n[backend.sim]\nseed = 3\n{sim}\n",
             rec = dir.path(),
             ring = opts.ring_frames,
             limit = opts.overrun_limit,
-            extra = opts.daemon
+            extra = opts.daemon,
+            sim = opts.sim
         );
         for _ in 0..opts.channels {
             text.push_str(&format!("[[channel]]\nmodel = {:?}\n", model()));
