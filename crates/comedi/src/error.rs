@@ -112,6 +112,13 @@ impl selfsense_hal::Error for ComediError {
     fn kind(&self) -> ErrorKind {
         self.kind
     }
+
+    /// Never: `comedi_do_insnlist` stops at the failing instruction, and the reads come
+    /// before the writes, so a failed read leaves every output at its last code too (and a
+    /// failed write may have left some of them there).
+    fn outputs_written(&self) -> bool {
+        false
+    }
 }
 
 /// Counts failed ticks in a row and classifies them. RT-safe: yes.
@@ -213,6 +220,11 @@ mod tests {
         assert_eq!(c.failure(1, 2, 5).kind, ErrorKind::Read); // stopped in the reads
         assert_eq!(c.failure(2, 2, 5).kind, ErrorKind::Write); // stopped in the writes
         assert_eq!(c.failure(-1, 2, 19).kind, ErrorKind::Disconnected); // ENODEV
+                                                                        // Whatever stopped the list, its writes did not all happen.
+        use selfsense_hal::Error as _;
+        for (done, errno) in [(-1, 5), (1, 5), (2, 5), (-1, 19)] {
+            assert!(!c.failure(done, 2, errno).outputs_written());
+        }
         let e = c.failure(-1, 2, 5);
         assert!(e.to_string().contains("errno 5"), "{e}");
         assert!(e.to_string().contains("Input/output error"), "{e}");

@@ -445,8 +445,9 @@ fn run_with<D: Backend>(
                 .map(|i| format!("channel {i} {:.3} V", e.confirmed_voltage(i)))
                 .collect();
             say(format!(
-                "ERROR: output lost: more than {} DAC write errors in a row; the DAC keeps \
-                 the last code it took ({}), so the piezo may still be under voltage. The \
+                "ERROR: output lost: more than {} failed exchanges in a row did not write the \
+                 outputs (DAC write errors, or reads that stop the transaction before its \
+                 writes); the DAC keeps the last code it took ({}), so the piezo may still be under voltage. The \
                  backend's safe state (0 V) was tried once and {}. Rely on the hardware \
                  interlock: disable the HV amplifier (its enable line) before touching the \
                  actuator, fix the DAQ, then restart selfsensed",

@@ -416,7 +416,8 @@ pub struct Engine<D: Daq> {
     auto_reset_fraction: Option<f64>,
     io_error_limit: u32,
     io_errors_in_a_row: u32,
-    /// Failed exchanges in a row whose error was a write (or the device gone).
+    /// Failed exchanges in a row that did not write the outputs
+    /// ([`selfsense_hal::Error::outputs_written`]).
     write_errors_in_a_row: u32,
     /// The previous exchange failed (its outputs may not have been written).
     io_error_before: bool,
@@ -570,7 +571,8 @@ impl<D: Daq> Engine<D> {
     }
 
     /// True when more than `io_error_limit` exchanges in a row failed to write (a write
-    /// error, or the device gone): the engine has faulted, but the DAC keeps the last code
+    /// error, the device gone, or a failed read on a backend whose transaction then stops
+    /// before its writes, as Comedi's does): the engine has faulted, but the DAC keeps the last code
     /// it took ([`confirmed_voltage`](Self::confirmed_voltage)) and the ramp to 0 V never
     /// reaches the piezo. The caller must treat the backend as lost: try
     /// [`Daq::safe_state`], stop, and rely on the hardware interlock (the HV amplifier's
@@ -720,10 +722,9 @@ impl<D: Daq> Engine<D> {
                 selfsense_hal::ErrorKind::Write => events::IO_WRITE_ERROR,
                 _ => events::IO_READ_ERROR,
             };
-            let write = matches!(
-                kind,
-                selfsense_hal::ErrorKind::Write | selfsense_hal::ErrorKind::Disconnected
-            );
+            // Outputs not written (a write error, a device gone, or a backend whose failed
+            // read stops the transaction): these count towards `output_lost`.
+            let write = !e.outputs_written();
             self.inputs = previous;
             self.io_errors_in_a_row = self.io_errors_in_a_row.saturating_add(1);
             self.write_errors_in_a_row = if write {
@@ -733,10 +734,11 @@ impl<D: Daq> Engine<D> {
             };
             self.io_error_before = true;
             if self.io_errors_in_a_row > self.io_error_limit {
-                self.fault_all(if write {
-                    FaultReason::WriteErrors
-                } else {
-                    FaultReason::ReadErrors
+                self.fault_all(match kind {
+                    selfsense_hal::ErrorKind::Read | selfsense_hal::ErrorKind::Saturated => {
+                        FaultReason::ReadErrors
+                    }
+                    _ => FaultReason::WriteErrors,
                 });
             }
         } else {
@@ -914,6 +916,98 @@ mod tests {
 
     fn run(e: &mut Engine<SimulatedPlant>, ticks: usize) -> Vec<Frame> {
         (0..ticks).flat_map(|_| e.tick().to_vec()).collect()
+    }
+
+    /// A backend whose transaction stops at a failed read, as Comedi's instruction list does:
+    /// from tick `from` every exchange fails before writing (the piezo keeps its voltage).
+    struct ReadStopsWrites {
+        plant: SimulatedPlant,
+        tick: u64,
+        from: u64,
+        written_on_error: bool,
+    }
+
+    #[derive(Debug)]
+    struct ReadFailed {
+        written: bool,
+    }
+
+    impl selfsense_hal::Error for ReadFailed {
+        fn kind(&self) -> selfsense_hal::ErrorKind {
+            selfsense_hal::ErrorKind::Read
+        }
+        fn outputs_written(&self) -> bool {
+            self.written
+        }
+    }
+
+    impl selfsense_hal::ErrorType for ReadStopsWrites {
+        type Error = ReadFailed;
+    }
+
+    impl Daq for ReadStopsWrites {
+        fn channels(&self) -> usize {
+            1
+        }
+        fn exchange(
+            &mut self,
+            outputs: &selfsense_hal::Outputs,
+            inputs: &mut selfsense_hal::Inputs,
+        ) -> Result<(), ReadFailed> {
+            self.tick += 1;
+            if self.tick > self.from {
+                return Err(ReadFailed {
+                    written: self.written_on_error,
+                });
+            }
+            self.plant
+                .exchange(outputs, inputs)
+                .map_err(|_| ReadFailed { written: false })
+        }
+    }
+
+    fn read_failures(written_on_error: bool) -> (Engine<ReadStopsWrites>, Vec<Frame>) {
+        let cfg = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/paper-actuator.toml"
+        ));
+        let plan = load_actuator(cfg, &["observer.contact.mode=free".into()]).unwrap();
+        let plant = SimulatedPlant::new(1.0 / plan.ts_s, &[PlantParams::default()]).unwrap();
+        let daq = ReadStopsWrites {
+            plant,
+            tick: 0,
+            from: 4_000,
+            written_on_error,
+        };
+        let mut e = Engine::new(daq, &[plan], EngineOptions::default()).unwrap();
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(20.0)),
+        });
+        let frames = (0..4_020).flat_map(|_| e.tick().to_vec()).collect();
+        (e, frames)
+    }
+
+    #[test]
+    fn read_errors_that_stop_the_writes_lose_the_outputs_after_the_limit() {
+        let (e, f) = read_failures(false);
+        // 10 failed exchanges are bridged, the 11th faults; the DAC kept 20 V all along.
+        assert!(f[4_009].events & events::IO_READ_ERROR != 0);
+        assert_eq!(f[4_009].mode, Mode::Observe);
+        assert_eq!(f[4_010].mode, Mode::Fault);
+        assert!(e.output_lost());
+        assert_eq!(e.fault_reason(), Some(FaultReason::ReadErrors));
+        assert!((e.confirmed_voltage(0) - 20.0).abs() < 1e-9);
+        // A backend that still writes on a read error (the simulated plant) is not lost: its
+        // ramp to 0 V reaches the piezo.
+        let (e, f) = read_failures(true);
+        assert_eq!(f[4_010].mode, Mode::Fault);
+        assert!(!e.output_lost());
+        assert_eq!(e.fault_reason(), Some(FaultReason::ReadErrors));
     }
 
     #[test]

@@ -83,6 +83,15 @@ pub enum ErrorKind {
 pub trait Error: Debug {
     /// The kind of this error, for generic handling.
     fn kind(&self) -> ErrorKind;
+
+    /// Whether this tick's outputs reached the hardware despite the error. The engine counts
+    /// the failed exchanges that did not write as "outputs lost" (the DAC keeps its last
+    /// code). The default trusts a read or saturation error to have written, and nothing
+    /// else; a backend whose transaction stops at the first error (Comedi's instruction
+    /// list: reads first, then writes) says `false` for every error.
+    fn outputs_written(&self) -> bool {
+        matches!(self.kind(), ErrorKind::Read | ErrorKind::Saturated)
+    }
 }
 
 impl Error for core::convert::Infallible {

@@ -311,7 +311,9 @@ impl Daq for SimulatedPlant {
     /// [`Daq::channels`] are left as they are. RT-safe: yes.
     fn exchange(&mut self, outputs: &Outputs, inputs: &mut Inputs) -> Result<(), ExchangeError> {
         let tick = self.tick;
-        let mut first_error = None;
+        // A failed write is reported before a failed read: the engine must know the outputs
+        // did not all reach the piezos.
+        let (mut read_error, mut write_error) = (None, None);
         for (i, ch) in self.channels.iter_mut().enumerate() {
             if tick > 0 {
                 ch.advance();
@@ -319,16 +321,16 @@ impl Daq for SimulatedPlant {
             match ch.sample(tick, self.ts_s) {
                 Ok(v) => inputs.uo_volts[i] = v,
                 Err(e) => {
-                    first_error.get_or_insert(e);
+                    read_error.get_or_insert(e);
                 }
             }
             let relay = outputs.reset_relays & (1u8 << i) != 0;
             if let Err(e) = ch.latch(outputs.u_volts[i], relay, tick) {
-                first_error.get_or_insert(e);
+                write_error.get_or_insert(e);
             }
         }
         self.tick += 1;
-        match first_error {
+        match write_error.or(read_error) {
             None => Ok(()),
             Some(e) => Err(e),
         }
