@@ -54,6 +54,14 @@ cli status status
 cp /tmp/cli.txt /tmp/status-control.txt
 grep -qE '^0 +control ' /tmp/cli.txt || bad "daemon: channel 0 not in control mode"
 grep -q '^selfsensed: active' /tmp/cli.txt || bad "daemon: not active after the control run"
+# The simulated plant's commands are refused on the card, and the loop goes on.
+if $D "selfsense sim fault adc-read-error --ticks 5" > /tmp/simfault.txt 2>&1; then
+	bad "daemon: sim fault was accepted on the comedi backend"
+elif grep -q "this daemon drives the comedi backend" /tmp/simfault.txt; then
+	echo "  sim fault refused: $(tail -1 /tmp/simfault.txt)"
+else
+	cat /tmp/simfault.txt; bad "daemon: sim fault refused without naming the backend"
+fi
 cli "record stop" record stop
 ls -l $REC.csv $REC.meta.json || bad "daemon: no recording written"
 

@@ -16,9 +16,10 @@
 //! Exit codes of `selfsensed`: 0 clean shutdown; 1 runtime error; 2 bad arguments or config;
 //! 3 the RT thread panicked (outputs were put in their safe state first); 4 real-time refused
 //! while driving hardware without `--allow-non-rt`; 5 the outputs were lost (more than
-//! `io_error_limit` DAC write errors in a row: the DAC keeps its last code, the backend's safe
-//! state was tried once, and only the hardware interlock, the HV amplifier's enable line,
-//! can take the voltage off the piezo; `docs/safety.md` row R6).
+//! `io_error_limit` failed exchanges in a row that did not write the outputs: the DAC keeps
+//! its last code, the backend's safe state was tried once, and only the hardware interlock,
+//! the HV amplifier's enable line, can take the voltage off the piezo; `docs/safety.md` row
+//! R6).
 #![forbid(unsafe_code)]
 
 pub mod config;
