@@ -556,6 +556,26 @@ fn status_text(r: &StatusReport, raw: &Value) -> String {
             out.push_str(&format!("DEBUG: compute delay of {us} us in every tick\n"));
         }
     }
+    if let Some(tables) = raw.get("sim_faults").and_then(Value::as_array) {
+        for (ch, t) in tables.iter().enumerate() {
+            match t.get("source").and_then(Value::as_str) {
+                Some("config") => out.push_str(&format!(
+                    "SIM FAULT channel {ch}: the config's [backend.sim.plant] faults\n"
+                )),
+                Some(_) => out.push_str(&format!(
+                    "SIM FAULT channel {ch}: {} (windows from {}, asked at tick {})\n",
+                    t.get("faults").unwrap_or(&Value::Null),
+                    if t.get("origin").and_then(Value::as_str) == Some("start") {
+                        "tick 0"
+                    } else {
+                        "that tick"
+                    },
+                    t.get("at_tick").and_then(Value::as_u64).unwrap_or(0)
+                )),
+                None => {}
+            }
+        }
+    }
     if let Some(ms) = raw.get("logger_stall_ms").and_then(Value::as_u64) {
         if ms > 0 {
             out.push_str(&format!(

@@ -86,6 +86,24 @@ fn say(msg: impl AsRef<str>) {
     eprintln!("selfsensed: {}", msg.as_ref());
 }
 
+/// What `status` shows of the simulated plant's fault tables at start: `{"source":"config"}`
+/// for a channel whose `[backend.sim.plant] faults` is set, `null` otherwise.
+fn initial_sim_faults(plan: &config::DaemonPlan) -> Vec<serde_json::Value> {
+    match &plan.backend {
+        BackendPlan::Sim(params) => params
+            .iter()
+            .map(|p| {
+                if p.faults == selfsense_plant::FaultInjection::default() {
+                    serde_json::Value::Null
+                } else {
+                    serde_json::json!({ "source": "config" })
+                }
+            })
+            .collect(),
+        BackendPlan::Comedi(_) => vec![serde_json::Value::Null; plan.channels.len()],
+    }
+}
+
 /// The daemon's main: returns the exit code.
 pub fn run(args: Args) -> ExitCode {
     let mut plan = match config::load(&args.config) {
@@ -339,6 +357,7 @@ fn run_with<D: Backend>(
         idle_timeout: plan.client_idle_timeout,
         stopping: AtomicBool::new(false),
         debug_commands: plan.debug_commands,
+        sim_faults: Mutex::new(initial_sim_faults(plan)),
     });
     {
         let c = ctx.clone();

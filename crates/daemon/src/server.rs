@@ -106,6 +106,10 @@ pub struct ServerCtx {
     pub stopping: AtomicBool,
     /// `debug-panic` accepted.
     pub debug_commands: bool,
+    /// The simulated plant's fault table of each channel as `status` shows it: `null` (none),
+    /// `{"source":"config"}`, or the last `sim-fault` request's table with its origin and
+    /// the tick it was asked at. Off the RT thread only.
+    pub sim_faults: Mutex<Vec<Value>>,
 }
 
 fn err(code: ErrorCode, msg: impl Into<String>) -> ErrorBody {
@@ -256,6 +260,10 @@ impl ServerCtx {
             "recording_hdf5": rec.hdf5.map(|p| p.display().to_string()),
             "modes": modes.iter().map(|m| m.as_str()).collect::<Vec<_>>(),
             "compute_delay_us": self.rt.compute_delay_us(),
+            "sim_faults": match self.sim_faults.lock() {
+                Ok(v) => v.clone(),
+                Err(p) => p.into_inner().clone(),
+            },
             "logger_stall_ms": self.logger.stall_ms.load(Ordering::Acquire),
         });
         (report, extra)
@@ -644,12 +652,28 @@ impl ServerCtx {
                 f
             }
         };
+        let shown = match table {
+            None => Value::Null,
+            Some(t) => serde_json::json!({
+                "source": "socket",
+                "faults": t,
+                "origin": if origin == FaultOrigin::Now { "now" } else { "start" },
+                "at_tick": self.control.heartbeat(),
+            }),
+        };
         for ch in range {
             self.send(RtCommand::SimFaults {
                 channel: ch as u8,
                 faults,
                 from_now: origin == FaultOrigin::Now,
             })?;
+            let mut shown_now = match self.sim_faults.lock() {
+                Ok(v) => v,
+                Err(p) => p.into_inner(),
+            };
+            if let Some(slot) = shown_now.get_mut(ch) {
+                *slot = shown.clone();
+            }
         }
         Ok(Payload::Ack)
     }

@@ -59,10 +59,23 @@ fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
         reason.starts_with("repeated ADC read errors: outputs ramped to 0 V"),
         "{st}"
     );
+    // The status shows the table in force, as asked.
+    let shown = &st["sim_faults"][0];
+    assert_eq!(shown["source"], "socket", "{st}");
+    assert_eq!(shown["origin"], "now", "{st}");
+    assert!(shown["faults"]["adc_read_error"].is_object(), "{st}");
+    let text = d.ok(&["status"]);
+    assert!(
+        text.contains("SIM FAULT channel 0: {\"adc_read_error\""),
+        "{text}"
+    );
     // Mode commands are refused while in fault.
     let e = d.fails(&["mode", "observe"]);
     assert!(e.contains("clear it first"), "{e}");
     d.ok(&["sim", "fault", "clear"]);
+    let st = d.status();
+    assert!(st["sim_faults"][0].is_null(), "{st}");
+    assert!(!d.ok(&["status"]).contains("SIM FAULT"));
     d.run_ticks(500);
     d.ok(&["clear-fault"]);
     let st = d.wait_status("off after clear-fault", |s| state(s) == "inactive");

@@ -26,6 +26,8 @@ fn persistent_dac_write_errors_exit_5_naming_the_interlock() {
     // Build the CLI first: the fault's clock starts with the daemon.
     let _ = selfsense();
     let mut d = start_with_plant_faults();
+    // The status says a fault table came with the config.
+    assert_eq!(d.status()["sim_faults"][0]["source"], "config");
     let rec = d.dir.path().join("lost.csv");
     d.ok(&["record", "start", rec.to_str().unwrap()]);
     d.ok(&["ref", "20V"]);
