@@ -58,7 +58,7 @@ enum Cmd {
     Identify(identify::IdentifyArgs),
     /// Mixed-sensitivity H-infinity synthesis (Glover-Doyle, gamma bisection) for the
     /// model's plant d_p D(s): prints gamma, poles, zeros, margins, step metrics, and the
-    /// [controller] section to load.
+    /// controller section to load.
     Synth(synth::SynthArgs),
     /// Run the observer of a config over recorded U and U_o (a recording, or a CSV with
     /// t_s, u_v, uo_v and optional external sensors) and write DIR/recording.csv and

@@ -8,7 +8,7 @@ use selfsense_synth::{synthesize, SynthOptions, SynthProblem, Tf};
 /// Arguments of `selfsense synth`.
 #[derive(Debug, clap::Args)]
 pub struct SynthArgs {
-    /// The actuator model whose plant G = d_p D(s) is used (the [piezo] section).
+    /// The actuator model whose plant G = d_p D(s) is used (its piezo section).
     #[arg(long, default_value = "config/paper-actuator.toml")]
     pub config: PathBuf,
     /// Weight W1 on the error as `NUM/DEN`, polynomial coefficients highest power first,
@@ -27,7 +27,7 @@ pub struct SynthArgs {
     /// Reduce the controller to this order (balanced truncation; the near-integrator kept).
     #[arg(long)]
     pub reduce: Option<usize>,
-    /// Write the [controller] section here (a TOML fragment to paste into the model).
+    /// Write the controller section here (a TOML fragment to paste into the model).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }

@@ -12,7 +12,7 @@
 //! logger, for tests of the drop accounting.
 //!
 //! With the cargo feature `hdf5`, `record start --format hdf5` writes, on this same thread,
-//! `<name>.h5` ([`selfsense_record::Hdf5Recorder`], the same frames) next to the CSV, which is
+//! `<name>.h5` (`selfsense_record::Hdf5Recorder`, the same frames) next to the CSV, which is
 //! written as always. An HDF5 error stops only the HDF5 file (reported in `status` as
 //! `recording_error`); the CSV goes on.
 
