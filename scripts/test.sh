@@ -21,6 +21,8 @@ step "cargo clippy (workspace, all targets, -D warnings)"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 step "cargo test (workspace)"
 cargo test --workspace --locked
+step "cargo doc (workspace, no broken links: -D warnings)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked --quiet
 
 if pkg-config --exists comedilib 2>/dev/null || [ -e /usr/include/comedilib.h ]; then
   step "Comedi backend against comedilib (feature hardware)"
