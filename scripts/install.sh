@@ -69,11 +69,13 @@ if [ $SIM = 1 ]; then
 		sed -i 's/^# socket_group = "selfsense".*/socket_group = "selfsense"/' /etc/selfsense/selfsensed.toml
 fi
 
-install -m 0644 systemd/99-selfsense-comedi.rules /etc/udev/rules.d/
+# -D: a machine without udev yet (a minimal image) has no rules directory.
+install -D -m 0644 systemd/99-selfsense-comedi.rules /etc/udev/rules.d/99-selfsense-comedi.rules
 if command -v udevadm >/dev/null; then
 	udevadm control --reload || true
 	udevadm trigger --subsystem-match=comedi || true
 fi
+install -d -m 0755 /etc/systemd/system
 sed "s#/usr/local/#$PREFIX/#g" systemd/selfsensed.service >/etc/systemd/system/selfsensed.service
 chmod 0644 /etc/systemd/system/selfsensed.service
 command -v systemctl >/dev/null && systemctl daemon-reload || true
