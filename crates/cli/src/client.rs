@@ -265,8 +265,11 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
-    /// The configured limits (read only).
+    /// The configured limits of a channel (read only; they come from its model file).
     Limits {
+        /// The channel (default 0).
+        #[arg(long)]
+        channel: Option<u8>,
         #[command(flatten)]
         conn: Conn,
     },
@@ -824,8 +827,12 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             )?;
             print_ack("charge amplifier reset");
         }
-        DaemonCmd::Limits { conn } => {
-            let v = simple(&conn, "limits", Map::new())?;
+        DaemonCmd::Limits { channel, conn } => {
+            let v = simple(
+                &conn,
+                "limits",
+                fields(&[("channel", channel.map(|c| json!(c)))]),
+            )?;
             let f = |k: &str| v.get(k).and_then(Value::as_f64).unwrap_or(f64::NAN);
             println!("|U| at most        {} V", f("u_max_v"));
             println!("slew at most       {} V/s", f("slew_v_per_s"));

@@ -461,7 +461,7 @@ impl ServerCtx {
         watch: &mut Option<Receiver<selfsense_proto::status::WatchFrame>>,
     ) -> Result<Payload, ErrorBody> {
         if self.stopping.load(Ordering::Acquire)
-            && !matches!(req.command, Command::Status | Command::Limits)
+            && !matches!(req.command, Command::Status | Command::Limits { .. })
         {
             return Err(err(ErrorCode::BadState, "the daemon is shutting down"));
         }
@@ -506,7 +506,19 @@ impl ServerCtx {
                 }))?;
                 Ok(Payload::Ack)
             }
-            Command::Limits => Ok(Payload::Limits(self.limits[0].limits)),
+            Command::Limits { channel } => {
+                let ch = usize::from(channel.unwrap_or(0));
+                let l = self.limits.get(ch).ok_or_else(|| {
+                    err(
+                        ErrorCode::BadValue,
+                        format!(
+                            "channel {ch} does not exist: this daemon has {} channel(s)",
+                            self.limits.len()
+                        ),
+                    )
+                })?;
+                Ok(Payload::Limits(l.limits))
+            }
             Command::Watch { rate_hz } => {
                 if *rate_hz == 0.0 {
                     *watch = None;

@@ -172,6 +172,11 @@ fn gripper_two_channels_record_both() {
     d.run_ticks(10_000);
     let err = d.fails(&["ref", "5um", "--channel", "2"]);
     assert!(err.contains("channel 2 does not exist"), "{err}");
+    // Each channel's limits come from its model file.
+    let lim = d.ok(&["limits", "--channel", "1"]);
+    assert!(lim.contains("|U| at most        150 V"), "{lim}");
+    let err = d.fails(&["limits", "--channel", "2"]);
+    assert!(err.contains("channel 2 does not exist"), "{err}");
     d.ok(&["record", "stop"]);
     d.ok(&["shutdown"]);
     assert!(d.wait_exit().success(), "{}", d.log());

@@ -336,8 +336,11 @@ pub enum Command {
         /// The channel, all when `None`.
         channel: Option<u8>,
     },
-    /// Read the limits.
-    Limits,
+    /// Read the limits of a channel (channel 0 when `None`).
+    Limits {
+        /// The channel.
+        channel: Option<u8>,
+    },
     /// Stream frames at `rate_hz` (0 stops).
     Watch {
         /// Frame rate, Hz: 0, or [`MIN_WATCH_HZ`] to [`MAX_WATCH_HZ`].
@@ -398,7 +401,7 @@ impl Command {
             Command::RecordStart { .. } => "record-start",
             Command::RecordStop => "record-stop",
             Command::ResetChargeAmp { .. } => "reset-charge-amp",
-            Command::Limits => "limits",
+            Command::Limits { .. } => "limits",
             Command::Watch { .. } => "watch",
             Command::Shutdown => "shutdown",
             Command::SimContact { .. } => "sim-contact",
@@ -560,7 +563,11 @@ impl Request {
                     channel: f.channel()?,
                 })
             }),
-            "limits" => f.only(&[]).map(|()| Command::Limits),
+            "limits" => f.only(&["channel"]).and_then(|()| {
+                Ok(Command::Limits {
+                    channel: f.channel()?,
+                })
+            }),
             "watch" => f.only(&["rate_hz"]).and_then(|()| {
                 let v = f.req("rate_hz")?;
                 let rate = v.as_f64().ok_or_else(|| f.bad_type("rate_hz", "a number", v))?;
@@ -720,11 +727,11 @@ impl Request {
         match &self.command {
             Command::Status
             | Command::RecordStop
-            | Command::Limits
             | Command::Shutdown
             | Command::ClearFault
             | Command::LatencyHistograms
             | Command::DebugPanic => {}
+            Command::Limits { channel: c } => channel(&mut m, c),
             Command::SimContact {
                 position_m,
                 k_env_n_per_m,

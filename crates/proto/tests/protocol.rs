@@ -135,7 +135,14 @@ fn every_command_decodes_from_its_documented_form() {
             r#"{"v":1,"cmd":"reset-charge-amp","channel":3}"#,
             Command::ResetChargeAmp { channel: Some(3) },
         ),
-        (r#"{"v":1,"cmd":"limits"}"#, Command::Limits),
+        (
+            r#"{"v":1,"cmd":"limits"}"#,
+            Command::Limits { channel: None },
+        ),
+        (
+            r#"{"v":1,"cmd":"limits","channel":1}"#,
+            Command::Limits { channel: Some(1) },
+        ),
         (
             r#"{"v":1,"cmd":"watch","rate_hz":25}"#,
             Command::Watch { rate_hz: 25.0 },
@@ -346,7 +353,7 @@ fn the_errors_a_user_meets_say_exactly_what_is_wrong() {
         (
             r#"{"v":1,"cmd":"limits","u_max_v":300}"#,
             ErrorCode::UnknownField,
-            "unknown field 'u_max_v' for command 'limits': it takes no fields besides v, id, cmd (limits are read only: the hard limit is set in the config file alone)",
+            "unknown field 'u_max_v' for command 'limits': allowed fields are v, id, cmd, channel (limits are read only: the hard limit is set in the config file alone)",
         ),
         (
             r#"{"v":1,"cmd":"stat"}"#,
@@ -644,7 +651,7 @@ fn arb_command() -> impl Strategy<Value = Command> {
         channel
             .clone()
             .prop_map(|channel| Command::ResetChargeAmp { channel }),
-        Just(Command::Limits),
+        proptest::option::of(0u8..8).prop_map(|channel| Command::Limits { channel }),
         prop_oneof![Just(0.0), 1.0..=50.0f64].prop_map(|rate_hz| Command::Watch { rate_hz }),
         Just(Command::Shutdown),
         (
