@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Golden vectors for selfsense, from an implementation independent of the Rust code.
 
-Reads config/paper-actuator.toml (the single source of every parameter), and writes
-tests/golden/*.json. What each file holds and exactly how it is computed: docs/golden.md.
+Reads scripts/golden/paper-defaults.toml (the single source of every parameter; another
+file with --config PATH), and writes tests/golden/*.json (only the observer runs with
+--only observer). What each file holds and exactly how it is computed: docs/golden.md.
 
 Two computations run side by side:
 - the golden values, in numpy float64 with python-control / scipy (discretisation,
@@ -18,6 +19,7 @@ Run by hand through run.sh (which installs the pinned versions); not run by CI.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -32,7 +34,9 @@ import scipy.signal as sig
 import slycot
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = ROOT / "config" / "paper-actuator.toml"
+# The paper actuator without identified hysteresis and creep (= ObserverParams::paper_defaults);
+# --config overrides it.
+CONFIG = ROOT / "scripts" / "golden" / "paper-defaults.toml"
 OUT = ROOT / "tests" / "golden"
 
 mp.mp.dps = 60
@@ -319,6 +323,14 @@ def write_json(name: str, obj) -> None:
     print(f"wrote {path.relative_to(ROOT)} ({path.stat().st_size / 1e3:.0f} kB)")
 
 
+def config_name() -> str:
+    """The configuration read, relative to the repository when inside it."""
+    try:
+        return str(CONFIG.resolve().relative_to(ROOT))
+    except ValueError:
+        return str(CONFIG)
+
+
 def versions() -> dict:
     return {
         "python": sys.version.split()[0],
@@ -327,7 +339,7 @@ def versions() -> dict:
         "control": ct.__version__,
         "slycot": slycot.__version__,
         "mpmath": mp.__version__,
-        "config": "config/paper-actuator.toml",
+        "config": config_name(),
     }
 
 
@@ -1052,9 +1064,22 @@ def hinf_section(cfgd) -> dict:
 def main() -> None:
     import warnings
 
+    global CONFIG
+    ap = argparse.ArgumentParser(description="Writes tests/golden/*.json (docs/golden.md).")
+    ap.add_argument("--config", type=Path, default=CONFIG,
+                    help="actuator configuration (default: scripts/golden/paper-defaults.toml)")
+    ap.add_argument("--only", choices=["all", "observer"], default="all",
+                    help="'observer': write only the observer_*.json runs (summary.json is not updated)")
+    args = ap.parse_args()
+    CONFIG = args.config.resolve()
     warnings.simplefilter("ignore")  # scipy's LinAlgWarning on python-control's K discretisation
     cfgd = load_config()
     par = cfgd["par"]
+    if args.only == "observer":
+        files, _ = observer_runs(cfgd)
+        for fname, obj in files:
+            write_json(fname, obj)
+        return
     filt, _ = filters_section(cfgd)
     write_json("filters.json", filt)
     delta = delta_section(cfgd, freq_grid(par["Ts"]))
