@@ -41,7 +41,7 @@ OUT = ROOT / "tests" / "golden"
 
 mp.mp.dps = 60
 
-# Lengths of the sequences (kept short: the committed JSON stays under ~5 MB).
+# Lengths of the sequences (kept short: the committed JSON stays under ~7 MB).
 N_FILTER = 2000  # impulse / step responses of each discretised filter (0.1 s)
 N_DELTA = 4000  # step response of the discrete Delta (0.2 s)
 N_LOOP = 6000  # discrete closed loop, 0.3 s
@@ -838,9 +838,15 @@ class Neumaier:
         return self.s + self.c
 
 
-def observer_f64(u, uo, c, correction, par, co) -> dict:
+H_INPUTS = ("voltage", "quasi-static")  # what H's slow dynamics act on in step 6
+
+
+def observer_f64(u, uo, c, correction, par, co, h_input="voltage") -> dict:
     """float64: lfilter for the open filters, own loops for the plays, Neumaier leakage
-    sum and the Fig. 5 loop form of Delta."""
+    sum and the Fig. 5 loop form of Delta. h_input: "voltage" (MODEL.md's literal Q_cr,
+    x = U) or "quasi-static" (x = U_eq = Gamma(U) / (alpha d_p), no actuator creep)."""
+    if h_input not in H_INPUTS:
+        raise ValueError(h_input)
     u = np.asarray(u, dtype=float)
     uo = np.asarray(uo, dtype=float)
     n = len(u)
@@ -862,8 +868,9 @@ def observer_f64(u, uo, c, correction, par, co) -> dict:
             p[i] = max(uk - r[i], min(uk + r[i], p[i]))
             g += wts[i] * p[i]
         G[k] = g
-    Hu = sig.lfilter(co["bH"], co["aH"], u)
-    Qcr = QDA - C * (Hu - co["H0"] * u)  # step 6 (no actuator creep)
+    xh = u if h_input == "voltage" else G / (alpha * d_p)  # step 6: H's input
+    Hx = sig.lfilter(co["bH"], co["aH"], xh)
+    Qcr = QDA - C * (Hx - co["H0"] * xh)  # step 6 (no actuator creep)
     Fs = (q - Qcr - G - Lk) / beta  # step 7
     cw = np.full(n, float(c))  # step 8, forced
     if correction == "corrected":  # step 9
@@ -876,8 +883,10 @@ def observer_f64(u, uo, c, correction, par, co) -> dict:
             "x": x, "y_hat": y_hat, "F_hat": Fs.copy(), "y_hat_qs": ys_free.copy(), "yd": yd}
 
 
-def observer_mp(u, uo, c, correction, par, co) -> dict:
+def observer_mp(u, uo, c, correction, par, co, h_input="voltage") -> dict:
     """The same steps in 60-digit arithmetic with the exact coefficients."""
+    if h_input not in H_INPUTS:
+        raise ValueError(h_input)
     m = lambda v: mp.mpf(float(v))
     alpha, beta, C, C_r = m(par["alpha"]), m(par["beta"]), m(par["C"]), m(par["C_r"])
     d_p, s_p, Ts, R_fp = m(par["d_p"]), m(par["s_p"]), m(par["Ts"]), m(par["R_fp"])
@@ -904,7 +913,8 @@ def observer_mp(u, uo, c, correction, par, co) -> dict:
         for i in range(len(r)):
             p[i] = max(uk - r[i], min(uk + r[i], p[i]))
             g += wts[i] * p[i]
-        Qcr = QDA - C * (Hf.step(uk) - co["H0"] * uk)
+        xh = uk if h_input == "voltage" else g / (alpha * d_p)
+        Qcr = QDA - C * (Hf.step(xh) - co["H0"] * xh)
         Fs = (q - Qcr - g - Lk) / beta
         x = ys - cw * (beta / alpha) * Fs if correction == "corrected" else ys
         v = G1.step(x)
@@ -955,13 +965,16 @@ def scenario_inputs(cfgd, co64) -> dict:
 
 
 RUNS = [
-    # file name, scenario, c, force_correction, stride
-    ("observer_free.json", "free", 0.0, "corrected", 1),
-    ("observer_contact_c0.json", "contact", 0.0, "corrected", 1),
-    ("observer_contact_c1_corrected.json", "contact", 1.0, "corrected", 1),
-    ("observer_contact_c1_paper.json", "contact", 1.0, "paper", 1),
-    ("observer_contact_model_c1_corrected.json", "contact_model", 1.0, "corrected", 1),
-    ("observer_triangle.json", "triangle", 0.0, "corrected", TRI_STRIDE),
+    # file name, scenario, c, force_correction, stride, h_input (step 6)
+    ("observer_free.json", "free", 0.0, "corrected", 1, "voltage"),
+    ("observer_contact_c0.json", "contact", 0.0, "corrected", 1, "voltage"),
+    ("observer_contact_c1_corrected.json", "contact", 1.0, "corrected", 1, "voltage"),
+    ("observer_contact_c1_paper.json", "contact", 1.0, "paper", 1, "voltage"),
+    ("observer_contact_model_c1_corrected.json", "contact_model", 1.0, "corrected", 1, "voltage"),
+    ("observer_triangle.json", "triangle", 0.0, "corrected", TRI_STRIDE, "voltage"),
+    # the same inputs with H's slow dynamics on U_eq = Gamma(U) / (alpha d_p)
+    ("observer_free_qs.json", "free", 0.0, "corrected", 1, "quasi-static"),
+    ("observer_triangle_qs.json", "triangle", 0.0, "corrected", TRI_STRIDE, "quasi-static"),
 ]
 
 
@@ -971,12 +984,13 @@ def observer_runs(cfgd) -> tuple[list, dict]:
     sc = scenario_inputs(cfgd, co["f64"])
     files = []
     notes = {}
-    for fname, scen, c, corr, stride in RUNS:
+    for fname, scen, c, corr, stride, h_input in RUNS:
         s = sc[scen]
-        r64 = observer_f64(s["u"], s["uo"], c, corr, par, co["f64"])
-        rmp = observer_mp(s["u"], s["uo"], c, corr, par, co["mp"])
+        r64 = observer_f64(s["u"], s["uo"], c, corr, par, co["f64"], h_input)
+        rmp = observer_mp(s["u"], s["uo"], c, corr, par, co["mp"], h_input)
         if c == 0.0:
-            other = observer_f64(s["u"], s["uo"], c, "paper" if corr == "corrected" else "corrected", par, co["f64"])
+            other = observer_f64(s["u"], s["uo"], c, "paper" if corr == "corrected" else "corrected", par, co["f64"],
+                                 h_input)
             same = all(np.array_equal(other[k], r64[k]) for k in OBS_KEYS)
             if not same:
                 raise AssertionError("c = 0: corrected and paper differ")
@@ -1001,6 +1015,11 @@ def observer_runs(cfgd) -> tuple[list, dict]:
             **{k: [float(rmp[k][i]) for i in idx] for k in OBS_KEYS},
             "accuracy": acc,
         }
+        if h_input != "voltage":
+            # absent in the older files: there H's slow dynamics act on U ("voltage")
+            obj["meta"]["charge_amp_dynamics_on"] = h_input
+            obj["meta"]["description"] += ("; step 6 filters U_eq = Gamma(U) / (alpha d_p) instead of U: "
+                                           "Qcr = QDA - C (Hd(U_eq) - H(0) U_eq)")
         # natural scales for comparisons: charges by max|q|, forces by max|q|/beta,
         # displacements by max|q|/alpha (Fs and y_hat are differences of charges)
         qs = float(max(abs(v) for v in rmp["q"]))
