@@ -1,6 +1,6 @@
 //! The observer against the golden vectors of `tests/golden/` (docs/golden.md), computed by
-//! `scripts/golden/generate.py` in 60-digit arithmetic from the same config, sharing no code
-//! with the Rust crates.
+//! `scripts/golden/generate.py` in 60-digit arithmetic from scripts/golden/paper-defaults.toml
+//! (the values of `ObserverParams::paper_defaults`), sharing no code with the Rust crates.
 //!
 //! Tolerances (docs/golden.md, "How to compare"): observer arrays against
 //! `meta.scale[key]` (F_s and y_hat are small differences of charges: their natural scale is
@@ -45,6 +45,17 @@ const KEYS: [&str; 11] = [
     "q", "L", "QDA", "ys_free", "Gamma", "Qcr", "Fs", "x", "y_hat", "F_hat", "y_hat_qs",
 ];
 
+/// What H's slow dynamics act on in step 6, from `meta.charge_amp_dynamics_on`: the
+/// `*_qs.json` runs say "quasi-static" (on U_eq = Gamma(U) / (alpha d_p)); the older files
+/// have no key and are MODEL.md's literal Q_cr, on U ("voltage").
+fn charge_amp_input(file: &str, meta: &Value) -> ChargeAmpInput {
+    match meta.get("charge_amp_dynamics_on").map(|v| v.as_str()) {
+        None | Some(Some("voltage")) => ChargeAmpInput::Voltage,
+        Some(Some("quasi-static")) => ChargeAmpInput::QuasiStatic,
+        other => panic!("{file}: charge_amp_dynamics_on = {other:?}"),
+    }
+}
+
 /// Runs one `observer_*.json` file; returns the largest `|rust - golden| / scale` per key.
 fn run_observer(file: &str, form: DynamicsForm) -> Vec<(&'static str, f64)> {
     let g = load(file);
@@ -52,8 +63,7 @@ fn run_observer(file: &str, form: DynamicsForm) -> Vec<(&'static str, f64)> {
     let ts = num(meta, "Ts");
     let mut p = ObserverParams::paper_defaults(ts);
     p.dynamics_form = form;
-    // scripts/golden/generate.py implements MODEL.md's literal Q_cr: H's slow dynamics on U.
-    p.charge_amp_input = ChargeAmpInput::Voltage;
+    p.charge_amp_input = charge_amp_input(file, meta);
     // The golden runs force c (0 or 1, no detection, no blend): declared modes start there.
     let c = num(meta, "c");
     p.contact.mode = if c == 0.0 {
@@ -150,6 +160,41 @@ fn golden_observer_contact_model_c1_corrected() {
 #[test]
 fn golden_observer_triangle() {
     check_observer("observer_triangle.json");
+}
+
+#[test]
+fn golden_observer_free_quasi_static() {
+    check_observer("observer_free_qs.json");
+}
+
+#[test]
+fn golden_observer_triangle_quasi_static() {
+    check_observer("observer_triangle_qs.json");
+}
+
+#[test]
+fn golden_quasi_static_files_say_so() {
+    // The QS runs differ from their voltage twins only through Q_cr (and F_s): by 8e-3 and
+    // 1.4e-3 of scale, far above the 1e-11 tolerance, so running them in the wrong form fails.
+    for (qs, v) in [
+        ("observer_free_qs.json", "observer_free.json"),
+        ("observer_triangle_qs.json", "observer_triangle.json"),
+    ] {
+        let (gq, gv) = (load(qs), load(v));
+        assert_eq!(
+            charge_amp_input(qs, &gq["meta"]),
+            ChargeAmpInput::QuasiStatic
+        );
+        assert_eq!(charge_amp_input(v, &gv["meta"]), ChargeAmpInput::Voltage);
+        assert_eq!(arr(&gq, "u"), arr(&gv, "u"), "{qs}: same input as {v}");
+        let scale = num(&gq["meta"]["scale"], "Qcr");
+        let apart = arr(&gq, "Qcr")
+            .iter()
+            .zip(arr(&gv, "Qcr"))
+            .map(|(a, b)| (a - b).abs() / scale)
+            .fold(0.0_f64, f64::max);
+        assert!(apart > 1e-4, "{qs}: Q_cr only {apart:e} from {v}");
+    }
 }
 
 #[test]
