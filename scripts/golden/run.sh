@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Regenerates tests/golden/*.json from config/paper-actuator.toml.
+# Regenerates tests/golden/*.json from scripts/golden/paper-defaults.toml (generate.py's
+# options pass through: --config PATH, --only observer).
 # Run by hand (not by CI): creates a private venv with the pinned versions, then runs
 # generate.py. Needs python3.11 (the pins are manylinux wheels for CPython 3.11).
 #   scripts/golden/run.sh            venv in scripts/golden/.venv (gitignored)
