@@ -904,14 +904,31 @@ mod tests {
     use selfsense_plant::{PlantParams, SimulatedPlant};
     use std::path::Path;
 
-    fn engine(opts: EngineOptions) -> Engine<SimulatedPlant> {
+    /// The paper actuator, contact declared free.
+    fn plan() -> ActuatorPlan {
         let cfg = Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../../config/paper-actuator.toml"
         ));
-        let plan = load_actuator(cfg, &["observer.contact.mode=free".into()]).unwrap();
+        load_actuator(cfg, &["observer.contact.mode=free".into()]).unwrap()
+    }
+
+    fn engine(opts: EngineOptions) -> Engine<SimulatedPlant> {
+        let plan = plan();
         let plant = SimulatedPlant::new(1.0 / plan.ts_s, &[PlantParams::default()]).unwrap();
         Engine::new(plant, &[plan], opts).unwrap()
+    }
+
+    /// Every channel in observe at a constant `volts`.
+    fn observe_at<D: Daq>(e: &mut Engine<D>, volts: f64) {
+        e.apply(Command::SetMode {
+            channel: None,
+            mode: Mode::Observe,
+        });
+        e.apply(Command::SetVoltage {
+            channel: 0,
+            wave: Box::new(Waveform::Constant(volts)),
+        });
     }
 
     fn run(e: &mut Engine<SimulatedPlant>, ticks: usize) -> Vec<Frame> {
@@ -967,11 +984,7 @@ mod tests {
     }
 
     fn read_failures(written_on_error: bool) -> (Engine<ReadStopsWrites>, Vec<Frame>) {
-        let cfg = Path::new(concat!(
-            env!("CARGO_MANIFEST_DIR"),
-            "/../../config/paper-actuator.toml"
-        ));
-        let plan = load_actuator(cfg, &["observer.contact.mode=free".into()]).unwrap();
+        let plan = plan();
         let plant = SimulatedPlant::new(1.0 / plan.ts_s, &[PlantParams::default()]).unwrap();
         let daq = ReadStopsWrites {
             plant,
@@ -980,14 +993,7 @@ mod tests {
             written_on_error,
         };
         let mut e = Engine::new(daq, &[plan], EngineOptions::default()).unwrap();
-        e.apply(Command::SetMode {
-            channel: None,
-            mode: Mode::Observe,
-        });
-        e.apply(Command::SetVoltage {
-            channel: 0,
-            wave: Box::new(Waveform::Constant(20.0)),
-        });
+        observe_at(&mut e, 20.0);
         let frames = (0..4_020).flat_map(|_| e.tick().to_vec()).collect();
         (e, frames)
     }
@@ -1013,14 +1019,7 @@ mod tests {
     #[test]
     fn observe_to_control_is_bumpless_and_control_back_holds() {
         let mut e = engine(EngineOptions::default());
-        e.apply(Command::SetMode {
-            channel: None,
-            mode: Mode::Observe,
-        });
-        e.apply(Command::SetVoltage {
-            channel: 0,
-            wave: Box::new(Waveform::Constant(30.0)),
-        });
+        observe_at(&mut e, 30.0);
         let before = run(&mut e, 4000);
         let u0 = e.voltage(0);
         assert!((u0 - 30.0).abs() < 1e-9, "{u0}");
@@ -1053,14 +1052,7 @@ mod tests {
     #[test]
     fn off_ramps_to_zero_at_the_ramp_down_rate() {
         let mut e = engine(EngineOptions::default());
-        e.apply(Command::SetMode {
-            channel: None,
-            mode: Mode::Observe,
-        });
-        e.apply(Command::SetVoltage {
-            channel: 0,
-            wave: Box::new(Waveform::Constant(50.0)),
-        });
+        observe_at(&mut e, 50.0);
         run(&mut e, 2000);
         e.apply(Command::SetMode {
             channel: None,
@@ -1080,14 +1072,7 @@ mod tests {
     #[test]
     fn fault_latches_and_ramps_to_zero() {
         let mut e = engine(EngineOptions::default());
-        e.apply(Command::SetMode {
-            channel: None,
-            mode: Mode::Observe,
-        });
-        e.apply(Command::SetVoltage {
-            channel: 0,
-            wave: Box::new(Waveform::Constant(10.0)),
-        });
+        observe_at(&mut e, 10.0);
         run(&mut e, 500);
         e.apply(Command::Fault);
         e.apply(Command::SetMode {
@@ -1104,14 +1089,7 @@ mod tests {
     #[test]
     fn nan_from_a_waveform_puts_the_output_in_the_safe_state() {
         let mut e = engine(EngineOptions::default());
-        e.apply(Command::SetMode {
-            channel: None,
-            mode: Mode::Observe,
-        });
-        e.apply(Command::SetVoltage {
-            channel: 0,
-            wave: Box::new(Waveform::Constant(20.0)),
-        });
+        observe_at(&mut e, 20.0);
         run(&mut e, 500);
         e.apply(Command::SetVoltage {
             channel: 0,
@@ -1130,14 +1108,7 @@ mod tests {
             auto_reset_fraction: None,
             ..EngineOptions::default()
         });
-        e.apply(Command::SetMode {
-            channel: None,
-            mode: Mode::Observe,
-        });
-        e.apply(Command::SetVoltage {
-            channel: 0,
-            wave: Box::new(Waveform::Constant(20.0)),
-        });
+        observe_at(&mut e, 20.0);
         run(&mut e, 8000);
         e.apply(Command::ResetChargeAmp { channel: Some(0) });
         let frames = run(&mut e, 400);
