@@ -13,6 +13,17 @@ use common::{assert_ticks_accounted, read_recording, serial, Daemon, Opts};
 use selfsense_telemetry::{events, Frame, Mode};
 use serde_json::Value;
 
+/// Stops the recording and the daemon (exit 0), then reads the recording back: every line
+/// whole, no reader warning.
+fn stop_and_read(d: &mut Daemon, rec: &Path) -> Vec<Frame> {
+    d.ok(&["record", "stop"]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+    let (frames, warnings) = read_recording(rec);
+    assert!(warnings.is_empty(), "{warnings:?}");
+    frames
+}
+
 /// The ramp-down step per tick: 2000 V/s at 20 kHz.
 const RAMP_STEP_V: f64 = 0.1;
 
@@ -162,12 +173,7 @@ fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
         "uo_at_rail = { window = { start_tick = 0, ticks = 20 }, rail = \"negative\" }",
     ]);
     d.run_ticks(2_000);
-    d.ok(&["record", "stop"]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
-
-    let (frames, warnings) = read_recording(&rec);
-    assert!(warnings.is_empty(), "{warnings:?}");
+    let frames = stop_and_read(&mut d, &rec);
     assert_ticks_accounted(&frames, 1);
     let read_errors: Vec<&Frame> = frames
         .iter()
@@ -276,12 +282,7 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     assert_eq!(st["modes"][0], "off", "{st}");
     assert_eq!(st["compute_delay_us"], 0, "{st}");
     d.run_ticks(1_000);
-    d.ok(&["record", "stop"]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
-
-    let (frames, warnings) = read_recording(&rec);
-    assert!(warnings.is_empty(), "{warnings:?}");
+    let frames = stop_and_read(&mut d, &rec);
     assert_ticks_accounted(&frames, 1);
     let i_fault = frames
         .iter()
@@ -369,12 +370,7 @@ fn stalled_logger_drops_frames_and_counts_every_one() {
     let st = d.status();
     assert_eq!(state(&st), "active", "{st}");
     assert!(st["ticks"].as_u64().unwrap() >= t0 + 22_000);
-    d.ok(&["record", "stop"]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
-
-    let (frames, warnings) = read_recording(&rec);
-    assert!(warnings.is_empty(), "{warnings:?}");
+    let frames = stop_and_read(&mut d, &rec);
     // Rows + dropped = ticks elapsed, and each gap is its row's dropped count.
     assert_ticks_accounted(&frames, 1);
     let in_file: u64 = frames.iter().map(|f| u64::from(f.dropped)).sum();
