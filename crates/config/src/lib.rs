@@ -21,9 +21,11 @@ use selfsense_observer::{
 };
 use serde::Deserialize;
 
-/// An error in a configuration file, with where it is.
+/// How a TOML file of this project is refused: unreadable, malformed, or a value out of
+/// its range, always with the file and (for a value) the key path. The actuator model, the
+/// daemon config and the experiment files share it.
 #[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
+pub enum FileError {
     /// The file could not be read.
     #[error("cannot read {path}: {source}")]
     Io {
@@ -50,6 +52,41 @@ pub enum ConfigError {
         /// What is wrong and what is allowed.
         message: String,
     },
+}
+
+impl FileError {
+    /// Reads `path` whole.
+    pub fn read(path: &Path) -> Result<String, FileError> {
+        std::fs::read_to_string(path).map_err(|source| FileError::Io {
+            path: path.to_owned(),
+            source,
+        })
+    }
+
+    /// A parser's error in `path`.
+    pub fn parse(path: &Path, e: impl std::fmt::Display) -> FileError {
+        FileError::Parse {
+            path: path.to_owned(),
+            message: e.to_string(),
+        }
+    }
+
+    /// The value at `key` in `path` is refused.
+    pub fn invalid(path: &Path, key: &str, message: impl Into<String>) -> FileError {
+        FileError::Invalid {
+            path: path.to_owned(),
+            key: key.to_owned(),
+            message: message.into(),
+        }
+    }
+}
+
+/// An error in an actuator model file, with where it is.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// Unreadable, malformed, or a value refused.
+    #[error(transparent)]
+    File(#[from] FileError),
     /// A `--set key=value` override is malformed.
     #[error("override `{text}`: {message}")]
     Override {
@@ -342,10 +379,7 @@ pub struct ForceLimitPlan {
 
 /// Reads, overrides and validates an actuator model file.
 pub fn load_actuator(path: &Path, overrides: &[String]) -> Result<ActuatorPlan, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = FileError::read(path)?;
     parse_actuator(path, &text, overrides)
 }
 
@@ -355,26 +389,17 @@ pub fn parse_actuator(
     text: &str,
     overrides: &[String],
 ) -> Result<ActuatorPlan, ConfigError> {
-    let mut tree: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
-        path: path.to_owned(),
-        message: e.to_string(),
-    })?;
+    let mut tree: toml::Table = toml::from_str(text).map_err(|e| FileError::parse(path, e))?;
     for o in overrides {
         apply_override(&mut tree, o)?;
     }
     let effective = if overrides.is_empty() {
         text.to_owned()
     } else {
-        toml::to_string(&tree).map_err(|e| ConfigError::Parse {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?
+        toml::to_string(&tree).map_err(|e| FileError::parse(path, e))?
     };
-    let raw: RawActuator =
-        RawActuator::deserialize(toml::Value::Table(tree)).map_err(|e| ConfigError::Parse {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?;
+    let raw: RawActuator = RawActuator::deserialize(toml::Value::Table(tree))
+        .map_err(|e| FileError::parse(path, e))?;
     validate(path, &raw, effective)
 }
 
@@ -422,11 +447,7 @@ struct Checker<'a> {
 
 impl Checker<'_> {
     fn invalid(&self, key: &str, message: impl Into<String>) -> ConfigError {
-        ConfigError::Invalid {
-            path: self.path.to_owned(),
-            key: key.to_owned(),
-            message: message.into(),
-        }
+        FileError::invalid(self.path, key, message).into()
     }
 
     fn positive(&self, key: &str, v: f64) -> Result<f64, ConfigError> {

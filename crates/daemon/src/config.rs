@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use selfsense_comedi::ComediConfig;
-use selfsense_config::{load_actuator, ActuatorPlan, ConfigError};
+use selfsense_config::{load_actuator, ActuatorPlan, ConfigError, FileError};
 use selfsense_engine::{EngineOptions, LeaveControl};
 use selfsense_hal::MAX_CHANNELS;
 use selfsense_plant::PlantParams;
@@ -46,32 +46,9 @@ pub const DEFAULT_RECORDING_DIR: &str = "/var/lib/selfsense/recordings";
 /// Why the config was refused.
 #[derive(Debug, thiserror::Error)]
 pub enum DaemonConfigError {
-    /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// Malformed TOML, an unknown, missing or mistyped key.
-    #[error("{path}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// The parser's message.
-        message: String,
-    },
-    /// A value is not allowed.
-    #[error("{path}: {key}: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// The key.
-        key: String,
-        /// What is wrong and what is allowed.
-        message: String,
-    },
+    /// Unreadable, malformed, or a value refused.
+    #[error(transparent)]
+    File(#[from] FileError),
     /// An actuator model named by a `[[channel]]`.
     #[error("{path}: channel[{channel}].model: {source}")]
     Model {
@@ -333,23 +310,15 @@ impl DaemonPlan {
 
 /// Reads and validates a daemon config and every model it names.
 pub fn load(path: &Path) -> Result<DaemonPlan, DaemonConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| DaemonConfigError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
+    let text = FileError::read(path)?;
     parse(path, &text)
 }
 
 /// Parses and validates a daemon config (`path` locates the models and names errors).
 pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
-    let raw: RawDaemonConfig = toml::from_str(text).map_err(|e| DaemonConfigError::Parse {
-        path: path.to_owned(),
-        message: e.to_string(),
-    })?;
-    let invalid = |key: &str, message: String| DaemonConfigError::Invalid {
-        path: path.to_owned(),
-        key: key.to_owned(),
-        message,
+    let raw: RawDaemonConfig = toml::from_str(text).map_err(|e| FileError::parse(path, e))?;
+    let invalid = |key: &str, message: String| -> DaemonConfigError {
+        FileError::invalid(path, key, message).into()
     };
     let d = &raw.daemon;
     let start_mode = match d.start_mode.as_str() {

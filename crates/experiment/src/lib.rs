@@ -24,7 +24,7 @@
 
 use std::path::{Path, PathBuf};
 
-use selfsense_config::{load_actuator, ActuatorPlan, ConfigError};
+use selfsense_config::{load_actuator, ActuatorPlan, ConfigError, FileError};
 use selfsense_engine::{
     Command, Engine, EngineError, EngineOptions, Table, Waveform, WaveformError,
 };
@@ -35,32 +35,9 @@ use serde::Deserialize;
 /// Why an experiment could not be loaded or run.
 #[derive(Debug, thiserror::Error)]
 pub enum ExperimentError {
-    /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// Malformed TOML, an unknown or missing key.
-    #[error("{path}: {message}")]
-    Parse {
-        /// The file.
-        path: PathBuf,
-        /// What and where.
-        message: String,
-    },
-    /// A value is invalid.
-    #[error("{path}: {key}: {message}")]
-    Invalid {
-        /// The file.
-        path: PathBuf,
-        /// The key path.
-        key: String,
-        /// What is wrong.
-        message: String,
-    },
+    /// Unreadable, malformed, or a value refused.
+    #[error(transparent)]
+    File(#[from] FileError),
     /// The actuator model named by `model`.
     #[error("model: {0}")]
     Model(#[from] ConfigError),
@@ -216,23 +193,15 @@ pub struct Experiment {
 impl Experiment {
     /// Loads and validates an experiment file and its model.
     pub fn load(path: &Path) -> Result<Self, ExperimentError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ExperimentError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+        let text = FileError::read(path)?;
         Self::parse(path, &text)
     }
 
     /// Parses and validates an experiment (`path` locates relative files and names errors).
     pub fn parse(path: &Path, text: &str) -> Result<Self, ExperimentError> {
-        let raw: RawExperiment = toml::from_str(text).map_err(|e| ExperimentError::Parse {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?;
-        let invalid = |key: &str, message: String| ExperimentError::Invalid {
-            path: path.to_owned(),
-            key: key.to_owned(),
-            message,
+        let raw: RawExperiment = toml::from_str(text).map_err(|e| FileError::parse(path, e))?;
+        let invalid = |key: &str, message: String| -> ExperimentError {
+            FileError::invalid(path, key, message).into()
         };
         let dir = path.parent().unwrap_or(Path::new("."));
         let plan = load_actuator(&dir.join(&raw.model), &raw.model_overrides)?;

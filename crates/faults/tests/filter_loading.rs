@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use proptest::prelude::*;
-use selfsense_config::{parse_actuator, ConfigError};
+use selfsense_config::{parse_actuator, ConfigError, FileError};
 
 const PAPER: &str = include_str!("../../../config/paper-actuator.toml");
 
@@ -62,7 +62,7 @@ fn with_controller_factor(i: usize, f: Vec<f64>) -> String {
 
 fn invalid_key(e: &ConfigError) -> Option<&str> {
     match e {
-        ConfigError::Invalid { key, .. } => Some(key),
+        ConfigError::File(FileError::Invalid { key, .. }) => Some(key),
         _ => None,
     }
 }
