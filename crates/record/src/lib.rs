@@ -53,7 +53,10 @@ pub mod writer;
 #[cfg(feature = "hdf5")]
 pub use hdf5::{Hdf5Error, Hdf5Recorder, FORMAT_HDF5};
 pub use meta::{meta_path_for, MetaError, RecordingInfo, RecordingMeta, FORMAT_CSV};
-pub use metrics::{summarize_recording, Metrics, MetricsSpec, StepWindow, Summary, Window};
+pub use metrics::{
+    summarize_recording, ErrorAccumulator, ErrorStats, Metrics, MetricsSpec, StepWindow, Summary,
+    Window,
+};
 pub use plot::{plot_recording, plot_recording_with, PlotError, PlotOptions};
 pub use reader::{
     ColumnReader, ColumnSpec, ReadError, RecordingReader, ReplayInput, ReplayRow, ESTIMATE_COLUMNS,

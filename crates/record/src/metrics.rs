@@ -264,23 +264,19 @@ impl StepAcc {
     }
 }
 
-#[derive(Debug, Clone, Copy)]
-struct ErrAcc {
+/// Accumulates [`ErrorStats`] of `estimate - truth` one sample at a time (samples whose
+/// truth is not finite are skipped). Shared by the recording metrics and the replay.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ErrorAccumulator {
     n: u64,
     max_abs: f64,
     sum: f64,
     sum_sq: f64,
 }
 
-impl ErrAcc {
-    const NEW: ErrAcc = ErrAcc {
-        n: 0,
-        max_abs: 0.0,
-        sum: 0.0,
-        sum_sq: 0.0,
-    };
-
-    fn push(&mut self, est: f64, truth: f64) {
+impl ErrorAccumulator {
+    /// Adds one sample.
+    pub fn push(&mut self, est: f64, truth: f64) {
         if truth.is_finite() {
             let e = est - truth;
             self.n += 1;
@@ -295,7 +291,8 @@ impl ErrAcc {
         }
     }
 
-    fn finish(&self) -> ErrorStats {
+    /// The statistics so far.
+    pub fn finish(&self) -> ErrorStats {
         let n = self.n as f64;
         ErrorStats {
             samples: self.n,
@@ -313,7 +310,7 @@ struct ChannelAcc {
     peak_u: f64,
     /// Per step: (y_true accumulator, y_hat accumulator, y_true finite on every row).
     steps: Vec<(StepAcc, StepAcc, bool)>,
-    errors: Vec<(ErrAcc, ErrAcc)>,
+    errors: Vec<(ErrorAccumulator, ErrorAccumulator)>,
 }
 
 /// The streaming accumulator: [`Metrics::push`] every frame, then [`Metrics::finish`].
@@ -364,7 +361,7 @@ impl Metrics {
                     frames: 0,
                     peak_u: 0.0,
                     steps: vec![(StepAcc::NEW, StepAcc::NEW, true); self.spec.steps.len()],
-                    errors: vec![(ErrAcc::NEW, ErrAcc::NEW); self.spec.error_windows.len()],
+                    errors: vec![Default::default(); self.spec.error_windows.len()],
                 });
                 self.channels.sort_by_key(|c| c.channel);
                 self.channels

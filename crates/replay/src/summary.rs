@@ -5,56 +5,13 @@
 //! with `y_error_m` and `f_error_n`), so `selfsense summary DIR` prints it; a replay adds the
 //! quasi-static observer's error `y_qs_error_m` per window and a `replay` section.
 
-use selfsense_record::Window;
+use selfsense_record::{ErrorAccumulator as ErrAcc, Window};
 use serde::Serialize;
 
 use crate::grid::{GapPolicy, UTiming};
 use crate::input::InputFormat;
 
-/// Max |e|, RMS and mean of `e = estimate - sensor` over the rows where the sensor is finite.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct ErrorStats {
-    /// Rows with a finite sensor value.
-    pub samples: u64,
-    /// Max |e| (`None` without samples; NaN if an estimate was NaN).
-    pub max_abs: Option<f64>,
-    /// sqrt(mean(e^2)).
-    pub rms: Option<f64>,
-    /// mean(e).
-    pub mean: Option<f64>,
-}
-
-#[derive(Debug, Clone, Copy, Default)]
-struct ErrAcc {
-    n: u64,
-    max_abs: f64,
-    sum: f64,
-    sum_sq: f64,
-}
-
-impl ErrAcc {
-    fn push(&mut self, est: f64, truth: f64) {
-        if truth.is_finite() {
-            let e = est - truth;
-            self.n += 1;
-            if e.abs() > self.max_abs || e.is_nan() {
-                self.max_abs = e.abs();
-            }
-            self.sum += e;
-            self.sum_sq += e * e;
-        }
-    }
-
-    fn finish(&self) -> ErrorStats {
-        let n = self.n as f64;
-        ErrorStats {
-            samples: self.n,
-            max_abs: (self.n > 0).then_some(self.max_abs),
-            rms: (self.n > 0).then(|| (self.sum_sq / n).sqrt()),
-            mean: (self.n > 0).then(|| self.sum / n),
-        }
-    }
-}
+pub use selfsense_record::ErrorStats;
 
 /// The errors of one window.
 #[derive(Debug, Clone, PartialEq, Serialize)]
