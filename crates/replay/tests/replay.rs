@@ -25,6 +25,11 @@ fn replay(input: &Path, config: &Path, out: &Path, opts: &ReplayOptions) -> Repl
     replay_to_dir(input, config, out, opts, &mut |_, _| {}).unwrap()
 }
 
+/// The rows of a replay's recording.
+fn replayed(input: &Path, config: &Path, out: &Path, opts: &ReplayOptions) -> Vec<Frame> {
+    frames(&replay(input, config, out, opts).recording)
+}
+
 /// max |a - b| / max |b| over the rows.
 fn rel(a: &[f64], b: &[f64]) -> f64 {
     let d = a
@@ -339,14 +344,11 @@ fn independent_linear_actuator_matches_the_known_truth_at_steady_state() {
 fn resampling_and_units_give_the_same_estimates() {
     let (input, config) = linear();
     let dir = tempfile::tempdir().unwrap();
-    let base = frames(
-        &replay(
-            &input,
-            &config,
-            &dir.path().join("a"),
-            &ReplayOptions::default(),
-        )
-        .recording,
+    let base = replayed(
+        &input,
+        &config,
+        &dir.path().join("a"),
+        &ReplayOptions::default(),
     );
 
     // The same data in other units and header styles.
@@ -368,17 +370,14 @@ fn resampling_and_units_give_the_same_estimates() {
     std::fs::write(&other, conv).unwrap();
     let mut columns = ColumnMap::new();
     columns.add("y_ext=laser:mm").unwrap();
-    let b = frames(
-        &replay(
-            &other,
-            &config,
-            &dir.path().join("b"),
-            &ReplayOptions {
-                columns,
-                ..ReplayOptions::default()
-            },
-        )
-        .recording,
+    let b = replayed(
+        &other,
+        &config,
+        &dir.path().join("b"),
+        &ReplayOptions {
+            columns,
+            ..ReplayOptions::default()
+        },
     );
     assert_eq!(b.len(), base.len());
     let col = |v: &[Frame], g: fn(&Frame) -> f64| v.iter().map(g).collect::<Vec<_>>();
@@ -399,17 +398,14 @@ fn resampling_and_units_give_the_same_estimates() {
     }
     let written_csv = dir.path().join("written.csv");
     std::fs::write(&written_csv, written).unwrap();
-    let c = frames(
-        &replay(
-            &written_csv,
-            &config,
-            &dir.path().join("w"),
-            &ReplayOptions {
-                u_timing: selfsense_replay::UTiming::Written,
-                ..ReplayOptions::default()
-            },
-        )
-        .recording,
+    let c = replayed(
+        &written_csv,
+        &config,
+        &dir.path().join("w"),
+        &ReplayOptions {
+            u_timing: selfsense_replay::UTiming::Written,
+            ..ReplayOptions::default()
+        },
     );
     for (x, y) in c.iter().zip(&base) {
         assert_eq!(x.u_v.to_bits(), y.u_v.to_bits(), "t={}", x.t_s);
@@ -465,14 +461,11 @@ fn resampling_and_units_give_the_same_estimates() {
 fn the_time_window_selects_rows_after_running_from_the_start() {
     let (input, config) = linear();
     let dir = tempfile::tempdir().unwrap();
-    let all = frames(
-        &replay(
-            &input,
-            &config,
-            &dir.path().join("a"),
-            &ReplayOptions::default(),
-        )
-        .recording,
+    let all = replayed(
+        &input,
+        &config,
+        &dir.path().join("a"),
+        &ReplayOptions::default(),
     );
     let o = replay(
         &input,
