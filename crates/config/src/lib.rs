@@ -792,6 +792,18 @@ mod tests {
     }
 
     #[test]
+    fn the_shipped_controller_is_the_papers_k() {
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        assert_eq!(
+            plan.controller,
+            ControllerSpec::Hinf {
+                tf_v_per_m: selfsense_control::paper_k(),
+                method: selfsense_control::PAPER_K_METHOD,
+            }
+        );
+    }
+
+    #[test]
     fn errors_name_the_key() {
         let bad = PAPER.replace("d_p_um_per_v = 0.690", "d_p_um_per_v = -0.690");
         let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();

@@ -2,32 +2,21 @@
 
 use criterion::{black_box, criterion_main, Criterion};
 use selfsense_control::{
-    build_controller, ContinuousTf, ControllerSpec, Discretisation, OutputLimits, OutputStage,
+    build_controller, paper_k, ControllerSpec, Discretisation, OutputLimits, OutputStage,
+    PAPER_K_METHOD,
 };
 
-fn paper_k() -> ControllerSpec {
+fn paper_spec() -> ControllerSpec {
     ControllerSpec::Hinf {
-        tf_v_per_m: ContinuousTf::new(
-            163.0e6,
-            vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
-            vec![
-                vec![1.0, 5e4],
-                vec![1.0, 4137.0],
-                vec![1.0, 0.001],
-                vec![1.0, 519.0, 1.4e7],
-            ],
-        )
-        .expect("paper K"),
-        method: Discretisation::TustinPrewarp {
-            prewarp_rad_s: 3688.0,
-        },
+        tf_v_per_m: paper_k(),
+        method: PAPER_K_METHOD,
     }
 }
 
 fn bench(c: &mut Criterion) {
     let ts = 50e-6;
     let specs = [
-        ("hinf", paper_k()),
+        ("hinf", paper_spec()),
         (
             "pid",
             ControllerSpec::Pid {

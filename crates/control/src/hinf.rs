@@ -9,6 +9,29 @@ use crate::error::{sample_period, ControlError};
 use crate::integrator::TrackingIntegrator;
 use crate::{Controller, VoltageLimits};
 
+/// The paper's K(s) (Eq. 40, the zero at -3876 as printed), tracking error in metres to
+/// volts: the `[controller]` of `config/paper-actuator.toml` (given there in V/um). For
+/// tests, benchmarks and examples; a bench loads its controller from its model file.
+pub fn paper_k() -> ContinuousTf {
+    ContinuousTf::new(
+        163.0e6,
+        vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
+        vec![
+            vec![1.0, 5e4],
+            vec![1.0, 4137.0],
+            vec![1.0, 0.001],
+            vec![1.0, 519.0, 1.4e7],
+        ],
+    )
+    .expect("the paper's K is a valid transfer function")
+}
+
+/// The discretisation the paper model ships with for K: Tustin prewarped at the 3688 rad/s
+/// resonance (the notch).
+pub const PAPER_K_METHOD: Discretisation = Discretisation::TustinPrewarp {
+    prewarp_rad_s: 3688.0,
+};
+
 /// A real pole of K(s) closer to the origin than this (rad/s) is split out as the
 /// anti-windup integrator section.
 pub const INTEGRATOR_SPLIT_RAD_S: f64 = 1.0;
@@ -278,24 +301,7 @@ mod tests {
 
     const TS: f64 = 50e-6;
 
-    /// The paper's K (Eq. 40) in V/m.
-    fn paper_k() -> ContinuousTf {
-        ContinuousTf::new(
-            163.0e6,
-            vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
-            vec![
-                vec![1.0, 5e4],
-                vec![1.0, 4137.0],
-                vec![1.0, 0.001],
-                vec![1.0, 519.0, 1.4e7],
-            ],
-        )
-        .unwrap()
-    }
-
-    const PREWARP: Discretisation = Discretisation::TustinPrewarp {
-        prewarp_rad_s: 3688.0,
-    };
+    const PREWARP: Discretisation = PAPER_K_METHOD;
 
     #[test]
     fn splits_the_paper_integrator_and_keeps_its_leak_precise() {

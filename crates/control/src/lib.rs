@@ -65,7 +65,7 @@ mod pid;
 mod state_space;
 
 pub use error::ControlError;
-pub use hinf::{HinfController, INTEGRATOR_SPLIT_RAD_S};
+pub use hinf::{paper_k, HinfController, INTEGRATOR_SPLIT_RAD_S, PAPER_K_METHOD};
 pub use output::{OutputEvents, OutputLimits, OutputStage};
 pub use pid::{PidController, PidParams};
 pub use selfsense_dsp::{ContinuousTf, Discretisation};

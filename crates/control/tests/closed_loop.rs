@@ -21,16 +21,14 @@
 //! 1/(1 + K(0) G(0)) = 6.11e-6 of the reference (K(0) G(0) = 1.637e5).
 
 use selfsense_control::{
-    Controller, HinfController, OutputLimits, OutputStage, PidController, PidParams,
-    StateSpaceController, VoltageLimits,
+    paper_k, Controller, HinfController, OutputLimits, OutputStage, PidController, PidParams,
+    StateSpaceController, VoltageLimits, PAPER_K_METHOD,
 };
 use selfsense_dsp::{discretise, Biquad, Complex, ContinuousTf, Discretisation, SosFilter};
 
 const TS: f64 = 50e-6;
 const D_P: f64 = 0.690e-6;
-const PREWARP: Discretisation = Discretisation::TustinPrewarp {
-    prewarp_rad_s: 3688.0,
-};
+const PREWARP: Discretisation = PAPER_K_METHOD;
 
 /// G = d_p D(s), m/V (MODEL.md section 2, Eq. 31).
 fn plant_tf() -> ContinuousTf {
@@ -38,21 +36,6 @@ fn plant_tf() -> ContinuousTf {
         D_P * 5.752e-3,
         vec![vec![1.0, 3.06e4], vec![1.0, -1.95e4, 3.07e8]],
         vec![vec![1.0, 3976.0], vec![1.0, 54.37, 1.36e7]],
-    )
-    .unwrap()
-}
-
-/// The paper's K (Eq. 40), in V/m.
-fn paper_k() -> ContinuousTf {
-    ContinuousTf::new(
-        163.0e6,
-        vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
-        vec![
-            vec![1.0, 5e4],
-            vec![1.0, 4137.0],
-            vec![1.0, 0.001],
-            vec![1.0, 519.0, 1.4e7],
-        ],
     )
     .unwrap()
 }

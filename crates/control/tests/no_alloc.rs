@@ -7,8 +7,8 @@ use std::alloc::System;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use selfsense_control::{
-    build_controller, ContinuousTf, Controller, ControllerSpec, Discretisation, OutputLimits,
-    OutputStage,
+    build_controller, paper_k, Controller, ControllerSpec, Discretisation, OutputLimits,
+    OutputStage, PAPER_K_METHOD,
 };
 use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
 
@@ -37,20 +37,8 @@ fn disarm() {
 fn specs() -> Vec<ControllerSpec> {
     vec![
         ControllerSpec::Hinf {
-            tf_v_per_m: ContinuousTf::new(
-                163.0e6,
-                vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
-                vec![
-                    vec![1.0, 5e4],
-                    vec![1.0, 4137.0],
-                    vec![1.0, 0.001],
-                    vec![1.0, 519.0, 1.4e7],
-                ],
-            )
-            .expect("paper K"),
-            method: Discretisation::TustinPrewarp {
-                prewarp_rad_s: 3688.0,
-            },
+            tf_v_per_m: paper_k(),
+            method: PAPER_K_METHOD,
         },
         ControllerSpec::Pid {
             kp_v_per_m: 1e5,
