@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod campaign;
 mod client;
 mod identify;
 mod replay;
@@ -64,6 +65,11 @@ enum Cmd {
     /// t_s, u_v, uo_v and optional external sensors) and write DIR/recording.csv and
     /// DIR/summary.json.
     Replay(replay::ReplayArgs),
+    /// Robustness campaigns: one experiment over many simulated plants drawn from
+    /// distributions on `[plant]` keys, in parallel; percentiles and worst cases of the
+    /// truth metrics, shards for a cluster's job array and their merge.
+    #[command(subcommand)]
+    Campaign(campaign::CampaignCmd),
     #[command(flatten)]
     Daemon(client::DaemonCmd),
 }
@@ -98,6 +104,7 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Identify(a) => identify::run(&a),
         Cmd::Synth(a) => synth::run(&a),
         Cmd::Replay(a) => replay::run(&a),
+        Cmd::Campaign(c) => campaign::run(c),
         Cmd::Daemon(c) => client::run(c),
     }
 }

@@ -22,6 +22,8 @@
 //! `value`, piecewise linear). Values are in the unit the section's name says.
 #![forbid(unsafe_code)]
 
+pub mod campaign;
+
 use std::path::{Path, PathBuf};
 
 use selfsense_config::{load_actuator, ActuatorPlan, ConfigError, FileError};

@@ -62,6 +62,8 @@ mod lti;
 mod params;
 mod rng;
 
+pub use rng::Rng;
+
 use selfsense_hal::{Daq, ErrorKind, ErrorType, Inputs, Outputs, Truth, MAX_CHANNELS};
 
 use channel::Channel;

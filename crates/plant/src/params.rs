@@ -1,7 +1,7 @@
 //! The truth parameters of one simulated channel, as the experiment file's `[plant]`
 //! table gives them.
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use crate::lti;
 use crate::PlantError;
@@ -11,7 +11,7 @@ use crate::PlantError;
 /// the highest power first (`[1.0, 3976.0]` is `s + 3976`). The same form as
 /// `config/paper-actuator.toml`. When a `[plant]` table overrides one, it gives all
 /// three keys.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct TfParams {
     /// Constant factor.
@@ -31,7 +31,7 @@ impl TfParams {
 }
 
 /// True mechanics of the cantilever: `y_free = D_true(s) [PI_true(U)] + creep_true(U)`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MechanicsParams {
     /// Piezoelectric coefficient d_p,true, m/V. Default 0.690e-6 (the paper's, Eq. 31).
@@ -80,7 +80,7 @@ impl Default for MechanicsParams {
 /// displacement is then `d_p U - hysteresis_true(U)`, a PI whose linear (r = 0) weight
 /// is `d_p - sum w_i`. Empty lists: no hysteresis. An optional Bouc-Wen term adds to it
 /// (a loop shape no play operator reproduces exactly).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HysteresisParams {
     /// Play thresholds r_i, volts, strictly increasing and positive.
@@ -98,7 +98,7 @@ pub struct HysteresisParams {
 /// monotone sub-step. On the virgin curve `h = A d_p (1 - e^{-(B+G) U}) / (B + G)`.
 /// For example `a = 0.28, b_per_v = 0.012, g_per_v = 0.008` gives about 12 % of d_p at
 /// 100 V.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct BoucWenParams {
     /// A, dimensionless, non-negative.
@@ -152,7 +152,7 @@ impl HysteresisParams {
 
 /// True creep, linear in U: `creep_true(s) = d_p sum_j f_j / (1 + tau_j s)`. A step of U
 /// adds `d_p U sum_j f_j (1 - e^{-t/tau_j})` to the free displacement. Empty lists: none.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CreepParams {
     /// Fractions f_j of d_p U reached at steady state by each term (dimensionless).
@@ -186,7 +186,7 @@ impl CreepParams {
 /// The charge amplifier and the piezo's electrical side:
 /// `C_r U - C U_o = (C_r - C H_true(s)) U_eq + beta F + L + Q_DA + noise`, with
 /// `U_eq = y_qs_free / d_p`, `L = (1/R_fp) integral U dt`, `Q_DA = k_DA / (1 + tau_DA s) U`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ChargeAmpParams {
     /// Feedback capacitor C, farads. Default 47 nF.
@@ -230,7 +230,7 @@ impl Default for ChargeAmpParams {
 }
 
 /// The high-voltage amplifier between the DAC and the piezo.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HvAmpParams {
     /// True gain, V at the piezo per V at the DAC. Default 20.
@@ -262,7 +262,7 @@ impl Default for HvAmpParams {
 }
 
 /// Converters of the data-acquisition card.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DaqParams {
     /// DAC resolution, bits (1 to 24). Default 16.
@@ -296,7 +296,7 @@ impl Default for DaqParams {
 }
 
 /// Which side of the tip an object is on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum ContactSide {
     /// On the +y side: touched when `y_free > y_c`.
@@ -315,7 +315,7 @@ pub enum ContactSide {
 /// side (so `y = y_free - s_p F`); out of contact F = 0 and y = y_free. A negative `y_c`
 /// on the positive side is an object pushed past the rest position: the tip is
 /// deflected towards -y and pressed (F > 0) at U = 0.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Contact {
     /// Position of the object's surface, metres.
@@ -351,7 +351,7 @@ impl Contact {
 }
 
 /// Which rail a stuck-at-rail fault pins U_o to.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Rail {
     /// +rail_v.
@@ -364,7 +364,7 @@ pub enum Rail {
 /// When a fault is active, in exchange ticks (the first exchange is tick 0): from
 /// `start_tick` for `ticks` ticks (absent: for ever), repeated every
 /// `repeat_every_ticks` ticks if given.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FaultWindow {
     /// First tick of the fault.
@@ -433,7 +433,7 @@ impl FaultWindow {
 }
 
 /// U_o pinned at one rail while the window is active.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct RailFault {
     /// When.
@@ -444,7 +444,7 @@ pub struct RailFault {
 }
 
 /// Extra Gaussian noise on the sampled U_o while the window is active.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct NoiseBurst {
     /// When.
@@ -463,7 +463,7 @@ pub struct NoiseBurst {
 /// - `uo_stuck`: the sampled U_o stays at its value of the tick before the window.
 /// - `uo_at_rail`: the amplifier output sits at a rail (sampled as such).
 /// - `noise_burst`: extra ADC noise.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FaultInjection {
     /// ADC read errors.
@@ -527,7 +527,7 @@ impl FaultInjection {
 /// - DAQ: 16-bit converters on +/-10 V, 1 mV rms ADC noise.
 /// - Rails at +/-10 V as MODEL.md says: with H(0) = -0.18965, U_o reaches them at
 ///   |U| = 52.7 V in steady free motion.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlantParams {
     /// Seed of the channel's noise; each channel mixes in its index, so two channels

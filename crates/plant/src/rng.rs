@@ -13,13 +13,13 @@ fn splitmix64(state: &mut u64) -> u64 {
 
 /// xoshiro256** (Blackman and Vigna, 2018).
 #[derive(Debug, Clone)]
-pub(crate) struct Rng {
+pub struct Rng {
     s: [u64; 4],
 }
 
 impl Rng {
     /// A generator whose state is filled from `seed` by splitmix64 (never all zero).
-    pub(crate) fn new(seed: u64) -> Self {
+    pub fn new(seed: u64) -> Self {
         let mut sm = seed;
         let s = [
             splitmix64(&mut sm),
@@ -32,7 +32,7 @@ impl Rng {
 
     /// Next 64 random bits.
     #[inline]
-    pub(crate) fn next_u64(&mut self) -> u64 {
+    pub fn next_u64(&mut self) -> u64 {
         let result = self.s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
         let t = self.s[1] << 17;
         self.s[2] ^= self.s[0];
@@ -46,13 +46,13 @@ impl Rng {
 
     /// Uniform in (0, 1]: 53 random bits, never 0 (so its logarithm is finite).
     #[inline]
-    fn uniform_open0(&mut self) -> f64 {
+    pub fn uniform_open0(&mut self) -> f64 {
         ((self.next_u64() >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
     /// Two independent standard normal numbers (Box-Muller).
     #[inline]
-    pub(crate) fn normal_pair(&mut self) -> (f64, f64) {
+    pub fn normal_pair(&mut self) -> (f64, f64) {
         let u1 = self.uniform_open0();
         let u2 = self.uniform_open0();
         let r = (-2.0 * u1.ln()).sqrt();

@@ -87,6 +87,10 @@ pub mod events {
     /// The observer bridged (ignored U_o) for longer than `[limits] max_bridging_ms` in a
     /// row: set on the tick the limit is passed; every channel faults.
     pub const BRIDGING_TIMEOUT: u32 = 1 << 15;
+    /// The runaway guard acted: the estimate contradicts the voltage model (y_hat moving
+    /// against U in contact, y_hat farther from the model's free displacement than the
+    /// maximum force explains, or |F_hat| past a plausible force); the channel faults.
+    pub const RUNAWAY_GUARD: u32 = 1 << 16;
 }
 
 /// One channel's record of one tick. `Copy`, fixed size, no heap.
