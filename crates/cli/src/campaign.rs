@@ -37,6 +37,10 @@ pub struct RunArgs {
     /// Worker threads (default: every core).
     #[arg(long)]
     pub jobs: Option<usize>,
+    /// A model override for every draw, after the file's (repeatable): the same campaign
+    /// with a feature off, e.g. `--set observer.calibration.enabled=false`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// `selfsense campaign merge`.
@@ -50,6 +54,9 @@ pub struct MergeArgs {
     /// Where to write the merged runs.csv, summary.json and worst cases.
     #[arg(long)]
     pub out: PathBuf,
+    /// The model overrides the shards ran with (`campaign run --set`).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// Runs the subcommand.
@@ -79,7 +86,7 @@ fn parse_shard(s: &str) -> Result<(usize, usize)> {
 }
 
 fn run_campaign(a: &RunArgs) -> Result<()> {
-    let mut c = Campaign::load(&a.campaign)?;
+    let mut c = Campaign::load_with(&a.campaign, &a.set)?;
     if let Some(n) = a.plants {
         if n == 0 {
             bail!("--plants 0: give at least one plant");
@@ -135,7 +142,7 @@ fn run_campaign(a: &RunArgs) -> Result<()> {
 }
 
 fn merge(a: &MergeArgs) -> Result<()> {
-    let c = Campaign::load(&a.campaign)?;
+    let c = Campaign::load_with(&a.campaign, &a.set)?;
     let mut runs: Vec<RunMetrics> = Vec::new();
     for dir in &a.shards {
         let path = dir.join("runs.csv");

@@ -177,6 +177,8 @@ pub struct RawContact {
     pub detect_lowpass_hz: f64,
     /// ms.
     pub blend_ms: f64,
+    /// Low-pass on the force term of y_hat in contact, Hz (absent: unfiltered).
+    pub force_filter_hz: Option<f64>,
 }
 
 /// `[observer]`.
@@ -196,6 +198,35 @@ pub struct RawObserver {
     /// Bridge after a charge-amplifier reset, ms (default 1).
     #[serde(default = "default_settle_ms")]
     pub reset_settle_ms: f64,
+    /// `[observer.calibration]`: free-motion self-calibration (absent: none).
+    pub calibration: Option<RawCalibration>,
+}
+
+/// `[observer.calibration]`; every key has the default of
+/// `selfsense_observer::CalibrationParams::defaults`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawCalibration {
+    /// Learn (false: the table is there, the corrections stay 0 until enabled).
+    pub enabled: bool,
+    /// Creep lags' time constants, s.
+    pub lags_s: Option<Vec<f64>>,
+    /// Bound of each non-linear play's correction, % of its weight.
+    pub play_bound_pct: Option<f64>,
+    /// Bound of the linear play's correction, %.
+    pub linear_bound_pct: Option<f64>,
+    /// Bound of each lag's coefficient, % of alpha d_p.
+    pub lag_bound_pct: Option<f64>,
+    /// Bounds of the leakage correction, % of the model's leakage: `[low, high]`.
+    pub leakage_bounds_pct: Option<[f64; 2]>,
+    /// Memory of the forgetting, s.
+    pub memory_s: Option<f64>,
+    /// Residual standard deviation per block, nC.
+    pub residual_sd_nc: Option<f64>,
+    /// Block length, ms (whole ticks).
+    pub block_ms: Option<f64>,
+    /// When to learn: `declared-free` (default) or `auto-free`.
+    pub learn: Option<String>,
 }
 
 fn default_charge_amp_input() -> String {
@@ -293,6 +324,37 @@ pub struct RawLimits {
     /// (default 100; 0 turns the limit off).
     #[serde(default = "default_max_bridging_ms")]
     pub max_bridging_ms: f64,
+    /// The runaway guard (control only, needs `force_limit_mn`): on by default when
+    /// `force_limit_mn` is given.
+    pub runaway_guard: Option<bool>,
+    /// How far the voltage model's free displacement may be off, percent of it (default 25).
+    #[serde(default = "default_guard_model_margin_pct")]
+    pub guard_model_margin_pct: f64,
+    /// Absolute margin of the guard's deflection check, um (default 1).
+    #[serde(default = "default_guard_margin_um")]
+    pub guard_margin_um: f64,
+    /// The plausible force: this times `force_limit_mn` (default 1.5).
+    #[serde(default = "default_guard_force_factor")]
+    pub guard_force_factor: f64,
+    /// A guard check must hold this long in a row, ms (default 200).
+    #[serde(default = "default_guard_persist_ms")]
+    pub guard_persist_ms: f64,
+}
+
+fn default_guard_model_margin_pct() -> f64 {
+    25.0
+}
+
+fn default_guard_margin_um() -> f64 {
+    1.0
+}
+
+fn default_guard_force_factor() -> f64 {
+    1.5
+}
+
+fn default_guard_persist_ms() -> f64 {
+    200.0
 }
 
 fn default_uo_stuck_window_ms() -> f64 {
@@ -354,6 +416,25 @@ pub struct ActuatorPlan {
     pub uo_stuck: Option<UoStuckPlan>,
     /// Fault after the observer bridged this long in a row, seconds (None: never).
     pub max_bridging_s: Option<f64>,
+    /// The runaway guard (None: off).
+    pub runaway_guard: Option<RunawayGuardPlan>,
+}
+
+/// The runaway guard of `[limits]` (see `selfsense_engine`'s guard): in control, fault when
+/// the estimate contradicts the voltage model by more than the maximum force explains,
+/// moves against U in contact, or shows an implausible force.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunawayGuardPlan {
+    /// The maximum force (`force_limit_mn`), N.
+    pub max_force_n: f64,
+    /// Accuracy of the voltage model's free displacement, fraction of it.
+    pub model_margin: f64,
+    /// Absolute margin, m.
+    pub margin_m: f64,
+    /// The plausible force is this times `max_force_n`.
+    pub force_factor: f64,
+    /// How long a check must hold, s.
+    pub persist_s: f64,
 }
 
 /// The stuck-U_o check of `[limits]`: when U moves by more than the model says U_o must
@@ -439,6 +520,109 @@ pub fn apply_override(tree: &mut toml::Table, text: &str) -> Result<(), ConfigEr
         };
     }
     Err(err("empty key"))
+}
+
+/// `[observer.calibration]` in SI, every value checked here (the observer checks them
+/// again, naming its own parameter).
+fn calibration(
+    c: &Checker<'_>,
+    rc: &RawCalibration,
+    ts_s: f64,
+) -> Result<selfsense_observer::CalibrationParams, ConfigError> {
+    let d = selfsense_observer::CalibrationParams::defaults(rc.enabled);
+    let pct = |key: &str, v: Option<f64>, default: f64| -> Result<f64, ConfigError> {
+        match v {
+            None => Ok(default),
+            Some(v) if v.is_finite() && (0.0..=100.0).contains(&v) => Ok(v * 1e-2),
+            Some(v) => Err(c.invalid(key, format!("must be 0 to 100 %, got {v}"))),
+        }
+    };
+    let lags_s = match &rc.lags_s {
+        None => d.lags_s.clone(),
+        Some(l) => {
+            if l.len() > selfsense_observer::MAX_LAGS {
+                return Err(c.invalid(
+                    "observer.calibration.lags_s",
+                    format!("{} lags: at most {}", l.len(), selfsense_observer::MAX_LAGS),
+                ));
+            }
+            for (i, t) in l.iter().enumerate() {
+                if !(t.is_finite() && *t > 10.0 * ts_s) {
+                    return Err(c.invalid(
+                        &format!("observer.calibration.lags_s[{i}]"),
+                        format!("must be above 10 ticks ({} s), got {t}", 10.0 * ts_s),
+                    ));
+                }
+            }
+            l.clone()
+        }
+    };
+    let leakage_bounds = match rc.leakage_bounds_pct {
+        None => d.leakage_bounds,
+        Some([lo, hi])
+            if lo.is_finite() && hi.is_finite() && (-100.0..=0.0).contains(&lo) && hi >= 0.0 =>
+        {
+            (lo * 1e-2, hi * 1e-2)
+        }
+        Some([lo, hi]) => {
+            return Err(c.invalid(
+                "observer.calibration.leakage_bounds_pct",
+                format!("[{lo}, {hi}]: low must be -100 to 0, high 0 or more"),
+            ))
+        }
+    };
+    let block_ticks = match rc.block_ms {
+        None => d.block_ticks,
+        Some(ms) => {
+            let n = (c.positive("observer.calibration.block_ms", ms)? * 1e-3 / ts_s).round();
+            if !(1.0..=100_000.0).contains(&n) {
+                return Err(c.invalid(
+                    "observer.calibration.block_ms",
+                    format!("{ms} ms is {n} ticks: use 1 to 100000"),
+                ));
+            }
+            n as u32
+        }
+    };
+    Ok(selfsense_observer::CalibrationParams {
+        enabled: rc.enabled,
+        lags_s,
+        play_bound: pct(
+            "observer.calibration.play_bound_pct",
+            rc.play_bound_pct,
+            d.play_bound,
+        )?,
+        linear_bound: pct(
+            "observer.calibration.linear_bound_pct",
+            rc.linear_bound_pct,
+            d.linear_bound,
+        )?,
+        lag_bound: pct(
+            "observer.calibration.lag_bound_pct",
+            rc.lag_bound_pct,
+            d.lag_bound,
+        )?,
+        leakage_bounds,
+        memory_s: match rc.memory_s {
+            None => d.memory_s,
+            Some(m) => c.positive("observer.calibration.memory_s", m)?,
+        },
+        residual_sd_c: match rc.residual_sd_nc {
+            None => d.residual_sd_c,
+            Some(v) => c.positive("observer.calibration.residual_sd_nc", v)? * 1e-9,
+        },
+        block_ticks,
+        learn: match rc.learn.as_deref() {
+            None | Some("declared-free") => selfsense_observer::LearnWhen::DeclaredFree,
+            Some("auto-free") => selfsense_observer::LearnWhen::AutoFree,
+            Some(other) => {
+                return Err(c.invalid(
+                    "observer.calibration.learn",
+                    format!("\"{other}\": use \"declared-free\" or \"auto-free\""),
+                ))
+            }
+        },
+    })
 }
 
 struct Checker<'a> {
@@ -598,8 +782,25 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
             detect_lowpass_hz: c
                 .positive("observer.contact.detect_lowpass_hz", ct.detect_lowpass_hz)?,
             blend_s: c.positive("observer.contact.blend_ms", ct.blend_ms)? * 1e-3,
+            force_filter_hz: match ct.force_filter_hz {
+                Some(hz) => {
+                    let hz = c.positive("observer.contact.force_filter_hz", hz)?;
+                    if hz >= 0.5 * rate {
+                        return Err(c.invalid(
+                            "observer.contact.force_filter_hz",
+                            format!("{hz} Hz must be below the Nyquist frequency"),
+                        ));
+                    }
+                    Some(hz)
+                }
+                None => None,
+            },
         },
         reset_settle_s: c.positive("observer.reset_settle_ms", o.reset_settle_ms)? * 1e-3,
+        calibration: match &o.calibration {
+            Some(rc) => Some(calibration(&c, rc, ts_s)?),
+            None => None,
+        },
     };
     // Building the observer discretises and checks every filter once.
     selfsense_observer::CompleteObserver::new(&observer)
@@ -731,6 +932,45 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
     });
     let max_bridging_s = non_negative("limits.max_bridging_ms", l.max_bridging_ms)? * 1e-3;
     let max_bridging_s = (max_bridging_s > 0.0).then_some(max_bridging_s);
+    let runaway_guard = match (l.runaway_guard, force_limit) {
+        (Some(true), None) => {
+            return Err(c.invalid(
+                "limits.runaway_guard",
+                "needs limits.force_limit_mn (the maximum force the guard allows)",
+            ))
+        }
+        (Some(false), _) | (None, None) => None,
+        (_, Some(f)) => {
+            let persist_s = c.positive("limits.guard_persist_ms", l.guard_persist_ms)? * 1e-3;
+            if !(0.05..=10.0).contains(&persist_s) {
+                return Err(c.invalid(
+                    "limits.guard_persist_ms",
+                    format!(
+                        "{} ms: use 50 to 10000 (shorter trips on a step's transient, longer \
+                         lets a runaway crush the object)",
+                        l.guard_persist_ms
+                    ),
+                ));
+            }
+            let factor = l.guard_force_factor;
+            if !(factor.is_finite() && factor >= 1.0) {
+                return Err(c.invalid(
+                    "limits.guard_force_factor",
+                    format!("must be at least 1, got {factor}"),
+                ));
+            }
+            Some(RunawayGuardPlan {
+                max_force_n: f.max_abs_n,
+                model_margin: non_negative(
+                    "limits.guard_model_margin_pct",
+                    l.guard_model_margin_pct,
+                )? * 1e-2,
+                margin_m: non_negative("limits.guard_margin_um", l.guard_margin_um)? * 1e-6,
+                force_factor: factor,
+                persist_s,
+            })
+        }
+    };
     Ok(ActuatorPlan {
         source: path.to_owned(),
         text,
@@ -743,6 +983,7 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         force_limit,
         uo_stuck,
         max_bridging_s,
+        runaway_guard,
     })
 }
 
@@ -846,16 +1087,39 @@ mod tests {
     }
 
     #[test]
-    fn the_optional_force_limit_is_read_in_si() {
-        assert_eq!(parse_actuator(p(), PAPER, &[]).unwrap().force_limit, None);
-        let text = PAPER.replace("# force_limit_mn = 5.0", "force_limit_mn = 5.0");
-        let f = parse_actuator(p(), &text, &[])
-            .unwrap()
-            .force_limit
-            .unwrap();
+    fn the_force_limit_and_the_runaway_guard_are_read_in_si() {
+        // The shipped model has a 5 mN limit and the guard on with its defaults.
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        let f = plan.force_limit.unwrap();
         assert!((f.max_abs_n - 5e-3).abs() < 1e-15);
         assert_eq!(f.back_off_v_per_s, None);
-        let bad = PAPER.replace(
+        let g = plan.runaway_guard.unwrap();
+        assert_eq!(
+            (
+                g.max_force_n,
+                g.model_margin,
+                g.margin_m,
+                g.force_factor,
+                g.persist_s
+            ),
+            (f.max_abs_n, 0.25, 1e-6, 1.5, 0.2)
+        );
+        let no_limit = PAPER.replace("force_limit_mn = 5.0", "# no force limit");
+        let none = no_limit.replace("runaway_guard = true", "# no guard");
+        let plan = parse_actuator(p(), &none, &[]).unwrap();
+        assert_eq!((plan.force_limit, plan.runaway_guard), (None, None));
+        // The guard needs the limit; the back-off needs it too.
+        let e = parse_actuator(p(), &no_limit, &[]).unwrap_err().to_string();
+        assert!(
+            e.contains("limits.runaway_guard") && e.contains("force_limit_mn"),
+            "{e}"
+        );
+        let off = parse_actuator(p(), PAPER, &["limits.runaway_guard=false".into()]).unwrap();
+        assert_eq!(off.runaway_guard, None);
+        let e = parse_actuator(p(), PAPER, &["limits.guard_persist_ms=1".into()]);
+        let e = e.unwrap_err().to_string();
+        assert!(e.contains("limits.guard_persist_ms"), "{e}");
+        let bad = none.replace(
             "# force_backoff_v_per_s = 50.0",
             "force_backoff_v_per_s = 50.0",
         );

@@ -109,6 +109,11 @@ impl PrandtlIshlinskii {
         }
     }
 
+    /// Each play's output now, in threshold order (the regressors of a weight correction).
+    pub fn play_outputs(&self) -> impl Iterator<Item = f64> + '_ {
+        self.plays.iter().map(|p| p.output())
+    }
+
     /// The thresholds.
     pub fn thresholds(&self) -> impl Iterator<Item = f64> + '_ {
         self.plays.iter().map(|p| p.threshold())

@@ -28,8 +28,10 @@
 //! system call but the backend's I/O.
 #![forbid(unsafe_code)]
 
+mod guard;
 mod waveform;
 
+pub use guard::{GuardParams, RunawayCause, RunawayGuard};
 pub use waveform::{Table, Waveform, WaveformError};
 
 use selfsense_config::ActuatorPlan;
@@ -154,6 +156,13 @@ pub enum FaultReason {
         /// The channel.
         channel: u8,
     },
+    /// The runaway guard saw an estimate no true state explains: event `RUNAWAY_GUARD`.
+    Runaway {
+        /// The channel.
+        channel: u8,
+        /// Which check.
+        cause: RunawayCause,
+    },
 }
 
 impl FaultReason {
@@ -167,6 +176,9 @@ impl FaultReason {
             FaultReason::WriteErrors => 0x400,
             FaultReason::UoStuck { channel } => 0x500 | channel as u16,
             FaultReason::BridgingTimeout { channel } => 0x600 | channel as u16,
+            FaultReason::Runaway { channel, cause } => {
+                ((0x6 + cause.index()) << 8) | channel as u16
+            }
         }
     }
 
@@ -180,6 +192,10 @@ impl FaultReason {
             4 => Some(FaultReason::WriteErrors),
             5 => Some(FaultReason::UoStuck { channel }),
             6 => Some(FaultReason::BridgingTimeout { channel }),
+            k @ 7..=9 => match RunawayCause::from_index(k - 6) {
+                Some(cause) => Some(FaultReason::Runaway { channel, cause }),
+                None => None,
+            },
             _ => None,
         }
     }
@@ -206,6 +222,12 @@ impl core::fmt::Display for FaultReason {
                 f,
                 "channel {channel}: the observer ignored U_o for too long (U_o at a rail \
                  or unreadable)"
+            ),
+            FaultReason::Runaway { channel, cause } => write!(
+                f,
+                "channel {channel}: runaway guard: {} (the model no longer fits the \
+                 actuator: identify it again or let the self-calibration adapt it)",
+                cause.describe()
             ),
         }
     }
@@ -396,6 +418,11 @@ struct Channel {
     max_bridging_ticks: Option<u32>,
     /// Bridged ticks in a row.
     bridged_in_a_row: u32,
+    /// The runaway guard (None: off) and whether it must restart from the present values.
+    guard: Option<RunawayGuard>,
+    guard_restart: bool,
+    /// 1 / alpha, m/C: the voltage model's free displacement from its charges.
+    inv_alpha: f64,
 }
 
 /// A duration in whole ticks (at least 1).
@@ -492,6 +519,22 @@ impl<D: Daq> Engine<D> {
                 }),
                 max_bridging_ticks: p.max_bridging_s.map(|t| ticks_of(t, ts_s)),
                 bridged_in_a_row: 0,
+                guard: p.runaway_guard.map(|g| {
+                    RunawayGuard::new(GuardParams {
+                        max_force_n: g.max_force_n,
+                        s_p_m_per_n: p.observer.s_p_m_per_n,
+                        model_margin: g.model_margin,
+                        margin_m: g.margin_m,
+                        force_factor: g.force_factor,
+                        window_ticks: ticks_of(0.05, ts_s),
+                        persist_ticks: ticks_of(g.persist_s, ts_s),
+                        du_min_v: 0.5,
+                        dy_min_m: 50e-9,
+                        ts_s,
+                    })
+                }),
+                guard_restart: true,
+                inv_alpha: 1.0 / p.observer.alpha_c_per_m,
             });
         }
         Ok(Self {
@@ -522,6 +565,17 @@ impl<D: Daq> Engine<D> {
                     (f, step)
                 }),
         })
+    }
+
+    /// The observer of `channel` (its calibration, its last static estimate), if there is
+    /// such a channel.
+    pub fn observer(&self, channel: usize) -> Option<&CompleteObserver> {
+        self.channels.get(channel).map(|c| &c.observer)
+    }
+
+    /// The frame of `channel` from the last tick (a copy).
+    pub fn frame(&self, channel: usize) -> Frame {
+        self.frames[channel.min(MAX_CHANNELS - 1)]
     }
 
     /// The sample period, seconds.
@@ -633,6 +687,7 @@ impl<D: Daq> Engine<D> {
                         Mode::Off | Mode::Fault => {}
                     }
                     c.force_limited = false;
+                    c.guard_restart = true;
                     c.mode = mode;
                     c.mode_changed = true;
                 }
@@ -783,6 +838,22 @@ impl<D: Daq> Engine<D> {
                         f.abs() > threshold
                     });
                     c.force_limited = limit.is_some();
+                    if let Some(g) = c.guard.as_mut() {
+                        let s = c.observer.last_static();
+                        let y_u = (s.q_hys_c + s.q_cr_c - s.q_da_c) * c.inv_alpha;
+                        if c.guard_restart {
+                            g.restart(c.u_held_v, y_u, est.y_hat_m);
+                            c.guard_restart = false;
+                        } else if let Some(cause) =
+                            g.step(c.u_held_v, y_u, est.y_hat_m, f, est.contact_weight > 0.0)
+                        {
+                            ev |= events::RUNAWAY_GUARD;
+                            any_fault.get_or_insert(FaultReason::Runaway {
+                                channel: i as u8,
+                                cause,
+                            });
+                        }
+                    }
                     match limit {
                         Some((_, back_off_step_v)) => {
                             ev |= events::FORCE_LIMIT;
@@ -1241,12 +1312,24 @@ mod tests {
             FaultReason::WriteErrors,
             FaultReason::UoStuck { channel: 7 },
             FaultReason::BridgingTimeout { channel: 1 },
+            FaultReason::Runaway {
+                channel: 0,
+                cause: RunawayCause::Deflection,
+            },
+            FaultReason::Runaway {
+                channel: 2,
+                cause: RunawayCause::AgainstVoltage,
+            },
+            FaultReason::Runaway {
+                channel: 1,
+                cause: RunawayCause::Force,
+            },
         ] {
             assert_ne!(r.code(), 0);
             assert_eq!(FaultReason::from_code(r.code()), Some(r));
         }
         assert_eq!(FaultReason::from_code(0), None);
-        assert_eq!(FaultReason::from_code(0x900), None);
+        assert_eq!(FaultReason::from_code(0xa00), None);
     }
 
     #[test]

@@ -1,10 +1,12 @@
 //! The whole tick allocates nothing: 100 000 ticks of the engine over the simulated plant
 //! (plant exchange, observer, controller, output stage, frames), with mode switches, a new
-//! reference and a charge-amplifier reset applied through commands in between. A counting
+//! reference and a charge-amplifier reset applied through commands in between, free motion
+//! declared so that the self-calibration learns (one Kalman update per block). A counting
 //! global allocator in its own test binary.
 
 use selfsense_config::load_actuator;
 use selfsense_engine::{Command, Engine, EngineOptions, Table, Waveform};
+use selfsense_observer::ContactMode;
 use selfsense_plant::{PlantParams, SimulatedPlant};
 use selfsense_telemetry::Mode;
 use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
@@ -45,6 +47,10 @@ fn one_hundred_thousand_engine_ticks_allocate_nothing() {
                 engine.apply(Command::SetMode {
                     channel: None,
                     mode: Mode::Observe,
+                });
+                engine.apply(Command::SetContactMode {
+                    channel: None,
+                    mode: ContactMode::Free,
                 });
                 if let Some(g) = engine.apply(Command::SetVoltage {
                     channel: 0,
@@ -103,4 +109,7 @@ fn one_hundred_thousand_engine_ticks_allocate_nothing() {
         "{y_before_observe}"
     );
     assert_eq!(engine.mode(0), Mode::Off);
+    // The calibration learnt on the way (the update path ran inside the region).
+    let cal = engine.observer(0).and_then(|o| o.calibration()).unwrap();
+    assert!(cal.state().updates > 1000, "{}", cal.state().updates);
 }

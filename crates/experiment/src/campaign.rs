@@ -116,6 +116,10 @@ pub struct RawCampaign {
     /// Runaway thresholds.
     #[serde(default)]
     pub runaway: RunawaySpec,
+    /// Model overrides (`key=value`) after the experiment's own, for every draw: compare
+    /// the same campaign with a feature off (`observer.calibration.enabled=false`).
+    #[serde(default)]
+    pub model_overrides: Vec<String>,
 }
 
 /// A loaded campaign.
@@ -208,10 +212,24 @@ impl Campaign {
     /// Loads and validates a campaign file and its experiment; checks every key of
     /// `[[vary]]` against the base plant.
     pub fn load(path: &Path) -> Result<Self, ExperimentError> {
+        Self::load_with(path, &[])
+    }
+
+    /// As [`load`](Self::load), with `extra` model overrides after the file's.
+    pub fn load_with(path: &Path, extra: &[String]) -> Result<Self, ExperimentError> {
         let text = FileError::read(path)?;
-        let raw: RawCampaign = toml::from_str(&text).map_err(|e| FileError::parse(path, e))?;
+        let mut raw: RawCampaign = toml::from_str(&text).map_err(|e| FileError::parse(path, e))?;
+        raw.model_overrides.extend(extra.iter().cloned());
         let dir = path.parent().unwrap_or(Path::new("."));
-        let experiment = Experiment::load(&dir.join(&raw.experiment))?;
+        let mut experiment = Experiment::load(&dir.join(&raw.experiment))?;
+        if !raw.model_overrides.is_empty() {
+            let edir = experiment.path.parent().unwrap_or(Path::new("."));
+            let mut all = experiment.raw.model_overrides.clone();
+            all.extend(raw.model_overrides.iter().cloned());
+            experiment.plan =
+                selfsense_config::load_actuator(&edir.join(&experiment.raw.model), &all)?;
+            experiment.raw.model_overrides = all;
+        }
         if raw.plants == 0 || raw.plants > 1_000_000 {
             return Err(campaign_err(path, "plants", "must be 1 to 1000000"));
         }
@@ -349,6 +367,16 @@ impl Campaign {
             .into(),
         );
         t.remove("seed");
+        t.insert(
+            "model_overrides".into(),
+            toml::Value::Array(
+                exp.raw
+                    .model_overrides
+                    .iter()
+                    .map(|o| toml::Value::String(o.clone()))
+                    .collect(),
+            ),
+        );
         for key in ["voltage_v", "reference_um"] {
             if let Some(toml::Value::Table(w)) = t.get_mut(key) {
                 absolute_file(w, &abs);

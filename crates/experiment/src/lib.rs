@@ -30,6 +30,7 @@ use selfsense_config::{load_actuator, ActuatorPlan, ConfigError, FileError};
 use selfsense_engine::{
     Command, Engine, EngineError, EngineOptions, Table, Waveform, WaveformError,
 };
+use selfsense_observer::ContactMode;
 use selfsense_plant::{Contact, PlantParams, SimulatedPlant};
 use selfsense_telemetry::{Frame, Mode};
 use serde::Deserialize;
@@ -84,6 +85,9 @@ pub struct RawModeChange {
     pub at_s: f64,
     /// `off`, `observe` or `control`.
     pub mode: String,
+    /// Also declare the contact state from then on: `auto`, `free` or `contact` (absent:
+    /// unchanged). Free motion declared is when the self-calibration learns.
+    pub contact: Option<String>,
 }
 
 /// The object at the tip.
@@ -183,8 +187,8 @@ pub struct Experiment {
     pub plan: ActuatorPlan,
     /// The plant truth.
     pub plant: PlantParams,
-    /// Mode schedule in ticks.
-    schedule: Vec<(u64, Mode)>,
+    /// Mode schedule in ticks (with the contact mode declared, if any).
+    schedule: Vec<(u64, Mode, Option<ContactMode>)>,
     voltage: Option<Waveform>,
     reference: Option<Waveform>,
     contact: Option<(f64, Waveform)>,
@@ -242,9 +246,18 @@ impl Experiment {
                     format!("{} must be >= 0", m.at_s),
                 ));
             }
-            schedule.push(((m.at_s / ts).round() as u64, mode));
+            let contact = match &m.contact {
+                None => None,
+                Some(c) => Some(selfsense_config::parse_contact_mode(c).ok_or_else(|| {
+                    invalid(
+                        &format!("mode[{i}].contact"),
+                        format!("\"{c}\": use \"auto\", \"free\" or \"contact\""),
+                    )
+                })?),
+            };
+            schedule.push(((m.at_s / ts).round() as u64, mode, contact));
         }
-        schedule.sort_by_key(|(t, _)| *t);
+        schedule.sort_by_key(|(t, _, _)| *t);
         let voltage = match &raw.voltage_v {
             Some(w) => {
                 let w = waveform(dir, w, 1.0).map_err(|e| invalid("voltage_v", e))?;
@@ -315,6 +328,12 @@ impl Experiment {
         &self,
         sink: &mut dyn FnMut(&Frame) -> Result<(), String>,
     ) -> Result<RunStats, ExperimentError> {
+        self.run_inspect(&mut |f, _| sink(f))
+    }
+
+    /// As [`run`](Self::run), the sink also seeing the engine after each tick (its
+    /// observers' calibration, for example).
+    pub fn run_inspect(&self, sink: &mut InspectSink<'_>) -> Result<RunStats, ExperimentError> {
         let rate = 1.0 / self.plan.ts_s;
         let plant = SimulatedPlant::new(rate, std::slice::from_ref(&self.plant))
             .map_err(|e| ExperimentError::Plant(e.to_string()))?;
@@ -329,11 +348,17 @@ impl Experiment {
         let start = std::time::Instant::now();
         for k in 0..self.ticks {
             while next_mode < self.schedule.len() && self.schedule[next_mode].0 <= k {
-                let mode = self.schedule[next_mode].1;
+                let (_, mode, contact) = self.schedule[next_mode];
                 engine.apply(Command::SetMode {
                     channel: None,
                     mode,
                 });
+                if let Some(mode) = contact {
+                    engine.apply(Command::SetContactMode {
+                        channel: None,
+                        mode,
+                    });
+                }
                 // A waveform in the file starts with the mode that uses it, at its own t = 0
                 // measured from the start of the experiment.
                 next_mode += 1;
@@ -359,10 +384,11 @@ impl Experiment {
                     .set_contact(0, Some(Contact::new(y_c, *k_env)))
                     .map_err(|e| ExperimentError::Plant(e.to_string()))?;
             }
-            let frames = engine.tick();
-            for f in frames {
+            let n = engine.tick().len();
+            for i in 0..n {
+                let f = engine.frame(i);
                 peak_u = peak_u.max(f.u_v.abs());
-                sink(f).map_err(ExperimentError::Sink)?;
+                sink(&f, &engine).map_err(ExperimentError::Sink)?;
             }
         }
         Ok(RunStats {
@@ -372,6 +398,12 @@ impl Experiment {
         })
     }
 }
+
+/// The engine of an experiment: the daemon's per-tick code over the simulated plant.
+pub type SimEngine = Engine<SimulatedPlant>;
+
+/// A sink of [`Experiment::run_inspect`]: each frame with the engine after its tick.
+pub type InspectSink<'a> = dyn FnMut(&Frame, &SimEngine) -> Result<(), String> + 'a;
 
 /// What a run measured about itself.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]

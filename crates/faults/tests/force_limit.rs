@@ -17,8 +17,14 @@ fn pressing(limit: Option<ForceLimit>) -> Vec<Frame> {
         contact: Some(Contact::new(4e-6, 1000.0)),
         ..PlantParams::default()
     };
+    // The shipped model's own 5 mN limit raised out of the way: the limit under test is the
+    // engine option's (or none).
+    let plan = paper_plan(&[
+        "observer.contact.mode=\"auto\"",
+        "limits.force_limit_mn=100.0",
+    ]);
     let mut e = sim_engine(
-        &[(paper_plan(&["observer.contact.mode=\"auto\""]), params)],
+        &[(plan, params)],
         EngineOptions {
             force_limit: limit,
             ..EngineOptions::default()
@@ -89,7 +95,7 @@ fn back_off_relieves_the_force() {
 #[test]
 fn the_model_files_force_limit_protects_with_default_options() {
     let text = include_str!("../../../config/paper-actuator.toml")
-        .replace("# force_limit_mn = 5.0", "force_limit_mn = 1.0");
+        .replace("force_limit_mn = 5.0", "force_limit_mn = 1.0");
     let plan = selfsense_config::parse_actuator(
         std::path::Path::new("force.toml"),
         &text,

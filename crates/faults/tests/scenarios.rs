@@ -407,10 +407,13 @@ fn r10_noise_burst_degrades_y_hat_within_bounds_and_control_continues() {
         &[],
     );
     let f = run(&mut e, 8000);
-    // Nothing but the mode change of the first tick is flagged.
-    assert!(f[1..]
-        .iter()
-        .all(|x| x.mode == Mode::Control && x.events == 0));
+    // Nothing but the mode change of the first tick is flagged, except the force limit of
+    // the shipped model (5 mN) on the noisiest ticks of the burst (2.3 mN rms of F_hat):
+    // the voltage holds for those ticks, control goes on.
+    assert!(f[1..].iter().all(|x| x.mode == Mode::Control
+        && (x.events == 0
+            || (x.events == events::FORCE_LIMIT
+                && (START..START + 2000).contains(&(x.tick as usize))))));
     let before = max_err(&f[2000..START]);
     let during = max_err(&f[START..START + 2000]);
     let after = max_err(&f[START + 3000..]);

@@ -1,10 +1,12 @@
 //! The complete observer: static observer, contact estimator, dynamics observer, and the
 //! charge-amplifier reset bridge (observer-spec.md steps 1-11).
 
+use selfsense_dsp::FirstOrderLowpass;
+
 use crate::filters::{non_negative, positive};
 use crate::{
-    ContactEstimator, ContactMode, DynamicsObserver, ForceCorrection, ObserverError,
-    ObserverParams, StaticEstimate, StaticObserver,
+    ContactEstimator, ContactMode, DynamicsObserver, ForceCorrection, LearnWhen, ObserverError,
+    ObserverParams, SelfCalibration, StaticEstimate, StaticObserver,
 };
 
 /// What the observer reports each tick. `Copy`, for telemetry frames.
@@ -52,10 +54,14 @@ pub struct CompleteObserver {
     correction: ForceCorrection,
     beta_over_alpha: f64,
     s_p: f64,
+    /// The low-pass on the force term of y_hat in contact (None: unfiltered).
+    force_filter: Option<FirstOrderLowpass>,
     rail_v: f64,
     settle_ticks: u32,
     settle_left: u32,
     was_bridging: bool,
+    /// Bridged on the tick before (the re-baselined tick is not learnt from either).
+    was_bridging_before: bool,
     last_fs: f64,
     last_static: StaticEstimate,
     last_x: f64,
@@ -80,6 +86,19 @@ impl CompleteObserver {
         let statics = StaticObserver::new(p)?;
         let dynamics = DynamicsObserver::new(p)?;
         let contact = ContactEstimator::new(&p.contact, ts)?;
+        let force_filter = match p.contact.force_filter_hz {
+            Some(hz) if hz.is_finite() && hz > 0.0 && hz < 0.5 / ts => {
+                Some(FirstOrderLowpass::new(hz, ts))
+            }
+            Some(hz) => {
+                return Err(ObserverError::InvalidParameter {
+                    name: "contact.force_filter_hz",
+                    value: hz,
+                    reason: "must be positive and below the Nyquist frequency",
+                })
+            }
+            None => None,
+        };
         Ok(Self {
             statics,
             dynamics,
@@ -87,10 +106,12 @@ impl CompleteObserver {
             correction: p.force_correction,
             beta_over_alpha: p.beta_c_per_n / p.alpha_c_per_m,
             s_p,
+            force_filter,
             rail_v,
             settle_ticks: settle_ticks as u32,
             settle_left: 0,
             was_bridging: false,
+            was_bridging_before: false,
             last_fs: 0.0,
             last_static: StaticEstimate::default(),
             last_x: 0.0,
@@ -124,14 +145,36 @@ impl CompleteObserver {
         self.last_static = s;
 
         let (c, in_contact) = self.contact.step(s.f_s_n);
+        // Free motion, trusted sample: the force channel's residual is the free-charge
+        // model's error, which the calibration (if any) learns from: in declared free motion
+        // or, if configured, while automatic detection sees no contact and the force the
+        // model sees stays below half the contact threshold.
+        let free = match (self.statics.learn_when(), self.contact.mode()) {
+            (Some(_), ContactMode::Free) => true,
+            (Some(LearnWhen::AutoFree), ContactMode::Auto) => {
+                c == 0.0
+                    && !in_contact
+                    && self.contact.lowpassed_abs_n() < 0.5 * self.contact.on_threshold_n()
+            }
+            _ => false,
+        };
+        self.statics
+            .learn(free && !bridging && !self.was_bridging_before);
+        self.was_bridging_before = bridging;
         let x = match self.correction {
             ForceCorrection::Corrected => s.y_s_free_m - c * self.beta_over_alpha * s.f_s_n,
             ForceCorrection::Paper => s.y_s_free_m,
         };
         self.last_x = x;
         let yd = self.dynamics.step(x);
+        // The force term: the noise of F_s (C x ADC noise / beta) reaches y_hat through it
+        // in contact; the x term's F_s cancels the charge noise of y_s_free exactly.
+        let f_y = match &mut self.force_filter {
+            Some(lp) => lp.step(s.f_s_n),
+            None => s.f_s_n,
+        };
         Estimate {
-            y_hat_m: yd - c * self.s_p * s.f_s_n,
+            y_hat_m: yd - c * self.s_p * f_y,
             f_hat_n: s.f_s_n,
             y_hat_qs_m: s.y_s_free_m,
             y_s_free_m: s.y_s_free_m,
@@ -160,8 +203,12 @@ impl CompleteObserver {
         self.statics.reset();
         self.dynamics.reset();
         self.contact.reset();
+        if let Some(lp) = &mut self.force_filter {
+            lp.set(0.0);
+        }
         self.settle_left = 0;
         self.was_bridging = false;
+        self.was_bridging_before = false;
         self.last_fs = 0.0;
         self.last_static = StaticEstimate::default();
         self.last_x = 0.0;
@@ -187,6 +234,17 @@ impl CompleteObserver {
     /// The static observer (for its offset and leakage).
     pub fn static_observer(&self) -> &StaticObserver {
         &self.statics
+    }
+
+    /// The free-motion self-calibration, if configured.
+    pub fn calibration(&self) -> Option<&SelfCalibration> {
+        self.statics.calibration()
+    }
+
+    /// The free-motion self-calibration, if configured (enable, reset, load). RT-safe
+    /// methods only on the tick.
+    pub fn calibration_mut(&mut self) -> Option<&mut SelfCalibration> {
+        self.statics.calibration_mut()
     }
 
     /// The dynamics observer (for its discrete Delta).

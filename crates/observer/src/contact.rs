@@ -130,6 +130,17 @@ impl ContactEstimator {
         }
     }
 
+    /// `|F_s|` low-passed for detection, N (as of the last step).
+    #[inline]
+    pub fn lowpassed_abs_n(&self) -> f64 {
+        self.lowpass.value().abs()
+    }
+
+    /// The on threshold, N.
+    pub fn on_threshold_n(&self) -> f64 {
+        self.params.on_threshold_n
+    }
+
     /// The mode.
     pub fn mode(&self) -> ContactMode {
         self.mode
@@ -172,6 +183,7 @@ mod tests {
             debounce_s: 5e-3,
             detect_lowpass_hz: 50.0,
             blend_s: 20e-3,
+            force_filter_hz: None,
         }
     }
 

@@ -44,6 +44,7 @@
 //! ```
 #![forbid(unsafe_code)]
 
+mod calibration;
 mod complete;
 mod contact;
 mod dynamics;
@@ -52,6 +53,9 @@ mod filters;
 mod params;
 mod static_observer;
 
+pub use calibration::{
+    CalibrationParams, CalibrationState, LearnWhen, SelfCalibration, MAX_LAGS, MAX_PARAMS,
+};
 pub use complete::{CompleteObserver, Estimate};
 pub use contact::ContactEstimator;
 pub use dynamics::{continuous_delta, DynamicsObserver};

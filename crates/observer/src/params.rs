@@ -73,6 +73,10 @@ pub struct ContactParams {
     pub detect_lowpass_hz: f64,
     /// Time the contact weight takes to ramp between 0 and 1, s (0: a step).
     pub blend_s: f64,
+    /// Corner of a first-order low-pass on the force term `s_p F_s` of `y_hat` in contact,
+    /// Hz (None: unfiltered). Trades the ADC noise that `s_p F_s` carries into `y_hat`
+    /// (rms falls as the square root of the corner) against the lag of the force term.
+    pub force_filter_hz: Option<f64>,
 }
 
 /// Everything the complete observer needs, in SI units.
@@ -120,6 +124,8 @@ pub struct ObserverParams {
     pub contact: ContactParams,
     /// How long the observer keeps bridging after the reset relay opens, s.
     pub reset_settle_s: f64,
+    /// Free-motion self-calibration of the free-charge model (None: none, no cost).
+    pub calibration: Option<crate::CalibrationParams>,
 }
 
 impl ObserverParams {
@@ -171,8 +177,10 @@ impl ObserverParams {
                 debounce_s: 5e-3,
                 detect_lowpass_hz: 50.0,
                 blend_s: 20e-3,
+                force_filter_hz: None,
             },
             reset_settle_s: 1e-3,
+            calibration: None,
         }
     }
 

@@ -4,7 +4,7 @@
 use selfsense_dsp::{CompensatedSum, ContinuousTf, Discretisation, PrandtlIshlinskii, SosFilter};
 
 use crate::filters::{build, build_tf, finite, non_zero, positive};
-use crate::{ChargeAmpInput, ObserverError, ObserverParams};
+use crate::{ChargeAmpInput, ObserverError, ObserverParams, SelfCalibration};
 
 /// The charge side shared by both observers: measured charge, leakage, dielectric
 /// absorption.
@@ -143,6 +143,10 @@ pub struct StaticObserver {
     hysteresis: PrandtlIshlinskii,
     /// `1 / (alpha d_p)`: free charge to `U_eq`, V/C; 0 to filter `U` itself.
     inv_alpha_dp: f64,
+    /// The free-motion self-calibration (None: none).
+    calibration: Option<SelfCalibration>,
+    /// The last tick's residual before the correction, `q - Q_cr - Gamma - L`, C.
+    last_residual_c: f64,
 }
 
 /// The model parts of one tick.
@@ -152,6 +156,10 @@ struct Parts {
     qda: f64,
     qcr: f64,
     g: f64,
+    /// The calibration's correction of the free charge, C (0 without one), and its leakage
+    /// part.
+    delta: f64,
+    delta_leak: f64,
 }
 
 impl StaticObserver {
@@ -170,6 +178,15 @@ impl StaticObserver {
         let hysteresis =
             PrandtlIshlinskii::new(&p.hysteresis_thresholds_v, &p.hysteresis_weights_c_per_v)
                 .map_err(ObserverError::Hysteresis)?;
+        let calibration = match &p.calibration {
+            Some(cp) => Some(SelfCalibration::new(
+                cp,
+                p.hysteresis_weights_c_per_v.len(),
+                alpha * p.d_p_m_per_v,
+                p.ts_s,
+            )?),
+            None => None,
+        };
         Ok(Self {
             c: charge.c,
             charge,
@@ -186,6 +203,8 @@ impl StaticObserver {
                     1.0 / (alpha * non_zero("d_p_m_per_v", p.d_p_m_per_v)?)
                 }
             },
+            calibration,
+            last_residual_c: 0.0,
         })
     }
 
@@ -206,27 +225,69 @@ impl StaticObserver {
         };
         let hd = self.hd.step(x);
         let qcr = qda - self.c * (hd - self.h0 * x) + cr;
-        Parts { l, qda, qcr, g }
-    }
-
-    /// Steps 4 and 7 from the charge `q`.
-    #[inline]
-    fn finish(&self, q: f64, m: Parts) -> StaticEstimate {
-        StaticEstimate {
-            q_c: q,
-            leakage_c: m.l,
-            q_da_c: m.qda,
-            q_cr_c: m.qcr,
-            q_hys_c: m.g,
-            y_s_free_m: (q - m.qda - m.l) * self.inv_alpha,
-            f_s_n: (q - m.qcr - m.g - m.l) * self.inv_beta,
+        let (delta, delta_leak) = match &mut self.calibration {
+            Some(c) => c.regress(&self.hysteresis, u, l),
+            None => (0.0, 0.0),
+        };
+        Parts {
+            l,
+            qda,
+            qcr,
+            g,
+            delta,
+            delta_leak,
         }
     }
 
-    /// The model's charge for a held force: `Gamma + Q_cr + L + beta F_hold`.
+    /// Steps 4 and 7 from the charge `q`.
+    /// The calibration's correction is part of the model: the leakage part in `L`, the rest
+    /// in `Q_cr` (creep and absorption) and `Gamma` (the plays), reported in `q_cr_c`.
+    #[inline]
+    fn finish(&mut self, q: f64, m: Parts) -> StaticEstimate {
+        let l = m.l + m.delta_leak;
+        let qcr = m.qcr + (m.delta - m.delta_leak);
+        self.last_residual_c = q - m.qcr - m.g - m.l;
+        StaticEstimate {
+            q_c: q,
+            leakage_c: l,
+            q_da_c: m.qda,
+            q_cr_c: qcr,
+            q_hys_c: m.g,
+            y_s_free_m: (q - m.qda - l) * self.inv_alpha,
+            f_s_n: (q - qcr - m.g - l) * self.inv_beta,
+        }
+    }
+
+    /// The model's charge for a held force: `Gamma + Q_cr + L + beta F_hold` (with the
+    /// calibration's correction).
     #[inline]
     fn model_charge(&self, m: Parts, f_hold_n: f64) -> f64 {
-        m.g + m.qcr + m.l + self.beta * f_hold_n
+        m.g + m.qcr + m.l + m.delta + self.beta * f_hold_n
+    }
+
+    /// Lets the calibration learn from this tick's residual when `free` (the tip free, the
+    /// sample trusted). No-op without a calibration. RT-safe: yes.
+    #[inline]
+    pub fn learn(&mut self, free: bool) {
+        if let Some(c) = &mut self.calibration {
+            c.learn(self.last_residual_c, free);
+        }
+    }
+
+    /// When the calibration learns (None without one).
+    pub fn learn_when(&self) -> Option<crate::LearnWhen> {
+        self.calibration.as_ref().map(|c| c.learn_when())
+    }
+
+    /// The calibration, if configured.
+    pub fn calibration(&self) -> Option<&SelfCalibration> {
+        self.calibration.as_ref()
+    }
+
+    /// The calibration, if configured, to enable, reset or load it. RT-safe methods only on
+    /// the tick.
+    pub fn calibration_mut(&mut self) -> Option<&mut SelfCalibration> {
+        self.calibration.as_mut()
     }
 
     /// One tick from the measurement: `u_v` held over the past interval, `uo_v` sampled now.
@@ -280,6 +341,7 @@ impl StaticObserver {
                 None => true,
             }
             && self.hysteresis.output().is_finite()
+            && self.calibration.as_ref().is_none_or(|c| c.is_finite())
     }
 
     /// Back to rest: every filter, play, sum and the charge offset to 0.
@@ -290,5 +352,9 @@ impl StaticObserver {
             f.reset();
         }
         self.hysteresis.reset();
+        if let Some(c) = &mut self.calibration {
+            c.reset_signals();
+        }
+        self.last_residual_c = 0.0;
     }
 }

@@ -1,0 +1,563 @@
+//! Free-motion self-calibration of the free-charge model (`docs/self-calibration.md`).
+//!
+//! In free motion F = 0, so the force channel's residual `r = q - Gamma(U) - Q_cr(U) - L`
+//! (= `beta F_s`) is the free-charge model's error, measured every tick with no sensor. It
+//! is regressed, by recursive least squares with exponential forgetting, on corrections
+//! the model's own structure offers:
+//!
+//! - each Prandtl-Ishlinskii play, relative: `theta_i w_i p_i(U)` (the hysteresis weights);
+//! - first-order lags of U at fixed time constants, `theta_j alpha d_p lag_j(U)` (creep and
+//!   dielectric absorption: both are charge lags of U, only creep moves the tip, and the
+//!   charge cannot tell them apart; corrected in the force channel only);
+//! - the leakage charge, relative: `theta_L L` (the one correction that also enters the
+//!   free displacement `y_s_free`, since a leakage error is charge the tip did not make).
+//!
+//! `d_p` is invisible: a d_p error changes the tip, not the charge.
+//!
+//! Guarantees:
+//! - Learning only while the caller says the tip is free (no contact detected or
+//!   declared, the contact weight 0, no bridging): the regressors are averaged over blocks
+//!   of `block_ticks`, and a block with one gated tick is dropped. One RLS update per block.
+//! - Every parameter is projected into its bounds after each update, so the corrected model
+//!   stays within a stated distance of the file's and the observer stays stable (the
+//!   corrections are static maps and stable lags of U: they add to the charge model, they
+//!   do not enter a feedback path).
+//! - Covariance windup is bounded: the forgetting is a random walk of the parameters
+//!   (a Kalman filter), and each variance is kept at or below its prior, so a direction
+//!   left unexcited for long cannot make the gain burst when it is excited again; the
+//!   innovation is clipped to 3 standard deviations.
+//! - Fixed-size state, no allocation after construction: `step` is RT-safe; its cost is
+//!   O(n) per tick and O(n^2) once per block (n <= [`MAX_PARAMS`]).
+
+// The covariance update is matrix algebra on fixed-size arrays over the first `n` entries:
+// index loops say it as the equations do.
+#![allow(clippy::needless_range_loop)]
+
+use selfsense_dsp::{FirstOrderLowpass, PrandtlIshlinskii};
+
+use crate::ObserverError;
+
+/// The most parameters a calibration carries (plays + lags + leakage).
+pub const MAX_PARAMS: usize = 24;
+/// The most creep lags.
+pub const MAX_LAGS: usize = 6;
+
+/// What the calibration adapts, and how fast; SI and fractions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationParams {
+    /// Learn at all (false: the corrections stay as they are, zero at start).
+    pub enabled: bool,
+    /// Time constants of the creep lags, s (at most [`MAX_LAGS`]).
+    pub lags_s: Vec<f64>,
+    /// Bound of each non-linear play's relative correction (0.3: +/-30 % of its weight).
+    pub play_bound: f64,
+    /// Bound of the linear (r = 0) play's relative correction.
+    pub linear_bound: f64,
+    /// Bound of each lag's coefficient, fraction of alpha d_p.
+    pub lag_bound: f64,
+    /// Bounds of the leakage's relative correction (low, high): -0.5..1 is R_fp between
+    /// 2/3 and 2 times the file's.
+    pub leakage_bounds: (f64, f64),
+    /// Memory of the forgetting, s (the time constant of the exponential weighting).
+    pub memory_s: f64,
+    /// Standard deviation of a block's mean residual the filter assumes (noise plus what
+    /// the structure cannot fit), C.
+    pub residual_sd_c: f64,
+    /// Ticks averaged per update.
+    pub block_ticks: u32,
+    /// When to learn.
+    pub learn: LearnWhen,
+}
+
+/// When the calibration learns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LearnWhen {
+    /// Only while free motion is declared (contact mode `free`) and the sample is trusted:
+    /// the gripper's open moves, an observation with no object. The default: the charge
+    /// alone cannot tell a contact that builds up slowly from a model error, and learning
+    /// one as the other would hide the force.
+    DeclaredFree,
+    /// Also in automatic contact detection while no contact is detected and the force the
+    /// model sees stays below half the contact threshold. A contact that builds up more
+    /// slowly than the calibration adapts is learnt as model error: use it only where no
+    /// object can come (documented in docs/self-calibration.md).
+    AutoFree,
+}
+
+impl CalibrationParams {
+    /// The shipped defaults: lags at 0.5, 2, 8 and 30 s, plays +/-30 % (linear +/-10 %),
+    /// lags +/-12 % of alpha d_p each, leakage -50..+100 %, 600 s memory, 0.2 nC, 1 ms
+    /// blocks at 20 kHz, learning in declared free motion.
+    pub fn defaults(enabled: bool) -> Self {
+        Self {
+            enabled,
+            lags_s: vec![0.5, 2.0, 8.0, 30.0],
+            play_bound: 0.3,
+            linear_bound: 0.1,
+            lag_bound: 0.12,
+            leakage_bounds: (-0.5, 1.0),
+            memory_s: 600.0,
+            residual_sd_c: 0.2e-9,
+            block_ticks: 20,
+            learn: LearnWhen::DeclaredFree,
+        }
+    }
+}
+
+/// The online calibration of one observer. See the module documentation.
+#[derive(Debug, Clone)]
+pub struct SelfCalibration {
+    enabled: bool,
+    learn: LearnWhen,
+    n: usize,
+    n_plays: usize,
+    n_lags: usize,
+    theta: [f64; MAX_PARAMS],
+    lo: [f64; MAX_PARAMS],
+    hi: [f64; MAX_PARAMS],
+    p: [[f64; MAX_PARAMS]; MAX_PARAMS],
+    p0: [f64; MAX_PARAMS],
+    /// The random walk's variance per block.
+    q: [f64; MAX_PARAMS],
+    phi: [f64; MAX_PARAMS],
+    acc_phi: [f64; MAX_PARAMS],
+    acc_r: f64,
+    acc_n: u32,
+    block: u32,
+    inv_sigma: f64,
+    sigma: f64,
+    alpha_dp: f64,
+    lags: [FirstOrderLowpass; MAX_LAGS],
+    lags_s: [f64; MAX_LAGS],
+    updates: u64,
+    /// Sum of the corrections this tick, C, and the leakage part of it.
+    delta: f64,
+    delta_leak: f64,
+}
+
+/// What the calibration holds, for status and telemetry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationState {
+    /// Learning on.
+    pub enabled: bool,
+    /// Updates so far (blocks learnt from).
+    pub updates: u64,
+    /// Number of parameters: plays, then lags, then the leakage.
+    pub n: usize,
+    /// Number of plays.
+    pub n_plays: usize,
+    /// Number of lags.
+    pub n_lags: usize,
+    /// The committed parameters, those the estimates use (first `n`).
+    pub theta: [f64; MAX_PARAMS],
+    /// Their standard deviations, sqrt(P_ii) (first `n`).
+    pub sd: [f64; MAX_PARAMS],
+    /// The lags' time constants (first `n_lags`), s.
+    pub lags_s: [f64; MAX_LAGS],
+    /// The correction of this tick, C.
+    pub correction_c: f64,
+}
+
+impl SelfCalibration {
+    /// For `n_plays` plays, alpha d_p (`alpha_dp_c_per_v`) and tick period `ts_s`.
+    pub fn new(
+        p: &CalibrationParams,
+        n_plays: usize,
+        alpha_dp_c_per_v: f64,
+        ts_s: f64,
+    ) -> Result<Self, ObserverError> {
+        let bad = |name: &'static str, value: f64, reason: &'static str| {
+            Err(ObserverError::InvalidParameter {
+                name,
+                value,
+                reason,
+            })
+        };
+        let n_lags = p.lags_s.len();
+        if n_lags > MAX_LAGS {
+            return bad("calibration.lags_s", n_lags as f64, "at most 6 lags");
+        }
+        let n = n_plays + n_lags + 1;
+        if n > MAX_PARAMS {
+            return bad(
+                "calibration (plays + lags + 1)",
+                n as f64,
+                "at most 24 parameters",
+            );
+        }
+        for &t in &p.lags_s {
+            if !(t.is_finite() && t > 10.0 * ts_s) {
+                return bad("calibration.lags_s", t, "must be finite and above 10 ticks");
+            }
+        }
+        for (name, v) in [
+            ("calibration.play_bound", p.play_bound),
+            ("calibration.linear_bound", p.linear_bound),
+            ("calibration.lag_bound", p.lag_bound),
+        ] {
+            if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
+                return bad(name, v, "must be between 0 and 1");
+            }
+        }
+        let (l_lo, l_hi) = p.leakage_bounds;
+        if !(l_lo.is_finite() && l_hi.is_finite() && (-1.0..=0.0).contains(&l_lo) && l_hi >= 0.0) {
+            return bad(
+                "calibration.leakage_bounds",
+                l_lo,
+                "low must be in -1..0, high >= 0",
+            );
+        }
+        if !(p.memory_s.is_finite() && p.memory_s > 0.0) {
+            return bad("calibration.memory_s", p.memory_s, "must be > 0");
+        }
+        if !(p.residual_sd_c.is_finite() && p.residual_sd_c > 0.0) {
+            return bad("calibration.residual_sd_c", p.residual_sd_c, "must be > 0");
+        }
+        if p.block_ticks == 0 {
+            return bad("calibration.block_ticks", 0.0, "must be at least 1");
+        }
+        let (mut lo, mut hi) = ([0.0; MAX_PARAMS], [0.0; MAX_PARAMS]);
+        for i in 0..n {
+            let b = if i == 0 {
+                p.linear_bound
+            } else if i < n_plays {
+                p.play_bound
+            } else if i < n_plays + n_lags {
+                p.lag_bound
+            } else {
+                lo[i] = l_lo;
+                hi[i] = l_hi;
+                continue;
+            };
+            lo[i] = -b;
+            hi[i] = b;
+        }
+        let mut p0 = [0.0; MAX_PARAMS];
+        for i in 0..n {
+            // The prior: each parameter within its bounds (one standard deviation).
+            let half = 0.5 * (hi[i] - lo[i]);
+            p0[i] = (half * half).max(1e-12);
+        }
+        let mut lags = [FirstOrderLowpass::new(1.0, ts_s); MAX_LAGS];
+        let mut lags_s = [0.0; MAX_LAGS];
+        for (k, &t) in p.lags_s.iter().enumerate() {
+            lags[k] = FirstOrderLowpass::with_time_constant(t, ts_s);
+            lags_s[k] = t;
+        }
+        let block_s = f64::from(p.block_ticks) * ts_s;
+        let mut q = [0.0; MAX_PARAMS];
+        for i in 0..n {
+            // From the prior back to itself in one memory: the forgetting's time constant.
+            q[i] = p0[i] * block_s / p.memory_s;
+        }
+        let mut me = Self {
+            enabled: p.enabled,
+            learn: p.learn,
+            n,
+            n_plays,
+            n_lags,
+            theta: [0.0; MAX_PARAMS],
+            lo,
+            hi,
+            p: [[0.0; MAX_PARAMS]; MAX_PARAMS],
+            p0,
+            q,
+            phi: [0.0; MAX_PARAMS],
+            acc_phi: [0.0; MAX_PARAMS],
+            acc_r: 0.0,
+            acc_n: 0,
+            block: p.block_ticks,
+            inv_sigma: 1.0 / p.residual_sd_c,
+            sigma: p.residual_sd_c,
+            alpha_dp: alpha_dp_c_per_v,
+            lags,
+            lags_s,
+            updates: 0,
+            delta: 0.0,
+            delta_leak: 0.0,
+        };
+        me.reset_covariance();
+        Ok(me)
+    }
+
+    fn reset_covariance(&mut self) {
+        self.p = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        for i in 0..self.n {
+            self.p[i][i] = self.p0[i];
+        }
+    }
+
+    /// This tick's regressors and correction, from the plays of `gamma` (already stepped
+    /// with `u`), `u` and the leakage charge `l`. Returns `(delta, delta_leak)`, C: the
+    /// charge the corrections add to the model, and the leakage part of it. RT-safe: yes.
+    #[inline]
+    pub fn regress(&mut self, gamma: &PrandtlIshlinskii, u: f64, l: f64) -> (f64, f64) {
+        let s = self.inv_sigma;
+        let mut k = 0;
+        for (out, w) in gamma.play_outputs().zip(gamma.weights()) {
+            if k >= self.n_plays {
+                break;
+            }
+            self.phi[k] = w * out * s;
+            k += 1;
+        }
+        for j in 0..self.n_lags {
+            self.phi[k] = self.alpha_dp * self.lags[j].step(u) * s;
+            k += 1;
+        }
+        self.phi[k] = l * s;
+        let mut d = 0.0;
+        for i in 0..self.n {
+            d += self.theta[i] * self.phi[i];
+        }
+        self.delta_leak = self.theta[k] * self.phi[k] * self.sigma;
+        self.delta = d * self.sigma;
+        (self.delta, self.delta_leak)
+    }
+
+    /// Learns from this tick's residual `r` (C, before the correction) when `free` (the tip
+    /// is free and the sample trusted); a block with one tick not free is dropped.
+    /// RT-safe: yes.
+    #[inline]
+    pub fn learn(&mut self, r: f64, free: bool) {
+        if !(self.enabled && free && r.is_finite()) {
+            self.acc_n = 0;
+            self.acc_r = 0.0;
+            return;
+        }
+        if self.acc_n == 0 {
+            self.acc_phi[..self.n].fill(0.0);
+        }
+        for i in 0..self.n {
+            self.acc_phi[i] += self.phi[i];
+        }
+        self.acc_r += r * self.inv_sigma;
+        self.acc_n += 1;
+        if self.acc_n >= self.block {
+            let inv = 1.0 / f64::from(self.acc_n);
+            let mut x = [0.0; MAX_PARAMS];
+            for i in 0..self.n {
+                x[i] = self.acc_phi[i] * inv;
+            }
+            self.update(&x, self.acc_r * inv);
+            self.acc_n = 0;
+            self.acc_r = 0.0;
+        }
+    }
+
+    /// One step of a Kalman filter on the parameters (random walk of variance `q` per
+    /// block, the recursive least squares with forgetting in its bounded form), with the
+    /// innovation clipped to 3 standard deviations (an unmodelled event, a contact not yet
+    /// detected, moves the parameters by a bounded step), then the projection. O(n^2).
+    fn update(&mut self, x: &[f64; MAX_PARAMS], y: f64) {
+        let n = self.n;
+        // The random walk, and the covariance kept within the prior: a direction that is
+        // not excited grows back to the prior, never past it (no burst when it is excited
+        // again). Scaling row and column i by the same factor keeps P positive definite.
+        for i in 0..n {
+            self.p[i][i] += self.q[i];
+        }
+        for i in 0..n {
+            let pii = self.p[i][i];
+            if pii > self.p0[i] {
+                let f = (self.p0[i] / pii).sqrt();
+                for j in 0..n {
+                    self.p[i][j] *= f;
+                    self.p[j][i] *= f;
+                }
+            }
+        }
+        let mut px = [0.0; MAX_PARAMS];
+        for i in 0..n {
+            let mut a = 0.0;
+            for j in 0..n {
+                a += self.p[i][j] * x[j];
+            }
+            px[i] = a;
+        }
+        // Unit measurement noise: x and y are in units of the residual's deviation.
+        let mut denom = 1.0;
+        let mut pred = 0.0;
+        for i in 0..n {
+            denom += x[i] * px[i];
+            pred += self.theta[i] * x[i];
+        }
+        if !(denom.is_finite() && denom > 0.0) {
+            return;
+        }
+        let limit = 3.0 * denom.sqrt();
+        let e = (y - pred).clamp(-limit, limit);
+        let inv = 1.0 / denom;
+        for i in 0..n {
+            self.theta[i] = (self.theta[i] + px[i] * inv * e).clamp(self.lo[i], self.hi[i]);
+        }
+        for i in 0..n {
+            for j in i..n {
+                let v = self.p[i][j] - px[i] * px[j] * inv;
+                self.p[i][j] = v;
+                self.p[j][i] = v;
+            }
+        }
+        self.updates += 1;
+    }
+
+    /// When it learns.
+    pub fn learn_when(&self) -> LearnWhen {
+        self.learn
+    }
+
+    /// Turns learning on or off (the corrections learnt so far stay). RT-safe: yes.
+    pub fn set_enabled(&mut self, on: bool) {
+        self.enabled = on;
+        self.acc_n = 0;
+    }
+
+    /// Forgets everything learnt: corrections 0, covariance at the prior. RT-safe: yes.
+    pub fn reset(&mut self) {
+        self.theta = [0.0; MAX_PARAMS];
+        self.reset_covariance();
+        self.acc_n = 0;
+        self.acc_r = 0.0;
+        self.updates = 0;
+        self.delta = 0.0;
+        self.delta_leak = 0.0;
+    }
+
+    /// Back to rest after an observer reset: lag states to 0; what was learnt stays.
+    pub fn reset_signals(&mut self) {
+        for l in &mut self.lags {
+            l.set(0.0);
+        }
+        self.acc_n = 0;
+        self.acc_r = 0.0;
+    }
+
+    /// Sets the parameters (as saved), projected into the bounds. Extra values are
+    /// ignored, missing ones are 0.
+    pub fn set_theta(&mut self, theta: &[f64]) {
+        for i in 0..self.n {
+            self.theta[i] = theta
+                .get(i)
+                .copied()
+                .unwrap_or(0.0)
+                .clamp(self.lo[i], self.hi[i]);
+        }
+    }
+
+    /// Everything it holds.
+    pub fn state(&self) -> CalibrationState {
+        let mut sd = [0.0; MAX_PARAMS];
+        for (i, s) in sd.iter_mut().enumerate().take(self.n) {
+            *s = self.p[i][i].max(0.0).sqrt();
+        }
+        CalibrationState {
+            enabled: self.enabled,
+            updates: self.updates,
+            n: self.n,
+            n_plays: self.n_plays,
+            n_lags: self.n_lags,
+            theta: self.theta,
+            sd,
+            lags_s: self.lags_s,
+            correction_c: self.delta,
+        }
+    }
+
+    /// True when every state is finite.
+    pub fn is_finite(&self) -> bool {
+        self.delta.is_finite() && self.theta[..self.n].iter().all(|t| t.is_finite())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A free-charge model error the structure can represent exactly is learnt to its
+    /// values: the plays 10 % high, a 4 %-of-alpha-d_p lag at 2 s, leakage 20 % high.
+    #[test]
+    fn an_error_in_the_structure_is_learnt_to_its_values() {
+        let ts = 50e-6;
+        let thresholds = [0.0, 10.0, 20.0];
+        let weights = [1.5e-8, 2e-10, 2e-10];
+        let mut gamma = PrandtlIshlinskii::new(&thresholds, &weights).unwrap();
+        let mut truth_gamma = PrandtlIshlinskii::new(&thresholds, &weights).unwrap();
+        let p = CalibrationParams {
+            lags_s: vec![2.0],
+            memory_s: 1e6,
+            ..CalibrationParams::defaults(true)
+        };
+        let alpha_dp = 1.7e-8;
+        let mut cal = SelfCalibration::new(&p, 3, alpha_dp, ts).unwrap();
+        let mut lag = FirstOrderLowpass::with_time_constant(2.0, ts);
+        let (mut l, leak_gain) = (0.0, ts / 4.35e11);
+        let want = [0.05, -0.1, 0.1, 0.04, 0.2];
+        for k in 0..(40.0 / ts) as usize {
+            let t = k as f64 * ts;
+            // Triangles between 0 and 30 V, 3 s period, with holds.
+            let ph = (t / 3.0).fract();
+            let u = if ph < 0.4 {
+                75.0 * ph
+            } else if ph < 0.5 {
+                30.0
+            } else if ph < 0.9 {
+                30.0 - 75.0 * (ph - 0.5)
+            } else {
+                0.0
+            };
+            gamma.step(u);
+            truth_gamma.step(u);
+            l += leak_gain * u;
+            let truth_err: f64 = truth_gamma
+                .play_outputs()
+                .zip(&weights)
+                .zip(&want)
+                .map(|((o, w), th)| th * w * o)
+                .sum::<f64>()
+                + want[3] * alpha_dp * lag.step(u)
+                + want[4] * l;
+            cal.regress(&gamma, u, l);
+            cal.learn(truth_err, true);
+        }
+        let s = cal.state();
+        assert!(s.updates > 30_000);
+        // The linear play and the lag are well excited; the leakage (the smallest charge)
+        // less so.
+        for (i, (got, w)) in s.theta.iter().zip(&want).enumerate() {
+            let tol = if i == 4 { 0.05 } else { 0.01 };
+            assert!((got - w).abs() < tol, "theta[{i}] = {got}, want {w}");
+        }
+    }
+
+    #[test]
+    fn the_bounds_hold_whatever_the_residual_and_learning_stops_when_not_free() {
+        let ts = 50e-6;
+        let mut gamma = PrandtlIshlinskii::new(&[0.0], &[1.5e-8]).unwrap();
+        let p = CalibrationParams::defaults(true);
+        let mut cal = SelfCalibration::new(&p, 1, 1.7e-8, ts).unwrap();
+        for k in 0..400_000 {
+            let u = 10.0 + (k as f64 * 1e-3).sin();
+            gamma.step(u);
+            cal.regress(&gamma, u, 1e-9);
+            cal.learn(1e-6, true);
+        }
+        let s = cal.state();
+        // A residual 5000 standard deviations off: every step clipped, every parameter
+        // within its bounds, the linear play and the lags pushed to theirs.
+        let bounds = [0.1, 0.12, 0.12, 0.12, 0.12];
+        for (i, b) in bounds.iter().enumerate() {
+            assert!(s.theta[i].abs() <= *b, "theta[{i}] = {}", s.theta[i]);
+        }
+        assert!((-0.5..=1.0).contains(&s.theta[5]), "{}", s.theta[5]);
+        assert!(s.theta[..5].iter().zip(&bounds).any(|(t, b)| t.abs() == *b));
+        let before = s.updates;
+        for _ in 0..1000 {
+            cal.regress(&gamma, 10.0, 1e-9);
+            cal.learn(-1e-6, false);
+        }
+        assert_eq!(cal.state().updates, before);
+        assert_eq!(cal.state().theta, s.theta);
+        cal.reset();
+        assert!(cal.state().theta.iter().all(|t| *t == 0.0));
+    }
+}
