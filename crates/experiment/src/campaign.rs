@@ -183,6 +183,13 @@ pub struct RunMetrics {
     pub runaway_ms: f64,
     /// max |F_true|, mN.
     pub max_f_true_mn: f64,
+    /// From the first touch (F_true becomes non-zero) to the contact flag, ms (0 without a
+    /// touch; the run's length if never flagged).
+    pub contact_delay_ms: f64,
+    /// max |y_hat - y_true| from the first touch until 20 ms after the flag, nm.
+    pub onset_err_nm: f64,
+    /// Largest standard deviation of y_hat - y_true over the windows, nm (the noise).
+    pub y_hat_sd_nm: f64,
     /// The drawn values, `key=value;...`.
     pub drawn: String,
 }
@@ -191,7 +198,7 @@ pub struct RunMetrics {
 pub type MetricColumn = (&'static str, &'static str, fn(&RunMetrics) -> f64);
 
 /// Every ranked metric; larger is worse for each.
-pub const METRICS: [MetricColumn; 10] = [
+pub const METRICS: [MetricColumn; 13] = [
     ("y_track_err_pct", "%", |m| m.y_track_err_pct),
     ("y_track_err_um", "um", |m| m.y_track_err_um),
     ("y_hat_err_pct", "%", |m| m.y_hat_err_pct),
@@ -202,6 +209,9 @@ pub const METRICS: [MetricColumn; 10] = [
     ("faults", "", |m| f64::from(m.faults)),
     ("runaway_ms", "ms", |m| m.runaway_ms),
     ("max_f_true_mn", "mN", |m| m.max_f_true_mn),
+    ("contact_delay_ms", "ms", |m| m.contact_delay_ms),
+    ("onset_err_nm", "nm", |m| m.onset_err_nm),
+    ("y_hat_sd_nm", "nm", |m| m.y_hat_sd_nm),
 ];
 
 fn campaign_err(path: &Path, key: &str, message: impl Into<String>) -> ExperimentError {
@@ -590,6 +600,7 @@ struct WindowAcc {
     track_n: u64,
     yref_abs: f64,
     est: f64,
+    est_sq: f64,
     y_abs: f64,
     f_err: f64,
     f_abs: f64,
@@ -610,6 +621,11 @@ struct RunAccumulator {
     false_contacts: u32,
     fault: bool,
     guard_ticks: u64,
+    /// Time of the first touch, of the flag after it, and the onset's largest error.
+    touch_s: Option<f64>,
+    flagged_s: Option<f64>,
+    onset_err: f64,
+    last_t: f64,
 }
 
 impl RunAccumulator {
@@ -644,6 +660,10 @@ impl RunAccumulator {
             false_contacts: 0,
             fault: false,
             guard_ticks: 0,
+            touch_s: None,
+            flagged_s: None,
+            onset_err: 0.0,
+            last_t: 0.0,
         }
     }
 
@@ -656,6 +676,16 @@ impl RunAccumulator {
             self.false_contacts += 1;
         }
         self.was_contact = contact;
+        self.last_t = t;
+        if self.touch_s.is_none() && f.f_true_n != 0.0 {
+            self.touch_s = Some(t);
+        }
+        if self.touch_s.is_some() && self.flagged_s.is_none() && contact {
+            self.flagged_s = Some(t);
+        }
+        if self.touch_s.is_some() && self.flagged_s.is_none_or(|t0| t <= t0 + 0.02) {
+            self.onset_err = self.onset_err.max((f.y_hat_m - f.y_true_m).abs());
+        }
         self.fault |= f.mode == Mode::Fault;
         let guard =
             f.events & (events::FORCE_LIMIT | events::RUNAWAY_GUARD) != 0 || f.mode == Mode::Fault;
@@ -678,6 +708,7 @@ impl RunAccumulator {
                     w.yref_abs += f.y_ref_m.abs();
                 }
                 w.est += f.y_hat_m - f.y_true_m;
+                w.est_sq += (f.y_hat_m - f.y_true_m).powi(2);
                 w.y_abs += f.y_true_m.abs();
                 w.f_err += f.f_hat_n - f.f_true_n;
                 w.f_abs += f.f_true_n.abs();
@@ -706,6 +737,9 @@ impl RunAccumulator {
                     .y_track_err_pct
                     .max(100.0 * e / (w.yref_abs / tn).max(1e-9));
             }
+            let mean = w.est / n;
+            let sd = (w.est_sq / n - mean * mean).max(0.0).sqrt();
+            m.y_hat_sd_nm = m.y_hat_sd_nm.max(sd * 1e9);
             m.y_hat_err_pct = m
                 .y_hat_err_pct
                 .max(100.0 * (w.est / n).abs() / (w.y_abs / n).max(1e-9));
@@ -720,6 +754,10 @@ impl RunAccumulator {
         m.faults = u32::from(self.fault);
         m.guard_ticks = self.guard_ticks;
         m.runaway_ms = self.longest as f64 * self.ts_s * 1e3;
+        if let Some(t0) = self.touch_s {
+            m.contact_delay_ms = (self.flagged_s.unwrap_or(self.last_t) - t0) * 1e3;
+            m.onset_err_nm = self.onset_err * 1e9;
+        }
         m
     }
 }
