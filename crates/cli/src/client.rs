@@ -30,7 +30,7 @@ pub struct Conn {
 }
 
 impl Conn {
-    fn path(&self) -> PathBuf {
+    pub fn path(&self) -> PathBuf {
         self.socket
             .clone()
             .or_else(|| std::env::var_os("SELFSENSE_SOCKET").map(PathBuf::from))
@@ -303,6 +303,9 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
+    /// The free-motion self-calibration: show its parameters and their confidence, enable
+    /// or disable learning, reset it, or save it as a model-file fragment.
+    Calibration(crate::calibration::CalibrationArgs),
     /// The simulated plant's scenario.
     #[command(subcommand)]
     Sim(SimCmd),
@@ -403,6 +406,28 @@ impl Client {
             bail!("the daemon closed the connection");
         }
         Ok(s)
+    }
+
+    /// Sends a typed request (the protocol crate encodes it) and returns the typed result
+    /// (watch frames in between are skipped); a daemon error is an error with its code.
+    pub fn request(&mut self, command: selfsense_proto::Command) -> Result<Payload> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let req = selfsense_proto::Request {
+            id: Some(id),
+            command,
+        };
+        self.stream
+            .write_all(req.encode_line().as_bytes())
+            .context("sending the request")?;
+        loop {
+            match self.next_message()? {
+                ServerMessage::Frame(_) => continue,
+                ServerMessage::Response { outcome, .. } => {
+                    return outcome.map_err(|e| anyhow!("{}: {}", e.code.as_str(), e.message))
+                }
+            }
+        }
     }
 
     /// The next decoded message.
@@ -865,6 +890,7 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             )?;
             print_ack(&format!("contact mode {mode}"));
         }
+        DaemonCmd::Calibration(a) => crate::calibration::run(a)?,
         DaemonCmd::ClearFault { conn } => {
             simple(&conn, "clear-fault", Map::new())?;
             print_ack("fault cleared (channels off)");

@@ -227,6 +227,8 @@ pub struct RawCalibration {
     pub block_ms: Option<f64>,
     /// When to learn: `declared-free` (default) or `auto-free`.
     pub learn: Option<String>,
+    /// The parameters to start from (as `selfsense calibration save` writes them).
+    pub initial: Option<Vec<f64>>,
 }
 
 fn default_charge_amp_input() -> String {
@@ -612,6 +614,23 @@ fn calibration(
             Some(v) => c.positive("observer.calibration.residual_sd_nc", v)? * 1e-9,
         },
         block_ticks,
+        initial: match &rc.initial {
+            None => Vec::new(),
+            Some(v) => {
+                if v.len() > selfsense_observer::MAX_PARAMS || v.iter().any(|x| !x.is_finite()) {
+                    return Err(c.invalid(
+                        "observer.calibration.initial",
+                        format!(
+                            "{} values: at most {} finite numbers, as `selfsense calibration \
+                             save` writes them",
+                            v.len(),
+                            selfsense_observer::MAX_PARAMS
+                        ),
+                    ));
+                }
+                v.clone()
+            }
+        },
         learn: match rc.learn.as_deref() {
             None | Some("declared-free") => selfsense_observer::LearnWhen::DeclaredFree,
             Some("auto-free") => selfsense_observer::LearnWhen::AutoFree,

@@ -21,14 +21,16 @@ use std::sync::mpsc::{self, Receiver};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use selfsense_engine::{Command as EngineCommand, Table, Waveform as EngineWave};
+use selfsense_engine::{
+    CalibrationControl, Command as EngineCommand, Table, Waveform as EngineWave,
+};
 use selfsense_proto::request::{
-    Command, FaultOrigin, Mode as ProtoMode, RampPace, RecordFormat, Reference, Request, Signal,
-    Waveform,
+    CalibrationAction, Command, FaultOrigin, Mode as ProtoMode, RampPace, RecordFormat, Reference,
+    Request, Signal, Waveform,
 };
 use selfsense_proto::status::{
-    ChannelStatus, ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant,
-    RecordingInfo as ProtoRec, StatusReport,
+    CalibrationParameter, CalibrationReport, ChannelCalibration, ChannelStatus, ContactState,
+    LatencyHistograms, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec, StatusReport,
 };
 use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
@@ -157,6 +159,43 @@ impl ServerCtx {
                 ),
             )),
         }
+    }
+
+    /// `calibration`: `show` reads what the RT thread published (at most 0.1 s old); the
+    /// others are engine commands.
+    fn calibration(
+        &self,
+        action: CalibrationAction,
+        channel: Option<u8>,
+    ) -> Result<Payload, ErrorBody> {
+        let range = self.check_channel(channel)?;
+        let control = match action {
+            CalibrationAction::Show => {
+                let channels = range
+                    .map(|ch| channel_calibration(ch as u8, self.rt.calibration.read(ch)))
+                    .collect();
+                return Ok(Payload::Calibration(CalibrationReport { channels }));
+            }
+            CalibrationAction::Enable => CalibrationControl::Enable,
+            CalibrationAction::Disable => CalibrationControl::Disable,
+            CalibrationAction::Reset => CalibrationControl::Reset,
+        };
+        for ch in range {
+            if self.rt.calibration.read(ch).is_none() {
+                return Err(err(
+                    ErrorCode::BadState,
+                    format!(
+                        "channel {ch} has no self-calibration: add [observer.calibration] to \
+                         its model file"
+                    ),
+                ));
+            }
+        }
+        self.send(RtCommand::Engine(EngineCommand::Calibration {
+            channel,
+            action: control,
+        }))?;
+        Ok(Payload::Ack)
     }
 
     fn fault_reason(&self) -> String {
@@ -567,6 +606,7 @@ impl ServerCtx {
                 }))?;
                 Ok(Payload::Ack)
             }
+            Command::Calibration { action, channel } => self.calibration(*action, *channel),
             Command::ClearFault => {
                 self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
                 Ok(Payload::Ack)
@@ -1029,6 +1069,50 @@ pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListe
             .with_context(|| format!("chgrp {name} {}", path.display()))?;
     }
     Ok(listener)
+}
+
+/// The report of one channel from what the board holds (`None`: no calibration).
+fn channel_calibration(
+    channel: u8,
+    p: Option<crate::task::PublishedCalibration>,
+) -> ChannelCalibration {
+    let Some(p) = p else {
+        return ChannelCalibration {
+            channel,
+            configured: false,
+            enabled: false,
+            learns: String::new(),
+            updates: 0,
+            parameters: Vec::new(),
+        };
+    };
+    let s = p.state;
+    let parameters = (0..s.n)
+        .map(|i| CalibrationParameter {
+            name: if i < s.n_plays {
+                format!("play[{i}]")
+            } else if i < s.n_plays + s.n_lags {
+                format!("lag {} s", s.lags_s[i - s.n_plays])
+            } else {
+                "leakage".to_string()
+            },
+            value: s.theta[i],
+            sd: s.sd[i],
+        })
+        .collect();
+    ChannelCalibration {
+        channel,
+        configured: true,
+        enabled: p.enabled,
+        learns: if p.auto_free {
+            "auto-free"
+        } else {
+            "declared-free"
+        }
+        .to_string(),
+        updates: s.updates,
+        parameters,
+    }
 }
 
 #[cfg(test)]

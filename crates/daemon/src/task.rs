@@ -25,7 +25,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use selfsense_engine::{Command, Engine, FaultReason, Garbage};
-use selfsense_hal::Daq;
+use selfsense_hal::{Daq, MAX_CHANNELS};
+use selfsense_observer::{CalibrationState, LearnWhen, MAX_LAGS, MAX_PARAMS};
 use selfsense_plant::{FaultInjection, FaultWindow};
 use selfsense_rt::ring::{CommandReceiver, CommandSender, TelemetryProducer};
 use selfsense_rt::runner::{Task, TickControl};
@@ -166,6 +167,128 @@ pub struct RtShared {
     outputs_at_zero: AtomicBool,
     stopping: AtomicBool,
     compute_delay_us: AtomicU32,
+    /// The self-calibration of each channel, published every [`CALIBRATION_EVERY`] ticks.
+    pub calibration: CalibrationBoard,
+}
+
+/// Ticks between two publications of the calibration (0.1 s at 20 kHz).
+pub const CALIBRATION_EVERY: u64 = 2000;
+
+/// Words of one channel on the board: configured, enabled, learns, updates, n, n_plays,
+/// n_lags, the lags, the parameters, their deviations.
+const CAL_WORDS: usize = 7 + MAX_LAGS + 2 * MAX_PARAMS;
+
+/// A seqlock of atomics: the RT thread writes a channel's calibration state (O(n) stores,
+/// no lock, no allocation); a reader retries while a write is under way. Sized at
+/// construction (off the RT thread) for [`MAX_CHANNELS`] channels.
+#[derive(Debug)]
+pub struct CalibrationBoard {
+    seq: AtomicU64,
+    words: Vec<AtomicU64>,
+}
+
+impl Default for CalibrationBoard {
+    fn default() -> Self {
+        Self {
+            seq: AtomicU64::new(0),
+            words: (0..MAX_CHANNELS * CAL_WORDS)
+                .map(|_| AtomicU64::new(0))
+                .collect(),
+        }
+    }
+}
+
+/// One channel's calibration as read from the board.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PublishedCalibration {
+    /// The model has one.
+    pub configured: bool,
+    /// Learning on.
+    pub enabled: bool,
+    /// Learns in automatic detection too.
+    pub auto_free: bool,
+    /// The state.
+    pub state: CalibrationState,
+}
+
+impl CalibrationBoard {
+    /// Publishes channel `ch` (None: no calibration). RT-safe: yes (single writer).
+    pub fn publish(&self, ch: usize, cal: Option<(&CalibrationState, LearnWhen)>) {
+        if ch >= MAX_CHANNELS {
+            return;
+        }
+        let w = &self.words[ch * CAL_WORDS..(ch + 1) * CAL_WORDS];
+        let put = |i: usize, v: u64| w[i].store(v, Ordering::Relaxed);
+        let f = |x: f64| x.to_bits();
+        self.seq.fetch_add(1, Ordering::AcqRel);
+        match cal {
+            None => put(0, 0),
+            Some((s, learn)) => {
+                put(0, 1);
+                put(1, u64::from(s.enabled));
+                put(2, u64::from(learn == LearnWhen::AutoFree));
+                put(3, s.updates);
+                put(4, s.n as u64);
+                put(5, s.n_plays as u64);
+                put(6, s.n_lags as u64);
+                for k in 0..MAX_LAGS {
+                    put(7 + k, f(s.lags_s[k]));
+                }
+                for k in 0..MAX_PARAMS {
+                    put(7 + MAX_LAGS + k, f(s.theta[k]));
+                    put(7 + MAX_LAGS + MAX_PARAMS + k, f(s.sd[k]));
+                }
+            }
+        }
+        self.seq.fetch_add(1, Ordering::AcqRel);
+    }
+
+    /// Reads channel `ch` (None: nothing published, or no calibration configured).
+    pub fn read(&self, ch: usize) -> Option<PublishedCalibration> {
+        if ch >= MAX_CHANNELS {
+            return None;
+        }
+        let w = &self.words[ch * CAL_WORDS..(ch + 1) * CAL_WORDS];
+        for _ in 0..1000 {
+            let s1 = self.seq.load(Ordering::Acquire);
+            if s1 % 2 == 1 {
+                std::thread::yield_now();
+                continue;
+            }
+            let get = |i: usize| w[i].load(Ordering::Relaxed);
+            let g = |i: usize| f64::from_bits(get(i));
+            let configured = get(0) == 1;
+            let mut state = CalibrationState {
+                enabled: get(1) == 1,
+                updates: get(3),
+                n: (get(4) as usize).min(MAX_PARAMS),
+                n_plays: (get(5) as usize).min(MAX_PARAMS),
+                n_lags: (get(6) as usize).min(MAX_LAGS),
+                theta: [0.0; MAX_PARAMS],
+                sd: [0.0; MAX_PARAMS],
+                lags_s: [0.0; MAX_LAGS],
+                correction_c: 0.0,
+            };
+            for k in 0..MAX_LAGS {
+                state.lags_s[k] = g(7 + k);
+            }
+            for k in 0..MAX_PARAMS {
+                state.theta[k] = g(7 + MAX_LAGS + k);
+                state.sd[k] = g(7 + MAX_LAGS + MAX_PARAMS + k);
+            }
+            let auto_free = get(2) == 1;
+            std::sync::atomic::fence(Ordering::Acquire);
+            if self.seq.load(Ordering::Acquire) == s1 {
+                return configured.then_some(PublishedCalibration {
+                    configured,
+                    enabled: state.enabled,
+                    auto_free,
+                    state,
+                });
+            }
+        }
+        None
+    }
 }
 
 impl RtShared {
@@ -390,6 +513,18 @@ impl<D: Backend> Task for LoopTask<D> {
         }
         if let Some(r) = self.engine.fault_reason() {
             self.shared.engine_fault.store(r.code(), Ordering::Release);
+        }
+        if self.engine.ticks() % CALIBRATION_EVERY == 1 {
+            for ch in 0..self.engine.channels() {
+                let cal = self
+                    .engine
+                    .observer(ch)
+                    .and_then(|o| o.calibration())
+                    .map(|c| (c.state(), c.learn_when()));
+                self.shared
+                    .calibration
+                    .publish(ch, cal.as_ref().map(|(s, l)| (s, *l)));
+            }
         }
         if self.engine.output_lost() {
             // The DAC takes no more writes: the ramp to 0 V would never reach the piezo. End

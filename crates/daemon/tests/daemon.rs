@@ -541,3 +541,82 @@ fn sd_notify_ready_watchdog_stopping() {
         }
     }
 }
+
+/// The free-motion self-calibration through the real CLI: it learns while free motion is
+/// declared, `calibration show` reports each parameter with its deviation, `disable` stops
+/// the updates, `reset` forgets, `save` writes a fragment the model file loads, and a
+/// channel that does not exist is refused.
+#[test]
+fn calibration_learns_in_declared_free_motion_and_is_shown_disabled_reset_and_saved() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let show = |d: &Daemon| -> serde_json::Value {
+        let out = d.ok(&["calibration", "show", "--json"]);
+        let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+        v["channels"][0].clone()
+    };
+    // Automatic contact detection (the shipped model's): no learning.
+    d.ok(&["ref", "10V"]);
+    d.run_ticks(6_000);
+    let ch = show(&d);
+    assert_eq!(ch["configured"], true, "{ch}");
+    assert_eq!(ch["learns"], "declared-free", "{ch}");
+    assert_eq!(ch["updates"], 0, "{ch}");
+    // Declared free: it learns (one update per 1 ms block) from moves of U.
+    d.ok(&["contact-mode", "free"]);
+    for v in ["20V", "5V", "15V"] {
+        d.ok(&["ref", v]);
+        d.run_ticks(4_000);
+    }
+    let ch = show(&d);
+    let updates = ch["updates"].as_u64().unwrap();
+    assert!(updates > 100, "{ch}");
+    let params = ch["parameters"].as_array().unwrap();
+    // 15 plays, 4 lags, the leakage; each with a finite deviation within its prior.
+    assert_eq!(params.len(), 20, "{ch}");
+    assert_eq!(params[15]["name"], "lag 0.5 s");
+    assert_eq!(params[19]["name"], "leakage");
+    assert!(params
+        .iter()
+        .all(|p| p["sd"].as_f64().is_some_and(|s| s > 0.0 && s <= 0.75)));
+    let text = d.ok(&["calibration", "show"]);
+    assert!(
+        text.contains("learning (declared-free)") && text.contains("leakage"),
+        "{text}"
+    );
+    // Disabled: the count stands still (the board is refreshed every 0.1 s).
+    d.ok(&["calibration", "disable"]);
+    d.run_ticks(4_000);
+    let u1 = show(&d)["updates"].as_u64().unwrap();
+    d.ok(&["ref", "10V"]);
+    d.run_ticks(4_000);
+    let ch = show(&d);
+    assert_eq!(ch["updates"].as_u64().unwrap(), u1, "{ch}");
+    assert_eq!(ch["enabled"], false);
+    // Saved: a fragment the model file loads with.
+    let frag = d.dir.path().join("cal.toml");
+    d.ok(&["calibration", "save", frag.to_str().unwrap()]);
+    let text = std::fs::read_to_string(&frag).unwrap();
+    let line = text.lines().find(|l| l.starts_with("initial = [")).unwrap();
+    let model = std::fs::read_to_string(common::model()).unwrap().replace(
+        "[observer.calibration]\n",
+        &format!("[observer.calibration]\n{line}\n"),
+    );
+    selfsense_config::parse_actuator(std::path::Path::new("m.toml"), &model, &[]).unwrap();
+    let e = d.fails(&["calibration", "save", frag.to_str().unwrap()]);
+    assert!(e.contains("cal.toml"), "{e}");
+    // Reset: corrections 0, back at the prior.
+    d.ok(&["calibration", "reset"]);
+    d.run_ticks(4_000);
+    let ch = show(&d);
+    assert_eq!(ch["updates"], 0, "{ch}");
+    assert!(ch["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|p| p["value"] == 0.0));
+    let e = d.fails(&["calibration", "enable", "--channel", "5"]);
+    assert!(e.contains("channel 5 does not exist"), "{e}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}

@@ -376,10 +376,29 @@ pub enum Command {
         /// The mode.
         mode: ContactMode,
     },
+    /// Turn the free-motion self-calibration's learning on or off, or forget what it
+    /// learnt (channels without one ignore it).
+    Calibration {
+        /// Channel.
+        channel: Option<u8>,
+        /// What to do.
+        action: CalibrationControl,
+    },
     /// Enter the fault state: every output ramps to 0 V and stays there.
     Fault,
     /// Leave the fault state (to off).
     ClearFault,
+}
+
+/// What [`Command::Calibration`] does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CalibrationControl {
+    /// Learn (in the free motion the calibration is configured to learn in).
+    Enable,
+    /// Stop learning; the corrections stay.
+    Disable,
+    /// Corrections to 0, uncertainty to the prior.
+    Reset,
 }
 
 /// A waveform the engine no longer uses, to be dropped off the real-time thread.
@@ -722,6 +741,18 @@ impl<D: Daq> Engine<D> {
             Command::SetContactMode { channel, mode } => {
                 for i in self.each(channel) {
                     self.channels[i].observer.set_contact_mode(mode);
+                }
+                None
+            }
+            Command::Calibration { channel, action } => {
+                for i in self.each(channel) {
+                    if let Some(cal) = self.channels[i].observer.calibration_mut() {
+                        match action {
+                            CalibrationControl::Enable => cal.set_enabled(true),
+                            CalibrationControl::Disable => cal.set_enabled(false),
+                            CalibrationControl::Reset => cal.reset(),
+                        }
+                    }
                 }
                 None
             }

@@ -67,6 +67,9 @@ pub struct CalibrationParams {
     pub block_ticks: u32,
     /// When to learn.
     pub learn: LearnWhen,
+    /// The parameters to start from (plays, lags, leakage; missing ones 0), projected into
+    /// the bounds: what `selfsense calibration save` wrote.
+    pub initial: Vec<f64>,
 }
 
 /// When the calibration learns.
@@ -100,6 +103,7 @@ impl CalibrationParams {
             residual_sd_c: 0.2e-9,
             block_ticks: 20,
             learn: LearnWhen::DeclaredFree,
+            initial: Vec::new(),
         }
     }
 }
@@ -277,6 +281,14 @@ impl SelfCalibration {
             delta_leak: 0.0,
         };
         me.reset_covariance();
+        if p.initial.len() > n {
+            return bad(
+                "calibration.initial",
+                p.initial.len() as f64,
+                "more values than parameters (plays + lags + 1)",
+            );
+        }
+        me.set_theta(&p.initial);
         Ok(me)
     }
 

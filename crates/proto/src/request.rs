@@ -25,6 +25,7 @@
 //! | `sim-contact` | `position`: `"8um"`, or null/absent to remove the object; `k_env_n_per_m`? (N/m, >= 0); `channel`? |
 //! | `sim-fault` | `faults`: the fault table of `[backend.sim.plant] faults` (an object, checked by the daemon against the simulated plant's type), or `clear`: true; `origin`?: `now` (default) or `start`; `channel`? |
 //! | `contact-mode` | `mode`: `auto`, `free` or `contact`; `channel`? |
+//! | `calibration` | `action`: `show`, `enable`, `disable` or `reset`; `channel`? |
 //! | `clear-fault` | |
 //! | `debug-panic` | |
 //! | `debug-delay` | `compute_delay_us`: 0 to [`MAX_DEBUG_DELAY_US`] |
@@ -67,6 +68,7 @@ pub const EXTENSION_COMMANDS: &[&str] = &[
     "sim-contact",
     "sim-fault",
     "contact-mode",
+    "calibration",
     "clear-fault",
     "debug-panic",
     "debug-delay",
@@ -166,6 +168,42 @@ impl ContactMode {
             ContactMode::Auto => "auto",
             ContactMode::Free => "free",
             ContactMode::Contact => "contact",
+        }
+    }
+}
+
+/// What `calibration` does to the free-motion self-calibration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CalibrationAction {
+    /// Report its parameters and their standard deviations.
+    Show,
+    /// Learn again (in declared free motion).
+    Enable,
+    /// Stop learning; the corrections learnt so far stay.
+    Disable,
+    /// Forget everything learnt: corrections 0, uncertainty at the prior.
+    Reset,
+}
+
+impl CalibrationAction {
+    fn parse(s: &str) -> Option<Self> {
+        match s {
+            "show" => Some(Self::Show),
+            "enable" => Some(Self::Enable),
+            "disable" => Some(Self::Disable),
+            "reset" => Some(Self::Reset),
+            _ => None,
+        }
+    }
+
+    /// The wire name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Show => "show",
+            Self::Enable => "enable",
+            Self::Disable => "disable",
+            Self::Reset => "reset",
         }
     }
 }
@@ -373,6 +411,13 @@ pub enum Command {
         /// The channel, all when `None`.
         channel: Option<u8>,
     },
+    /// Extension: show, enable, disable or reset the free-motion self-calibration.
+    Calibration {
+        /// What to do.
+        action: CalibrationAction,
+        /// The channel, all when `None`.
+        channel: Option<u8>,
+    },
     /// Extension: leave the fault state (channels go to off).
     ClearFault,
     /// Extension: the loop's latency histograms (bucket counts), to difference two answers.
@@ -407,6 +452,7 @@ impl Command {
             Command::SimContact { .. } => "sim-contact",
             Command::SimFault { .. } => "sim-fault",
             Command::ContactMode { .. } => "contact-mode",
+            Command::Calibration { .. } => "calibration",
             Command::ClearFault => "clear-fault",
             Command::LatencyHistograms => "latency-histograms",
             Command::DebugPanic => "debug-panic",
@@ -685,6 +731,19 @@ impl Request {
                     channel: f.channel()?,
                 })
             }),
+            "calibration" => f.only(&["channel", "action"]).and_then(|()| {
+                let s = f.req_str("action")?;
+                let action = CalibrationAction::parse(s).ok_or_else(|| {
+                    f.bad_value(format!(
+                        "calibration action '{}' is not one: use show, enable, disable or reset",
+                        clip(s)
+                    ))
+                })?;
+                Ok(Command::Calibration {
+                    action,
+                    channel: f.channel()?,
+                })
+            }),
             "clear-fault" => f.only(&[]).map(|()| Command::ClearFault),
             "latency-histograms" => f.only(&[]).map(|()| Command::LatencyHistograms),
             "debug-panic" => f.only(&[]).map(|()| Command::DebugPanic),
@@ -762,6 +821,10 @@ impl Request {
             }
             Command::ContactMode { mode, channel: c } => {
                 m.insert("mode".into(), Value::from(mode.as_str()));
+                channel(&mut m, c);
+            }
+            Command::Calibration { action, channel: c } => {
+                m.insert("action".into(), Value::from(action.as_str()));
                 channel(&mut m, c);
             }
             Command::DebugDelay { compute_delay_us } => {

@@ -12,7 +12,9 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{DecodeError, ErrorBody, ErrorCode};
-use crate::status::{LatencyHistograms, Limits, RecordingInfo, StatusReport, WatchFrame};
+use crate::status::{
+    CalibrationReport, LatencyHistograms, Limits, RecordingInfo, StatusReport, WatchFrame,
+};
 use crate::PROTOCOL_VERSION;
 
 /// The result of a successful request.
@@ -34,6 +36,8 @@ pub enum Payload {
     },
     /// Answer to `latency-histograms`.
     LatencyHistograms(LatencyHistograms),
+    /// Answer to `calibration show`.
+    Calibration(CalibrationReport),
 }
 
 /// One line from the daemon.

@@ -207,6 +207,42 @@ pub struct Limits {
     pub ramp_down_v_per_s: f64,
 }
 
+/// The answer to `calibration show`: the free-motion self-calibration of each channel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationReport {
+    /// One entry per channel asked for.
+    pub channels: Vec<ChannelCalibration>,
+}
+
+/// The self-calibration of one channel.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelCalibration {
+    /// Channel index.
+    pub channel: u8,
+    /// The model has an `[observer.calibration]` (false: nothing else is meaningful).
+    pub configured: bool,
+    /// Learning is on.
+    pub enabled: bool,
+    /// When it learns: `declared-free` or `auto-free`.
+    pub learns: String,
+    /// Updates (1 ms blocks learnt from) since start or the last reset.
+    pub updates: u64,
+    /// The parameters: each play's relative weight correction, each lag's coefficient (a
+    /// fraction of alpha d_p), the leakage's relative correction.
+    pub parameters: Vec<CalibrationParameter>,
+}
+
+/// One adapted parameter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationParameter {
+    /// `play[i]`, `lag 2 s`, `leakage`.
+    pub name: String,
+    /// Its value (relative; 0: the model file's).
+    pub value: f64,
+    /// Its standard deviation (the filter's confidence; the prior is the bound).
+    pub sd: f64,
+}
+
 /// One channel of a watch frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WatchChannel {

@@ -5,8 +5,8 @@ use proptest::prelude::*;
 use selfsense_proto::error::ErrorCode;
 use selfsense_proto::reader::{Incoming, ReadError, RequestReader};
 use selfsense_proto::request::{
-    Command, ContactMode, FaultOrigin, Mode, RampPace, RecordFormat, Reference, Request, Signal,
-    Waveform, EXTENSION_COMMANDS,
+    CalibrationAction, Command, ContactMode, FaultOrigin, Mode, RampPace, RecordFormat, Reference,
+    Request, Signal, Waveform, EXTENSION_COMMANDS,
 };
 use selfsense_proto::response::{Payload, ServerMessage};
 use selfsense_proto::status::{
@@ -206,6 +206,20 @@ fn every_extension_decodes_from_its_documented_form() {
             r#"{"v":1,"cmd":"contact-mode","mode":"free"}"#,
             Command::ContactMode {
                 mode: ContactMode::Free,
+                channel: None,
+            },
+        ),
+        (
+            r#"{"v":1,"cmd":"calibration","action":"show","channel":1}"#,
+            Command::Calibration {
+                action: CalibrationAction::Show,
+                channel: Some(1),
+            },
+        ),
+        (
+            r#"{"v":1,"cmd":"calibration","action":"reset"}"#,
+            Command::Calibration {
+                action: CalibrationAction::Reset,
                 channel: None,
             },
         ),
@@ -696,6 +710,16 @@ fn arb_command() -> impl Strategy<Value = Command> {
             channel.clone()
         )
             .prop_map(|(mode, channel)| Command::ContactMode { mode, channel }),
+        (
+            prop_oneof![
+                Just(CalibrationAction::Show),
+                Just(CalibrationAction::Enable),
+                Just(CalibrationAction::Disable),
+                Just(CalibrationAction::Reset)
+            ],
+            channel.clone()
+        )
+            .prop_map(|(action, channel)| Command::Calibration { action, channel }),
         Just(Command::ClearFault),
         Just(Command::DebugPanic),
         (0u32..=10_000).prop_map(|compute_delay_us| Command::DebugDelay { compute_delay_us }),
