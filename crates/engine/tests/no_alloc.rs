@@ -16,7 +16,6 @@ use std::path::Path;
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
-#[test]
 fn one_hundred_thousand_engine_ticks_allocate_nothing() {
     let probe = Region::new(GLOBAL);
     let v = std::hint::black_box(vec![1_u8; 10]);
@@ -112,4 +111,11 @@ fn one_hundred_thousand_engine_ticks_allocate_nothing() {
     // The calibration learnt on the way (the update path ran inside the region).
     let cal = engine.observer(0).and_then(|o| o.calibration()).unwrap();
     assert!(cal.state().updates > 1000, "{}", cal.state().updates);
+}
+
+/// Own test binary without the test runner (`harness = false`): no runner thread allocates
+/// while the counter is armed (a loaded machine once showed 4 such allocations).
+fn main() {
+    one_hundred_thousand_engine_ticks_allocate_nothing();
+    println!("no_alloc: ok");
 }

@@ -8,7 +8,6 @@ use std::alloc::System;
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
-#[test]
 fn one_hundred_thousand_ticks_allocate_nothing() {
     // The counter sees allocations (so the zero below means something).
     let probe = Region::new(GLOBAL);
@@ -43,4 +42,11 @@ fn one_hundred_thousand_ticks_allocate_nothing() {
         assert_eq!(stats.reallocations, 0, "{form:?}: {stats:?}");
         assert_eq!(stats.deallocations, 0, "{form:?}: {stats:?}");
     }
+}
+
+/// Own test binary without the test runner (`harness = false`): no runner thread allocates
+/// while the counter is armed (a loaded machine once showed 4 such allocations).
+fn main() {
+    one_hundred_thousand_ticks_allocate_nothing();
+    println!("no_alloc: ok");
 }

@@ -22,7 +22,6 @@ fn allocations() -> usize {
     s.allocations + s.reallocations
 }
 
-#[test]
 fn exchange_does_not_allocate() {
     let mut a = PlantParams::default();
     a.faults.adc_read_error = Some(FaultWindow {
@@ -92,4 +91,11 @@ fn exchange_does_not_allocate() {
     // The faults did fire (30 read errors, 2 write errors), and the run did something.
     assert_eq!(errors, 32);
     assert!(sum.is_finite() && sum != 0.0);
+}
+
+/// Own test binary without the test runner (`harness = false`): no runner thread allocates
+/// while the counter is armed (a loaded machine once showed 4 such allocations).
+fn main() {
+    exchange_does_not_allocate();
+    println!("no_alloc: ok");
 }

@@ -26,7 +26,6 @@ struct Frame {
 
 const N: u64 = 100_000;
 
-#[test]
 fn tick_path_allocates_nothing_over_100k_iterations() {
     // Everything is built before measuring.
     let mut pacer = Pacer::new(VirtualClock::new(0), 50_000).unwrap();
@@ -123,4 +122,11 @@ fn tick_path_allocates_nothing_over_100k_iterations() {
     assert!(popped > 0 && max_dropped > 0);
     assert!(rx.total_dropped() > 0);
     assert_eq!(hist_r.summary().count, N);
+}
+
+/// Own test binary without the test runner (`harness = false`): no runner thread allocates
+/// while the counter is armed (a loaded machine once showed 4 such allocations).
+fn main() {
+    tick_path_allocates_nothing_over_100k_iterations();
+    println!("no_alloc: ok");
 }
