@@ -229,6 +229,8 @@ pub struct RawCalibration {
     pub learn: Option<String>,
     /// The parameters to start from (as `selfsense calibration save` writes them).
     pub initial: Option<Vec<f64>>,
+    /// The leakage's prior standard deviation, % of its half-range.
+    pub leakage_prior_pct: Option<f64>,
 }
 
 fn default_charge_amp_input() -> String {
@@ -614,6 +616,16 @@ fn calibration(
             Some(v) => c.positive("observer.calibration.residual_sd_nc", v)? * 1e-9,
         },
         block_ticks,
+        leakage_prior: match rc.leakage_prior_pct {
+            None => d.leakage_prior,
+            Some(v) if v.is_finite() && v > 0.0 && v <= 100.0 => v * 1e-2,
+            Some(v) => {
+                return Err(c.invalid(
+                    "observer.calibration.leakage_prior_pct",
+                    format!("must be above 0 and at most 100 %, got {v}"),
+                ))
+            }
+        },
         initial: match &rc.initial {
             None => Vec::new(),
             Some(v) => {

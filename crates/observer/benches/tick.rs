@@ -1,14 +1,23 @@
 //! One tick of the complete observer.
 use criterion::{black_box, criterion_main, Criterion};
-use selfsense_observer::{CompleteObserver, DynamicsForm, ObserverParams};
+use selfsense_observer::{
+    CalibrationParams, CompleteObserver, ContactMode, DynamicsForm, ObserverParams,
+};
 
 fn tick(c: &mut Criterion) {
-    for (name, form) in [
-        ("loop", DynamicsForm::Loop),
-        ("rational", DynamicsForm::Rational),
+    for (name, form, calibrated) in [
+        ("loop", DynamicsForm::Loop, false),
+        ("rational", DynamicsForm::Rational, false),
+        // The shipped self-calibration (15 plays, 4 lags, leakage) learning in declared free
+        // motion: the per-tick regressors and one Kalman update per 20 ticks, averaged.
+        ("loop_calibrating", DynamicsForm::Loop, true),
     ] {
         let mut p = ObserverParams::paper_defaults(50e-6);
         p.dynamics_form = form;
+        if calibrated {
+            p.calibration = Some(CalibrationParams::defaults(true));
+            p.contact.mode = ContactMode::Free;
+        }
         let mut obs = CompleteObserver::new(&p).expect("paper defaults are valid");
         let mut k = 0_u64;
         c.bench_function(&format!("observer_tick_{name}"), |b| {

@@ -65,6 +65,8 @@ pub struct CalibrationParams {
     pub residual_sd_c: f64,
     /// Ticks averaged per update.
     pub block_ticks: u32,
+    /// The leakage's prior standard deviation, fraction of its half-range (0 to 1).
+    pub leakage_prior: f64,
     /// When to learn.
     pub learn: LearnWhen,
     /// The parameters to start from (plays, lags, leakage; missing ones 0), projected into
@@ -102,6 +104,7 @@ impl CalibrationParams {
             memory_s: 600.0,
             residual_sd_c: 0.2e-9,
             block_ticks: 20,
+            leakage_prior: 1.0,
             learn: LearnWhen::DeclaredFree,
             initial: Vec::new(),
         }
@@ -238,9 +241,12 @@ impl SelfCalibration {
         }
         let mut p0 = [0.0; MAX_PARAMS];
         for i in 0..n {
-            // The prior: each parameter within its bounds (one standard deviation).
+            // The prior: each parameter within its bounds (one standard deviation); the
+            // leakage's at `leakage_prior` of its half-range: 60 s of moves hardly observe
+            // it, and a wide prior made it the knob that absorbed every unmodelled residual.
             let half = 0.5 * (hi[i] - lo[i]);
-            p0[i] = (half * half).max(1e-12);
+            let f = if i == n - 1 { p.leakage_prior } else { 1.0 };
+            p0[i] = (f * half * f * half).max(1e-12);
         }
         let mut lags = [FirstOrderLowpass::new(1.0, ts_s); MAX_LAGS];
         let mut lags_s = [0.0; MAX_LAGS];
