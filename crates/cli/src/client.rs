@@ -579,6 +579,23 @@ fn status_text(r: &StatusReport, raw: &Value) -> String {
     if let Some(e) = raw.get("recording_error").and_then(Value::as_str) {
         out.push_str(&format!("recording ERROR: {e}\n"));
     }
+    if let Some(cals) = raw.get("calibration").and_then(Value::as_array) {
+        for (ch, c) in cals.iter().enumerate() {
+            if c.get("configured").and_then(Value::as_bool) != Some(true) {
+                continue;
+            }
+            out.push_str(&format!(
+                "calibration channel {ch}: {} ({}), {} updates (`selfsense calibration show`)\n",
+                if c.get("enabled").and_then(Value::as_bool) == Some(true) {
+                    "learning"
+                } else {
+                    "not learning"
+                },
+                c.get("learns").and_then(Value::as_str).unwrap_or("?"),
+                c.get("updates").and_then(Value::as_u64).unwrap_or(0)
+            ));
+        }
+    }
     if let Some(us) = raw.get("compute_delay_us").and_then(Value::as_u64) {
         if us > 0 {
             out.push_str(&format!("DEBUG: compute delay of {us} us in every tick\n"));

@@ -304,6 +304,17 @@ impl ServerCtx {
                 Err(p) => p.into_inner().clone(),
             },
             "logger_stall_ms": self.logger.stall_ms.load(Ordering::Acquire),
+            "calibration": (0..self.channels())
+                .map(|ch| {
+                    let c = channel_calibration(ch as u8, self.rt.calibration.read(ch));
+                    serde_json::json!({
+                        "configured": c.configured,
+                        "enabled": c.enabled,
+                        "learns": c.learns,
+                        "updates": c.updates,
+                    })
+                })
+                .collect::<Vec<_>>(),
         });
         (report, extra)
     }

@@ -584,6 +584,11 @@ fn calibration_learns_in_declared_free_motion_and_is_shown_disabled_reset_and_sa
         text.contains("learning (declared-free)") && text.contains("leakage"),
         "{text}"
     );
+    let status = d.ok(&["status"]);
+    assert!(
+        status.contains("calibration channel 0: learning (declared-free)"),
+        "{status}"
+    );
     // Disabled: the count stands still (the board is refreshed every 0.1 s).
     d.ok(&["calibration", "disable"]);
     d.run_ticks(4_000);
