@@ -158,7 +158,8 @@ pub struct RunMetrics {
     /// Empty, or why the draw did not run (invalid plant, engine error).
     pub error: String,
     /// Worst steady tracking error |mean(y_true - y_ref)| over the experiment's windows in
-    /// control, percent of the window's mean |y_ref|.
+    /// control, percent of the window's mean |y_ref|. Only the ticks in control count: a run
+    /// that faulted before a window shows no error there; read `faults` with it.
     pub y_track_err_pct: f64,
     /// The same in um.
     pub y_track_err_um: f64,

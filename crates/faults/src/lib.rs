@@ -22,10 +22,10 @@ pub mod fuzz;
 use std::path::Path;
 
 use selfsense_config::{load_actuator, ActuatorPlan};
-use selfsense_engine::{Engine, EngineOptions};
+use selfsense_engine::{Command, Engine, EngineOptions, Waveform};
 use selfsense_hal::{Daq, ErrorType, Inputs, Outputs, Truth, MAX_CHANNELS};
 use selfsense_plant::{FaultWindow, PlantParams, SimulatedPlant};
-use selfsense_telemetry::Frame;
+use selfsense_telemetry::{Frame, Mode};
 
 /// The shipped actuator model, `config/paper-actuator.toml`, with `extra` overrides
 /// (`key=value`, as `--set` takes them) after `observer.contact.mode=free`.
@@ -156,6 +156,29 @@ pub fn sim_engine(
         Ok(e) => e,
         Err(e) => panic!("engine: {e}"),
     }
+}
+
+/// [`sim_engine`] over one channel, switched to control and following `reference` (metres)
+/// from tick 0: the start of every closed-loop scenario.
+///
+/// # Panics
+/// As [`sim_engine`].
+pub fn sim_in_control(
+    plan: ActuatorPlan,
+    params: PlantParams,
+    opts: EngineOptions,
+    reference: Waveform,
+) -> Engine<Probe<SimulatedPlant>> {
+    let mut e = sim_engine(&[(plan, params)], opts);
+    e.apply(Command::SetMode {
+        channel: None,
+        mode: Mode::Control,
+    });
+    e.apply(Command::SetReference {
+        channel: 0,
+        wave: Box::new(reference),
+    });
+    e
 }
 
 /// Runs `ticks` ticks and returns every frame (channel-major within a tick).

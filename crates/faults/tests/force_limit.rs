@@ -7,8 +7,8 @@
 //! stays near 1 mN, the frames carry FORCE_LIMIT, and U holds (or backs off) while it acts.
 #![cfg(feature = "force-limit")]
 
-use selfsense_engine::{Command, EngineOptions, ForceLimit, ForceLimitAction, Waveform};
-use selfsense_faults::{paper_plan, run, sim_engine};
+use selfsense_engine::{EngineOptions, ForceLimit, ForceLimitAction, Waveform};
+use selfsense_faults::{paper_plan, run, sim_in_control};
 use selfsense_plant::{Contact, PlantParams};
 use selfsense_telemetry::{events, Frame, Mode};
 
@@ -23,21 +23,15 @@ fn pressing(limit: Option<ForceLimit>) -> Vec<Frame> {
         "observer.contact.mode=\"auto\"",
         "limits.force_limit_mn=100.0",
     ]);
-    let mut e = sim_engine(
-        &[(plan, params)],
+    let mut e = sim_in_control(
+        plan,
+        params,
         EngineOptions {
             force_limit: limit,
             ..EngineOptions::default()
         },
+        Waveform::Constant(10e-6),
     );
-    e.apply(Command::SetMode {
-        channel: None,
-        mode: Mode::Control,
-    });
-    e.apply(Command::SetReference {
-        channel: 0,
-        wave: Box::new(Waveform::Constant(10e-6)),
-    });
     run(&mut e, 10_000)
 }
 
@@ -107,15 +101,12 @@ fn the_model_files_force_limit_protects_with_default_options() {
         contact: Some(Contact::new(4e-6, 1000.0)),
         ..PlantParams::default()
     };
-    let mut e = sim_engine(&[(plan, params)], EngineOptions::default());
-    e.apply(Command::SetMode {
-        channel: None,
-        mode: Mode::Control,
-    });
-    e.apply(Command::SetReference {
-        channel: 0,
-        wave: Box::new(Waveform::Constant(10e-6)),
-    });
+    let mut e = sim_in_control(
+        plan,
+        params,
+        EngineOptions::default(),
+        Waveform::Constant(10e-6),
+    );
     let f = run(&mut e, 10_000);
     assert!(f.iter().any(|x| x.events & events::FORCE_LIMIT != 0));
     let peak = peak_force(&f[2000..]);

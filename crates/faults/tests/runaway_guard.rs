@@ -5,10 +5,10 @@
 //! true force passes 10 mN); with the shipped `[limits]` the force limit holds, the guard
 //! faults with a named reason, and the true force stays within the limit + 10 %.
 
-use selfsense_engine::{Command, EngineOptions, FaultReason, Waveform};
-use selfsense_faults::{paper_plan, sim_engine};
+use selfsense_engine::{EngineOptions, FaultReason, Table, Waveform};
+use selfsense_faults::{paper_plan, sim_in_control};
 use selfsense_plant::{Contact, CreepParams, PlantParams};
-use selfsense_telemetry::{events, Mode};
+use selfsense_telemetry::events;
 
 /// Runs 25 s; returns (max true force, the engine's fault reason, ticks with RUNAWAY_GUARD,
 /// ticks with FORCE_LIMIT).
@@ -23,20 +23,13 @@ fn press(extra: &[&str]) -> (f64, Option<FaultReason>, usize, usize) {
         contact: Some(Contact::new(4e-6, 1500.0)),
         ..PlantParams::default()
     };
-    let mut e = sim_engine(
-        &[(paper_plan(&overrides), params)],
+    let ramp = Table::new(vec![(0.0, 0.0), (1.0, 8e-6)]).unwrap();
+    let mut e = sim_in_control(
+        paper_plan(&overrides),
+        params,
         EngineOptions::default(),
+        Waveform::Linear(ramp),
     );
-    e.apply(Command::SetMode {
-        channel: None,
-        mode: Mode::Control,
-    });
-    e.apply(Command::SetReference {
-        channel: 0,
-        wave: Box::new(Waveform::Linear(
-            selfsense_engine::Table::new(vec![(0.0, 0.0), (1.0, 8e-6)]).unwrap(),
-        )),
-    });
     let (mut f_max, mut guard, mut limit) = (0.0_f64, 0, 0);
     for _ in 0..500_000 {
         for f in e.tick() {

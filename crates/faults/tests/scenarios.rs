@@ -8,7 +8,7 @@
 //! (0.1 V per tick at 20 kHz).
 
 use selfsense_engine::{Command, Engine, EngineOptions, FaultReason, Waveform};
-use selfsense_faults::{max_step, paper_plan, run, sim_engine, Probe, UoOverride};
+use selfsense_faults::{max_step, paper_plan, run, sim_engine, sim_in_control, Probe, UoOverride};
 use selfsense_plant::{
     FaultInjection, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
 };
@@ -27,19 +27,12 @@ fn in_control(faults: FaultInjection, plan_overrides: &[&str]) -> Sim {
         faults,
         ..PlantParams::default()
     };
-    let mut e = sim_engine(
-        &[(paper_plan(plan_overrides), params)],
+    sim_in_control(
+        paper_plan(plan_overrides),
+        params,
         EngineOptions::default(),
-    );
-    e.apply(Command::SetMode {
-        channel: None,
-        mode: Mode::Control,
-    });
-    e.apply(Command::SetReference {
-        channel: 0,
-        wave: Box::new(Waveform::Constant(10e-6)),
-    });
-    e
+        Waveform::Constant(10e-6),
+    )
 }
 
 fn any(frames: &[Frame], bit: u32) -> bool {
