@@ -97,7 +97,7 @@ fn run(cli: Cli) -> Result<()> {
                     .map(|p| p.to_path_buf())
                     .unwrap_or_else(|| PathBuf::from("."))
             });
-            for png in selfsense_record::plot_recording(&csv, &dir)? {
+            for png in selfsense_analysis::plot_recording(&csv, &dir)? {
                 println!("{}", png.display());
             }
             Ok(())

@@ -3,7 +3,8 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use selfsense_record::{summarize_recording, MetricsSpec, RecordingMeta, Window};
+use selfsense_analysis::{summarize_recording, MetricsSpec, Window};
+use selfsense_record::RecordingMeta;
 use serde_json::Value;
 
 /// The table of `path`: a run directory with a summary.json, or a recording (a directory

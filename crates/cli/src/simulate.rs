@@ -3,10 +3,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use selfsense_analysis::{Metrics, MetricsSpec, StepWindow, Window};
 use selfsense_experiment::Experiment;
-use selfsense_record::{
-    CsvRecorder, Metrics, MetricsSpec, RecorderOptions, RecordingInfo, StepWindow, Window,
-};
+use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
 
 /// The software version recorded in every recording.
 pub fn software_version() -> String {
@@ -89,7 +88,7 @@ pub fn run(experiment: &Path, out: &Path, plot: bool) -> Result<PathBuf> {
     println!("recording: {}", out.join("recording.csv").display());
     println!("summary:   {}", path.display());
     if plot {
-        for png in selfsense_record::plot_recording(&out.join("recording.csv"), out)? {
+        for png in selfsense_analysis::plot_recording(&out.join("recording.csv"), out)? {
             println!("plot:      {}", png.display());
         }
     }

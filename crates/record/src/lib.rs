@@ -1,7 +1,9 @@
-//! Recordings of selfsense: the crash-tolerant CSV writer with its JSON sidecar
+//! Recording I/O of selfsense: the crash-tolerant CSV writer with its JSON sidecar
 //! ([`CsvRecorder`]), streaming readers with located errors ([`RecordingReader`],
-//! [`ColumnReader`], [`ReplayInput`]), the per-experiment metrics of `summary.json`
-//! ([`metrics`]) and PNG plots ([`plot`]).
+//! [`ColumnReader`]) and, with feature `hdf5`, the HDF5 writer. The daemon's logger thread
+//! links this crate, never the RT thread; it depends on `selfsense-telemetry` alone in the
+//! workspace. What is computed from a recording (metrics, summaries, plots) is
+//! `selfsense-analysis`, which the daemon does not link.
 //!
 //! # Recording format
 //! `<name>.csv`: header line = the telemetry `COLUMNS`
@@ -45,21 +47,14 @@ pub mod format;
 #[cfg(feature = "hdf5")]
 pub mod hdf5;
 pub mod meta;
-pub mod metrics;
-pub mod plot;
 pub mod reader;
 pub mod writer;
 
 #[cfg(feature = "hdf5")]
 pub use hdf5::{Hdf5Error, Hdf5Recorder, FORMAT_HDF5};
 pub use meta::{meta_path_for, MetaError, RecordingInfo, RecordingMeta, FORMAT_CSV};
-pub use metrics::{
-    summarize_recording, ErrorAccumulator, ErrorStats, Metrics, MetricsSpec, StepWindow, Summary,
-    Window,
-};
-pub use plot::{plot_recording, plot_recording_with, PlotError, PlotOptions};
 pub use reader::{
-    ColumnReader, ColumnSpec, ReadError, RecordingReader, ReplayInput, ReplayRow, ESTIMATE_COLUMNS,
-    NAN_COLUMNS, TRUNCATED_WARNING,
+    ColumnReader, ColumnSpec, ReadError, RecordingReader, ESTIMATE_COLUMNS, NAN_COLUMNS,
+    TRUNCATED_WARNING,
 };
 pub use writer::{CsvRecorder, FinishedRecording, RecordError, RecorderOptions, RecorderStatus};

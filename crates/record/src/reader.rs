@@ -1,7 +1,7 @@
 //! Streaming readers: [`RecordingReader`] for recordings, [`ColumnReader`] for any CSV with
-//! named columns, [`ReplayInput`] for the replay's inputs.
+//! named columns (the replay's and the identification's inputs).
 //!
-//! All three read one line at a time into a reused buffer (lines longer than [`MAX_LINE`]
+//! Both read one line at a time into a reused buffer (lines longer than [`MAX_LINE`]
 //! bytes are an error), so memory stays bounded whatever the file's length. Errors name the
 //! file, the line (1-based, the header is line 1) and the column.
 
@@ -159,12 +159,6 @@ pub enum ReadError {
         value: f64,
         /// A hint, or empty.
         hint: String,
-    },
-    /// A replay input has neither `t_s` nor `tick` with a period.
-    #[error("{path}: line 1: no time base: needs a 't_s' column, or a 'tick' column and a sample period")]
-    NoTimeBase {
-        /// The file.
-        path: String,
     },
 }
 
@@ -688,166 +682,5 @@ impl<R: BufRead> Iterator for ColumnReader<R> {
                 Some(Err(e))
             }
         }
-    }
-}
-
-/// One row of a replay input, SI units. Absent optional columns are NaN.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ReplayRow {
-    /// Time, seconds: the `t_s` column, or `tick` times the period.
-    pub t_s: f64,
-    /// Voltage on the piezo, volts.
-    pub u_v: f64,
-    /// Charge-amplifier output, volts.
-    pub uo_v: f64,
-    /// Displacement reference, metres (optional; NaN allowed).
-    pub y_ref_m: f64,
-    /// Externally measured displacement, metres (optional; NaN allowed).
-    pub y_ext_m: f64,
-    /// Externally measured force, newtons (optional; NaN allowed).
-    pub f_ext_n: f64,
-}
-
-/// Streams a replay input: `u_v`, `uo_v` (required, finite), `y_ref_m`, `y_ext_m`, `f_ext_n`
-/// (optional, NaN allowed), with time from `t_s` or from `tick` times a period, strictly
-/// increasing. A `channel` column, if present, can select one channel's rows (a recording
-/// with several channels).
-#[derive(Debug)]
-pub struct ReplayInput<R> {
-    cols: ColumnReader<R>,
-    period_s: Option<f64>,
-    channel: Option<u8>,
-    row: [f64; 8],
-    prev: Option<f64>,
-    failed: bool,
-}
-
-const R_T: usize = 0;
-const R_TICK: usize = 1;
-const R_CHANNEL: usize = 2;
-
-impl ReplayInput<BufReader<File>> {
-    /// Opens a replay input. `period_s` is needed if the file has no `t_s` column; `channel`
-    /// keeps only that channel's rows when the file has a `channel` column.
-    pub fn open(
-        path: &Path,
-        period_s: Option<f64>,
-        channel: Option<u8>,
-    ) -> Result<Self, ReadError> {
-        Self::from_reader(
-            open_file(path)?,
-            &path.display().to_string(),
-            period_s,
-            channel,
-        )
-    }
-}
-
-impl<R: BufRead> ReplayInput<R> {
-    /// Reads from any buffered reader; `name` appears in the errors.
-    pub fn from_reader(
-        r: R,
-        name: &str,
-        period_s: Option<f64>,
-        channel: Option<u8>,
-    ) -> Result<Self, ReadError> {
-        let specs = vec![
-            ColumnSpec::optional("t_s"),
-            ColumnSpec::optional("tick"),
-            ColumnSpec::optional("channel"),
-            ColumnSpec::required("u_v"),
-            ColumnSpec::required("uo_v"),
-            ColumnSpec::optional("y_ref_m").allow_non_finite(),
-            ColumnSpec::optional("y_ext_m").allow_non_finite(),
-            ColumnSpec::optional("f_ext_n").allow_non_finite(),
-        ];
-        let cols = ColumnReader::from_reader(r, name, specs)?;
-        let has_t = cols.has(R_T);
-        let has_tick = cols.has(R_TICK) && period_s.is_some_and(|p| p.is_finite() && p > 0.0);
-        if !has_t && !has_tick {
-            if !cols.has(R_TICK) {
-                return Err(ReadError::MissingColumn {
-                    path: name.to_owned(),
-                    column: "t_s".to_owned(),
-                    hint: format!(
-                        " (or 'tick' with a sample period){}",
-                        missing_hint("t_s", cols.header())
-                    ),
-                });
-            }
-            return Err(ReadError::NoTimeBase {
-                path: name.to_owned(),
-            });
-        }
-        Ok(ReplayInput {
-            cols,
-            period_s,
-            channel,
-            row: [0.0; 8],
-            prev: None,
-            failed: false,
-        })
-    }
-
-    /// Warnings so far (a truncated last line).
-    pub fn warnings(&self) -> &[String] {
-        self.cols.warnings()
-    }
-
-    /// The next row, `Ok(None)` at the end.
-    pub fn read(&mut self) -> Result<Option<ReplayRow>, ReadError> {
-        loop {
-            if !self.cols.read_row(&mut self.row)? {
-                return Ok(None);
-            }
-            if let (Some(c), true) = (self.channel, self.cols.has(R_CHANNEL)) {
-                if self.row[R_CHANNEL] != f64::from(c) {
-                    continue;
-                }
-            }
-            let (t, k) = if self.cols.has(R_T) {
-                (self.row[R_T], R_T)
-            } else {
-                (self.row[R_TICK] * self.period_s.unwrap_or(f64::NAN), R_TICK)
-            };
-            if let Some(p) = self.prev {
-                if t <= p {
-                    let hint = if self.cols.has(R_CHANNEL) && self.channel.is_none() {
-                        " (the file has a 'channel' column: select one channel)"
-                    } else {
-                        ""
-                    };
-                    let (pv, v) = if k == R_T {
-                        (p, t)
-                    } else {
-                        let per = self.period_s.unwrap_or(1.0);
-                        (p / per, self.row[R_TICK])
-                    };
-                    return Err(self.cols.non_monotonic(k, pv, v, hint));
-                }
-            }
-            self.prev = Some(t);
-            return Ok(Some(ReplayRow {
-                t_s: t,
-                u_v: self.row[3],
-                uo_v: self.row[4],
-                y_ref_m: self.row[5],
-                y_ext_m: self.row[6],
-                f_ext_n: self.row[7],
-            }));
-        }
-    }
-}
-
-impl<R: BufRead> Iterator for ReplayInput<R> {
-    type Item = Result<ReplayRow, ReadError>;
-
-    fn next(&mut self) -> Option<Self::Item> {
-        if self.failed {
-            return None;
-        }
-        let r = self.read();
-        self.failed = r.is_err();
-        r.transpose()
     }
 }

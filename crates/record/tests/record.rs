@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use selfsense_record::{
     ColumnReader, ColumnSpec, CsvRecorder, ReadError, RecordError, RecorderOptions, RecordingInfo,
-    RecordingMeta, RecordingReader, ReplayInput, TRUNCATED_WARNING,
+    RecordingMeta, RecordingReader, TRUNCATED_WARNING,
 };
 use selfsense_telemetry::{events, Frame, Mode, COLUMNS};
 
@@ -455,58 +455,6 @@ fn column_reader_maps_names_and_reports_errors() {
         let msg = err(text);
         assert!(msg.contains(want), "got {msg:?}, want {want:?}");
     }
-}
-
-#[test]
-fn replay_input_takes_time_from_t_s_or_tick_and_selects_a_channel() {
-    let text = "tick,u_v,uo_v,f_ext_n\n0,1,-0.19,nan\n1,2,-0.38,0.001\n";
-    let rows: Vec<_> = ReplayInput::from_reader(text.as_bytes(), "in.csv", Some(5e-5), None)
-        .unwrap()
-        .collect::<Result<_, _>>()
-        .unwrap();
-    assert_eq!(rows.len(), 2);
-    assert_eq!((rows[1].t_s, rows[1].u_v, rows[1].uo_v), (5e-5, 2.0, -0.38));
-    assert!(rows[0].y_ref_m.is_nan() && rows[0].f_ext_n.is_nan());
-    assert_eq!(rows[1].f_ext_n, 0.001);
-
-    let e = ReplayInput::from_reader(text.as_bytes(), "in.csv", None, None).unwrap_err();
-    assert!(matches!(e, ReadError::NoTimeBase { .. }), "{e}");
-    let e = ReplayInput::from_reader("u_v,uo_v\n".as_bytes(), "in.csv", None, None).unwrap_err();
-    assert!(
-        e.to_string().contains("missing column 't_s' (or 'tick'"),
-        "{e}"
-    );
-
-    // A two-channel recording: select one channel, or get told to.
-    let dir = tempfile::tempdir().unwrap();
-    let mut rec = CsvRecorder::create(dir.path(), "r", &info(), RecorderOptions::ATOMIC).unwrap();
-    let fs_: Vec<Frame> = frames()
-        .into_iter()
-        .take(40)
-        .map(|f| Frame {
-            u_v: f.tick as f64,
-            uo_v: -0.5,
-            ..f
-        })
-        .collect();
-    rec.write_frames(&fs_).unwrap();
-    let done = rec.finish().unwrap();
-    let ch1: Vec<_> = ReplayInput::open(&done.csv_path, None, Some(1))
-        .unwrap()
-        .collect::<Result<_, _>>()
-        .unwrap();
-    assert_eq!(ch1.len(), 20);
-    assert_eq!(ch1[3].t_s, 3.0 * 5e-5);
-    assert_eq!(ch1[3].u_v, 3.0);
-    let e = ReplayInput::open(&done.csv_path, None, None)
-        .unwrap()
-        .find_map(Result::err)
-        .unwrap();
-    assert!(
-        e.to_string().contains("line 3, column 't_s'")
-            && e.to_string().contains("select one channel"),
-        "{e}"
-    );
 }
 
 // ---- Crash and disk-full behaviour, in child processes -------------------------------------

@@ -3,9 +3,10 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use selfsense_analysis::Window;
 use selfsense_config::{load_actuator, parse_contact_mode, ActuatorPlan};
 use selfsense_observer::{ContactMode, ForceCorrection};
-use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, Window};
+use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
 use selfsense_telemetry::Frame;
 
 use crate::columns::ColumnMap;

@@ -5,13 +5,13 @@
 //! with `y_error_m` and `f_error_n`), so `selfsense summary DIR` prints it; a replay adds the
 //! quasi-static observer's error `y_qs_error_m` per window and a `replay` section.
 
-use selfsense_record::{ErrorAccumulator as ErrAcc, Window};
+use selfsense_analysis::{ErrorAccumulator as ErrAcc, Window};
 use serde::Serialize;
 
 use crate::grid::{GapPolicy, UTiming};
 use crate::input::InputFormat;
 
-pub use selfsense_record::ErrorStats;
+pub use selfsense_analysis::ErrorStats;
 
 /// The errors of one window.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -3,8 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
+use selfsense_analysis::Window;
 use selfsense_experiment::Experiment;
-use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader, Window};
+use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};
 use selfsense_replay::{
     replay_to_dir, ColumnMap, GapPolicy, ReplayError, ReplayOptions, ReplayOutcome,
 };

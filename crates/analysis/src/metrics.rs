@@ -453,7 +453,7 @@ pub enum SummarizeError {
     Spec(#[from] SpecError),
     /// The recording could not be read.
     #[error(transparent)]
-    Read(#[from] crate::ReadError),
+    Read(#[from] selfsense_record::ReadError),
 }
 
 /// Computes the summary of a recording file in one streaming pass.
@@ -463,7 +463,7 @@ pub fn summarize_recording(
     wall_time_s: f64,
 ) -> Result<Summary, SummarizeError> {
     let mut m = Metrics::new(spec)?;
-    for f in crate::RecordingReader::open(csv)? {
+    for f in selfsense_record::RecordingReader::open(csv)? {
         m.push(&f?);
     }
     Ok(m.finish(wall_time_s))

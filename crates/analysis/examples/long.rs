@@ -1,11 +1,9 @@
 //! Measures writing, reading, summarising and plotting a long recording:
-//! `cargo run --release -p selfsense-record --example long -- SECONDS DIR`.
+//! `cargo run --release -p selfsense-analysis --example long -- SECONDS DIR`.
 use std::time::Instant;
 
-use selfsense_record::{
-    plot_recording, summarize_recording, CsvRecorder, MetricsSpec, RecorderOptions, RecordingInfo,
-    RecordingReader, StepWindow,
-};
+use selfsense_analysis::{plot_recording, summarize_recording, MetricsSpec, StepWindow};
+use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};
 use selfsense_telemetry::{Frame, Mode};
 
 fn main() {

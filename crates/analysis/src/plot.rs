@@ -15,10 +15,10 @@ use std::sync::OnceLock;
 
 use plotters::prelude::*;
 
-use crate::meta::{meta_path_for, RecordingMeta};
+use selfsense_record::{meta_path_for, RecordingMeta};
 use selfsense_telemetry::Frame;
 
-use crate::reader::{ReadError, RecordingReader};
+use selfsense_record::{ReadError, RecordingReader};
 
 /// Font files tried in order when `$SELFSENSE_PLOT_FONT` is not set.
 pub const FONT_CANDIDATES: [&str; 4] = [

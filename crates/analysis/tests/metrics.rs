@@ -2,11 +2,12 @@
 
 use std::f64::consts::{LN_2, PI};
 
-use selfsense_record::metrics::SpecError;
-use selfsense_record::{
-    plot_recording, plot_recording_with, summarize_recording, CsvRecorder, Metrics, MetricsSpec,
-    RecorderOptions, RecordingInfo, StepWindow, Window,
+use selfsense_analysis::metrics::SpecError;
+use selfsense_analysis::{
+    plot_recording, plot_recording_with, summarize_recording, Metrics, MetricsSpec, StepWindow,
+    Window,
 };
+use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
 use selfsense_telemetry::{Frame, Mode};
 
 const TS: f64 = 5e-5;
@@ -334,7 +335,7 @@ fn plot_writes_three_pngs_per_channel() {
     let csv = write_demo(dir.path(), 0.2);
     let out = dir.path().join("plots");
     // Small images: PNG encoding is slow in unoptimised test builds.
-    let opts = selfsense_record::PlotOptions {
+    let opts = selfsense_analysis::PlotOptions {
         width: 480,
         height: 240,
     };
@@ -378,6 +379,6 @@ fn plot_writes_three_pngs_per_channel() {
     let csv = rec.finish().unwrap().csv_path;
     assert!(matches!(
         plot_recording(&csv, empty.path()),
-        Err(selfsense_record::PlotError::Empty(_))
+        Err(selfsense_analysis::PlotError::Empty(_))
     ));
 }

@@ -1,17 +1,15 @@
 //! Throughput of the recorder, the reader and the metrics, in frames per second.
 //!
 //! The daemon needs 20 kHz per channel; the offline runner wants an hour (72 million frames)
-//! in minutes. `cargo bench -p selfsense-record`.
+//! in minutes. `cargo bench -p selfsense-analysis`.
 // criterion's macros generate undocumented functions.
 #![allow(missing_docs)]
 
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
-use selfsense_record::{
-    CsvRecorder, Metrics, MetricsSpec, RecorderOptions, RecordingInfo, RecordingReader, StepWindow,
-    Window,
-};
+use selfsense_analysis::{Metrics, MetricsSpec, StepWindow, Window};
+use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};
 use selfsense_telemetry::{Frame, Mode};
 
 const N: u64 = 100_000;
