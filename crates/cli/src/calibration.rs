@@ -9,7 +9,7 @@ use selfsense_proto::request::CalibrationAction;
 use selfsense_proto::status::{CalibrationReport, ChannelCalibration};
 use selfsense_proto::{Command, Payload};
 
-use crate::client::{Client, Conn};
+use crate::remote::{Client, Conn};
 
 /// `selfsense calibration ...`
 #[derive(Debug, Clone, Args)]

@@ -10,8 +10,8 @@ use clap::{Parser, Subcommand};
 
 mod calibration;
 mod campaign;
-mod client;
 mod identify;
+mod remote;
 mod replay;
 mod report;
 mod simulate;
@@ -71,8 +71,24 @@ enum Cmd {
     /// truth metrics, shards for a cluster's job array and their merge.
     #[command(subcommand)]
     Campaign(campaign::CampaignCmd),
+    /// The metrics of a daemon recording, found in the recording itself: every reference
+    /// step it contains (overshoot, 2 % settling, static error) and the estimation errors of
+    /// each mode segment, as tables.
+    Metrics {
+        /// The recording (.csv).
+        recording: PathBuf,
+        /// Also write the summary as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Print what a Comedi device offers and a [backend.comedi] section to start from.
+    Probe {
+        /// The device node.
+        #[arg(default_value = "/dev/comedi0")]
+        device: PathBuf,
+    },
     #[command(flatten)]
-    Daemon(client::DaemonCmd),
+    Daemon(remote::DaemonCmd),
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -106,7 +122,15 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Synth(a) => synth::run(&a),
         Cmd::Replay(a) => replay::run(&a),
         Cmd::Campaign(c) => campaign::run(c),
-        Cmd::Daemon(c) => client::run(c),
+        Cmd::Metrics { recording, json } => report::metrics(&recording, json.as_deref()),
+        Cmd::Probe { device } => match selfsense_comedi::probe(&device) {
+            Ok(report) => {
+                print!("{report}");
+                Ok(())
+            }
+            Err(e) => anyhow::bail!("probe {}: {e}", device.display()),
+        },
+        Cmd::Daemon(c) => remote::run(c),
     }
 }
 

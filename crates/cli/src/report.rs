@@ -7,6 +7,21 @@ use selfsense_analysis::{summarize_recording, MetricsSpec, Window};
 use selfsense_record::RecordingMeta;
 use serde_json::Value;
 
+/// `selfsense metrics`: the steps and segments found in a daemon recording, their metrics as
+/// tables, and the summary as JSON at `json` if given.
+pub fn metrics(recording: &Path, json: Option<&Path>) -> Result<()> {
+    let spec = selfsense_analysis::spec_from_recording(recording)
+        .with_context(|| format!("reading {}", recording.display()))?;
+    let summary = summarize_recording(recording, spec, 0.0)
+        .with_context(|| format!("summarising {}", recording.display()))?;
+    print!("{}", selfsense_analysis::summary_text(&summary));
+    if let Some(p) = json {
+        std::fs::write(p, serde_json::to_string_pretty(&summary)? + "\n")
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
 /// The table of `path`: a run directory with a summary.json, or a recording (a directory
 /// with recording.csv, or a .csv file), summarised over its whole duration.
 pub fn summary_of(path: &Path) -> Result<String> {

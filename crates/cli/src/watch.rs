@@ -94,7 +94,7 @@ pub fn plain_line(f: &WatchFrame) -> String {
 
 /// Streams frames from the daemon at `rate_hz` until `count` frames (or forever).
 pub fn run(socket: &Path, rate_hz: f64, count: Option<u64>, plain: bool) -> Result<()> {
-    let mut client = crate::client::subscribe(socket, rate_hz)?;
+    let mut client = crate::remote::conn::subscribe(socket, rate_hz)?;
     let mut hist: Vec<History> = Vec::new();
     let mut n = 0u64;
     let mut dropped = 0u64;

@@ -38,8 +38,8 @@ use selfsense_rt::RtConfig;
 use selfsense_telemetry::Mode;
 use serde::Deserialize;
 
-/// The default socket path.
-pub const DEFAULT_SOCKET: &str = "/run/selfsense/selfsensed.sock";
+/// The default socket path (the protocol's, which the CLI uses too).
+pub use selfsense_proto::DEFAULT_SOCKET;
 /// The default directory of recordings started without a path.
 pub const DEFAULT_RECORDING_DIR: &str = "/var/lib/selfsense/recordings";
 

@@ -1,6 +1,6 @@
 //! The control socket: a Unix stream socket speaking the line-delimited JSON protocol of
 //! `selfsense-proto` (v1), which also decodes the daemon's extensions
-//! ([`EXTENSION_COMMANDS`]): the simulated scene and faults (`sim-contact`, `sim-fault`),
+//! (the specs marked `extension` in `selfsense_proto::request::SPECS`): the simulated scene and faults (`sim-contact`, `sim-fault`),
 //! `contact-mode`, `clear-fault`, and the debug switches behind `daemon.debug_commands`
 //! (`debug-panic`, `debug-delay`, `debug-logger-stall`).
 //!
@@ -25,12 +25,13 @@ use selfsense_engine::{
     CalibrationControl, Command as EngineCommand, Table, Waveform as EngineWave,
 };
 use selfsense_proto::request::{
-    CalibrationAction, Command, FaultOrigin, Mode as ProtoMode, RampPace, RecordFormat, Reference,
-    Request, Signal, Waveform,
+    CalibrationAction, Command, CommandSpec, FaultOrigin, Mode as ProtoMode, RampPace,
+    RecordFormat, Reference, Request, Signal, Waveform,
 };
 use selfsense_proto::status::{
-    CalibrationParameter, CalibrationReport, ChannelCalibration, ChannelStatus, ContactState,
-    LatencyHistograms, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec, StatusReport,
+    CalibrationBrief, CalibrationParameter, CalibrationReport, ChannelCalibration, ChannelStatus,
+    ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
+    StatusReport,
 };
 use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
@@ -43,10 +44,6 @@ use serde_json::Value;
 
 use crate::logger::{LoggerMsg, LoggerShared};
 use crate::task::{FaultCause, RtCommand, RtShared, SimContact, MAX_COMPUTE_DELAY_US};
-
-/// The daemon's own commands, beyond `selfsense_proto::request::COMMANDS` (decoded by the
-/// protocol crate like the others).
-pub use selfsense_proto::request::EXTENSION_COMMANDS;
 
 /// The simulated object's stiffness when `sim-contact` gives none, N/m.
 pub const DEFAULT_K_ENV_N_PER_M: f64 = 2000.0;
@@ -240,8 +237,8 @@ impl ServerCtx {
         }
     }
 
-    /// The status report (and the daemon's extra fields, as JSON).
-    pub fn status(&self) -> (StatusReport, Value) {
+    /// The status report.
+    pub fn status(&self) -> StatusReport {
         let latest = self.logger.latest();
         let modes: Vec<Mode> = latest
             .frames
@@ -279,7 +276,7 @@ impl ServerCtx {
             })
             .collect();
         let rec = self.logger.recorder();
-        let report = StatusReport {
+        StatusReport {
             loop_state: self.loop_state(&modes),
             sample_rate_hz: self.sample_rate_hz,
             channels,
@@ -290,33 +287,30 @@ impl ServerCtx {
                 format: *f,
             }),
             telemetry_dropped: latest.dropped_total,
-        };
-        let extra = serde_json::json!({
-            "backend": self.backend,
-            "ticks": self.control.heartbeat(),
-            "recording_error": rec.error,
-            "last_recording": rec.last.map(|p| p.display().to_string()),
-            "recording_hdf5": rec.hdf5.map(|p| p.display().to_string()),
-            "modes": modes.iter().map(|m| m.as_str()).collect::<Vec<_>>(),
-            "compute_delay_us": self.rt.compute_delay_us(),
-            "sim_faults": match self.sim_faults.lock() {
+            backend: self.backend.to_string(),
+            ticks: self.control.heartbeat(),
+            modes: modes.iter().map(|m| m.as_str().to_string()).collect(),
+            recording_error: rec.error,
+            last_recording: rec.last.map(|p| p.display().to_string()),
+            recording_hdf5: rec.hdf5.map(|p| p.display().to_string()),
+            calibration: (0..self.channels())
+                .map(|ch| {
+                    let c = channel_calibration(ch as u8, self.rt.calibration.read(ch));
+                    CalibrationBrief {
+                        configured: c.configured,
+                        enabled: c.enabled,
+                        learns: c.learns,
+                        updates: c.updates,
+                    }
+                })
+                .collect(),
+            compute_delay_us: u64::from(self.rt.compute_delay_us()),
+            logger_stall_ms: self.logger.stall_ms.load(Ordering::Acquire),
+            sim_faults: match self.sim_faults.lock() {
                 Ok(v) => v.clone(),
                 Err(p) => p.into_inner().clone(),
             },
-            "logger_stall_ms": self.logger.stall_ms.load(Ordering::Acquire),
-            "calibration": (0..self.channels())
-                .map(|ch| {
-                    let c = channel_calibration(ch as u8, self.rt.calibration.read(ch));
-                    serde_json::json!({
-                        "configured": c.configured,
-                        "enabled": c.enabled,
-                        "learns": c.learns,
-                        "updates": c.updates,
-                    })
-                })
-                .collect::<Vec<_>>(),
-        });
-        (report, extra)
+        }
     }
 
     fn current(&self, channel: usize, signal: Signal) -> f64 {
@@ -517,7 +511,7 @@ impl ServerCtx {
         }
         match &req.command {
             Command::Status => {
-                let (report, _) = self.status();
+                let report = self.status();
                 Ok(Payload::Status(Box::new(report)))
             }
             Command::Mode { mode, channel } => {
@@ -771,27 +765,12 @@ impl ServerCtx {
                     e.error.message = format!(
                         "{}, and this daemon's {}",
                         e.error.message,
-                        EXTENSION_COMMANDS.join(", ")
+                        CommandSpec::names(true).join(", ")
                     );
                 }
                 return Some(ServerMessage::from_decode_error(e).encode_line());
             }
         };
-        if let Command::Status = req.command {
-            // The status carries the daemon's extra fields next to the protocol's.
-            let (report, extra) = self.status();
-            let mut msg =
-                serde_json::to_value(ServerMessage::ok(req.id, Payload::Status(Box::new(report))))
-                    .unwrap_or(Value::Null);
-            if let (Some(obj), Value::Object(extra)) =
-                (msg.get_mut("result").and_then(Value::as_object_mut), extra)
-            {
-                for (k, v) in extra {
-                    obj.insert(k, v);
-                }
-            }
-            return Some(msg.to_string() + "\n");
-        }
         let outcome = self.execute(&req, watch);
         Some(
             ServerMessage::Response {

@@ -38,6 +38,10 @@ pub use error::{DecodeError, ErrorBody, ErrorCode};
 pub use request::{Command, Request};
 pub use response::{Payload, ServerMessage};
 
+/// The control socket of an installed daemon (the daemon's `daemon.socket` default and the
+/// CLI's when neither `--socket` nor `$SELFSENSE_SOCKET` is given).
+pub const DEFAULT_SOCKET: &str = "/run/selfsense/selfsensed.sock";
+
 /// The protocol version this crate speaks, sent as `"v"` in every message.
 pub const PROTOCOL_VERSION: u32 = 1;
 

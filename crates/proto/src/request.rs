@@ -5,31 +5,11 @@
 //! name carries a unit (`rate_hz`) are plain numbers. `channel` is optional: absent means all
 //! channels.
 //!
-//! | cmd | fields |
-//! |---|---|
-//! | `status` | |
-//! | `mode` | `mode`: `observe`, `control` or `off`; `channel`? |
-//! | `ref` | `ref`: a value (`"5um"`), or `{"waveform": "step", "to", "at"?}`, `{"waveform": "ramp", "to", "rate" or "duration"}`, `{"waveform": "sine", "amplitude", "frequency", "offset"?, "cycles"?}`, `{"waveform": "file", "path"}`; `channel`? |
-//! | `record-start` | `format`: `csv` or `hdf5`; `path`? |
-//! | `record-stop` | |
-//! | `reset-charge-amp` | `channel`? |
-//! | `limits` | (read only: no request can change a limit) |
-//! | `watch` | `rate_hz`: 1 to 50, or 0 to stop |
-//! | `shutdown` | |
-//!
-//! The daemon's extensions ([`EXTENSION_COMMANDS`]; the simulated backend's and the debug
-//! switches, which `selfsensed` accepts only with `daemon.debug_commands = true`):
-//!
-//! | cmd | fields |
-//! |---|---|
-//! | `sim-contact` | `position`: `"8um"`, or null/absent to remove the object; `k_env_n_per_m`? (N/m, >= 0); `channel`? |
-//! | `sim-fault` | `faults`: the fault table of `[backend.sim.plant] faults` (an object, checked by the daemon against the simulated plant's type), or `clear`: true; `origin`?: `now` (default) or `start`; `channel`? |
-//! | `contact-mode` | `mode`: `auto`, `free` or `contact`; `channel`? |
-//! | `calibration` | `action`: `show`, `enable`, `disable` or `reset`; `channel`? |
-//! | `clear-fault` | |
-//! | `debug-panic` | |
-//! | `debug-delay` | `compute_delay_us`: 0 to [`MAX_DEBUG_DELAY_US`] |
-//! | `debug-logger-stall` | `stall_ms`: 0 to [`MAX_DEBUG_STALL_MS`] |
+//! Every command is declared once, in [`SPECS`]: its name, its fields, its help and its
+//! decoder ([`CommandSpec`]); `docs/daemon.md` has the table. Some are the daemon's extensions
+//! (the simulated backend's and the debug switches, which `selfsensed` accepts only with
+//! `daemon.debug_commands = true`); an unknown command's error lists the protocol's own, and
+//! the daemon adds its extensions. There is no request that changes a limit.
 //!
 //! ```
 //! use selfsense_proto::request::{Command, Request, Waveform, Signal};
@@ -49,31 +29,339 @@ use crate::error::{DecodeError, ErrorCode};
 use crate::units::{self, clip, Dimension, Quantity, UnitError};
 use crate::PROTOCOL_VERSION;
 
-/// The commands this version knows, as spelled in `cmd`.
-pub const COMMANDS: &[&str] = &[
-    "status",
-    "mode",
-    "ref",
-    "record-start",
-    "record-stop",
-    "reset-charge-amp",
-    "limits",
-    "watch",
-    "shutdown",
-];
+/// One command of the protocol: its wire name, its fields, its help and its decoder. [`SPECS`]
+/// lists every command once; the decoder, the unknown-command error and the daemon's help
+/// come from it, and [`Request::to_value`] encodes the same fields.
+pub struct CommandSpec {
+    /// The wire name (`cmd`).
+    pub name: &'static str,
+    /// The fields it takes besides `v`, `id`, `cmd`.
+    pub fields: &'static [&'static str],
+    /// A daemon extension (the simulated backend's and the debug switches): listed apart.
+    pub extension: bool,
+    /// What it does and what its fields hold.
+    pub help: &'static str,
+    decode: fn(&Fields) -> Result<Command, DecodeError>,
+}
 
-/// The daemon's extensions, as spelled in `cmd` (decoded like [`COMMANDS`]; an unknown
-/// command's error lists [`COMMANDS`] alone, and the daemon adds these).
-pub const EXTENSION_COMMANDS: &[&str] = &[
-    "sim-contact",
-    "sim-fault",
-    "contact-mode",
-    "calibration",
-    "clear-fault",
-    "debug-panic",
-    "debug-delay",
-    "debug-logger-stall",
-    "latency-histograms",
+impl CommandSpec {
+    /// The spec of wire name `name`.
+    pub fn find(name: &str) -> Option<&'static CommandSpec> {
+        SPECS.iter().find(|s| s.name == name)
+    }
+
+    /// The wire names of the protocol's commands (`extension` false) or of the daemon's
+    /// extensions (true).
+    pub fn names(extension: bool) -> Vec<&'static str> {
+        SPECS
+            .iter()
+            .filter(|s| s.extension == extension)
+            .map(|s| s.name)
+            .collect()
+    }
+}
+
+/// Every command, once.
+pub static SPECS: &[CommandSpec] = &[
+    CommandSpec {
+        name: "status",
+        fields: &[],
+        extension: false,
+        help: "the daemon's state: lifecycle, channels, timing, real-time grants, recording",
+        decode: |_| Ok(Command::Status),
+    },
+    CommandSpec {
+        name: "mode",
+        fields: &["mode", "channel"],
+        extension: false,
+        help: "`mode`: observe, control or off; `channel`? (absent: all)",
+        decode: |f| {
+            let s = f.req_str("mode")?;
+            let mode = Mode::from_wire(s).ok_or_else(|| {
+                f.bad_value(format!(
+                    "mode '{}' is not a mode: use observe, control or off",
+                    clip(s)
+                ))
+            })?;
+            Ok(Command::Mode {
+                mode,
+                channel: f.channel()?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "ref",
+        fields: &["ref", "channel"],
+        extension: false,
+        help: "`ref`: a value (\"5um\", \"20V\"), or {\"waveform\": \"step\", \"to\", \"at\"?}, \
+               {\"waveform\": \"ramp\", \"to\", \"rate\" or \"duration\"}, {\"waveform\": \"sine\", \
+               \"amplitude\", \"frequency\", \"offset\"?, \"cycles\"?}, {\"waveform\": \"file\", \
+               \"path\"}; `channel`?",
+        decode: |f| {
+            Ok(Command::Ref(Reference {
+                channel: f.channel()?,
+                waveform: f.waveform()?,
+            }))
+        },
+    },
+    CommandSpec {
+        name: "record-start",
+        fields: &["path", "format"],
+        extension: false,
+        help: "`format`: csv or hdf5; `path`? (absent: the daemon's recording_dir)",
+        decode: |f| {
+            let s = f.req_str("format")?;
+            let format = RecordFormat::from_wire(s).ok_or_else(|| {
+                f.bad_value(format!(
+                    "format '{}' is not a record format: use csv or hdf5",
+                    clip(s)
+                ))
+            })?;
+            let path = match f.opt("path") {
+                None => None,
+                Some(_) => Some(f.path("path")?),
+            };
+            Ok(Command::RecordStart { path, format })
+        },
+    },
+    CommandSpec {
+        name: "record-stop",
+        fields: &[],
+        extension: false,
+        help: "close the recording (flushed, fsynced, its sidecar completed)",
+        decode: |_| Ok(Command::RecordStop),
+    },
+    CommandSpec {
+        name: "reset-charge-amp",
+        fields: &["channel"],
+        extension: false,
+        help: "discharge the charge amplifier's feedback capacitor; `channel`?",
+        decode: |f| {
+            Ok(Command::ResetChargeAmp {
+                channel: f.channel()?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "limits",
+        fields: &["channel"],
+        extension: false,
+        help: "the channel's limits (read only: no request can change a limit); `channel`?",
+        decode: |f| {
+            Ok(Command::Limits {
+                channel: f.channel()?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "watch",
+        fields: &["rate_hz"],
+        extension: false,
+        help: "stream frames: `rate_hz` 1 to 50, or 0 to stop",
+        decode: |f| {
+            let v = f.req("rate_hz")?;
+            let rate = v.as_f64().ok_or_else(|| f.bad_type("rate_hz", "a number", v))?;
+            if rate == 0.0 || (MIN_WATCH_HZ..=MAX_WATCH_HZ).contains(&rate) {
+                Ok(Command::Watch { rate_hz: rate })
+            } else {
+                Err(f.bad_value(format!(
+                    "rate_hz {rate} is out of range: use {MIN_WATCH_HZ} to {MAX_WATCH_HZ} Hz, or \
+                     0 to stop watching"
+                )))
+            }
+        },
+    },
+    CommandSpec {
+        name: "shutdown",
+        fields: &[],
+        extension: false,
+        help: "ramp the outputs to 0 V and stop the daemon",
+        decode: |_| Ok(Command::Shutdown),
+    },
+    CommandSpec {
+        name: "sim-contact",
+        fields: &["channel", "position", "k_env_n_per_m"],
+        extension: true,
+        help: "`position`: \"8um\", or null/absent to remove the object; `k_env_n_per_m`? \
+               (N/m, >= 0); `channel`?",
+        decode: |f| {
+            let position_m = match f.opt("position") {
+                None => None,
+                Some(v @ Value::String(_)) => {
+                    Some(f.quantity_value(v, "position", &[Dimension::Length])?.value)
+                }
+                Some(v) => {
+                    return Err(f.bad_type(
+                        "position",
+                        "a string with a unit (\"8um\"), or null to remove the object",
+                        v,
+                    ))
+                }
+            };
+            let k_env_n_per_m = match f.opt("k_env_n_per_m") {
+                None => None,
+                Some(v) => match v.as_f64() {
+                    Some(k) if k.is_finite() && k >= 0.0 => Some(k),
+                    _ => {
+                        return Err(
+                            f.bad_value("k_env_n_per_m must be a number >= 0 (N/m)".into())
+                        )
+                    }
+                },
+            };
+            Ok(Command::SimContact {
+                position_m,
+                k_env_n_per_m,
+                channel: f.channel()?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "sim-fault",
+        fields: &["channel", "faults", "clear", "origin"],
+        extension: true,
+        help: "`faults`: the fault table of [backend.sim.plant] faults (an object, checked by \
+               the daemon against the simulated plant's type), or `clear`: true; `origin`?: now \
+               (default) or start; `channel`?",
+        decode: |f| {
+            let clear = match f.opt("clear") {
+                None => false,
+                Some(Value::Bool(b)) => *b,
+                Some(v) => return Err(f.bad_type("clear", "true or false", v)),
+            };
+            let table = match f.opt("faults") {
+                None => None,
+                Some(Value::Object(m)) => Some(m.clone()),
+                Some(v) => {
+                    return Err(f.bad_type(
+                        "faults",
+                        "an object, the fault table of [backend.sim.plant] faults, e.g. \
+                         {\"adc_read_error\":{\"start_tick\":0,\"ticks\":20}}",
+                        v,
+                    ))
+                }
+            };
+            let faults = match (clear, table) {
+                (true, Some(_)) => {
+                    return Err(f.bad_value(
+                        "sim-fault takes either 'faults' (a table to set) or \"clear\": true, not \
+                         both"
+                            .into(),
+                    ))
+                }
+                (true, None) => None,
+                (false, None) => {
+                    return Err(f.err(
+                        ErrorCode::MissingField,
+                        "command 'sim-fault' needs field 'faults' (e.g. \
+                         {\"adc_read_error\":{\"start_tick\":0,\"ticks\":20}}), or \"clear\": true"
+                            .into(),
+                    ))
+                }
+                (false, Some(t)) => Some(t),
+            };
+            let origin = match f.opt("origin") {
+                None => FaultOrigin::Now,
+                Some(Value::String(s)) if s == "now" => FaultOrigin::Now,
+                Some(Value::String(s)) if s == "start" => FaultOrigin::Start,
+                Some(v) => {
+                    return Err(f.bad_value(format!(
+                        "origin {} is not one: use \"now\" (windows count from the tick that \
+                         applies the command, the default) or \"start\" (from tick 0, the \
+                         recording's tick column)",
+                        clip(&v.to_string())
+                    )))
+                }
+            };
+            Ok(Command::SimFault {
+                faults,
+                origin,
+                channel: f.channel()?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "contact-mode",
+        fields: &["channel", "mode"],
+        extension: true,
+        help: "`mode`: auto, free or contact; `channel`?",
+        decode: |f| {
+            let s = f.req_str("mode")?;
+            let mode = ContactMode::from_wire(s).ok_or_else(|| {
+                f.bad_value(format!(
+                    "contact mode '{}' is not one: use auto, free or contact",
+                    clip(s)
+                ))
+            })?;
+            Ok(Command::ContactMode {
+                mode,
+                channel: f.channel()?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "calibration",
+        fields: &["channel", "action"],
+        extension: true,
+        help: "`action`: show, enable, disable or reset; `channel`?",
+        decode: |f| {
+            let s = f.req_str("action")?;
+            let action = CalibrationAction::from_wire(s).ok_or_else(|| {
+                f.bad_value(format!(
+                    "calibration action '{}' is not one: use show, enable, disable or reset",
+                    clip(s)
+                ))
+            })?;
+            Ok(Command::Calibration {
+                action,
+                channel: f.channel()?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "clear-fault",
+        fields: &[],
+        extension: true,
+        help: "leave the fault state (channels go to off)",
+        decode: |_| Ok(Command::ClearFault),
+    },
+    CommandSpec {
+        name: "debug-panic",
+        fields: &[],
+        extension: true,
+        help: "panic inside the tick (needs daemon.debug_commands = true)",
+        decode: |_| Ok(Command::DebugPanic),
+    },
+    CommandSpec {
+        name: "debug-delay",
+        fields: &["compute_delay_us"],
+        extension: true,
+        help: "`compute_delay_us`: 0 to MAX_DEBUG_DELAY_US, spun in every tick",
+        decode: |f| {
+            let us = f.bounded("compute_delay_us", u64::from(MAX_DEBUG_DELAY_US))?;
+            Ok(Command::DebugDelay {
+                compute_delay_us: us as u32,
+            })
+        },
+    },
+    CommandSpec {
+        name: "debug-logger-stall",
+        fields: &["stall_ms"],
+        extension: true,
+        help: "`stall_ms`: 0 to MAX_DEBUG_STALL_MS, the logger's sleep after every batch",
+        decode: |f| {
+            Ok(Command::DebugLoggerStall {
+                stall_ms: f.bounded("stall_ms", MAX_DEBUG_STALL_MS)?,
+            })
+        },
+    },
+    CommandSpec {
+        name: "latency-histograms",
+        fields: &[],
+        extension: true,
+        help: "the loop's latency histograms (bucket counts), to difference two answers",
+        decode: |_| Ok(Command::LatencyHistograms),
+    },
 ];
 
 /// The longest `debug-delay` per tick, us (200 periods of 50 us).
@@ -101,7 +389,8 @@ pub enum Mode {
 }
 
 impl Mode {
-    fn parse(s: &str) -> Option<Mode> {
+    /// The mode of wire name `s`.
+    pub fn from_wire(s: &str) -> Option<Mode> {
         match s {
             "observe" => Some(Mode::Observe),
             "control" => Some(Mode::Control),
@@ -131,6 +420,15 @@ pub enum RecordFormat {
 }
 
 impl RecordFormat {
+    /// The format of wire name `s`.
+    pub fn from_wire(s: &str) -> Option<Self> {
+        match s {
+            "csv" => Some(RecordFormat::Csv),
+            "hdf5" => Some(RecordFormat::Hdf5),
+            _ => None,
+        }
+    }
+
     /// The wire name.
     pub fn as_str(self) -> &'static str {
         match self {
@@ -153,7 +451,8 @@ pub enum ContactMode {
 }
 
 impl ContactMode {
-    fn parse(s: &str) -> Option<ContactMode> {
+    /// The contact mode of wire name `s`.
+    pub fn from_wire(s: &str) -> Option<ContactMode> {
         match s {
             "auto" => Some(ContactMode::Auto),
             "free" => Some(ContactMode::Free),
@@ -187,7 +486,8 @@ pub enum CalibrationAction {
 }
 
 impl CalibrationAction {
-    fn parse(s: &str) -> Option<Self> {
+    /// The action of wire name `s`.
+    pub fn from_wire(s: &str) -> Option<Self> {
         match s {
             "show" => Some(Self::Show),
             "enable" => Some(Self::Enable),
@@ -323,6 +623,60 @@ pub enum Waveform {
 }
 
 impl Waveform {
+    /// `ref VALUE` as a user types it (`"5um"`, `"20V"`): hold it from now on. Checked exactly
+    /// as the daemon checks the request, with the same messages.
+    pub fn hold_text(value: &str) -> Result<Waveform, DecodeError> {
+        Self::from_ref(Value::from(value))
+    }
+
+    /// A step to `to` after `at` (default now), as typed (`"10um"`, `"100ms"`).
+    pub fn step_text(to: &str, at: Option<&str>) -> Result<Waveform, DecodeError> {
+        Self::from_ref(text_object("step", &[("to", Some(to)), ("at", at)], &[]))
+    }
+
+    /// A ramp to `to` at `rate` or over `duration` (one of them), as typed.
+    pub fn ramp_text(
+        to: &str,
+        rate: Option<&str>,
+        duration: Option<&str>,
+    ) -> Result<Waveform, DecodeError> {
+        Self::from_ref(text_object(
+            "ramp",
+            &[("to", Some(to)), ("rate", rate), ("duration", duration)],
+            &[],
+        ))
+    }
+
+    /// A sine, as typed (`"2um"`, `"5Hz"`), for `cycles` periods (forever when `None`).
+    pub fn sine_text(
+        amplitude: &str,
+        frequency: &str,
+        offset: Option<&str>,
+        cycles: Option<f64>,
+    ) -> Result<Waveform, DecodeError> {
+        Self::from_ref(text_object(
+            "sine",
+            &[
+                ("amplitude", Some(amplitude)),
+                ("frequency", Some(frequency)),
+                ("offset", offset),
+            ],
+            &[("cycles", cycles)],
+        ))
+    }
+
+    /// The decoder of a request's `ref` field, on `value`.
+    fn from_ref(value: Value) -> Result<Waveform, DecodeError> {
+        let mut map = Map::new();
+        map.insert("ref".into(), value);
+        Fields {
+            cmd: "ref",
+            map: &map,
+            id: None,
+        }
+        .waveform()
+    }
+
     /// What the waveform sets; `None` for a file until it is read.
     pub fn signal(&self) -> Option<Signal> {
         match self {
@@ -344,8 +698,9 @@ pub struct Reference {
     pub waveform: Waveform,
 }
 
-/// A command. New commands (e.g. `fault-inject`) are added as variants, with a name in
-/// [`COMMANDS`] and a decoder arm.
+/// A command. A new command is a variant here, its [`CommandSpec`] in [`SPECS`], an arm of
+/// [`Command::name`] and of [`Request::to_value`] (all in this file); then the daemon's
+/// handler and the CLI's subcommand (see `docs/architecture.md`).
 #[non_exhaustive]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Command {
@@ -551,7 +906,7 @@ impl Request {
                     ErrorCode::MissingField,
                     format!(
                         "field 'cmd' is missing: commands are {}",
-                        COMMANDS.join(", ")
+                        CommandSpec::names(false).join(", ")
                     ),
                 ))
             }
@@ -564,209 +919,18 @@ impl Request {
             }
         };
         let f = Fields { cmd, map, id };
-        let command = match cmd {
-            "status" => f.only(&[]).map(|()| Command::Status),
-            "mode" => f.only(&["mode", "channel"]).and_then(|()| {
-                let s = f.req_str("mode")?;
-                let mode = Mode::parse(s).ok_or_else(|| {
-                    f.bad_value(format!(
-                        "mode '{}' is not a mode: use observe, control or off",
-                        clip(s)
-                    ))
-                })?;
-                Ok(Command::Mode {
-                    mode,
-                    channel: f.channel()?,
-                })
-            }),
-            "ref" => f.only(&["ref", "channel"]).and_then(|()| {
-                Ok(Command::Ref(Reference {
-                    channel: f.channel()?,
-                    waveform: f.waveform()?,
-                }))
-            }),
-            "record-start" => f.only(&["path", "format"]).and_then(|()| {
-                let s = f.req_str("format")?;
-                let format = match s {
-                    "csv" => RecordFormat::Csv,
-                    "hdf5" => RecordFormat::Hdf5,
-                    _ => {
-                        return Err(f.bad_value(format!(
-                            "format '{}' is not a record format: use csv or hdf5",
-                            clip(s)
-                        )))
-                    }
-                };
-                let path = match f.opt("path") {
-                    None => None,
-                    Some(_) => Some(f.path("path")?),
-                };
-                Ok(Command::RecordStart { path, format })
-            }),
-            "record-stop" => f.only(&[]).map(|()| Command::RecordStop),
-            "reset-charge-amp" => f.only(&["channel"]).and_then(|()| {
-                Ok(Command::ResetChargeAmp {
-                    channel: f.channel()?,
-                })
-            }),
-            "limits" => f.only(&["channel"]).and_then(|()| {
-                Ok(Command::Limits {
-                    channel: f.channel()?,
-                })
-            }),
-            "watch" => f.only(&["rate_hz"]).and_then(|()| {
-                let v = f.req("rate_hz")?;
-                let rate = v.as_f64().ok_or_else(|| f.bad_type("rate_hz", "a number", v))?;
-                if rate == 0.0 || (MIN_WATCH_HZ..=MAX_WATCH_HZ).contains(&rate) {
-                    Ok(Command::Watch { rate_hz: rate })
-                } else {
-                    Err(f.bad_value(format!(
-                        "rate_hz {rate} is out of range: use {MIN_WATCH_HZ} to {MAX_WATCH_HZ} Hz, or 0 to stop watching"
-                    )))
-                }
-            }),
-            "shutdown" => f.only(&[]).map(|()| Command::Shutdown),
-            "sim-contact" => f
-                .only(&["channel", "position", "k_env_n_per_m"])
-                .and_then(|()| {
-                    let position_m = match f.opt("position") {
-                        None => None,
-                        Some(v @ Value::String(_)) => {
-                            Some(f.quantity_value(v, "position", &[Dimension::Length])?.value)
-                        }
-                        Some(v) => {
-                            return Err(f.bad_type(
-                                "position",
-                                "a string with a unit (\"8um\"), or null to remove the object",
-                                v,
-                            ))
-                        }
-                    };
-                    let k_env_n_per_m = match f.opt("k_env_n_per_m") {
-                        None => None,
-                        Some(v) => match v.as_f64() {
-                            Some(k) if k.is_finite() && k >= 0.0 => Some(k),
-                            _ => {
-                                return Err(f.bad_value(
-                                    "k_env_n_per_m must be a number >= 0 (N/m)".into(),
-                                ))
-                            }
-                        },
-                    };
-                    Ok(Command::SimContact {
-                        position_m,
-                        k_env_n_per_m,
-                        channel: f.channel()?,
-                    })
-                }),
-            "sim-fault" => f
-                .only(&["channel", "faults", "clear", "origin"])
-                .and_then(|()| {
-                    let clear = match f.opt("clear") {
-                        None => false,
-                        Some(Value::Bool(b)) => *b,
-                        Some(v) => return Err(f.bad_type("clear", "true or false", v)),
-                    };
-                    let table = match f.opt("faults") {
-                        None => None,
-                        Some(Value::Object(m)) => Some(m.clone()),
-                        Some(v) => {
-                            return Err(f.bad_type(
-                                "faults",
-                                "an object, the fault table of [backend.sim.plant] faults, e.g. \
-                                 {\"adc_read_error\":{\"start_tick\":0,\"ticks\":20}}",
-                                v,
-                            ))
-                        }
-                    };
-                    let faults = match (clear, table) {
-                        (true, Some(_)) => {
-                            return Err(f.bad_value(
-                                "sim-fault takes either 'faults' (a table to set) or \"clear\": \
-                                 true, not both"
-                                    .into(),
-                            ))
-                        }
-                        (true, None) => None,
-                        (false, None) => {
-                            return Err(f.err(
-                                ErrorCode::MissingField,
-                                "command 'sim-fault' needs field 'faults' (e.g. \
-                                 {\"adc_read_error\":{\"start_tick\":0,\"ticks\":20}}), or \
-                                 \"clear\": true"
-                                    .into(),
-                            ))
-                        }
-                        (false, Some(t)) => Some(t),
-                    };
-                    let origin = match f.opt("origin") {
-                        None => FaultOrigin::Now,
-                        Some(Value::String(s)) if s == "now" => FaultOrigin::Now,
-                        Some(Value::String(s)) if s == "start" => FaultOrigin::Start,
-                        Some(v) => {
-                            return Err(f.bad_value(format!(
-                                "origin {} is not one: use \"now\" (windows count from the tick \
-                                 that applies the command, the default) or \"start\" (from tick \
-                                 0, the recording's tick column)",
-                                clip(&v.to_string())
-                            )))
-                        }
-                    };
-                    Ok(Command::SimFault {
-                        faults,
-                        origin,
-                        channel: f.channel()?,
-                    })
-                }),
-            "contact-mode" => f.only(&["channel", "mode"]).and_then(|()| {
-                let s = f.req_str("mode")?;
-                let mode = ContactMode::parse(s).ok_or_else(|| {
-                    f.bad_value(format!(
-                        "contact mode '{}' is not one: use auto, free or contact",
-                        clip(s)
-                    ))
-                })?;
-                Ok(Command::ContactMode {
-                    mode,
-                    channel: f.channel()?,
-                })
-            }),
-            "calibration" => f.only(&["channel", "action"]).and_then(|()| {
-                let s = f.req_str("action")?;
-                let action = CalibrationAction::parse(s).ok_or_else(|| {
-                    f.bad_value(format!(
-                        "calibration action '{}' is not one: use show, enable, disable or reset",
-                        clip(s)
-                    ))
-                })?;
-                Ok(Command::Calibration {
-                    action,
-                    channel: f.channel()?,
-                })
-            }),
-            "clear-fault" => f.only(&[]).map(|()| Command::ClearFault),
-            "latency-histograms" => f.only(&[]).map(|()| Command::LatencyHistograms),
-            "debug-panic" => f.only(&[]).map(|()| Command::DebugPanic),
-            "debug-delay" => f.only(&["compute_delay_us"]).and_then(|()| {
-                let us = f.bounded("compute_delay_us", u64::from(MAX_DEBUG_DELAY_US))?;
-                Ok(Command::DebugDelay {
-                    compute_delay_us: us as u32,
-                })
-            }),
-            "debug-logger-stall" => f.only(&["stall_ms"]).and_then(|()| {
-                Ok(Command::DebugLoggerStall {
-                    stall_ms: f.bounded("stall_ms", MAX_DEBUG_STALL_MS)?,
-                })
-            }),
-            other => Err(err(
+        let spec = CommandSpec::find(cmd).ok_or_else(|| {
+            err(
                 ErrorCode::UnknownCommand,
                 format!(
                     "unknown command '{}': commands are {}",
-                    clip(other),
-                    COMMANDS.join(", ")
+                    clip(cmd),
+                    CommandSpec::names(false).join(", ")
                 ),
-            )),
-        }?;
+            )
+        })?;
+        f.only(spec.fields)?;
+        let command = (spec.decode)(&f)?;
         Ok(Request { id, command })
     }
 
@@ -878,6 +1042,30 @@ impl Request {
         s.push_str("}\n");
         s
     }
+}
+
+/// `{"waveform": kind, text fields..., number fields...}`, absent values left out.
+fn text_object(
+    kind: &str,
+    texts: &[(&str, Option<&str>)],
+    numbers: &[(&str, Option<f64>)],
+) -> Value {
+    let mut m = Map::new();
+    m.insert("waveform".into(), Value::from(kind));
+    for (k, v) in texts {
+        if let Some(v) = v {
+            m.insert((*k).into(), Value::from(*v));
+        }
+    }
+    for (k, v) in numbers {
+        match v {
+            Some(v) if v.is_finite() => m.insert((*k).into(), Value::from(*v)),
+            // JSON has no NaN: as text, so that the decoder refuses it by name.
+            Some(v) => m.insert((*k).into(), Value::from(v.to_string())),
+            None => None,
+        };
+    }
+    Value::Object(m)
 }
 
 fn q(value: f64, d: Dimension) -> Value {

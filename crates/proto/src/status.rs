@@ -190,6 +190,52 @@ pub struct StatusReport {
     pub recording: Option<RecordingInfo>,
     /// Telemetry frames dropped because the ring was full.
     pub telemetry_dropped: u64,
+    /// The daemon's backend (`sim`, `comedi`).
+    #[serde(default)]
+    pub backend: String,
+    /// Ticks run so far (the loop's heartbeat).
+    #[serde(default)]
+    pub ticks: u64,
+    /// Each channel's mode as the loop has it, `fault` included (`channels[i].mode` says
+    /// `off` for a faulted channel).
+    #[serde(default)]
+    pub modes: Vec<String>,
+    /// Why the recording stopped, when it did on an error (a full disk).
+    #[serde(default)]
+    pub recording_error: Option<String>,
+    /// The last recording closed, if any.
+    #[serde(default)]
+    pub last_recording: Option<String>,
+    /// The HDF5 file written next to the CSV, when recording with `format = hdf5`.
+    #[serde(default)]
+    pub recording_hdf5: Option<String>,
+    /// Each channel's self-calibration in brief (`calibration show` has the parameters).
+    #[serde(default)]
+    pub calibration: Vec<CalibrationBrief>,
+    /// Debug: the compute delay spun in every tick, us (0: none).
+    #[serde(default)]
+    pub compute_delay_us: u64,
+    /// Debug: the logger's sleep after every batch, ms (0: none).
+    #[serde(default)]
+    pub logger_stall_ms: u64,
+    /// The simulated plant's fault table per channel, as set (`sim-fault`) or configured;
+    /// an object with `source` (`config` or `command`), `faults`, `origin`, `at_tick`, or
+    /// null where none is set.
+    #[serde(default)]
+    pub sim_faults: Vec<serde_json::Value>,
+}
+
+/// One channel's self-calibration in the status.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CalibrationBrief {
+    /// The model has an `[observer.calibration]`.
+    pub configured: bool,
+    /// Learning is on.
+    pub enabled: bool,
+    /// When it learns: `declared-free` or `auto-free` (empty when not configured).
+    pub learns: String,
+    /// Updates since start or the last reset.
+    pub updates: u64,
 }
 
 /// The answer to `limits` (read only: the hard limit is set by the config file alone).

@@ -5,13 +5,13 @@ use proptest::prelude::*;
 use selfsense_proto::error::ErrorCode;
 use selfsense_proto::reader::{Incoming, ReadError, RequestReader};
 use selfsense_proto::request::{
-    CalibrationAction, Command, ContactMode, FaultOrigin, Mode, RampPace, RecordFormat, Reference,
-    Request, Signal, Waveform, EXTENSION_COMMANDS,
+    CalibrationAction, Command, CommandSpec, ContactMode, FaultOrigin, Mode, RampPace,
+    RecordFormat, Reference, Request, Signal, Waveform,
 };
 use selfsense_proto::response::{Payload, ServerMessage};
 use selfsense_proto::status::{
-    ChannelStatus, ContactState, LatencyHistograms, LatencySummary, Limits, LoopState, LoopTiming,
-    RealtimeGrant, RecordingInfo, StatusReport, WatchChannel, WatchFrame,
+    CalibrationBrief, ChannelStatus, ContactState, LatencyHistograms, LatencySummary, Limits,
+    LoopState, LoopTiming, RealtimeGrant, RecordingInfo, StatusReport, WatchChannel, WatchFrame,
 };
 
 fn decode(s: &str) -> Result<Request, (ErrorCode, String)> {
@@ -243,7 +243,7 @@ fn every_extension_decodes_from_its_documented_form() {
     for (line, want) in &cases {
         let got = decode(line).unwrap_or_else(|e| panic!("{line}: {e:?}"));
         assert_eq!(&got.command, want, "{line}");
-        assert!(EXTENSION_COMMANDS.contains(&got.command.name()));
+        assert!(CommandSpec::names(true).contains(&got.command.name()));
         let again = Request::decode(got.encode_line().trim_end().as_bytes()).unwrap();
         assert_eq!(again, got, "{line}");
     }
@@ -480,6 +480,21 @@ fn sample_status() -> StatusReport {
             format: RecordFormat::Csv,
         }),
         telemetry_dropped: 12,
+        backend: "sim".into(),
+        ticks: 1_000_000,
+        modes: vec!["fault".into()],
+        recording_error: None,
+        last_recording: Some("/tmp/run0.csv".into()),
+        recording_hdf5: None,
+        calibration: vec![CalibrationBrief {
+            configured: true,
+            enabled: true,
+            learns: "declared-free".into(),
+            updates: 40,
+        }],
+        compute_delay_us: 0,
+        logger_stall_ms: 0,
+        sim_faults: vec![serde_json::Value::Null],
     }
 }
 

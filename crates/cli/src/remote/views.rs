@@ -1,0 +1,191 @@
+//! What the daemon's answers look like on a terminal: the status, the loop's timing, the
+//! limits.
+
+use selfsense_proto::status::{
+    ContactState, LatencySummary, Limits, LoopState, LoopTiming, StatusReport,
+};
+
+fn us(ns: u64) -> f64 {
+    ns as f64 / 1000.0
+}
+
+fn latency(name: &str, s: &LatencySummary) -> String {
+    format!(
+        "  {name:<17} min {:>8.2}  p50 {:>8.2}  p99 {:>8.2}  p99.9 {:>8.2}  p99.99 {:>8.2}  max {:>9.2} us",
+        us(s.min_ns),
+        us(s.p50_ns),
+        us(s.p99_ns),
+        us(s.p999_ns),
+        us(s.p9999_ns),
+        us(s.max_ns)
+    )
+}
+
+/// The timing block of `status` and `stats`.
+pub fn timing_text(t: &LoopTiming) -> String {
+    format!(
+        "loop: {} ticks, period {} us, {} overruns, {} periods skipped, {} in a row now (max {})\n{}\n{}",
+        t.ticks,
+        t.period_ns as f64 / 1000.0,
+        t.overruns,
+        t.skipped_periods,
+        t.consecutive_overruns,
+        t.max_consecutive_overruns,
+        latency("wake-up lateness", &t.wake_lateness),
+        latency("tick compute", &t.compute)
+    )
+}
+
+fn num(v: f64, scale: f64, prec: usize) -> String {
+    if v.is_finite() {
+        format!("{:.*}", prec, v * scale)
+    } else {
+        "-".into()
+    }
+}
+
+/// The answer to `limits`.
+pub fn limits_text(l: &Limits) -> String {
+    format!(
+        "|U| at most        {} V\nslew at most       {} V/s\nreference range    {} to {} um\n\
+         ramp down          {} V/s\n(read only: the hard limits are set in the model file alone)\n",
+        l.u_max_v,
+        l.slew_v_per_s,
+        l.y_ref_min_m * 1e6,
+        l.y_ref_max_m * 1e6,
+        l.ramp_down_v_per_s
+    )
+}
+
+/// The answer to `status`.
+pub fn status_text(r: &StatusReport) -> String {
+    let mut out = String::new();
+    let state = match &r.loop_state {
+        LoopState::Configured => "configured".to_string(),
+        LoopState::Inactive => "inactive (outputs at 0 V)".to_string(),
+        LoopState::Active => "active".to_string(),
+        LoopState::Fault { reason } => format!("FAULT: {reason}"),
+    };
+    out.push_str(&format!(
+        "selfsensed: {state}; {} Hz, backend {}, {} ticks\n",
+        r.sample_rate_hz,
+        if r.backend.is_empty() {
+            "?"
+        } else {
+            &r.backend
+        },
+        r.ticks
+    ));
+    if let Some(g) = &r.realtime {
+        out.push_str(&format!(
+            "real-time: SCHED_FIFO {}, memory {}, PREEMPT_RT {}{}\n",
+            g.sched_fifo_priority
+                .map_or("refused".into(), |p| format!("priority {p}")),
+            if g.memory_locked {
+                "locked"
+            } else {
+                "NOT locked"
+            },
+            if g.preempt_rt { "yes" } else { "no" },
+            g.cpus
+                .as_ref()
+                .map_or(String::new(), |c| format!(", CPUs {c:?}"))
+        ));
+        for reason in &g.refusals {
+            out.push_str(&format!("  not real-time: {reason}\n"));
+        }
+    }
+    out.push_str(&format!(
+        "{:<3} {:<8} {:<8} {:>10} {:>10} {:>10} {:>9} {:>8}  fault\n",
+        "ch", "mode", "contact", "y_ref[um]", "y_hat[um]", "F_hat[mN]", "U[V]", "Uo[V]"
+    ));
+    for c in &r.channels {
+        let mode = r
+            .modes
+            .get(c.channel as usize)
+            .map_or(c.mode.as_str(), String::as_str);
+        out.push_str(&format!(
+            "{:<3} {:<8} {:<8} {:>10} {:>10} {:>10} {:>9} {:>8}  {}\n",
+            c.channel,
+            mode,
+            match c.contact {
+                ContactState::Contact => "contact",
+                ContactState::Free => "free",
+            },
+            c.y_ref_m.map_or("-".into(), |v| num(v, 1e6, 3)),
+            num(c.y_hat_m, 1e6, 3),
+            num(c.f_hat_n, 1e3, 3),
+            num(c.u_v, 1.0, 2),
+            num(c.uo_v, 1.0, 3),
+            c.fault.as_deref().unwrap_or("-")
+        ));
+    }
+    if let Some(t) = &r.timing {
+        out.push_str(&timing_text(t));
+        out.push('\n');
+    }
+    out.push_str(&format!(
+        "telemetry: {} frames dropped (ring full)\n",
+        r.telemetry_dropped
+    ));
+    match &r.recording {
+        Some(rec) => out.push_str(&format!(
+            "recording: {} ({})\n",
+            rec.path,
+            rec.format.as_str()
+        )),
+        None => out.push_str("recording: no\n"),
+    }
+    if let Some(h5) = &r.recording_hdf5 {
+        out.push_str(&format!("recording HDF5: {h5}\n"));
+    }
+    if let Some(e) = &r.recording_error {
+        out.push_str(&format!("recording ERROR: {e}\n"));
+    }
+    for (ch, c) in r.calibration.iter().enumerate() {
+        if !c.configured {
+            continue;
+        }
+        out.push_str(&format!(
+            "calibration channel {ch}: {} ({}), {} updates (`selfsense calibration show`)\n",
+            if c.enabled {
+                "learning"
+            } else {
+                "not learning"
+            },
+            c.learns,
+            c.updates
+        ));
+    }
+    if r.compute_delay_us > 0 {
+        out.push_str(&format!(
+            "DEBUG: compute delay of {} us in every tick\n",
+            r.compute_delay_us
+        ));
+    }
+    for (ch, t) in r.sim_faults.iter().enumerate() {
+        match t.get("source").and_then(|s| s.as_str()) {
+            Some("config") => out.push_str(&format!(
+                "SIM FAULT channel {ch}: the config's [backend.sim.plant] faults\n"
+            )),
+            Some(_) => out.push_str(&format!(
+                "SIM FAULT channel {ch}: {} (windows from {}, asked at tick {})\n",
+                t.get("faults").unwrap_or(&serde_json::Value::Null),
+                if t.get("origin").and_then(|o| o.as_str()) == Some("start") {
+                    "tick 0"
+                } else {
+                    "that tick"
+                },
+                t.get("at_tick").and_then(|v| v.as_u64()).unwrap_or(0)
+            )),
+            None => {}
+        }
+    }
+    if r.logger_stall_ms > 0 {
+        out.push_str(&format!(
+            "DEBUG: the logger sleeps {} ms after every batch\n",
+            r.logger_stall_ms
+        ));
+    }
+    out
+}
