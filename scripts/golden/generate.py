@@ -843,8 +843,9 @@ H_INPUTS = ("voltage", "quasi-static")  # what H's slow dynamics act on in step 
 
 def observer_f64(u, uo, c, correction, par, co, h_input="voltage") -> dict:
     """float64: lfilter for the open filters, own loops for the plays, Neumaier leakage
-    sum and the Fig. 5 loop form of Delta. h_input: "voltage" (MODEL.md's literal Q_cr,
-    x = U) or "quasi-static" (x = U_eq = Gamma(U) / (alpha d_p), no actuator creep)."""
+    sum and the Fig. 5 loop form of Delta. h_input: "voltage" (the literal Q_cr of
+    docs/model.md section 3, x = U) or "quasi-static" (x = U_eq = Gamma(U) / (alpha d_p),
+    no actuator creep)."""
     if h_input not in H_INPUTS:
         raise ValueError(h_input)
     u = np.asarray(u, dtype=float)
@@ -1046,7 +1047,7 @@ def delta_rational_f64(par, co):
 
 
 # ----------------------------------------------------------------------------------------
-# H-infinity check of the paper's K (MODEL.md section 4) and the summary
+# H-infinity check of the paper's K (docs/model.md section 4) and the summary
 # ----------------------------------------------------------------------------------------
 
 

@@ -74,7 +74,7 @@ def tf_factored(gain, num, den):
     return ct.tf(gain * n, d)
 
 
-# The plant and the paper's K come from the shipped config (MODEL.md section 2 and 4).
+# The plant and the paper's K come from the shipped config (docs/model.md sections 2 and 4).
 with open(ROOT / "config" / "paper-actuator.toml", "rb") as fh:
     CONFIG = tomllib.load(fh)
 _DYN = CONFIG["piezo"]["dynamics"]

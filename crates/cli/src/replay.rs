@@ -9,7 +9,7 @@ use selfsense_replay::{
     GapPolicy, ReplayOptions, UTiming, DEFAULT_PERIOD_TOLERANCE,
 };
 
-/// The observer variant (MODEL.md section 3).
+/// The observer variant (docs/model.md section 3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Variant {
     /// y_hat = Delta (y_s_free - c (beta/alpha) F_s) - c s_p F_s.

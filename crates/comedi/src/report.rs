@@ -425,7 +425,8 @@ mod tests {
     use super::*;
     use crate::ComediConfig;
 
-    /// comedi_test's layout as the shared reference describes it.
+    /// comedi_test's layout: AI and AO subdevices of 8 channels, maxdata 65535, ranges
+    /// +/-10 V and +/-5 V (what the driver reports; docs/comedi.md has the VM test).
     fn comedi_test_like() -> ProbeReport {
         let ranges = vec![
             RangeInfo {

@@ -190,7 +190,7 @@ pub struct RawObserver {
     /// `loop` or `rational`.
     pub dynamics: String,
     /// What the charge amplifier's slow dynamics act on in the force channel:
-    /// `quasi-static` (default) or `voltage` (MODEL.md's literal form).
+    /// `quasi-static` (default) or `voltage` (the literal form of docs/model.md section 3).
     #[serde(default = "default_charge_amp_input")]
     pub charge_amp_dynamics_on: String,
     /// Contact detection.
@@ -1045,7 +1045,7 @@ mod tests {
         assert!((plan.observer.d_p_m_per_v - 0.690e-6).abs() < 1e-18);
         assert!((plan.observer.s_p_m_per_n - 1.2858e-3).abs() < 1e-15);
         assert!((plan.observer.beta_c_per_n - 1.03e-6).abs() < 1e-18);
-        // alpha = (C_r - C H(0)) / d_p (MODEL.md section 2).
+        // alpha = (C_r - C H(0)) / d_p (docs/model.md section 2).
         let o = &plan.observer;
         let alpha = (o.c_reference_f - o.c_feedback_f * o.charge_amp.tf.dc_gain()) / o.d_p_m_per_v;
         assert!((alpha - o.alpha_c_per_m).abs() < 1e-6 * alpha, "{alpha}");

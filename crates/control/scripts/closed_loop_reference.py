@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Independent reference numbers for crates/control/tests/closed_loop.rs (numpy + scipy only).
 
-The paper's plant G = d_p D(s) (MODEL.md section 2) discretised by ZOH at Ts = 50 us, the
+The paper's plant G = d_p D(s) (docs/model.md section 2) discretised by ZOH at Ts = 50 us, the
 paper's K (Eq. 40, V/m) bilinear-mapped root by root (plain Tustin, or prewarped at
 3688 rad/s), run as scipy second-order sections, with the timing contract of
 docs/observer-spec.md: at tick k the DAQ samples y(t_k-) = C x[k] + D w[k-1], writes w[k];

@@ -1,7 +1,7 @@
 //! The controllers of selfsense and the output stage every voltage passes before the DAC.
 //!
 //! - [`Controller`]: the trait the loop drives, one call per tick. Implementations:
-//!   [`HinfController`] (the paper's K(s), Eq. 40, MODEL.md section 4), [`PidController`]
+//!   [`HinfController`] (the paper's K(s), Eq. 40, docs/model.md section 4), [`PidController`]
 //!   and [`StateSpaceController`]. [`build_controller`] makes one from a [`ControllerSpec`]
 //!   (which `crates/config` fills from the TOML).
 //! - [`OutputStage`]: THE one place every output voltage goes through: clamp to +/-u_max,
@@ -190,8 +190,8 @@ impl ControllerSpec {
     ///
     /// `K(s) = 163e6 (s+8e4)(s+3876)(s^2+54 s+1.36e7) / ((s+5e4)(s+4137)(s+0.001)(s^2+519 s+1.4e7))`
     ///
-    /// (the zero at -3876 is probably the plant pole -3976 misprinted; MODEL.md ships the
-    /// printed value).
+    /// (the zero at -3876 is probably the plant pole -3976 misprinted; it is shipped as
+    /// printed, docs/model.md section 4).
     pub fn paper_defaults() -> Self {
         Self::Hinf {
             tf_v_per_m: ContinuousTf {

@@ -1,5 +1,5 @@
-//! The controllers in closed loop on the paper's plant G = d_p D(s) (MODEL.md sections 2
-//! and 4), with the timing contract of docs/observer-spec.md and the output stage in the
+//! The controllers in closed loop on the paper's plant G = d_p D(s) (docs/model.md
+//! sections 2 and 4), with the timing contract of docs/observer-spec.md and the output stage in the
 //! loop.
 //!
 //! The "truth" is G discretised by zero-order hold at Ts = 50 us (exact for the held DAC
@@ -30,7 +30,7 @@ const TS: f64 = 50e-6;
 const D_P: f64 = 0.690e-6;
 const PREWARP: Discretisation = PAPER_K_METHOD;
 
-/// G = d_p D(s), m/V (MODEL.md section 2, Eq. 31).
+/// G = d_p D(s), m/V (docs/model.md section 2, Eq. 31).
 fn plant_tf() -> ContinuousTf {
     ContinuousTf::new(
         D_P * 5.752e-3,
@@ -244,8 +244,9 @@ fn paper_k_with_the_observer_timing() {
 
 #[test]
 fn plain_tustin_overshoots_more_than_prewarped() {
-    // MODEL.md: plain Tustin moves the notch by ~10 rad/s off the plant's mode. In closed
-    // loop the residual mode shows as overshoot (scipy: 4.24e-4 against 4.75e-7).
+    // docs/model.md section 4: plain Tustin moves the notch by ~10 rad/s off the plant's
+    // mode. In closed loop the residual mode shows as overshoot (scipy: 4.24e-4 against
+    // 4.75e-7).
     let plain = step(Discretisation::Tustin, 1e-6);
     let warped = step(PREWARP, 1e-6);
     println!("plain tustin, 1 um: {plain:?}");

@@ -422,7 +422,7 @@ mod tests {
 
     #[test]
     fn paper_dynamics_dc_gain() {
-        // MODEL.md: D(0) = 0.99929 with the rounded coefficients.
+        // docs/model.md section 2: D(0) = 0.99929 with the rounded coefficients.
         assert!((paper_d().dc_gain() - 0.99929).abs() < 5e-6);
     }
 

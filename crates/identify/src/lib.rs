@@ -1,4 +1,4 @@
-//! Identification of the self-sensing actuator model from recordings (MODEL.md section 5):
+//! Identification of the self-sensing actuator model from recordings (docs/model.md section 5):
 //! what `selfsense identify` runs. See `docs/identification.md` for the methods.
 //!
 //! Four recordings, each optional, each fitting what it allows:

@@ -32,7 +32,7 @@ pub struct Estimate {
     pub uo_at_rail: bool,
 }
 
-/// The complete observer of MODEL.md section 3, one [`step`](Self::step) per tick.
+/// The complete observer of docs/model.md section 3, one [`step`](Self::step) per tick.
 ///
 /// Per tick: the [`StaticObserver`] turns the charge into `y_s_free` and `F_s`; the
 /// [`ContactEstimator`] gives the contact weight `c`; the [`DynamicsObserver`] filters

@@ -1,5 +1,5 @@
 //! Free motion or contact: detection, declared modes, and the blend weight
-//! (MODEL.md section 3, observer-spec.md step 8).
+//! (docs/model.md section 3, docs/observer-spec.md step 8).
 
 use selfsense_dsp::FirstOrderLowpass;
 

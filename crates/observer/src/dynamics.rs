@@ -1,4 +1,4 @@
-//! The dynamics observer Delta (Fig. 5, MODEL.md section 3, observer-spec.md step 10).
+//! The dynamics observer Delta (Fig. 5, docs/model.md section 3, observer-spec.md step 10).
 
 use selfsense_dsp::{pair_conjugates, Complex, ContinuousTf, DiscreteZpk, Poly, SosFilter};
 

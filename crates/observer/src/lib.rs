@@ -1,4 +1,4 @@
-//! The complete self-sensing observer of selfsense (MODEL.md section 3; the per-tick
+//! The complete self-sensing observer of selfsense (docs/model.md section 3; the per-tick
 //! algorithm is docs/observer-spec.md, steps 1-11).
 //!
 //! In the paper's words:

@@ -11,7 +11,7 @@ pub struct FilterSpec {
     pub method: Discretisation,
 }
 
-/// Which form of the complete estimate (MODEL.md section 3, observer-spec.md step 9).
+/// Which form of the complete estimate (docs/model.md section 3, observer-spec.md step 9).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ForceCorrection {
     /// `y_hat = Delta * (y_s_free - c (beta/alpha) F_s) - c s_p F_s`: the force's own charge
@@ -26,14 +26,14 @@ pub enum ForceCorrection {
 /// creep charge `Q_cr` (observer-spec.md step 6; docs/observer-spec.md explains the choice).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ChargeAmpInput {
-    /// MODEL.md's literal form: on the voltage, `C (H(s) - H(0)) U`. Exact only while the
-    /// free charge is linear in U; after a fast step of a hysteretic actuator F_s carries
-    /// `C (H(s) - H(0)) (U_eq - U) / beta` while H's slow poles settle (0.24 mN at 0.1-0.2 s
-    /// after a 20 V step of the paper actuator).
+    /// The literal form of docs/model.md section 3: on the voltage, `C (H(s) - H(0)) U`.
+    /// Exact only while the free charge is linear in U; after a fast step of a hysteretic
+    /// actuator F_s carries `C (H(s) - H(0)) (U_eq - U) / beta` while H's slow poles settle
+    /// (0.24 mN at 0.1-0.2 s after a 20 V step of the paper actuator).
     Voltage,
     /// On the model's quasi-static equivalent voltage `U_eq = (Gamma(U) + creep(U)) / (alpha
-    /// d_p)`, the input the charge amplifier really filters (MODEL.md section 6: the charge
-    /// is `(C_r - C H(s)) U_eq + ...`). Equal to [`Voltage`](Self::Voltage) for a linear
+    /// d_p)`, the input the charge amplifier really filters (docs/model.md section 6: the
+    /// charge is `(C_r - C H(s)) U_eq + ...`). Equal to [`Voltage`](Self::Voltage) for a linear
     /// actuator without creep. The default.
     QuasiStatic,
 }
@@ -130,7 +130,7 @@ pub struct ObserverParams {
 
 impl ObserverParams {
     /// The values of `config/paper-actuator.toml` (the paper's actuator with the corrections
-    /// of MODEL.md), at tick period `ts_s`.
+    /// of docs/model.md), at tick period `ts_s`.
     pub fn paper_defaults(ts_s: f64) -> Self {
         let mut weights = vec![1.466855e-10; 15];
         weights[0] = 1.505971e-8;
@@ -188,7 +188,7 @@ impl ObserverParams {
     /// motion), dimensionless; 0 when the model allows U_o to stand still while U moves.
     /// The engine's stuck-U_o check derives its threshold on U from it.
     ///
-    /// From the static observer (MODEL.md section 3) in free motion,
+    /// From the static observer (docs/model.md section 3) in free motion,
     /// `C U_o = C_r U - Gamma(U) - Q_DA - Q_cr - L` with
     /// `Q_cr = k_DA/(1 + tau_DA s) U - C (H(s) - H(0)) U + F_tfcr(s) U`, so a monotone move
     /// dU gives `C dU_o = (C_r - w - k_DA(f) - F_tfcr(f)) dU + C (H(f) - H(0)) dU`, where

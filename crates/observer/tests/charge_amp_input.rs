@@ -1,13 +1,14 @@
 //! What the charge amplifier's slow dynamics act on in the force channel (observer-spec.md
-//! step 6). The charge is made by MODEL.md section 6's plant equation,
+//! step 6). The charge is made by the plant equation of docs/model.md section 6,
 //! `C_r U - C U_o = (C_r - C H(s)) U_eq`, with `U_eq = Gamma(U) / (alpha d_p)` from a
 //! hysteretic Prandtl-Ishlinskii operator, no force, no leakage and no absorption: the true
 //! force is 0 on every tick.
 //!
 //! - `QuasiStatic` filters `U_eq` through `C (H(s) - H(0))`, as the plant does: F_s is 0 to
 //!   round-off whatever U does.
-//! - `Voltage` (MODEL.md's literal form) filters U: F_s is exactly the predicted bias
-//!   `-C (H(s) - H(0)) (U_eq - U) / beta`, which decays with H's slow poles after a step.
+//! - `Voltage` (the literal form of docs/model.md section 3) filters U: F_s is exactly the
+//!   predicted bias `-C (H(s) - H(0)) (U_eq - U) / beta`, which decays with H's slow poles
+//!   after a step.
 
 use selfsense_dsp::{discretise, PrandtlIshlinskii, SosFilter};
 use selfsense_observer::{ChargeAmpInput, ObserverParams, StaticObserver};

@@ -1,5 +1,5 @@
-//! The dynamics observer Delta against MODEL.md's numbers, and loop form against rational
-//! form.
+//! The dynamics observer Delta against the numbers of docs/model.md section 3, and loop form
+//! against rational form.
 
 use selfsense_dsp::Complex;
 use selfsense_observer::{continuous_delta, DynamicsForm, DynamicsObserver, ObserverParams};
@@ -12,7 +12,7 @@ fn params(form: DynamicsForm) -> ObserverParams {
     p
 }
 
-/// MODEL.md section 3: the continuous poles of Delta.
+/// docs/model.md section 3: the continuous poles of Delta.
 const MODEL_POLES: [(f64, f64); 6] = [
     (-56900.7, 0.0),
     (-3976.0, 0.0),
@@ -30,7 +30,7 @@ fn assert_poles_match(found: &[Complex], what: &str) {
             .iter()
             .map(|p| (*p - want).abs())
             .fold(f64::INFINITY, f64::min);
-        // MODEL.md prints one decimal: half a unit of the last digit, plus a little.
+        // docs/model.md prints one decimal: half a unit of the last digit, plus a little.
         assert!(
             best < 0.06,
             "{what}: no pole near {want:?} (closest {best}): {found:?}"
@@ -43,7 +43,7 @@ fn continuous_delta_has_the_model_poles_and_gains() {
     let d = continuous_delta(&params(DynamicsForm::Loop)).unwrap();
     assert_poles_match(&d.poles().unwrap(), "continuous");
     assert!(d.is_stable().unwrap());
-    // Delta(0) = 0.99929, Delta(inf) = 6.2995e-3 (MODEL.md).
+    // Delta(0) = 0.99929, Delta(inf) = 6.2995e-3 (docs/model.md section 3).
     assert!((d.dc_gain() - 0.99929).abs() < 5e-6, "{}", d.dc_gain());
     let big = d.eval(Complex::new(1e12, 0.0)).re;
     assert!((big - 6.2995e-3).abs() < 5e-8, "{big}");

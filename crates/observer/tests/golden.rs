@@ -47,7 +47,7 @@ const KEYS: [&str; 11] = [
 
 /// What H's slow dynamics act on in step 6, from `meta.charge_amp_dynamics_on`: the
 /// `*_qs.json` runs say "quasi-static" (on U_eq = Gamma(U) / (alpha d_p)); the older files
-/// have no key and are MODEL.md's literal Q_cr, on U ("voltage").
+/// have no key and are the literal Q_cr of docs/model.md section 3, on U ("voltage").
 fn charge_amp_input(file: &str, meta: &Value) -> ChargeAmpInput {
     match meta.get("charge_amp_dynamics_on").map(|v| v.as_str()) {
         None | Some(Some("voltage")) => ChargeAmpInput::Voltage,

@@ -1,5 +1,5 @@
 //! The observer against the physics it models: a charge amplifier fed by a discretised H,
-//! with dielectric absorption, leakage and a force on the charge (MODEL.md sections 3, 6).
+//! with dielectric absorption, leakage and a force on the charge (docs/model.md sections 3, 6).
 
 mod common;
 
@@ -154,8 +154,9 @@ fn leakage_is_the_exact_sum() {
     // A naive f64 sum of the same values drifts by much more than that.
     let naive = (0..n).fold(0.0_f64, |s, _| s + u);
     assert!((naive - exact_sum).abs() > 1e3 * f64::EPSILON * exact_sum);
-    // MODEL.md: over 600 s at 100 V the leakage is about 5.6 um of displacement. With
-    // U_o = 0 (a probe that reads nothing) y_s_free = (C_r U - Q_DA - L) / alpha.
+    // docs/model.md section 3: over 600 s at 100 V the leakage is about 5.6 um of
+    // displacement. With U_o = 0 (a probe that reads nothing)
+    // y_s_free = (C_r U - Q_DA - L) / alpha.
     let l_um = want / p.alpha_c_per_m * 1e6;
     assert!((l_um - 5.57).abs() < 0.01, "{l_um}");
     let qda = p.k_da_c_per_v * u * (1.0 - (-600.0 / p.tau_da_s).exp());

@@ -2,7 +2,7 @@
 //! the HV amplifier and the DAQ, behind [`selfsense_hal::Daq`].
 //!
 //! The plant is the truth the observer is tested against, so it is deliberately richer
-//! than the observer's model (MODEL.md section 6): a finer Prandtl-Ishlinskii
+//! than the observer's model (docs/model.md section 6): a finer Prandtl-Ishlinskii
 //! hysteresis, an actuator creep the observer does not model, a slightly different
 //! resonance, a contact with an object that can move, a charge amplifier with leakage,
 //! dielectric absorption, rails and a reset relay, an HV amplifier with gain, limit and

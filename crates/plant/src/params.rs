@@ -76,10 +76,10 @@ impl Default for MechanicsParams {
 
 /// True hysteresis, a Prandtl-Ishlinskii deviation in displacement units:
 /// `hysteresis_true(U) = sum_i w_i (U - p_i(U))`, where `p_i` is the play operator of
-/// threshold `r_i` (MODEL.md Eq. 28, `p_i(-1) = 0`). The actuator's quasi-static free
-/// displacement is then `d_p U - hysteresis_true(U)`, a PI whose linear (r = 0) weight
-/// is `d_p - sum w_i`. Empty lists: no hysteresis. An optional Bouc-Wen term adds to it
-/// (a loop shape no play operator reproduces exactly).
+/// threshold `r_i` (the paper's Eq. 28, docs/model.md section 3, `p_i(-1) = 0`). The
+/// actuator's quasi-static free displacement is then `d_p U - hysteresis_true(U)`, a PI
+/// whose linear (r = 0) weight is `d_p - sum w_i`. Empty lists: no hysteresis. An optional
+/// Bouc-Wen term adds to it (a loop shape no play operator reproduces exactly).
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HysteresisParams {
@@ -508,10 +508,10 @@ impl FaultInjection {
 /// keeps its default, an unknown key is an error.
 ///
 /// # Defaults and why
-/// The paper's actuator (MODEL.md section 2) wherever MODEL.md gives a value, so that a
+/// The paper's actuator (docs/model.md section 2) wherever it gives a value, so that a
 /// plant built from defaults is the bench the shipped `config/paper-actuator.toml`
 /// describes, except where the truth must differ from the observer's model for the
-/// tests to prove anything (MODEL.md section 6):
+/// tests to prove anything (docs/model.md section 6):
 ///
 /// - `mechanics.dynamics`: resonance 581.1 Hz (1 % below the paper's 586.9 Hz),
 ///   damping 0.0081 (0.0074), real pole 4100 rad/s (3976), D_true(0) = D(0).
@@ -525,7 +525,7 @@ impl FaultInjection {
 ///   test it.
 /// - HV amplifier: gain 20, +/-200 V (KH7602M), slew 1e6 V/s, no bandwidth limit.
 /// - DAQ: 16-bit converters on +/-10 V, 1 mV rms ADC noise.
-/// - Rails at +/-10 V as MODEL.md says: with H(0) = -0.18965, U_o reaches them at
+/// - Rails at +/-10 V (docs/model.md section 2): with H(0) = -0.18965, U_o reaches them at
 ///   |U| = 52.7 V in steady free motion.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(default, deny_unknown_fields)]

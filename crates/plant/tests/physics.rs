@@ -1,5 +1,5 @@
 //! The simulated plant against physics: every expected number here is computed from
-//! the parameters by a closed form (or comes from MODEL.md), not from the plant's code.
+//! the parameters by a closed form (or comes from docs/model.md), not from the plant's code.
 
 use selfsense_hal::{Daq, Error as _, ErrorKind, Inputs, Outputs};
 use selfsense_plant::{
@@ -66,7 +66,7 @@ fn uo_settles_at_h_true_at_zero_times_u() {
     let params = PlantParams::linear_noiseless();
     let h = &params.charge_amp.transfer;
     let h0 = h.gain * at_zero(&h.num) / at_zero(&h.den);
-    assert!((h0 + 0.18965).abs() < 1e-5, "MODEL.md: H(0) = -0.18965");
+    assert!((h0 + 0.18965).abs() < 1e-5, "docs/model.md section 2: H(0) = -0.18965");
     let mut p = plant(params);
     let t = hold(&mut p, -30.0, 40_000);
     let u = dac_volts_at_piezo(-30.0);
@@ -381,8 +381,8 @@ fn leakage_drifts_u_o_at_u_over_r_fp_c() {
 
 #[test]
 fn leakage_over_600_s_at_100_v_is_2_9_v() {
-    // MODEL.md: about 2.9 V over 600 s at 100 V. The plant integrates exactly, so a
-    // 100 Hz tick gives the physics of 20 kHz at 1/200 of the cost.
+    // docs/model.md section 3: about 2.9 V over 600 s at 100 V. The plant integrates
+    // exactly, so a 100 Hz tick gives the physics of 20 kHz at 1/200 of the cost.
     let mut params = PlantParams::linear_noiseless();
     params.charge_amp.r_leak_ohm = 4.35e11;
     params.charge_amp.rail_v = 30.0;

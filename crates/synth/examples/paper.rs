@@ -1,4 +1,4 @@
-//! Synthesises the paper's problem (MODEL.md section 4), prints the report and the TOML
+//! Synthesises the paper's problem (docs/model.md section 4), prints the report and the TOML
 //! section, and evaluates the paper's printed K (Eq. 40) on the same problem.
 //!
 //! `cargo run -p selfsense-synth --example paper [--reduce N] [--backoff B] [--plant-d]`

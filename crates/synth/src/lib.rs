@@ -1,5 +1,5 @@
 //! Mixed-sensitivity H-infinity synthesis for the selfsense displacement controller
-//! (`selfsense synth`, paper Section IV, shared MODEL.md section 4).
+//! (`selfsense synth`, paper Section IV, docs/model.md section 4).
 //!
 //! Given the plant G(s) (um/V) and the weights W1 (on the error) and W2 (on the control
 //! voltage), [`synthesize`] finds the smallest gamma with a stabilising K such that
@@ -118,7 +118,7 @@ impl SynthProblem {
     }
 }
 
-/// The paper's plant G = d_p D(s) in um/V (MODEL.md section 2).
+/// The paper's plant G = d_p D(s) in um/V (docs/model.md section 2).
 pub fn paper_plant() -> Tf {
     Tf::new(
         0.690 * 5.752e-3,

@@ -384,7 +384,7 @@ mod tests {
 
     #[test]
     fn dc_gain_of_paper_dynamics() {
-        // MODEL.md: D(0) = 0.99929 with the rounded coefficients.
+        // docs/model.md section 2: D(0) = 0.99929 with the rounded coefficients.
         let d = paper_d().eval(Complex::new(0.0, 0.0)).re;
         assert!((d - 0.99929).abs() < 5e-6, "{d}");
     }

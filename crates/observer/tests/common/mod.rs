@@ -15,7 +15,7 @@ pub fn linear(ts: f64) -> ObserverParams {
 }
 
 /// The charge amplifier of the simulated bench, written independently of the observer:
-/// `C_r U - C U_o = (C_r - C H(s)) U_eq + beta F + L + Q_DA` (MODEL.md section 6), with
+/// `C_r U - C U_o = (C_r - C H(s)) U_eq + beta F + L + Q_DA` (docs/model.md section 6), with
 /// the leakage and the absorption integrated exactly for a voltage held over each tick.
 pub struct ChargeAmp {
     hd: SosFilter,
@@ -56,7 +56,7 @@ impl ChargeAmp {
     }
 }
 
-/// D(0) of Eq. 31 with the rounded coefficients (MODEL.md: 0.99929).
+/// D(0) of Eq. 31 with the rounded coefficients (docs/model.md section 2: 0.99929).
 pub fn d0() -> f64 {
     5.752e-3 * 3.06e4 * 3.07e8 / (3976.0 * 1.36e7)
 }
