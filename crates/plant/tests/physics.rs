@@ -66,7 +66,8 @@ fn uo_settles_at_h_true_at_zero_times_u() {
     let params = PlantParams::linear_noiseless();
     let h = &params.charge_amp.transfer;
     let h0 = h.gain * at_zero(&h.num) / at_zero(&h.den);
-    assert!((h0 + 0.18965).abs() < 1e-5, "docs/model.md section 2: H(0) = -0.18965");
+    // docs/model.md section 2: H(0) = -0.18965.
+    assert!((h0 + 0.18965).abs() < 1e-5, "H(0) = -0.18965");
     let mut p = plant(params);
     let t = hold(&mut p, -30.0, 40_000);
     let u = dac_volts_at_piezo(-30.0);
