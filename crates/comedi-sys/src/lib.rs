@@ -1,4 +1,6 @@
 //! Raw bindings to comedilib, the user-space library of the Linux Comedi DAQ drivers.
+//! No workspace dependencies; `selfsense-comedi` is its one user. Not RT code of its own, but
+//! the `comedi_do_insnlist` call of `selfsense-comedi`'s tick goes through it on the RT thread.
 //!
 //! # How the bindings are made
 //! Everything below is the output of bindgen run on Debian's `comedilib.h` (package

@@ -1,5 +1,7 @@
 //! The Comedi DAQ backend of selfsense: [`ComediDaq`], a [`selfsense_hal::Daq`] over a card
 //! driven by the Linux Comedi drivers through comedilib.
+//! Workspace crates it depends on: `hal`, `comedi-sys`. `Daq::exchange` and `safe_state` (the
+//! tick's I/O) run on the RT thread; opening, probing and config parsing do not.
 //!
 //! # Features
 //! - `hardware`: the real backend, linked against libcomedi (Debian: `libcomedi-dev` to build,

@@ -1,6 +1,8 @@
 //! selfsense configuration: the actuator model file (observer, controller, limits of one
 //! piezo cantilever, see `config/paper-actuator.toml`) parsed from TOML and validated into an
 //! [`ActuatorPlan`] before anything touches hardware.
+//! Workspace crates it depends on: `dsp`, `observer`, `control`. Never on the RT thread: plans
+//! are built and checked before the loop starts.
 //!
 //! Two stages, as in ripgrep's argument handling: [`RawActuator`] is what the file says
 //! (serde, unknown keys refused), [`ActuatorPlan`] is what the loop can run (SI units, every

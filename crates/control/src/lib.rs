@@ -1,4 +1,6 @@
 //! The controllers of selfsense and the output stage every voltage passes before the DAC.
+//! Workspace crates it depends on: `dsp` only. Runs on the RT thread: [`Controller::step`] and
+//! [`OutputStage::apply`] once per tick; construction happens before the loop.
 //!
 //! - [`Controller`]: the trait the loop drives, one call per tick. Implementations:
 //!   [`HinfController`] (the paper's K(s), Eq. 40, docs/model.md section 4), [`PidController`]

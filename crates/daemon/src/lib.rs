@@ -1,4 +1,8 @@
 //! `selfsensed`, the real-time daemon of selfsense (see `docs/daemon.md`).
+//! Workspace crates it depends on: `comedi`, `config`, `engine`, `observer`, `hal`, `plant`,
+//! `proto`, `record`, `rt`, `telemetry`. It owns the RT thread: the `task` module runs there
+//! (the engine's tick over the backend, in `selfsense-rt`'s runner); the socket server, the
+//! logger, the signal thread and the main thread are not real-time.
 //!
 //! Threads and queues:
 //!

@@ -1,4 +1,6 @@
 //! Discrete-time building blocks of selfsense, in f64.
+//! No workspace dependencies. The filters' `step` methods run on the RT thread inside the
+//! observer and the controllers; discretisation runs once, at load, off it.
 //!
 //! - [`ContinuousTf`]: a transfer function in the paper's factored form (gain times
 //!   polynomial factors in s), as config files write it.

@@ -1,5 +1,9 @@
 //! The per-tick code of selfsense, the same for the real-time daemon and the offline
-//! simulator: one [`Engine::tick`] does
+//! simulator. Workspace crates it depends on: `config`, `control`, `dsp`, `hal`, `observer`,
+//! `telemetry` (`plant` in tests only). [`Engine::tick`] and [`Engine::apply`] run on the RT
+//! thread in the daemon (offline, on a virtual clock); preparing a [`Command`] does not.
+//!
+//! One [`Engine::tick`] does
 //!
 //! 1. `Daq::exchange`: sample U_o of every channel, then write the voltages the previous
 //!    tick computed (one transaction; see `docs/observer-spec.md` for the indexing);

@@ -2,6 +2,8 @@
 //! contact schedule, plant overrides, seed) run on the simulated plant by the very per-tick
 //! code of the daemon ([`selfsense_engine::Engine`]), on a virtual clock, as fast as the CPU
 //! allows.
+//! Workspace crates it depends on: `config`, `engine`, `hal`, `observer`, `plant`, `record`,
+//! `telemetry`. Never on the RT thread: an offline tool (the engine's tick without real time).
 //!
 //! ```toml
 //! name = "fig9-step-20v"

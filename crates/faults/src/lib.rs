@@ -1,5 +1,7 @@
 //! Test-only support for the fault scenarios of `docs/safety.md` (crate `selfsense-faults`,
 //! not published).
+//! Workspace crates it depends on: `config`, `engine`, `hal`, `plant`, `proto`, `record`,
+//! `telemetry`. Not on the RT thread: tests drive the engine's tick offline.
 //!
 //! - [`paper_plan`]: the shipped `config/paper-actuator.toml` (contact mode forced free so
 //!   that scenarios are not disturbed by contact detection);

@@ -1,4 +1,6 @@
 //! The hardware abstraction layer of selfsense.
+//! No workspace dependencies (the backends `plant` and `comedi` depend on it).
+//! [`Daq::exchange`] and [`Daq::safe_state`] are called on the RT thread.
 //!
 //! One trait, [`Daq`], stands between the real-time loop and a data-acquisition
 //! backend: the simulated plant (`selfsense-plant`) or a Comedi card

@@ -1,5 +1,7 @@
 //! Identification of the self-sensing actuator model from recordings (docs/model.md section 5):
 //! what `selfsense identify` runs. See `docs/identification.md` for the methods.
+//! Workspace crates it depends on: `config`, `dsp`, `observer`, `record`, `telemetry`
+//! (`experiment` in tests). Never on the RT thread: offline fits.
 //!
 //! Four recordings, each optional, each fitting what it allows:
 //!

@@ -1,5 +1,7 @@
 //! The complete self-sensing observer of selfsense (docs/model.md section 3; the per-tick
 //! algorithm is docs/observer-spec.md, steps 1-11).
+//! Workspace crates it depends on: `dsp` only. Runs on the RT thread:
+//! [`CompleteObserver::step`] once per tick and channel; construction happens before the loop.
 //!
 //! In the paper's words:
 //! - [`StaticObserver`]: charge, leakage, dielectric absorption, the free displacement

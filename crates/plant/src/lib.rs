@@ -1,5 +1,7 @@
 //! The simulated bench of selfsense: a piezoelectric cantilever, its charge amplifier,
 //! the HV amplifier and the DAQ, behind [`selfsense_hal::Daq`].
+//! Workspace crates it depends on: `hal` only. On the RT thread when the daemon runs the `sim`
+//! backend (its `exchange` is then the tick's I/O); otherwise in experiments and tests.
 //!
 //! The plant is the truth the observer is tested against, so it is deliberately richer
 //! than the observer's model (docs/model.md section 6): a finer Prandtl-Ishlinskii

@@ -1,4 +1,6 @@
 //! The control-socket protocol of selfsense.
+//! No workspace dependencies. Not on the RT thread: the CLI and the daemon's client threads
+//! encode and decode (`selfsense-rt` only reports its statistics in the status types).
 //!
 //! Line-delimited JSON over a Unix socket: each message is one JSON object on one line, and
 //! every message carries `"v": 1` ([`PROTOCOL_VERSION`]). The CLI sends [`request::Request`]s,

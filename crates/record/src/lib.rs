@@ -2,6 +2,8 @@
 //! ([`CsvRecorder`]), streaming readers with located errors ([`RecordingReader`],
 //! [`ColumnReader`], [`ReplayInput`]), the per-experiment metrics of `summary.json`
 //! ([`metrics`]) and PNG plots ([`plot`]).
+//! Workspace crates it depends on: `telemetry` only. Never on the RT thread: the daemon's
+//! logger thread writes recordings, the offline tools read them.
 //!
 //! # Recording format
 //! `<name>.csv`: header line = the telemetry `COLUMNS`

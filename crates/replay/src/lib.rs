@@ -2,6 +2,8 @@
 //! `U` and `U_o`, to see what it would have estimated with other parameters (a new
 //! identification, the paper's literal observer against the corrected one), or to check the
 //! observer against data this project did not produce.
+//! Workspace crates it depends on: `config`, `observer`, `record`, `telemetry` (`experiment`
+//! in tests). Never on the RT thread: an offline tool.
 //!
 //! - Inputs ([`InputFormat`]): the project's own recording (its `y_true_m`/`f_true_n` serve as
 //!   the external sensors, and the `events` bits [`RESETTING_EVENTS`] drive the observer's

@@ -1,4 +1,6 @@
 //! The real-time loop machinery of selfsense: generic, no maths.
+//! Workspace crates it depends on: `proto` only (status types). Runs on the RT thread:
+//! [`runner::run_loop`] is the loop, with the pacer, the statistics and the rings' RT ends.
 //!
 //! - [`setup`]: SCHED_FIFO, CPU affinity, `mlockall`, pre-faulted stack, with a typed report
 //!   of what was granted and refused; [`kernel`]: is this PREEMPT_RT?

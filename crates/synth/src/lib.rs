@@ -1,5 +1,6 @@
 //! Mixed-sensitivity H-infinity synthesis for the selfsense displacement controller
 //! (`selfsense synth`, paper Section IV, docs/model.md section 4).
+//! No workspace dependencies. Never on the RT thread: an offline tool.
 //!
 //! Given the plant G(s) (um/V) and the weights W1 (on the error) and W2 (on the control
 //! voltage), [`synthesize`] finds the smallest gamma with a stabilising K such that

@@ -1,5 +1,7 @@
 //! The per-tick telemetry frame: one fixed-size `Copy` value per channel and tick, pushed by
 //! the real-time loop into a wait-free ring and written by the recorder.
+//! No workspace dependencies. Frames are filled on the RT thread (plain `Copy` data, no
+//! allocation) and read off it by the logger and the tools.
 //!
 //! The recording columns (CSV, SI units, one row per tick and channel) are exactly
 //! [`COLUMNS`]; [`Frame::NAN_TRUTH`] marks the truth columns of a bench run, which has no
