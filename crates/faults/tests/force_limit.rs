@@ -1,12 +1,9 @@
-//! The optional force limit (issue 7), as `docs/force-limit.patch` adds it to the engine:
-//! run with `cargo test -p selfsense-faults --features force-limit` once the patch is in.
+//! The force limit of the engine (`[limits] force_limit_mn`, safety row R21).
 //!
 //! Scenario: control at y_ref = 10 um, the tip pressing a 1000 N/m object whose surface is
 //! at 4 um (the actuator's own stiffness is 1/s_p = 778 N/m). Without a limit, control
 //! reaches 10 um against the object: F = 1000 * 6e-6 = 6 mN. With a 1 mN limit the force
 //! stays near 1 mN, the frames carry FORCE_LIMIT, and U holds (or backs off) while it acts.
-#![cfg(feature = "force-limit")]
-
 use selfsense_engine::{EngineOptions, ForceLimit, ForceLimitAction, Waveform};
 use selfsense_faults::{paper_plan, run, sim_in_control};
 use selfsense_plant::{Contact, PlantParams};

@@ -299,33 +299,6 @@ fn r8_uo_at_the_negative_rail_is_bridged_and_reset_without_losing_y() {
     assert_output_invariants(&e);
 }
 
-/// Known defect D1 (docs/safety.md): the 16-bit ADC's top code is 10 V - 1 LSB, so a U_o
-/// pinned at the +10 V rail reads 9.9997 V and `|U_o| >= rail` misses it. The first
-/// railed sample enters the estimate, the automatic reset then re-baselines on it, and
-/// y_hat is off by ~23 um for good: control drives the tip to ~33 um for a 10 um
-/// reference. The fix (docs/engine-fixes.patch) bridges the sample that triggers the
-/// automatic reset; `r8b_fixed` below asserts it, behind the `engine-fixes` feature.
-#[cfg(not(feature = "engine-fixes"))]
-#[test]
-fn r8b_uo_at_the_positive_rail_is_missed_known_defect_d1() {
-    let mut e = in_control(
-        FaultInjection {
-            uo_at_rail: Some(RailFault {
-                window: FaultWindow::ticks(START as u64, 20),
-                rail: Rail::Positive,
-            }),
-            ..Default::default()
-        },
-        &[],
-    );
-    let f = run(&mut e, 8000);
-    assert!(f[START].uo_v > 9.99 && f[START].events & events::UO_AT_RAIL == 0);
-    let err = (f[7999].y_hat_m - f[7999].y_true_m).abs();
-    assert!(err > 15e-6, "{err}");
-    assert_output_invariants(&e);
-}
-
-#[cfg(feature = "engine-fixes")]
 #[test]
 fn r8b_fixed_uo_at_the_positive_rail_is_bridged_and_reset_without_losing_y() {
     let mut e = in_control(
@@ -468,28 +441,6 @@ fn r11_non_finite_observer_faults_every_channel_and_ramps_to_zero() {
     }
 }
 
-/// Known defect D2 (docs/safety.md): ClearFault resumes the output stage and resets the
-/// controller but not the observer, whose filters hold NaN: the channel faults again at
-/// the next tick even with U back at 0 V. The fix (docs/engine-fixes.patch) resets a
-/// non-finite observer on ClearFault and re-baselines it with a charge-amplifier reset.
-#[cfg(not(feature = "engine-fixes"))]
-#[test]
-fn r11b_clear_fault_does_not_revive_a_poisoned_observer_known_defect_d2() {
-    let w = huge_weights();
-    let mut e = sim_engine(
-        &[(paper_plan(&[&w]), PlantParams::default())],
-        EngineOptions::default(),
-    );
-    observe_at(&mut e, 20.0);
-    run(&mut e, 400);
-    assert_eq!((e.mode(0), e.voltage(0)), (Mode::Fault, 0.0));
-    e.apply(Command::ClearFault);
-    let f = run(&mut e, 10);
-    assert!(f[0].y_hat_m.is_nan());
-    assert_eq!(e.mode(0), Mode::Fault);
-}
-
-#[cfg(feature = "engine-fixes")]
 #[test]
 fn r11b_fixed_clear_fault_revives_a_poisoned_observer_at_zero_volts() {
     let w = huge_weights();
