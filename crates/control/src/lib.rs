@@ -61,7 +61,6 @@
 mod error;
 mod hinf;
 mod integrator;
-mod linalg;
 mod output;
 mod pid;
 mod state_space;

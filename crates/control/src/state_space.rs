@@ -3,7 +3,9 @@
 use selfsense_dsp::Discretisation;
 
 use crate::error::{finite, sample_period, ControlError};
-use crate::linalg::Mat;
+use nalgebra::{DMatrix, DVector};
+
+type Mat = DMatrix<f64>;
 use crate::{Controller, VoltageLimits};
 
 /// `x' = A x + B e`, `u = C x + D e` (error in m, output in V), discretised once at
@@ -79,29 +81,19 @@ impl StateSpaceController {
             finite("c", *v)?;
         }
         let d = finite("d", d)?;
-        let mut am = Mat::zeros(n);
-        for (i, row) in a.iter().enumerate() {
-            for (j, v) in row.iter().enumerate() {
-                am.set(i, j, *v);
-            }
-        }
+        let am = Mat::from_fn(n, n, |i, j| a[i][j]);
         let (ad, bd, cd, dd) = match method {
             Discretisation::Zoh => {
-                let mut m = Mat::zeros(n + 1);
+                let mut m = Mat::zeros(n + 1, n + 1);
                 for (i, bi) in b.iter().enumerate() {
                     for j in 0..n {
-                        m.set(i, j, am.get(i, j) * ts_s);
+                        m[(i, j)] = am[(i, j)] * ts_s;
                     }
-                    m.set(i, n, bi * ts_s);
+                    m[(i, n)] = bi * ts_s;
                 }
-                let e = m.expm();
-                let mut ad = Mat::zeros(n);
-                for i in 0..n {
-                    for j in 0..n {
-                        ad.set(i, j, e.get(i, j));
-                    }
-                }
-                let bd: Vec<f64> = (0..n).map(|i| e.get(i, n)).collect();
+                let e = m.exp();
+                let ad = e.view((0, 0), (n, n)).into_owned();
+                let bd: Vec<f64> = (0..n).map(|i| e[(i, n)]).collect();
                 (ad, bd, c.to_vec(), d)
             }
             Discretisation::Tustin | Discretisation::TustinPrewarp { .. } => {
@@ -119,22 +111,35 @@ impl StateSpaceController {
                     }
                     _ => 2.0 / ts_s,
                 };
-                let i = Mat::identity(n);
-                let ima = i.add(&am.scale(-1.0 / k));
-                let ipa = i.add(&am.scale(1.0 / k));
+                let i = Mat::identity(n, n);
+                let ima = &i - &am / k;
+                let ipa = &i + &am / k;
                 let singular = || ControlError::Unstable {
                     what: "state-space controller",
                     detail: format!("an eigenvalue of a sits at the bilinear pole s = {k}"),
                 };
-                let ad = ima.solve_mat(&ipa).ok_or_else(singular)?;
-                let bs: Vec<f64> = b.iter().map(|v| v * 2.0 / k).collect();
-                let bd = ima.solve(&bs).ok_or_else(singular)?;
-                let cd = ima.transpose().solve(c).ok_or_else(singular)?;
+                let lu = ima.clone().lu();
+                let ad = lu.solve(&ipa).ok_or_else(singular)?;
+                let bs = DVector::from_iterator(n, b.iter().map(|v| v * 2.0 / k));
+                let bd: Vec<f64> = lu
+                    .solve(&bs)
+                    .ok_or_else(singular)?
+                    .iter()
+                    .copied()
+                    .collect();
+                let cd: Vec<f64> = ima
+                    .transpose()
+                    .lu()
+                    .solve(&DVector::from_column_slice(c))
+                    .ok_or_else(singular)?
+                    .iter()
+                    .copied()
+                    .collect();
                 let dd = d + 0.5 * c.iter().zip(&bd).map(|(x, y)| x * y).sum::<f64>();
                 (ad, bd, cd, dd)
             }
         };
-        if !(ad.v.iter().chain(&bd).chain(&cd).all(|v| v.is_finite()) && dd.is_finite()) {
+        if !(ad.iter().chain(&bd).chain(&cd).all(|v| v.is_finite()) && dd.is_finite()) {
             return Err(ControlError::Unstable {
                 what: "state-space controller",
                 detail: "discretisation overflowed".into(),
@@ -143,8 +148,8 @@ impl StateSpaceController {
         // Powers of Ad: 2^20 ticks (52 s at 20 kHz).
         let mut p = ad.clone();
         for _ in 0..20 {
-            p = p.mul(&p);
-            let g = p.norm1();
+            p = &p * &p;
+            let g = p.column_iter().map(|c| c.lp_norm(1)).fold(0.0, f64::max);
             if !(g.is_finite() && g < 1e9) {
                 return Err(ControlError::Unstable {
                     what: "discretised state-space controller",
@@ -154,7 +159,8 @@ impl StateSpaceController {
         }
         Ok(Self {
             n,
-            ad: ad.v,
+            // Row-major, as the tick reads it.
+            ad: ad.transpose().iter().copied().collect(),
             bd,
             cd,
             dd,

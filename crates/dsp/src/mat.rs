@@ -1,186 +1,37 @@
-//! Small dense matrices for the once-at-load discretisation (never used in a tick).
-#![allow(clippy::needless_range_loop)] // index loops read as the matrix formulas they code
+//! Dense matrices for the once-at-load discretisation (never used in a tick): nalgebra's
+//! `DMatrix`, the one matrix type of the workspace, with the two operations it lacks here.
+
+use nalgebra::{Complex as NaComplex, DMatrix};
 
 use crate::Complex;
 
-/// A square matrix, row-major.
-#[derive(Debug, Clone, PartialEq)]
-pub(crate) struct Mat {
-    pub n: usize,
-    pub a: Vec<f64>,
+/// A dense real matrix.
+pub type Mat = DMatrix<f64>;
+
+/// Parlett-Reinsch balancing (nalgebra's, radix 2): returns `A' = D^-1 A D` and the
+/// diagonal `d`, so that `B' = D^-1 B` and `C' = C D`.
+pub(crate) fn balance(a: &Mat) -> (Mat, Vec<f64>) {
+    let mut m = a.clone();
+    let d = nalgebra::linalg::balancing::balance_parlett_reinsch(&mut m);
+    (m, d.iter().copied().collect())
 }
 
-impl Mat {
-    pub fn zeros(n: usize) -> Self {
-        Self {
-            n,
-            a: vec![0.0; n * n],
-        }
-    }
-
-    pub fn identity(n: usize) -> Self {
-        let mut m = Self::zeros(n);
-        for i in 0..n {
-            m.a[i * n + i] = 1.0;
-        }
-        m
-    }
-
-    pub fn get(&self, i: usize, j: usize) -> f64 {
-        self.a[i * self.n + j]
-    }
-
-    pub fn set(&mut self, i: usize, j: usize, v: f64) {
-        self.a[i * self.n + j] = v;
-    }
-
-    pub fn mul(&self, o: &Mat) -> Mat {
-        let n = self.n;
-        let mut out = Mat::zeros(n);
-        for i in 0..n {
-            for k in 0..n {
-                let v = self.a[i * n + k];
-                if v == 0.0 {
-                    continue;
-                }
-                for j in 0..n {
-                    out.a[i * n + j] += v * o.a[k * n + j];
-                }
-            }
-        }
-        out
-    }
-
-    pub fn norm1(&self) -> f64 {
-        (0..self.n)
-            .map(|j| (0..self.n).map(|i| self.get(i, j).abs()).sum::<f64>())
-            .fold(0.0, f64::max)
-    }
-
-    /// The matrix exponential by scaling and squaring with a Taylor series.
-    pub fn expm(&self) -> Mat {
-        let norm = self.norm1();
-        let mut s = 0_i32;
-        if norm > 0.25 {
-            s = (norm / 0.25).log2().ceil() as i32;
-        }
-        let scale = 0.5_f64.powi(s);
-        let a = Mat {
-            n: self.n,
-            a: self.a.iter().map(|v| v * scale).collect(),
-        };
-        let mut sum = Mat::identity(self.n);
-        let mut term = Mat::identity(self.n);
-        for k in 1..=30 {
-            term = term.mul(&a);
-            let inv = 1.0 / k as f64;
-            term.a.iter_mut().for_each(|v| *v *= inv);
-            sum.a
-                .iter_mut()
-                .zip(term.a.iter())
-                .for_each(|(s, t)| *s += t);
-            if term.norm1() < 1e-18 * sum.norm1() {
-                break;
-            }
-        }
-        for _ in 0..s {
-            sum = sum.mul(&sum);
-        }
-        sum
-    }
-
-    /// Osborne balancing: a diagonal similarity (powers of two) that evens row and column
-    /// norms. Returns the scaled matrix and the diagonal `d` (A' = D^-1 A D).
-    pub fn balance(&self) -> (Mat, Vec<f64>) {
-        let n = self.n;
-        let mut m = self.clone();
-        let mut d = vec![1.0; n];
-        for _ in 0..100 {
-            let mut done = true;
-            for i in 0..n {
-                let c: f64 = (0..n).filter(|&k| k != i).map(|k| m.get(k, i).abs()).sum();
-                let r: f64 = (0..n).filter(|&k| k != i).map(|k| m.get(i, k).abs()).sum();
-                if c == 0.0 || r == 0.0 {
-                    continue;
-                }
-                let mut f = 1.0;
-                let (mut cc, mut rr) = (c, r);
-                while cc < rr / 2.0 {
-                    cc *= 2.0;
-                    rr /= 2.0;
-                    f *= 2.0;
-                }
-                while cc > rr * 2.0 {
-                    cc /= 2.0;
-                    rr *= 2.0;
-                    f /= 2.0;
-                }
-                if (cc + rr) < 0.95 * (c + r) {
-                    done = false;
-                    d[i] *= f;
-                    for k in 0..n {
-                        let v = m.get(i, k) / f;
-                        m.set(i, k, v);
-                        let v = m.get(k, i) * f;
-                        m.set(k, i, v);
-                    }
-                }
-            }
-            if done {
-                break;
-            }
-        }
-        (m, d)
-    }
-}
-
-/// Solves `(z I - a) x = b` for complex `z` by Gaussian elimination with partial pivoting.
+/// Solves `(z I - a) x = b` for complex `z` (LU with partial pivoting); `None` when singular.
 pub(crate) fn solve_shifted(a: &Mat, z: Complex, b: &[f64]) -> Option<Vec<Complex>> {
-    let n = a.n;
-    let mut m: Vec<Complex> = (0..n * n)
-        .map(|k| {
-            let (i, j) = (k / n, k % n);
-            let v = Complex::real(-a.a[k]);
-            if i == j {
-                v + z
-            } else {
-                v
-            }
-        })
-        .collect();
-    let mut x: Vec<Complex> = b.iter().map(|v| Complex::real(*v)).collect();
-    for col in 0..n {
-        let piv =
-            (col..n).max_by(|&p, &q| m[p * n + col].abs().total_cmp(&m[q * n + col].abs()))?;
-        if m[piv * n + col].abs() == 0.0 {
-            return None;
+    let n = a.nrows();
+    let zc = NaComplex::new(z.re, z.im);
+    let m = DMatrix::from_fn(n, n, |i, j| {
+        let v = NaComplex::new(-a[(i, j)], 0.0);
+        if i == j {
+            v + zc
+        } else {
+            v
         }
-        if piv != col {
-            for j in 0..n {
-                m.swap(piv * n + j, col * n + j);
-            }
-            x.swap(piv, col);
-        }
-        let p = m[col * n + col];
-        for r in col + 1..n {
-            let f = m[r * n + col] / p;
-            if f.abs() == 0.0 {
-                continue;
-            }
-            for j in col..n {
-                m[r * n + j] = m[r * n + j] - f * m[col * n + j];
-            }
-            x[r] = x[r] - f * x[col];
-        }
-    }
-    for r in (0..n).rev() {
-        let mut acc = x[r];
-        for j in r + 1..n {
-            acc = acc - m[r * n + j] * x[j];
-        }
-        x[r] = acc / m[r * n + r];
-    }
-    Some(x)
+    });
+    let rhs = nalgebra::DVector::from_iterator(n, b.iter().map(|v| NaComplex::new(*v, 0.0)));
+    let x = m.lu().solve(&rhs)?;
+    let out: Vec<Complex> = x.iter().map(|c| Complex::new(c.re, c.im)).collect();
+    out.iter().all(|c| c.is_finite()).then_some(out)
 }
 
 #[cfg(test)]
@@ -190,12 +41,39 @@ mod tests {
     #[test]
     fn expm_of_a_rotation() {
         let w = 3.0_f64;
-        let mut m = Mat::zeros(2);
-        m.set(0, 1, w);
-        m.set(1, 0, -w);
-        let e = m.expm();
-        assert!((e.get(0, 0) - w.cos()).abs() < 1e-13);
-        assert!((e.get(0, 1) - w.sin()).abs() < 1e-13);
-        assert!((e.get(1, 0) + w.sin()).abs() < 1e-13);
+        let mut m = Mat::zeros(2, 2);
+        m[(0, 1)] = w;
+        m[(1, 0)] = -w;
+        let e = m.exp();
+        assert!((e[(0, 0)] - w.cos()).abs() < 1e-13);
+        assert!((e[(0, 1)] - w.sin()).abs() < 1e-13);
+        assert!((e[(1, 0)] + w.sin()).abs() < 1e-13);
+    }
+
+    #[test]
+    fn balancing_is_a_similarity_and_the_shifted_solve_inverts() {
+        let mut a = Mat::zeros(3, 3);
+        a[(0, 0)] = -1.0;
+        a[(0, 1)] = 1e6;
+        a[(1, 2)] = 1.0;
+        a[(2, 0)] = -1e-6;
+        a[(2, 2)] = -3.0;
+        let (ab, d) = balance(&a);
+        for i in 0..3 {
+            for j in 0..3 {
+                let back = ab[(i, j)] * d[i] / d[j];
+                assert!((back - a[(i, j)]).abs() <= 1e-12 * a[(i, j)].abs().max(1.0));
+            }
+        }
+        let z = Complex::new(0.5, 2.0);
+        let b = [1.0, -2.0, 0.25];
+        let x = solve_shifted(&a, z, &b).unwrap();
+        for i in 0..3 {
+            let mut r = z * x[i] - Complex::real(b[i]);
+            for (j, xj) in x.iter().enumerate() {
+                r = r - *xj * a[(i, j)];
+            }
+            assert!(r.abs() < 1e-9, "row {i}: {r:?}");
+        }
     }
 }

@@ -1,7 +1,7 @@
 //! Continuous and discrete transfer functions, and the conversion between them.
 #![allow(clippy::needless_range_loop)] // index loops read as the matrix formulas they code
 
-use crate::mat::{solve_shifted, Mat};
+use crate::mat::{balance, solve_shifted, Mat};
 use crate::poly::pair_conjugates;
 use crate::{Complex, DspError, Poly};
 
@@ -331,37 +331,31 @@ fn zoh(tf: &ContinuousTf, ts: f64) -> Result<DiscreteZpk, DspError> {
         });
     }
     // Controllable canonical form: x' = A x + B u, y = C x + D u.
-    let mut a = Mat::zeros(n);
+    let mut a = Mat::zeros(n, n);
     for j in 0..n {
-        a.set(0, j, -den_m[j + 1]);
+        a[(0, j)] = -den_m[j + 1];
     }
     for i in 1..n {
-        a.set(i, i - 1, 1.0);
+        a[(i, i - 1)] = 1.0;
     }
     let mut b = vec![0.0; n];
     b[0] = 1.0;
     let c: Vec<f64> = (0..n).map(|j| num_m[j + 1] - d * den_m[j + 1]).collect();
-    let (ab, dg) = a.balance();
+    let (ab, dg) = balance(&a);
     // After A' = D^-1 A D: B' = D^-1 B, C' = C D.
     let bb: Vec<f64> = b.iter().zip(&dg).map(|(v, s)| v / s).collect();
     let cb: Vec<f64> = c.iter().zip(&dg).map(|(v, s)| v * s).collect();
     // Augmented exponential [[A, B], [0, 0]] * ts gives Ad and Bd together.
-    let mut m = Mat::zeros(n + 1);
+    let mut m = Mat::zeros(n + 1, n + 1);
     for i in 0..n {
         for j in 0..n {
-            m.set(i, j, ab.get(i, j) * ts);
+            m[(i, j)] = ab[(i, j)] * ts;
         }
-        m.set(i, n, bb[i] * ts);
+        m[(i, n)] = bb[i] * ts;
     }
-    let e = m.expm();
-    let mut ad = Mat::zeros(n);
-    let mut bd = vec![0.0; n];
-    for i in 0..n {
-        for j in 0..n {
-            ad.set(i, j, e.get(i, j));
-        }
-        bd[i] = e.get(i, n);
-    }
+    let e = m.exp();
+    let ad = e.view((0, 0), (n, n)).into_owned();
+    let bd: Vec<f64> = (0..n).map(|i| e[(i, n)]).collect();
     let zpoles: Vec<Complex> = ps.iter().map(|p| (*p * ts).exp()).collect();
     // N(z) = H(z) prod(z - p_d), degree <= n, interpolated at z_j = rho w^j.
     let rho = 2.0;
