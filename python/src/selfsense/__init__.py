@@ -1,0 +1,88 @@
+"""selfsense from Python: the client of ``selfsensed``'s control socket and the loader of its
+recordings.
+
+- :class:`Client`: every command of the socket protocol (``docs/daemon.md``) as a method,
+  answers as dataclasses (:class:`Status`, :class:`Frame`, ...), errors as
+  :class:`DaemonError`; :meth:`Client.watch` streams frames, :meth:`Client.recording`
+  records a block.
+- :mod:`selfsense.units`: values with units (``"5um"``, ``metres(5e-6)``).
+- :class:`SimDaemon`: a ``selfsensed`` on the simulated plant in a temporary directory.
+
+Example::
+
+    import selfsense
+
+    with selfsense.Client() as c:
+        c.mode("control")
+        with c.recording("/tmp/steps.csv") as rec:
+            c.ref(selfsense.Step("5um"))
+            c.wait_ticks(4000)
+"""
+
+from .client import DEFAULT_SOCKET, Client, DaemonError, Ramp, Sine, Step, Watch
+from .payloads import (
+    CalibrationParameter,
+    CalibrationState,
+    ChannelCalibration,
+    ChannelStatus,
+    Frame,
+    LatencyHistograms,
+    LatencySummary,
+    Limits,
+    LoopState,
+    LoopTiming,
+    ProtocolError,
+    RealtimeGrant,
+    RecordingInfo,
+    Status,
+    WatchChannel,
+)
+from .sim import SimDaemon
+from .units import (
+    Quantity,
+    UnitError,
+    hertz,
+    metres,
+    metres_per_second,
+    newtons,
+    seconds,
+    volts,
+    volts_per_second,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "DEFAULT_SOCKET",
+    "CalibrationParameter",
+    "CalibrationState",
+    "ChannelCalibration",
+    "ChannelStatus",
+    "Client",
+    "DaemonError",
+    "Frame",
+    "LatencyHistograms",
+    "LatencySummary",
+    "Limits",
+    "LoopState",
+    "LoopTiming",
+    "ProtocolError",
+    "Quantity",
+    "Ramp",
+    "RealtimeGrant",
+    "RecordingInfo",
+    "SimDaemon",
+    "Sine",
+    "Status",
+    "Step",
+    "UnitError",
+    "Watch",
+    "WatchChannel",
+    "hertz",
+    "metres",
+    "metres_per_second",
+    "newtons",
+    "seconds",
+    "volts",
+    "volts_per_second",
+]

@@ -1,0 +1,292 @@
+"""The daemon's answers and watch frames as typed dataclasses.
+
+Field names are the wire's (``crates/proto/src/status.rs``): SI values with the unit in the
+name (``y_hat_m`` m, ``f_hat_n`` N, ``u_v`` V, ``*_ns`` nanoseconds). A float the daemon sends
+as ``null`` (a diverged estimate) is ``nan``; ``y_ref_m`` is ``None`` outside control.
+Fields a newer daemon adds are ignored here (:attr:`Status.raw` keeps the whole answer).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+__all__ = [
+    "ProtocolError",
+    "LoopState",
+    "ChannelStatus",
+    "LatencySummary",
+    "LoopTiming",
+    "RealtimeGrant",
+    "RecordingInfo",
+    "CalibrationState",
+    "Status",
+    "Limits",
+    "CalibrationParameter",
+    "ChannelCalibration",
+    "LatencyHistograms",
+    "WatchChannel",
+    "Frame",
+]
+
+
+class ProtocolError(Exception):
+    """A line from the daemon that is not a message of protocol v1."""
+
+
+@dataclass(frozen=True, slots=True)
+class LoopState:
+    """The loop's lifecycle: ``configured``, ``inactive``, ``active`` or ``fault``."""
+
+    state: str
+    reason: str | None = None
+    """Why the loop is in fault (``state == "fault"`` only)."""
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelStatus:
+    """One channel of :class:`Status`."""
+
+    channel: int
+    mode: str
+    """``observe``, ``control`` or ``off`` (a faulted channel reports ``off``)."""
+    contact: str
+    """The observer's contact state: ``free`` or ``contact``."""
+    contact_weight: float
+    y_ref_m: float | None
+    """Displacement reference, m; ``None`` when not in control."""
+    y_hat_m: float
+    """Estimated displacement, m."""
+    f_hat_n: float
+    """Estimated force, N."""
+    u_v: float
+    """Voltage on the piezo, V."""
+    uo_v: float
+    """Charge-amplifier output, V."""
+    fault: str | None
+    """Why the channel is in fault, if it is."""
+
+
+@dataclass(frozen=True, slots=True)
+class LatencySummary:
+    """One latency histogram of the loop, ns (percentiles: their bucket's upper edge)."""
+
+    count: int
+    min_ns: int
+    p50_ns: int
+    p99_ns: int
+    p999_ns: int
+    p9999_ns: int
+    max_ns: int
+    mean_ns: float
+
+
+@dataclass(frozen=True, slots=True)
+class LoopTiming:
+    """Timing of the real-time loop."""
+
+    period_ns: int
+    ticks: int
+    overruns: int
+    skipped_periods: int
+    consecutive_overruns: int
+    max_consecutive_overruns: int
+    wake_lateness: LatencySummary
+    """Wake time minus deadline."""
+    compute: LatencySummary
+    """End of the tick minus wake time."""
+
+
+@dataclass(frozen=True, slots=True)
+class RealtimeGrant:
+    """What the loop thread was granted at start-up."""
+
+    preempt_rt: bool
+    sched_fifo_priority: int | None
+    memory_locked: bool
+    cpus: list[int] | None
+    stack_prefaulted_kib: int
+    refusals: list[str]
+    """One sentence per thing asked for and refused."""
+
+
+@dataclass(frozen=True, slots=True)
+class RecordingInfo:
+    """A recording: the CSV's path and the format (``csv``, or ``hdf5``: the CSV plus ``.h5``)."""
+
+    path: str
+    format: str
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationState:
+    """The state of a channel's free-motion self-calibration."""
+
+    configured: bool
+    """The model has an ``[observer.calibration]`` (false: nothing else is meaningful)."""
+    enabled: bool
+    learns: str
+    """When it learns: ``declared-free`` or ``auto-free``."""
+    updates: int
+    """Blocks learnt from since start or the last reset."""
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """The answer to ``status``: the protocol's report and the daemon's extra fields."""
+
+    loop_state: LoopState
+    sample_rate_hz: float
+    channels: list[ChannelStatus]
+    timing: LoopTiming | None
+    realtime: RealtimeGrant | None
+    recording: RecordingInfo | None
+    """The recording in progress, if any."""
+    telemetry_dropped: int
+    """Telemetry frames dropped since start (ring full)."""
+    backend: str | None = None
+    """``sim`` or ``comedi``."""
+    ticks: int | None = None
+    """The loop's heartbeat: ticks run."""
+    modes: list[str] | None = None
+    """Each channel's mode as recorded: ``off``, ``observe``, ``control`` or ``fault``."""
+    recording_error: str | None = None
+    last_recording: str | None = None
+    recording_hdf5: str | None = None
+    compute_delay_us: int | None = None
+    logger_stall_ms: int | None = None
+    sim_faults: list[Any] | None = None
+    """Per channel ``None``, ``{"source": "config"}`` or the last ``sim-fault`` table."""
+    calibration: list[CalibrationState] | None = None
+    raw: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
+    """The whole answer as the daemon sent it."""
+
+    @property
+    def fault(self) -> str | None:
+        """Why the loop is in fault, ``None`` when it is not."""
+        return self.loop_state.reason if self.loop_state.state == "fault" else None
+
+
+@dataclass(frozen=True, slots=True)
+class Limits:
+    """A channel's limits, from its model file (read only)."""
+
+    u_max_v: float
+    slew_v_per_s: float
+    y_ref_min_m: float
+    y_ref_max_m: float
+    ramp_down_v_per_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class CalibrationParameter:
+    """One adapted parameter: ``play[i]``, ``lag 2 s`` or ``leakage``; relative values."""
+
+    name: str
+    value: float
+    sd: float
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelCalibration(CalibrationState):
+    """One channel's self-calibration with its parameters (``calibration show``)."""
+
+    channel: int
+    parameters: list[CalibrationParameter]
+
+
+@dataclass(frozen=True, slots=True)
+class LatencyHistograms:
+    """The loop's latency histograms: non-empty buckets ``(lowest ns, highest ns, count)``.
+
+    The counts only grow: two answers differenced give the ticks between them.
+    """
+
+    period_ns: int
+    ticks: int
+    overruns: int
+    wake_lateness: list[tuple[int, int, int]]
+    compute: list[tuple[int, int, int]]
+
+
+@dataclass(frozen=True, slots=True)
+class WatchChannel:
+    """One channel of a watch :class:`Frame`."""
+
+    channel: int
+    y_ref_m: float | None
+    """Displacement reference, m; ``None`` when not controlling."""
+    y_hat_m: float
+    f_hat_n: float
+    u_v: float
+    uo_v: float
+    contact: str
+    """``free`` or ``contact``."""
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """A frame streamed by ``watch``, decimated from the loop's telemetry."""
+
+    tick: int
+    t_s: float
+    """Loop time of the sample, s."""
+    channels: list[WatchChannel]
+    dropped: int
+    """Telemetry frames dropped since the previous frame sent to this watcher."""
+
+
+T = TypeVar("T")
+
+
+def build(cls: type[T], obj: Any) -> T:
+    """``cls`` (a dataclass of this module) from its JSON object; :class:`ProtocolError` if
+    a field without default is absent or has the wrong shape."""
+    try:
+        return typing.cast(T, _build(cls, obj))
+    except (TypeError, ValueError, KeyError, AttributeError) as e:
+        raise ProtocolError(f"not a {cls.__name__}: {e}: {obj!r:.300}") from e
+
+
+@functools.cache
+def _fields(cls: type) -> list[tuple[str, Any, bool]]:
+    """A dataclass's fields: (name, type, required); resolving the types is slow, so once."""
+    hints = typing.get_type_hints(cls)
+    return [
+        (f.name, hints[f.name], f.default is f.default_factory is dataclasses.MISSING)
+        for f in dataclasses.fields(cls)
+    ]
+
+
+def _build(tp: Any, value: Any) -> Any:
+    if tp is float:
+        return math.nan if value is None else float(value)
+    if tp in (int, str, bool):
+        if not isinstance(value, tp):
+            raise TypeError(f"{value!r} is not {tp.__name__}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        kwargs = {}
+        for name, hint, required in _fields(tp):
+            if name in value:
+                kwargs[name] = _build(hint, value[name])
+            elif required:
+                raise KeyError(f"field '{name}' is missing")
+        return tp(**kwargs)
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (types.UnionType, typing.Union):
+        if value is None:
+            return None
+        (inner,) = (a for a in args if a is not type(None))
+        return _build(inner, value)
+    if origin is list:
+        return [_build(args[0], v) for v in value]
+    if origin is tuple:
+        return tuple(_build(a, v) for a, v in zip(args, value, strict=True))
+    return value
