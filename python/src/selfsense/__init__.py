@@ -6,6 +6,8 @@ recordings.
   :class:`DaemonError`; :meth:`Client.watch` streams frames, :meth:`Client.recording`
   records a block.
 - :mod:`selfsense.units`: values with units (``"5um"``, ``metres(5e-6)``).
+- :func:`load_recording`: a recording (CSV, or HDF5 with h5py) as a pandas DataFrame in SI,
+  modes, contact and event bits decoded, dropped frames checked.
 - :class:`SimDaemon`: a ``selfsensed`` on the simulated plant in a temporary directory.
 
 Example::
@@ -17,6 +19,7 @@ Example::
         with c.recording("/tmp/steps.csv") as rec:
             c.ref(selfsense.Step("5um"))
             c.wait_ticks(4000)
+    selfsense.load_recording(rec.path).data[["t_s", "y_ref_m", "y_hat_m"]]
 """
 
 from .client import DEFAULT_SOCKET, Client, DaemonError, Ramp, Sine, Step, Watch
@@ -37,6 +40,15 @@ from .payloads import (
     Status,
     WatchChannel,
 )
+from .recording import (
+    EVENTS,
+    MODES,
+    DroppedFramesError,
+    DroppedFramesWarning,
+    Recording,
+    decode_events,
+    load_recording,
+)
 from .sim import SimDaemon
 from .units import (
     Quantity,
@@ -54,12 +66,16 @@ __version__ = "0.1.0"
 
 __all__ = [
     "DEFAULT_SOCKET",
+    "EVENTS",
+    "MODES",
     "CalibrationParameter",
     "CalibrationState",
     "ChannelCalibration",
     "ChannelStatus",
     "Client",
     "DaemonError",
+    "DroppedFramesError",
+    "DroppedFramesWarning",
     "Frame",
     "LatencyHistograms",
     "LatencySummary",
@@ -70,6 +86,7 @@ __all__ = [
     "Quantity",
     "Ramp",
     "RealtimeGrant",
+    "Recording",
     "RecordingInfo",
     "SimDaemon",
     "Sine",
@@ -78,7 +95,9 @@ __all__ = [
     "UnitError",
     "Watch",
     "WatchChannel",
+    "decode_events",
     "hertz",
+    "load_recording",
     "metres",
     "metres_per_second",
     "newtons",
