@@ -6,8 +6,11 @@
 #   fonts-dejavu-core            the font of the PNG plots
 #   libhdf5-dev                  HDF5 recordings (features hdf5 of selfsense-record/-daemon)
 #   pkg-config                   locating comedilib and libhdf5
+#   python3-pytest python3-numpy python3-pandas python3-matplotlib python3-h5py
+#                                the Python package's tests (python/run-tests.sh)
 set -euo pipefail
-pkgs=(pkg-config libcomedi-dev libcomedi0 libhdf5-dev qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests fonts-dejavu-core)
+pkgs=(pkg-config libcomedi-dev libcomedi0 libhdf5-dev qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests fonts-dejavu-core
+  python3-pytest python3-numpy python3-pandas python3-matplotlib python3-h5py)
 missing=()
 for p in "${pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command: formatting, lints, every test of the workspace, the Comedi
-# backend against the real comedilib, and (in CI, or with SELFSENSE_VM_TEST=1) the Comedi
+# backend against the real comedilib, the Python package against the real daemon
+# (python/run-tests.sh), and (in CI, or with SELFSENSE_VM_TEST=1) the Comedi
 # backend and the daemon against the real comedi_test kernel driver in a PREEMPT_RT VM, then
 # a short soak of the daemon (scripts/soak.sh, 60 s) and the 1-hour drift check (simulated time).
 #
@@ -40,6 +41,12 @@ if pkg-config --exists hdf5 2>/dev/null || [ -e /usr/include/hdf5/serial/hdf5.h 
 else
   step "SKIPPED: HDF5 recording tests (install libhdf5-dev, or run as root)"
 fi
+
+# After the HDF5 step, target/debug/selfsensed has the feature (when libhdf5 is there), so the
+# Python tests read an HDF5 recording of the real daemon too. Skipped without python3 and
+# pytest, numpy, pandas, except in CI.
+step "Python package against selfsensed on the simulated plant (python/run-tests.sh)"
+SELFSENSED="${CARGO_TARGET_DIR:-target}/debug/selfsensed" python/run-tests.sh
 
 if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   step "PREEMPT_RT VM with the comedi_test driver"
