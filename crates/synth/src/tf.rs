@@ -2,7 +2,7 @@
 
 use nalgebra::Complex;
 
-use crate::linalg::{eigenvalues, Mat};
+use crate::linalg::Mat;
 use crate::ss::StateSpace;
 use crate::SynthError;
 
@@ -46,41 +46,14 @@ fn trim(p: &[f64]) -> &[f64] {
     &p[k..]
 }
 
-/// Roots of a real polynomial (highest power first, leading zeros stripped).
+/// Roots of a real polynomial (highest power first, leading zeros stripped): the
+/// workspace's one root finder, `selfsense_dsp::Poly::roots` (closed forms to degree 2, then
+/// Aberth-Ehrlich with a Newton polish). NaN roots for a polynomial that is not finite.
 pub fn poly_roots(p: &[f64]) -> Vec<Complex<f64>> {
     let p = trim(p);
-    match p.len() {
-        0 | 1 => Vec::new(),
-        2 => vec![Complex::new(-p[1] / p[0], 0.0)],
-        3 => {
-            let (a, b, c) = (p[0], p[1], p[2]);
-            let disc = b * b - 4.0 * a * c;
-            if disc >= 0.0 {
-                // Stable form: q = -(b + sign(b) sqrt(disc)) / 2.
-                let q = -0.5 * (b + b.signum() * disc.sqrt());
-                if q == 0.0 {
-                    vec![Complex::new(0.0, 0.0), Complex::new(0.0, 0.0)]
-                } else {
-                    vec![Complex::new(q / a, 0.0), Complex::new(c / q, 0.0)]
-                }
-            } else {
-                let re = -b / (2.0 * a);
-                let im = (-disc).sqrt() / (2.0 * a.abs());
-                vec![Complex::new(re, im), Complex::new(re, -im)]
-            }
-        }
-        n => {
-            // Companion matrix eigenvalues.
-            let d = n - 1;
-            let mut c = Mat::zeros(d, d);
-            for j in 0..d {
-                c[(0, j)] = -p[j + 1] / p[0];
-            }
-            for i in 1..d {
-                c[(i, i - 1)] = 1.0;
-            }
-            eigenvalues(&c)
-        }
+    match selfsense_dsp::Poly(p.to_vec()).roots() {
+        Ok(r) => r.iter().map(|z| Complex::new(z.re, z.im)).collect(),
+        Err(_) => vec![Complex::new(f64::NAN, f64::NAN); p.len().saturating_sub(1)],
     }
 }
 
