@@ -41,7 +41,7 @@ pub use waveform::{Table, Waveform, WaveformError};
 use selfsense_config::ActuatorPlan;
 use selfsense_control::{build_controller, Controller, OutputStage, VoltageLimits};
 use selfsense_hal::{Daq, Error as _, Inputs, Outputs, MAX_CHANNELS};
-use selfsense_observer::{CompleteObserver, ContactMode};
+use selfsense_observer::{CompleteObserver, ContactMode, FrameIo};
 use selfsense_telemetry::{events, Frame, Mode};
 
 /// Why an engine could not be built.
@@ -948,15 +948,6 @@ impl<D: Daq> Engine<D> {
                     any_fault.get_or_insert(FaultReason::BridgingTimeout { channel: i as u8 });
                 }
             }
-            if est.in_contact {
-                ev |= events::CONTACT;
-            }
-            if est.bridging {
-                ev |= events::BRIDGING;
-            }
-            if est.uo_at_rail {
-                ev |= events::UO_AT_RAIL;
-            }
             if auto_reset {
                 ev |= events::AUTO_RESET;
             }
@@ -970,7 +961,7 @@ impl<D: Daq> Engine<D> {
                 c.mode_changed = false;
             }
             let truth = self.daq.truth(i);
-            self.frames[i] = Frame {
+            self.frames[i] = est.frame(FrameIo {
                 tick: self.tick,
                 t_s,
                 channel: i as u8,
@@ -978,14 +969,10 @@ impl<D: Daq> Engine<D> {
                 y_ref_m: y_ref,
                 u_v: c.u_held_v,
                 uo_v: uo,
-                y_hat_m: est.y_hat_m,
-                f_hat_n: est.f_hat_n,
-                y_hat_qs_m: est.y_hat_qs_m,
                 y_true_m: truth.map_or(f64::NAN, |t| t.y_m),
                 f_true_n: truth.map_or(f64::NAN, |t| t.f_n),
-                dropped: 0,
                 events: ev,
-            };
+            });
             if est.y_hat_m.is_finite() {
                 c.last_y_hat_m = est.y_hat_m;
             }

@@ -32,6 +32,70 @@ pub struct Estimate {
     pub uo_at_rail: bool,
 }
 
+/// What a tick's telemetry frame holds besides the estimate: the loop's side of the row.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameIo {
+    /// Tick index.
+    pub tick: u64,
+    /// Loop time, s.
+    pub t_s: f64,
+    /// Channel index.
+    pub channel: u8,
+    /// The channel's mode.
+    pub mode: selfsense_telemetry::Mode,
+    /// Displacement reference, m (NaN outside control).
+    pub y_ref_m: f64,
+    /// Voltage held over the interval that ended at the sample, V.
+    pub u_v: f64,
+    /// Charge-amplifier output, V.
+    pub uo_v: f64,
+    /// True displacement, m (NaN on the bench).
+    pub y_true_m: f64,
+    /// True force, N (NaN on the bench).
+    pub f_true_n: f64,
+    /// The loop's event bits (the observer's own are added by [`Estimate::frame`]).
+    pub events: u32,
+}
+
+impl Estimate {
+    /// The event bits the observer decides: contact, bridging, U_o at the rail.
+    pub fn events(&self) -> u32 {
+        use selfsense_telemetry::events;
+        let mut ev = 0;
+        if self.in_contact {
+            ev |= events::CONTACT;
+        }
+        if self.bridging {
+            ev |= events::BRIDGING;
+        }
+        if self.uo_at_rail {
+            ev |= events::UO_AT_RAIL;
+        }
+        ev
+    }
+
+    /// The frame of one tick: the loop's side `io` and this estimate with its events. The
+    /// one frame assembly of the engine (daemon, simulate) and of the replay.
+    pub fn frame(&self, io: FrameIo) -> selfsense_telemetry::Frame {
+        selfsense_telemetry::Frame {
+            tick: io.tick,
+            t_s: io.t_s,
+            channel: io.channel,
+            mode: io.mode,
+            y_ref_m: io.y_ref_m,
+            u_v: io.u_v,
+            uo_v: io.uo_v,
+            y_hat_m: self.y_hat_m,
+            f_hat_n: self.f_hat_n,
+            y_hat_qs_m: self.y_hat_qs_m,
+            y_true_m: io.y_true_m,
+            f_true_n: io.f_true_n,
+            dropped: 0,
+            events: io.events | self.events(),
+        }
+    }
+}
+
 /// The complete observer of docs/model.md section 3, one [`step`](Self::step) per tick.
 ///
 /// Per tick: the [`StaticObserver`] turns the charge into `y_s_free` and `F_s`; the

@@ -58,7 +58,7 @@ mod static_observer;
 pub use calibration::{
     CalibrationParams, CalibrationState, LearnWhen, SelfCalibration, MAX_LAGS, MAX_PARAMS,
 };
-pub use complete::{CompleteObserver, Estimate};
+pub use complete::{CompleteObserver, Estimate, FrameIo};
 pub use contact::ContactEstimator;
 pub use dynamics::{continuous_delta, DynamicsObserver};
 pub use error::ObserverError;

@@ -1,6 +1,6 @@
 //! One tick of the replay: the daemon's observer call and the frame the engine would record.
 
-use selfsense_observer::{CompleteObserver, Estimate, ObserverError, ObserverParams};
+use selfsense_observer::{CompleteObserver, Estimate, FrameIo, ObserverError, ObserverParams};
 use selfsense_telemetry::{events, Frame, Mode};
 
 /// The event bits the observer decides (recomputed by a replay); every other bit of a
@@ -83,16 +83,7 @@ impl Replayer {
         if !est.y_hat_m.is_finite() || !est.f_hat_n.is_finite() || !est.y_hat_qs_m.is_finite() {
             ev |= events::NON_FINITE;
         }
-        if est.in_contact {
-            ev |= events::CONTACT;
-        }
-        if est.bridging {
-            ev |= events::BRIDGING;
-        }
-        if est.uo_at_rail {
-            ev |= events::UO_AT_RAIL;
-        }
-        Frame {
+        est.frame(FrameIo {
             tick: i.tick,
             t_s: i.t_s,
             channel: i.channel,
@@ -100,13 +91,9 @@ impl Replayer {
             y_ref_m: i.y_ref_m,
             u_v: i.u_v,
             uo_v: i.uo_v,
-            y_hat_m: est.y_hat_m,
-            f_hat_n: est.f_hat_n,
-            y_hat_qs_m: est.y_hat_qs_m,
             y_true_m: i.y_ext_m,
             f_true_n: i.f_ext_n,
-            dropped: 0,
             events: ev,
-        }
+        })
     }
 }
