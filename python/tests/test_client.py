@@ -85,7 +85,7 @@ def test_bad_requests_raise_the_daemons_error(client: selfsense.Client) -> None:
     assert e.value.command == "ref"
     with pytest.raises(DaemonError) as e:
         client.ref(Step("80um"))
-    assert e.value.code == "not-permitted" and "outside channel 0's range" in e.value.message
+    assert e.value.code == "not-permitted" and "outside the model's range" in e.value.message
     with pytest.raises(DaemonError) as e:
         client.mode("control", channel=3)
     assert e.value.code == "bad-value" and "channel 3" in e.value.message

@@ -115,10 +115,6 @@ fn err(code: ErrorCode, msg: impl Into<String>) -> ErrorBody {
     ErrorBody::new(code, msg)
 }
 
-fn um(v: f64) -> String {
-    format!("{:.4} um", v * 1e6)
-}
-
 impl ServerCtx {
     fn send(&self, cmd: RtCommand) -> Result<(), ErrorBody> {
         if self.control.phase() != LoopPhase::Running {
@@ -327,40 +323,19 @@ impl ServerCtx {
     }
 
     fn check_range(&self, ch: usize, signal: Signal, w: &EngineWave) -> Result<(), ErrorBody> {
-        let (lo, hi) = w.bounds();
         let l = &self.limits[ch].limits;
-        match signal {
-            Signal::Displacement => {
-                if lo < l.y_ref_min_m || hi > l.y_ref_max_m {
-                    return Err(err(
-                        ErrorCode::NotPermitted,
-                        format!(
-                            "the reference spans {} to {}, outside channel {ch}'s range {} to \
-                             {} (limits.y_ref_min_um / y_ref_max_um of its model)",
-                            um(lo),
-                            um(hi),
-                            um(l.y_ref_min_m),
-                            um(l.y_ref_max_m)
-                        ),
-                    ));
-                }
-            }
-            Signal::Voltage => {
-                if lo.abs().max(hi.abs()) > l.u_max_v {
-                    return Err(err(
-                        ErrorCode::NotPermitted,
-                        format!(
-                            "the voltage reaches {:.3} V, beyond channel {ch}'s limit +/-{} V \
-                             (limits.u_max_v of its model)",
-                            lo.abs().max(hi.abs()),
-                            l.u_max_v
-                        ),
-                    ));
-                }
-            }
-            Signal::Force => {}
-        }
-        Ok(())
+        let checked = match signal {
+            Signal::Displacement => w.check_reference(l.y_ref_min_m, l.y_ref_max_m),
+            Signal::Voltage => w.check_voltage(l.u_max_v),
+            Signal::Force => Ok(()),
+        };
+        checked.map_err(|e| {
+            let what = match signal {
+                Signal::Voltage => "the voltage",
+                _ => "the reference",
+            };
+            err(ErrorCode::NotPermitted, format!("channel {ch}: {what} {e}"))
+        })
     }
 
     fn build_wave(&self, ch: usize, w: &Waveform) -> Result<(Signal, EngineWave), ErrorBody> {

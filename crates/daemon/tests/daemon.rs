@@ -261,7 +261,10 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
     assert_eq!(v["result"]["kind"], "status", "{v}");
     // Through the CLI: the daemon's message reaches the user, exit code 1.
     let e = d.fails(&["ref", "80um"]);
-    assert!(e.contains("outside channel 0's range"), "{e}");
+    assert!(
+        e.contains("channel 0: the reference spans 80.000 to 80.000 um, outside the model's range"),
+        "{e}"
+    );
     let e = d.fails(&["ref", "5"]);
     assert!(e.contains("no unit"), "{e}");
     let missing = d.dir.path().join("nope.csv");

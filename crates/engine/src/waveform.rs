@@ -58,6 +58,30 @@ pub enum WaveformError {
     /// A sine with a bad parameter.
     #[error("sine: {0}")]
     BadSine(&'static str),
+    /// A displacement reference outside the model's range.
+    #[error(
+        "spans {:.3} to {:.3} um, outside the model's range {:.3} to {:.3} um \
+         (limits.y_ref_min_um / y_ref_max_um)",
+        lo * 1e6, hi * 1e6, min * 1e6, max * 1e6
+    )]
+    ReferenceOutOfRange {
+        /// Lowest value of the waveform, m.
+        lo: f64,
+        /// Highest value, m.
+        hi: f64,
+        /// The model's lowest reference, m.
+        min: f64,
+        /// The model's highest reference, m.
+        max: f64,
+    },
+    /// A voltage beyond the model's hard limit.
+    #[error("reaches {peak:.3} V, beyond the model's limit +/-{limit} V (limits.u_max_v)")]
+    VoltageOutOfRange {
+        /// The largest |U| of the waveform, V.
+        peak: f64,
+        /// The model's hard limit, V.
+        limit: f64,
+    },
 }
 
 impl Table {
@@ -166,6 +190,34 @@ impl Waveform {
                 }
             }
         }
+    }
+
+    /// As a displacement reference: within the model's `[min_m, max_m]`. The one range check
+    /// of the daemon's `ref` and of an experiment's `reference_um`.
+    pub fn check_reference(&self, min_m: f64, max_m: f64) -> Result<(), WaveformError> {
+        let (lo, hi) = self.bounds();
+        if lo < min_m || hi > max_m {
+            return Err(WaveformError::ReferenceOutOfRange {
+                lo,
+                hi,
+                min: min_m,
+                max: max_m,
+            });
+        }
+        Ok(())
+    }
+
+    /// As an open-loop voltage: within the model's hard limit `+/-u_max_v`.
+    pub fn check_voltage(&self, u_max_v: f64) -> Result<(), WaveformError> {
+        let (lo, hi) = self.bounds();
+        let peak = lo.abs().max(hi.abs());
+        if peak > u_max_v {
+            return Err(WaveformError::VoltageOutOfRange {
+                peak,
+                limit: u_max_v,
+            });
+        }
+        Ok(())
     }
 
     /// The largest and smallest values the waveform takes (for range checks off-RT).

@@ -263,17 +263,8 @@ impl Experiment {
         let voltage = match &raw.voltage_v {
             Some(w) => {
                 let w = waveform(dir, w, 1.0).map_err(|e| invalid("voltage_v", e))?;
-                let (lo, hi) = w.bounds();
-                if lo.abs().max(hi.abs()) > plan.output.u_max_v {
-                    return Err(invalid(
-                        "voltage_v",
-                        format!(
-                            "reaches {:.1} V, beyond the model's limit u_max_v = {} V",
-                            lo.abs().max(hi.abs()),
-                            plan.output.u_max_v
-                        ),
-                    ));
-                }
+                w.check_voltage(plan.output.u_max_v)
+                    .map_err(|e| invalid("voltage_v", e.to_string()))?;
                 Some(w)
             }
             None => None,
@@ -281,19 +272,8 @@ impl Experiment {
         let reference = match &raw.reference_um {
             Some(w) => {
                 let w = waveform(dir, w, 1e-6).map_err(|e| invalid("reference_um", e))?;
-                let (lo, hi) = w.bounds();
-                if lo < plan.y_ref_min_m || hi > plan.y_ref_max_m {
-                    return Err(invalid(
-                        "reference_um",
-                        format!(
-                            "spans {:.3} to {:.3} um, outside the model's range {} to {} um",
-                            lo * 1e6,
-                            hi * 1e6,
-                            plan.y_ref_min_m * 1e6,
-                            plan.y_ref_max_m * 1e6
-                        ),
-                    ));
-                }
+                w.check_reference(plan.y_ref_min_m, plan.y_ref_max_m)
+                    .map_err(|e| invalid("reference_um", e.to_string()))?;
                 Some(w)
             }
             None => None,
