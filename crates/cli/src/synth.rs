@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use selfsense_synth::{synthesize, SynthOptions, SynthProblem, Tf};
+use selfsense_synth::{synthesize, tf, SynthOptions, SynthProblem, Tf};
 
 /// Arguments of `selfsense synth`.
 #[derive(Debug, clap::Args)]
@@ -46,9 +46,10 @@ fn parse_weight(text: &str, what: &str) -> Result<Tf> {
     let (n, d) = text
         .split_once('/')
         .with_context(|| format!("{what}: `{text}`: write NUM/DEN, e.g. 0.03,1/1,0.001"))?;
-    Ok(Tf::from_poly(
-        parse_poly(n, &format!("{what} numerator"))?,
-        parse_poly(d, &format!("{what} denominator"))?,
+    Ok(tf(
+        1.0,
+        vec![parse_poly(n, &format!("{what} numerator"))?],
+        vec![parse_poly(d, &format!("{what} denominator"))?],
     ))
 }
 
@@ -56,7 +57,7 @@ fn parse_weight(text: &str, what: &str) -> Result<Tf> {
 pub fn run(a: &SynthArgs) -> Result<()> {
     let plan = selfsense_config::load_actuator(&a.config, &[])?;
     let d = &plan.observer.dynamics.tf;
-    let plant = Tf::new(
+    let plant = tf(
         d.gain * plan.observer.d_p_m_per_v * 1e6,
         d.num.clone(),
         d.den.clone(),

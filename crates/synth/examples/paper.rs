@@ -3,7 +3,7 @@
 //!
 //! `cargo run -p selfsense-synth --example paper [--reduce N] [--backoff B] [--plant-d]`
 //! (`--plant-d` synthesises on D(s) alone, without d_p, as the printed gamma suggests.)
-use selfsense_synth::{evaluate, paper_controller, synthesize, SynthOptions, SynthProblem};
+use selfsense_synth::{evaluate, paper_controller, synthesize, SynthOptions, SynthProblem, TfExt};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

@@ -5,7 +5,7 @@ use nalgebra::Complex;
 
 use crate::linalg::{blocks, eigenvalues, Mat};
 use crate::ss::StateSpace;
-use crate::tf::Tf;
+use crate::tf::{Tf, TfExt};
 use crate::SynthError;
 
 /// Closed-loop transfer functions at one frequency.
@@ -32,7 +32,7 @@ pub trait FrequencyResponse {
 
 impl FrequencyResponse for Tf {
     fn at(&self, s: Complex<f64>) -> Option<Complex<f64>> {
-        let v = self.eval(s);
+        let v = self.eval_at(s);
         (v.re.is_finite() && v.im.is_finite()).then_some(v)
     }
 }
@@ -65,7 +65,7 @@ pub fn loop_response<K: FrequencyResponse + ?Sized>(
     w_rad_s: f64,
 ) -> Option<LoopResponse> {
     let s = Complex::new(0.0, w_rad_s);
-    let gj = g.eval(s);
+    let gj = g.eval_at(s);
     let kj = k.at(s)?;
     let l = gj * kj;
     let sens = Complex::new(1.0, 0.0) / (Complex::new(1.0, 0.0) + l);
@@ -444,14 +444,15 @@ pub fn step_metrics(cl: &ClosedLoop) -> Result<StepMetrics, SynthError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tf::{tf, TfExt};
 
     #[test]
     fn hinf_norm_of_lightly_damped_mode() {
         // 1 / (s^2 + 2 zeta w s + w^2) with zeta = 0.0074, w = 3688 rad/s: the peak is
         // 1 / (2 zeta sqrt(1 - zeta^2) w^2) at w sqrt(1 - 2 zeta^2).
         let (z, w) = (0.0074f64, 3688.0f64);
-        let tf = Tf::new(1.0, vec![], vec![vec![1.0, 2.0 * z * w, w * w]]);
-        let ss = tf.to_state_space().expect("ss");
+        let g_tf = tf(1.0, vec![], vec![vec![1.0, 2.0 * z * w, w * w]]);
+        let ss = g_tf.to_state_space().expect("ss");
         let (n, wp) = hinf_norm(&ss, 1e-9).expect("norm");
         let want = 1.0 / (2.0 * z * (1.0 - z * z).sqrt() * w * w);
         assert!((n / want - 1.0).abs() < 1e-8, "{n} vs {want}");
@@ -463,7 +464,7 @@ mod tests {
 
     #[test]
     fn hinf_norm_of_first_order_is_dc_gain() {
-        let ss = Tf::new(3.0, vec![], vec![vec![1.0, 2.0]])
+        let ss = tf(3.0, vec![], vec![vec![1.0, 2.0]])
             .to_state_space()
             .expect("ss");
         let (n, _) = hinf_norm(&ss, 1e-9).expect("norm");

@@ -40,7 +40,7 @@ pub use nalgebra::Complex;
 pub use analysis::{LoopResponse, Margins, StepMetrics};
 pub use hinf::{GeneralizedPlant, Infeasible, PlantError};
 pub use ss::StateSpace;
-pub use tf::Tf;
+pub use tf::{from_roots, tf, Tf, TfExt};
 
 use linalg::{blocks, eigenvalues, Mat};
 
@@ -113,15 +113,15 @@ impl SynthProblem {
     pub fn paper() -> Self {
         Self {
             plant: paper_plant(),
-            w1: Tf::new(1.0, vec![vec![0.03, 1.0]], vec![vec![1.0, 0.001]]),
-            w2: Tf::new(1.0, vec![vec![2e-5, 1.0]], vec![vec![6.25e-5, 5.0]]),
+            w1: tf(1.0, vec![vec![0.03, 1.0]], vec![vec![1.0, 0.001]]),
+            w2: tf(1.0, vec![vec![2e-5, 1.0]], vec![vec![6.25e-5, 5.0]]),
         }
     }
 }
 
 /// The paper's plant G = d_p D(s) in um/V (docs/model.md section 2).
 pub fn paper_plant() -> Tf {
-    Tf::new(
+    tf(
         0.690 * 5.752e-3,
         vec![vec![1.0, 3.06e4], vec![1.0, -1.95e4, 3.07e8]],
         vec![vec![1.0, 3976.0], vec![1.0, 54.37, 1.36e7]],
@@ -130,7 +130,7 @@ pub fn paper_plant() -> Tf {
 
 /// The paper's printed controller K (Eq. 40), um to V.
 pub fn paper_controller() -> Tf {
-    Tf::new(
+    tf(
         163.0,
         vec![vec![1.0, 8.0e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
         vec![
@@ -223,7 +223,7 @@ pub fn evaluate(problem: &SynthProblem, k: &StateSpace) -> Result<Evaluation, Sy
     let c0 = Complex::new(0.0, 1.0);
     let (mut mixed, mut w_peak) = analysis::sup_over_frequency(|w| {
         resp(w).map_or(f64::INFINITY, |r| {
-            ((w1.eval(c0 * w) * r.s).norm_sqr() + (w2.eval(c0 * w) * r.ks).norm_sqr()).sqrt()
+            ((w1.eval_at(c0 * w) * r.s).norm_sqr() + (w2.eval_at(c0 * w) * r.ks).norm_sqr()).sqrt()
         })
     });
     // Certify the mixed norm with the Hamiltonian test on the closed loop w -> z.
@@ -239,10 +239,10 @@ pub fn evaluate(problem: &SynthProblem, k: &StateSpace) -> Result<Evaluation, Sy
         }
     }
     let (w1s, _) = analysis::sup_over_frequency(|w| {
-        resp(w).map_or(f64::INFINITY, |r| (w1.eval(c0 * w) * r.s).norm())
+        resp(w).map_or(f64::INFINITY, |r| (w1.eval_at(c0 * w) * r.s).norm())
     });
     let (w2ks, _) = analysis::sup_over_frequency(|w| {
-        resp(w).map_or(f64::INFINITY, |r| (w2.eval(c0 * w) * r.ks).norm())
+        resp(w).map_or(f64::INFINITY, |r| (w2.eval_at(c0 * w) * r.ks).norm())
     });
     let margins = analysis::margins(&problem.plant, &ktf);
     let step = if stable {
@@ -299,9 +299,9 @@ pub struct Synthesis {
 /// S + G K S = 1 gives |W1 S|^2 + |W2 K S|^2 >= 1 / (1/|W1|^2 + |G|^2/|W2|^2).
 pub fn gamma_dc_bound(problem: &SynthProblem) -> f64 {
     let z = Complex::new(0.0, 0.0);
-    let w1 = problem.w1.eval(z).norm();
-    let w2 = problem.w2.eval(z).norm();
-    let g = problem.plant.eval(z).norm();
+    let w1 = problem.w1.eval_at(z).norm();
+    let w2 = problem.w2.eval_at(z).norm();
+    let g = problem.plant.eval_at(z).norm();
     let inv = 1.0 / (w1 * w1) + (g * g) / (w2 * w2);
     if inv.is_finite() && inv > 0.0 {
         1.0 / inv.sqrt()
@@ -313,11 +313,11 @@ pub fn gamma_dc_bound(problem: &SynthProblem) -> f64 {
 /// The mixed-sensitivity generalized plant (python-control `augw` convention):
 /// v = w - G u, z = [W1 v; W2 u], y = v; states [x_G; x_W1; x_W2].
 pub fn augment(problem: &SynthProblem) -> Result<GeneralizedPlant, SynthError> {
-    problem.plant.validate("plant")?;
-    problem.w1.validate("w1")?;
-    problem.w2.validate("w2")?;
+    problem.plant.check("plant")?;
+    problem.w1.check("w1")?;
+    problem.w2.check("w2")?;
     for (what, tf) in [("w1", &problem.w1), ("w2", &problem.w2)] {
-        if let Some(p) = tf.poles().iter().find(|p| p.re >= 0.0) {
+        if let Some(p) = tf.pole_roots().iter().find(|p| p.re >= 0.0) {
             return Err(SynthError::InvalidTf {
                 what,
                 reason: format!(
@@ -378,7 +378,7 @@ fn sort_roots(mut r: Vec<Complex<f64>>) -> Vec<Complex<f64>> {
 /// Natural frequency of the plant's least damped complex pole pair.
 pub fn resonance_rad_s(plant: &Tf) -> Option<f64> {
     plant
-        .poles()
+        .pole_roots()
         .into_iter()
         .filter(|p| p.im.abs() > 1e-9 * p.norm())
         .min_by(|a, b| (-a.re / a.norm()).total_cmp(&(-b.re / b.norm())))
@@ -455,7 +455,7 @@ pub fn synthesize(problem: &SynthProblem, opts: &SynthOptions) -> Result<Synthes
     let poles = sort_roots(k.poles());
     let zeros = sort_roots(k.zeros_siso());
     let (_, lead) = k.relative_degree();
-    let controller_tf = Tf::from_roots(lead, &zeros, &poles);
+    let controller_tf = from_roots(lead, &zeros, &poles);
     Ok(Synthesis {
         gamma_opt,
         gamma,

@@ -3,7 +3,7 @@
 use nalgebra::{Complex, DMatrix};
 
 use crate::linalg::{blkdiag, blocks, eigenvalues, inv, Mat};
-use crate::tf::Tf;
+use crate::tf::{from_roots, Tf};
 
 /// A continuous-time system x' = A x + B u, y = C x + D u.
 #[derive(Debug, Clone, PartialEq)]
@@ -209,7 +209,7 @@ impl StateSpace {
     /// The factored transfer function (real first/second-order monic factors).
     pub fn to_tf(&self) -> Tf {
         let (_, lead) = self.relative_degree();
-        Tf::from_roots(lead, &self.zeros_siso(), &self.poles())
+        from_roots(lead, &self.zeros_siso(), &self.poles())
     }
 
     /// Lower LFT of a plant P = [A B1 B2; C1 D11 D12; C2 D21 D22] (split by `nu` control
@@ -253,16 +253,17 @@ impl StateSpace {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::tf::{tf, TfExt};
 
     #[test]
     fn zeros_of_strictly_proper_and_biproper() {
         // (s + 2)(s + 5) / ((s + 1)(s + 3)(s + 4)): relative degree 1.
-        let tf = Tf::new(
+        let g_tf = tf(
             3.0,
             vec![vec![1.0, 2.0], vec![1.0, 5.0]],
             vec![vec![1.0, 1.0], vec![1.0, 3.0], vec![1.0, 4.0]],
         );
-        let ss = tf.to_state_space().expect("ss");
+        let ss = g_tf.to_state_space().expect("ss");
         let mut z: Vec<f64> = ss.zeros_siso().iter().map(|z| z.re).collect();
         z.sort_by(f64::total_cmp);
         assert_eq!(z.len(), 2);
@@ -272,12 +273,12 @@ mod tests {
         );
         assert!((ss.relative_degree().1 - 3.0).abs() < 1e-12);
         // Relative degree 2: 1 / ((s + 1)(s^2 + s + 1)) * (s - 7).
-        let tf2 = Tf::new(
+        let g_tf2 = tf(
             -2.0,
             vec![vec![1.0, -7.0]],
             vec![vec![1.0, 1.0], vec![1.0, 1.0, 1.0], vec![1.0, 10.0]],
         );
-        let ss2 = tf2.to_state_space().expect("ss");
+        let ss2 = g_tf2.to_state_space().expect("ss");
         let z2 = ss2.zeros_siso();
         assert_eq!(z2.len(), 1);
         assert!((z2[0].re - 7.0).abs() < 1e-8, "{z2:?}");
@@ -289,7 +290,7 @@ mod tests {
     #[test]
     fn lft_with_static_gain_is_feedback() {
         // P: z = G u + w, y = -(G u + w) ... use G = 1/(s+1): closed loop with u = k y.
-        let g = Tf::new(1.0, vec![], vec![vec![1.0, 1.0]])
+        let g = tf(1.0, vec![], vec![vec![1.0, 1.0]])
             .to_state_space()
             .expect("ss");
         // P = [A, 0, B; C, 1, 0; -C, 1, 0]: z = C x + w? Simple check: z = y_plant, y = w - y_plant.

@@ -9,14 +9,13 @@ use crate::SynthError;
 /// A SISO transfer function `gain * prod(num[i](s)) / prod(den[j](s))`, each factor a real
 /// polynomial in s listed highest power first: the form of the config files
 /// (`gain = 2.0, num = [[1.0, 3.0]], den = [[1.0, 4.0, 5.0]]` is 2 (s + 3) / (s^2 + 4 s + 5)).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Tf {
-    /// Constant factor.
-    pub gain: f64,
-    /// Numerator factors, each highest power first.
-    pub num: Vec<Vec<f64>>,
-    /// Denominator factors, each highest power first.
-    pub den: Vec<Vec<f64>>,
+/// The workspace's one transfer-function type, `selfsense_dsp::ContinuousTf`; what synthesis
+/// adds to it is [`TfExt`].
+pub use selfsense_dsp::ContinuousTf as Tf;
+
+/// `gain * prod(num) / prod(den)`, unchecked: [`TfExt::check`] validates where it is used.
+pub fn tf(gain: f64, num: Vec<Vec<f64>>, den: Vec<Vec<f64>>) -> Tf {
+    Tf { gain, num, den }
 }
 
 /// Multiplies two polynomials (highest power first).
@@ -57,39 +56,28 @@ pub fn poly_roots(p: &[f64]) -> Vec<Complex<f64>> {
     }
 }
 
-impl Tf {
-    /// A transfer function from its factored form.
-    pub fn new(gain: f64, num: Vec<Vec<f64>>, den: Vec<Vec<f64>>) -> Self {
-        Self { gain, num, den }
-    }
-
-    /// A transfer function from expanded polynomials num(s) / den(s).
-    pub fn from_poly(num: Vec<f64>, den: Vec<f64>) -> Self {
-        Self {
-            gain: 1.0,
-            num: vec![num],
-            den: vec![den],
-        }
-    }
-
-    /// The expanded numerator, times the gain.
-    pub fn numerator(&self) -> Vec<f64> {
-        let p = self
-            .num
-            .iter()
-            .fold(vec![1.0], |acc, f| poly_mul(&acc, trim(f)));
-        p.iter().map(|c| c * self.gain).collect()
-    }
-
-    /// The expanded denominator.
-    pub fn denominator(&self) -> Vec<f64> {
-        self.den
-            .iter()
-            .fold(vec![1.0], |acc, f| poly_mul(&acc, trim(f)))
-    }
-
+/// What synthesis needs of a transfer function beyond `selfsense_dsp`'s: evaluation and
+/// roots in nalgebra's complex type, its checks with synthesis errors, the balanced
+/// state-space realisation.
+pub trait TfExt {
     /// Value at a complex frequency s.
-    pub fn eval(&self, s: Complex<f64>) -> Complex<f64> {
+    fn eval_at(&self, s: Complex<f64>) -> Complex<f64>;
+    /// Zeros (roots of the numerator factors).
+    fn zero_roots(&self) -> Vec<Complex<f64>>;
+    /// Poles (roots of the denominator factors).
+    fn pole_roots(&self) -> Vec<Complex<f64>>;
+    /// Degree of the numerator and the denominator.
+    fn degrees(&self) -> (usize, usize);
+    /// Checks the coefficients are finite, the factors non-zero and the function proper.
+    fn check(&self, what: &'static str) -> Result<(), SynthError>;
+    /// A minimal, well-scaled state-space realisation: a cascade of first- and second-order
+    /// sections (each real pole or complex pair with the zeros closest to it), then diagonal
+    /// balancing.
+    fn to_state_space(&self) -> Result<StateSpace, SynthError>;
+}
+
+impl TfExt for Tf {
+    fn eval_at(&self, s: Complex<f64>) -> Complex<f64> {
         let n = self
             .num
             .iter()
@@ -101,18 +89,15 @@ impl Tf {
         n / d
     }
 
-    /// Zeros (roots of the numerator factors).
-    pub fn zeros(&self) -> Vec<Complex<f64>> {
+    fn zero_roots(&self) -> Vec<Complex<f64>> {
         self.num.iter().flat_map(|f| poly_roots(f)).collect()
     }
 
-    /// Poles (roots of the denominator factors).
-    pub fn poles(&self) -> Vec<Complex<f64>> {
+    fn pole_roots(&self) -> Vec<Complex<f64>> {
         self.den.iter().flat_map(|f| poly_roots(f)).collect()
     }
 
-    /// Degree of the numerator and the denominator.
-    pub fn degrees(&self) -> (usize, usize) {
+    fn degrees(&self) -> (usize, usize) {
         let deg = |fs: &[Vec<f64>]| {
             fs.iter()
                 .map(|f| trim(f).len().saturating_sub(1))
@@ -121,18 +106,7 @@ impl Tf {
         (deg(&self.num), deg(&self.den))
     }
 
-    /// The leading coefficient ratio: gain * prod(lead num) / prod(lead den).
-    fn leading(&self) -> f64 {
-        let lead = |fs: &[Vec<f64>]| {
-            fs.iter()
-                .map(|f| trim(f).first().copied().unwrap_or(0.0))
-                .product::<f64>()
-        };
-        self.gain * lead(&self.num) / lead(&self.den)
-    }
-
-    /// Checks the coefficients are finite, the factors non-zero and the function proper.
-    pub fn validate(&self, what: &'static str) -> Result<(), SynthError> {
+    fn check(&self, what: &'static str) -> Result<(), SynthError> {
         let bad = |reason: String| SynthError::InvalidTf { what, reason };
         if !self.gain.is_finite() || self.gain == 0.0 {
             return Err(bad(format!(
@@ -159,14 +133,11 @@ impl Tf {
         Ok(())
     }
 
-    /// A minimal, well-scaled state-space realisation: a cascade of first- and second-order
-    /// sections (each real pole or complex pair with the zeros closest to it), then diagonal
-    /// balancing.
-    pub fn to_state_space(&self) -> Result<StateSpace, SynthError> {
-        self.validate("transfer function")?;
-        let poles = self.poles();
-        let zeros = self.zeros();
-        let k = self.leading();
+    fn to_state_space(&self) -> Result<StateSpace, SynthError> {
+        self.check("transfer function")?;
+        let poles = self.pole_roots();
+        let zeros = self.zero_roots();
+        let k = leading(self);
         let sections = group_sections(&poles, &zeros);
         let mut sys = StateSpace::gain(k);
         for (den, num) in sections {
@@ -175,16 +146,23 @@ impl Tf {
         sys.balance();
         Ok(sys)
     }
+}
 
-    /// The factored form of real first- and second-order monic factors from poles, zeros and a
-    /// leading gain (the high-frequency coefficient).
-    pub fn from_roots(gain: f64, zeros: &[Complex<f64>], poles: &[Complex<f64>]) -> Self {
-        Self {
-            gain,
-            num: real_factors(zeros),
-            den: real_factors(poles),
-        }
-    }
+/// The leading coefficient ratio: gain * prod(lead num) / prod(lead den), leading zeros
+/// of a factor skipped.
+fn leading(tf: &Tf) -> f64 {
+    let lead = |fs: &[Vec<f64>]| {
+        fs.iter()
+            .map(|f| trim(f).first().copied().unwrap_or(0.0))
+            .product::<f64>()
+    };
+    tf.gain * lead(&tf.num) / lead(&tf.den)
+}
+
+/// The factored form of real first- and second-order monic factors from poles, zeros and a
+/// leading gain (the high-frequency coefficient).
+pub fn from_roots(gain: f64, zeros: &[Complex<f64>], poles: &[Complex<f64>]) -> Tf {
+    tf(gain, real_factors(zeros), real_factors(poles))
 }
 
 /// Monic real factors: [1, -2 Re, |z|^2] for each complex pair, [1, -z] for each real root.
@@ -348,7 +326,7 @@ mod tests {
     use super::*;
 
     fn paper_d() -> Tf {
-        Tf::new(
+        tf(
             5.752e-3,
             vec![vec![1.0, 3.06e4], vec![1.0, -1.95e4, 3.07e8]],
             vec![vec![1.0, 3976.0], vec![1.0, 54.37, 1.36e7]],
@@ -358,18 +336,18 @@ mod tests {
     #[test]
     fn dc_gain_of_paper_dynamics() {
         // docs/model.md section 2: D(0) = 0.99929 with the rounded coefficients.
-        let d = paper_d().eval(Complex::new(0.0, 0.0)).re;
+        let d = paper_d().eval_at(Complex::new(0.0, 0.0)).re;
         assert!((d - 0.99929).abs() < 5e-6, "{d}");
     }
 
     #[test]
     fn state_space_matches_tf_over_frequency() {
-        let tf = paper_d();
-        let ss = tf.to_state_space().expect("ss");
+        let g_tf = paper_d();
+        let ss = g_tf.to_state_space().expect("ss");
         assert_eq!(ss.order(), 3);
         for w in [0.0, 1.0, 100.0, 3688.0, 2e4, 1e6] {
             let s = Complex::new(0.0, w);
-            let a = tf.eval(s);
+            let a = g_tf.eval_at(s);
             let b = ss.eval_siso(s).expect("eval");
             assert!((a - b).norm() <= 1e-10 * a.norm(), "w = {w}: {a} vs {b}");
         }
@@ -377,7 +355,7 @@ mod tests {
 
     #[test]
     fn roots_and_factors_round_trip() {
-        let tf = Tf::new(
+        let g_tf = tf(
             163.0,
             vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
             vec![
@@ -387,20 +365,20 @@ mod tests {
                 vec![1.0, 519.0, 1.4e7],
             ],
         );
-        let back = Tf::from_roots(163.0, &tf.zeros(), &tf.poles());
+        let back = from_roots(163.0, &g_tf.zero_roots(), &g_tf.pole_roots());
         assert_eq!(back.num.len(), 3);
         assert_eq!(back.den.len(), 4);
         for w in [1e-4, 1.0, 3688.0, 1e5] {
             let s = Complex::new(0.0, w);
-            assert!((tf.eval(s) - back.eval(s)).norm() < 1e-9 * tf.eval(s).norm());
+            assert!((g_tf.eval_at(s) - back.eval_at(s)).norm() < 1e-9 * g_tf.eval_at(s).norm());
         }
     }
 
     #[test]
     fn improper_is_rejected() {
-        let tf = Tf::new(1.0, vec![vec![1.0, 0.0, 1.0]], vec![vec![1.0, 1.0]]);
+        let g_tf = tf(1.0, vec![vec![1.0, 0.0, 1.0]], vec![vec![1.0, 1.0]]);
         assert!(matches!(
-            tf.to_state_space(),
+            g_tf.to_state_space(),
             Err(SynthError::InvalidTf { .. })
         ));
     }

@@ -4,8 +4,8 @@
 use std::sync::OnceLock;
 
 use selfsense_synth::{
-    analysis, evaluate, paper_controller, synthesize, Complex, SynthOptions, SynthProblem,
-    Synthesis, Tf,
+    analysis, evaluate, paper_controller, synthesize, tf, Complex, SynthOptions, SynthProblem,
+    Synthesis, Tf, TfExt,
 };
 use serde_json::Value;
 
@@ -58,7 +58,7 @@ fn tf_of(v: &Value) -> Tf {
             .map(|p| p.as_array().expect("factor").iter().map(f).collect())
             .collect()
     };
-    Tf::new(f(&v["gain"]), factors(&v["num"]), factors(&v["den"]))
+    tf(f(&v["gain"]), factors(&v["num"]), factors(&v["den"]))
 }
 
 fn problem_of(p: &Value) -> SynthProblem {
@@ -277,7 +277,7 @@ fn toml_round_trips_the_controller() {
             })
             .collect()
     };
-    let k = Tf::new(
+    let k = tf(
         c["gain_v_per_um"].as_float().expect("gain"),
         factors(&c["num"]),
         factors(&c["den"]),
@@ -290,7 +290,7 @@ fn toml_round_trips_the_controller() {
     // 10 significant digits in the file: the response agrees to 1e-7.
     for w in [1e-4, 1.0, 100.0, 3688.0, 1e5] {
         let s = Complex::new(0.0, w);
-        let a = k.eval(s);
+        let a = k.eval_at(s);
         let b = syn.controller.eval_siso(s).expect("eval");
         assert!((a - b).norm() < 1e-7 * b.norm(), "w = {w}: {a} vs {b}");
     }
@@ -332,11 +332,11 @@ fn reduced_controller_obeys_the_truncation_bound() {
 #[test]
 fn invalid_weights_are_refused() {
     let mut p = SynthProblem::paper();
-    p.w2 = Tf::new(1.0, vec![], vec![vec![6.25e-5, 5.0]]);
+    p.w2 = tf(1.0, vec![], vec![vec![6.25e-5, 5.0]]);
     let e = synthesize(&p, &SynthOptions::default()).expect_err("strictly proper W2");
     assert!(e.to_string().contains("w2"), "{e}");
     let mut p = SynthProblem::paper();
-    p.w1 = Tf::new(1.0, vec![vec![0.03, 1.0]], vec![vec![1.0, 0.0]]);
+    p.w1 = tf(1.0, vec![vec![0.03, 1.0]], vec![vec![1.0, 0.0]]);
     let e = synthesize(&p, &SynthOptions::default()).expect_err("integrator in W1");
     assert!(e.to_string().contains("w1"), "{e}");
 }
