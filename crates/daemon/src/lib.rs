@@ -39,7 +39,7 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use selfsense_engine::{Command, Engine};
-use selfsense_proto::status::{LatencySummary, Limits, LoopTiming};
+use selfsense_proto::status::Limits;
 use selfsense_record::RecordingInfo;
 use selfsense_rt::ring::{command_mailbox, telemetry_ring_prefaulted};
 use selfsense_rt::runner::{spawn_loop, LoopConfig, LoopExit, RtPolicy, SpawnError};
@@ -201,34 +201,6 @@ fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
             },
         })
         .collect()
-}
-
-/// One line of latency numbers, microseconds.
-pub fn latency_line(name: &str, s: &LatencySummary) -> String {
-    let us = |ns: u64| ns as f64 / 1000.0;
-    format!(
-        "{name}: min {:.2} p50 {:.2} p99 {:.2} p99.9 {:.2} p99.99 {:.2} max {:.2} us ({} samples)",
-        us(s.min_ns),
-        us(s.p50_ns),
-        us(s.p99_ns),
-        us(s.p999_ns),
-        us(s.p9999_ns),
-        us(s.max_ns),
-        s.count
-    )
-}
-
-fn timing_report(t: &LoopTiming) -> String {
-    format!(
-        "loop: {} ticks at {} ns, {} overruns, {} periods skipped, max {} in a row\n  {}\n  {}",
-        t.ticks,
-        t.period_ns,
-        t.overruns,
-        t.skipped_periods,
-        t.max_consecutive_overruns,
-        latency_line("wake-up lateness", &t.wake_lateness),
-        latency_line("tick compute", &t.compute)
-    )
 }
 
 fn run_with<D: Backend>(
@@ -461,7 +433,7 @@ fn run_with<D: Backend>(
         say("the logger thread panicked: the recording may be incomplete");
     }
     let _ = std::fs::remove_file(&plan.socket);
-    say(timing_report(&final_timing));
+    say(final_timing.to_string());
     let code = match exit {
         Some((LoopExit::Stopped, task)) if rt_shared.output_lost() => {
             let e = task.engine();

@@ -6,23 +6,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::request::Mode;
-
-/// Serde helpers: floats that may be NaN travel as `null`.
-pub(crate) mod nan_as_null {
-    use serde::{Deserialize, Deserializer, Serializer};
-
-    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
-        if v.is_finite() {
-            s.serialize_f64(*v)
-        } else {
-            s.serialize_none()
-        }
-    }
-
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
-        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
-    }
-}
+pub use selfsense_telemetry::nan_as_null;
+pub use selfsense_telemetry::timing::{LatencySummary, LoopTiming, RealtimeGrant};
 
 /// The loop's lifecycle (ros2_control's states).
 ///
@@ -85,29 +70,6 @@ pub struct ChannelStatus {
     pub fault: Option<String>,
 }
 
-/// Summary of one latency histogram, nanoseconds. Percentiles are the upper edge of their
-/// histogram bucket (relative resolution better than 1 %), never above `max_ns`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct LatencySummary {
-    /// Number of samples.
-    pub count: u64,
-    /// Smallest sample (0 when `count` is 0).
-    pub min_ns: u64,
-    /// Median.
-    pub p50_ns: u64,
-    /// 99th percentile.
-    pub p99_ns: u64,
-    /// 99.9th percentile.
-    pub p999_ns: u64,
-    /// 99.99th percentile.
-    pub p9999_ns: u64,
-    /// Largest sample.
-    pub max_ns: u64,
-    /// Mean.
-    #[serde(with = "nan_as_null")]
-    pub mean_ns: f64,
-}
-
 /// The loop's latency histograms, the answer to `latency-histograms`: every non-empty bucket
 /// as `[lowest ns, highest ns, count]`, in increasing order. The counts only grow, so two
 /// answers taken apart give, bucket by bucket, the distribution of the ticks between them
@@ -124,44 +86,6 @@ pub struct LatencyHistograms {
     pub wake_lateness: Vec<[u64; 3]>,
     /// Compute-time buckets.
     pub compute: Vec<[u64; 3]>,
-}
-
-/// Timing of the real-time loop, as `selfsense status` and the end-of-run report show it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct LoopTiming {
-    /// The tick period, ns.
-    pub period_ns: u64,
-    /// Ticks run.
-    pub ticks: u64,
-    /// Ticks that ended after the next deadline.
-    pub overruns: u64,
-    /// Periods skipped because of overruns (never caught up).
-    pub skipped_periods: u64,
-    /// Overruns in a row right now.
-    pub consecutive_overruns: u64,
-    /// The longest run of consecutive overruns seen.
-    pub max_consecutive_overruns: u64,
-    /// Wake-up lateness: actual wake time minus deadline.
-    pub wake_lateness: LatencySummary,
-    /// Compute time of a tick: end of the tick minus wake time.
-    pub compute: LatencySummary,
-}
-
-/// What the real-time thread was granted at start-up.
-#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct RealtimeGrant {
-    /// The kernel is PREEMPT_RT.
-    pub preempt_rt: bool,
-    /// SCHED_FIFO priority granted, if any.
-    pub sched_fifo_priority: Option<u8>,
-    /// `mlockall(MCL_CURRENT | MCL_FUTURE)` succeeded.
-    pub memory_locked: bool,
-    /// CPUs the thread is pinned to, if pinned.
-    pub cpus: Option<Vec<usize>>,
-    /// KiB of stack pre-faulted.
-    pub stack_prefaulted_kib: usize,
-    /// One sentence per thing asked for and refused.
-    pub refusals: Vec<String>,
 }
 
 /// Recorder state.

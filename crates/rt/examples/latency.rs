@@ -45,23 +45,5 @@ fn main() {
     std::thread::sleep(Duration::from_secs_f64(seconds));
     let timing = handle.timing();
     let _ = handle.stop();
-    let us = |ns: u64| ns as f64 / 1000.0;
-    println!(
-        "ticks {} overruns {} skipped {} max consecutive {}",
-        timing.ticks, timing.overruns, timing.skipped_periods, timing.max_consecutive_overruns
-    );
-    for (name, s) in [
-        ("wake lateness", timing.wake_lateness),
-        ("compute", timing.compute),
-    ] {
-        println!(
-            "{name:>13} us: min {:.2} p50 {:.2} p99 {:.2} p99.9 {:.2} p99.99 {:.2} max {:.2}",
-            us(s.min_ns),
-            us(s.p50_ns),
-            us(s.p99_ns),
-            us(s.p999_ns),
-            us(s.p9999_ns),
-            us(s.max_ns)
-        );
-    }
+    println!("{timing}");
 }

@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, Ordering};
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
 
-use selfsense_proto::status::LoopTiming;
+use selfsense_telemetry::timing::LoopTiming;
 
 use crate::clock::{Clock, ClockError};
 use crate::pacer::{Pacer, TickInfo, ZeroPeriod};

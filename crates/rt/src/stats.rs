@@ -14,7 +14,7 @@
 use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
 use std::sync::Arc;
 
-use selfsense_proto::status::{LatencySummary, LoopTiming};
+use selfsense_telemetry::timing::{LatencySummary, LoopTiming};
 
 use crate::pacer::TickInfo;
 

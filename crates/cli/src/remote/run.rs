@@ -9,7 +9,7 @@ use selfsense_proto::{Command, DecodeError, Payload};
 
 use super::args::{DaemonCmd, DebugCmd, RecordCmd, RefWave, SimCmd};
 use super::sim::{duration_in, fault_command};
-use super::views::{limits_text, status_text, timing_text};
+use super::views::{limits_text, status_text};
 
 fn print_ack(what: &str) {
     println!("ok: {what}");
@@ -60,7 +60,7 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             conn,
         } => match conn.request(Command::Status)? {
             Payload::Status(s) => match s.timing {
-                Some(t) => println!("{}", timing_text(&t)),
+                Some(t) => println!("{t}"),
                 None => println!("the loop has not run"),
             },
             other => return Err(unexpected("status", other)),

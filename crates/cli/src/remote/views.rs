@@ -1,40 +1,7 @@
 //! What the daemon's answers look like on a terminal: the status, the loop's timing, the
 //! limits.
 
-use selfsense_proto::status::{
-    ContactState, LatencySummary, Limits, LoopState, LoopTiming, StatusReport,
-};
-
-fn us(ns: u64) -> f64 {
-    ns as f64 / 1000.0
-}
-
-fn latency(name: &str, s: &LatencySummary) -> String {
-    format!(
-        "  {name:<17} min {:>8.2}  p50 {:>8.2}  p99 {:>8.2}  p99.9 {:>8.2}  p99.99 {:>8.2}  max {:>9.2} us",
-        us(s.min_ns),
-        us(s.p50_ns),
-        us(s.p99_ns),
-        us(s.p999_ns),
-        us(s.p9999_ns),
-        us(s.max_ns)
-    )
-}
-
-/// The timing block of `status` and `stats`.
-pub fn timing_text(t: &LoopTiming) -> String {
-    format!(
-        "loop: {} ticks, period {} us, {} overruns, {} periods skipped, {} in a row now (max {})\n{}\n{}",
-        t.ticks,
-        t.period_ns as f64 / 1000.0,
-        t.overruns,
-        t.skipped_periods,
-        t.consecutive_overruns,
-        t.max_consecutive_overruns,
-        latency("wake-up lateness", &t.wake_lateness),
-        latency("tick compute", &t.compute)
-    )
-}
+use selfsense_proto::status::{ContactState, Limits, LoopState, StatusReport};
 
 fn num(v: f64, scale: f64, prec: usize) -> String {
     if v.is_finite() {
@@ -121,7 +88,7 @@ pub fn status_text(r: &StatusReport) -> String {
         ));
     }
     if let Some(t) = &r.timing {
-        out.push_str(&timing_text(t));
+        out.push_str(&t.to_string());
         out.push('\n');
     }
     out.push_str(&format!(
