@@ -770,7 +770,7 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         }
     };
     let ct = &o.contact;
-    let mode = parse_contact_mode(&ct.mode).ok_or_else(|| {
+    let mode = ContactMode::from_wire(&ct.mode).ok_or_else(|| {
         c.invalid(
             "observer.contact.mode",
             format!("\"{}\": use \"auto\", \"free\" or \"contact\"", ct.mode),
@@ -1018,16 +1018,6 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         max_bridging_s,
         runaway_guard,
     })
-}
-
-/// `auto`, `free`, `contact`.
-pub fn parse_contact_mode(s: &str) -> Option<ContactMode> {
-    match s {
-        "auto" => Some(ContactMode::Auto),
-        "free" => Some(ContactMode::Free),
-        "contact" => Some(ContactMode::Contact),
-        _ => None,
-    }
 }
 
 #[cfg(test)]

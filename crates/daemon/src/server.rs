@@ -251,11 +251,7 @@ impl ServerCtx {
                 let contact = f.events & events::CONTACT != 0;
                 ChannelStatus {
                     channel: i as u8,
-                    mode: match f.mode {
-                        Mode::Observe => ProtoMode::Observe,
-                        Mode::Control => ProtoMode::Control,
-                        Mode::Off | Mode::Fault => ProtoMode::Off,
-                    },
+                    mode: ProtoMode::reported(f.mode),
                     contact: if contact {
                         ContactState::Contact
                     } else {
@@ -504,14 +500,9 @@ impl ServerCtx {
                         ));
                     }
                 }
-                let mode = match mode {
-                    ProtoMode::Observe => Mode::Observe,
-                    ProtoMode::Control => Mode::Control,
-                    ProtoMode::Off => Mode::Off,
-                };
                 self.send(RtCommand::Engine(EngineCommand::SetMode {
                     channel: *channel,
-                    mode,
+                    mode: (*mode).into(),
                 }))?;
                 Ok(Payload::Ack)
             }
@@ -572,17 +563,9 @@ impl ServerCtx {
             } => self.sim_fault(faults.as_ref(), *origin, *channel),
             Command::ContactMode { mode, channel } => {
                 self.check_channel(*channel)?;
-                // The protocol's three names are the config's.
-                let mode =
-                    selfsense_config::parse_contact_mode(mode.as_str()).ok_or_else(|| {
-                        err(
-                            ErrorCode::Internal,
-                            "contact mode without an engine meaning",
-                        )
-                    })?;
                 self.send(RtCommand::Engine(EngineCommand::SetContactMode {
                     channel: *channel,
-                    mode,
+                    mode: *mode,
                 }))?;
                 Ok(Payload::Ack)
             }

@@ -250,7 +250,7 @@ impl Experiment {
             }
             let contact = match &m.contact {
                 None => None,
-                Some(c) => Some(selfsense_config::parse_contact_mode(c).ok_or_else(|| {
+                Some(c) => Some(ContactMode::from_wire(c).ok_or_else(|| {
                     invalid(
                         &format!("mode[{i}].contact"),
                         format!("\"{c}\": use \"auto\", \"free\" or \"contact\""),

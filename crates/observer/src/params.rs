@@ -48,15 +48,7 @@ pub enum DynamicsForm {
 }
 
 /// Free motion, contact, or automatic detection from `F_s`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ContactMode {
-    /// Detect contact from the low-passed `|F_s|` (threshold with hysteresis, debounced).
-    Auto,
-    /// Declared free: `y_hat = Delta * y_s_free`.
-    Free,
-    /// Declared contact: the force terms enter `y_hat`.
-    Contact,
-}
+pub use selfsense_telemetry::ContactMode;
 
 /// Contact detection and blending.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -399,12 +399,33 @@ impl Mode {
         }
     }
 
+    /// What a channel in this mode reports: the protocol's mode of the loop's (a faulted
+    /// channel is off; `StatusReport::modes` says `fault`).
+    pub fn reported(m: selfsense_telemetry::Mode) -> Mode {
+        match m {
+            selfsense_telemetry::Mode::Observe => Mode::Observe,
+            selfsense_telemetry::Mode::Control => Mode::Control,
+            selfsense_telemetry::Mode::Off | selfsense_telemetry::Mode::Fault => Mode::Off,
+        }
+    }
+
     /// The wire name.
     pub fn as_str(self) -> &'static str {
         match self {
             Mode::Observe => "observe",
             Mode::Control => "control",
             Mode::Off => "off",
+        }
+    }
+}
+
+impl From<Mode> for selfsense_telemetry::Mode {
+    /// The loop's mode a request asks for.
+    fn from(m: Mode) -> Self {
+        match m {
+            Mode::Observe => selfsense_telemetry::Mode::Observe,
+            Mode::Control => selfsense_telemetry::Mode::Control,
+            Mode::Off => selfsense_telemetry::Mode::Off,
         }
     }
 }
@@ -439,37 +460,7 @@ impl RecordFormat {
 }
 
 /// The contact state declared to the observer (`contact-mode`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ContactMode {
-    /// Detect contact from the estimated force.
-    Auto,
-    /// Declared free motion.
-    Free,
-    /// Declared contact.
-    Contact,
-}
-
-impl ContactMode {
-    /// The contact mode of wire name `s`.
-    pub fn from_wire(s: &str) -> Option<ContactMode> {
-        match s {
-            "auto" => Some(ContactMode::Auto),
-            "free" => Some(ContactMode::Free),
-            "contact" => Some(ContactMode::Contact),
-            _ => None,
-        }
-    }
-
-    /// The wire name.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            ContactMode::Auto => "auto",
-            ContactMode::Free => "free",
-            ContactMode::Contact => "contact",
-        }
-    }
-}
+pub use selfsense_telemetry::ContactMode;
 
 /// What `calibration` does to the free-motion self-calibration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use selfsense_analysis::Window;
-use selfsense_config::{load_actuator, parse_contact_mode, ActuatorPlan};
+use selfsense_config::{load_actuator, ActuatorPlan};
 use selfsense_observer::{ContactMode, ForceCorrection};
 use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
 use selfsense_telemetry::Frame;
@@ -145,14 +145,6 @@ pub fn parse_window(text: &str) -> Result<Window, ReplayError> {
 pub struct ReplayStats {
     /// The summary (also written as `summary.json` by [`replay_to_dir`]).
     pub summary: ReplaySummary,
-}
-
-fn contact_name(m: ContactMode) -> &'static str {
-    match m {
-        ContactMode::Auto => "auto",
-        ContactMode::Free => "free",
-        ContactMode::Contact => "contact",
-    }
 }
 
 /// Replays `input` through `plan`'s complete observer, handing every row inside the time
@@ -322,7 +314,7 @@ pub fn replay_frames(
             input.display(),
             plan.source.display(),
             force_correction,
-            contact_name(obs.contact.mode)
+            ContactMode::as_str(obs.contact.mode)
         ),
         ticks,
         frames: acc.frames(),
@@ -337,7 +329,7 @@ pub fn replay_frames(
             config: plan.source.display().to_string(),
             overrides: opts.overrides.clone(),
             force_correction: force_correction.into(),
-            contact_mode: contact_name(obs.contact.mode).into(),
+            contact_mode: ContactMode::as_str(obs.contact.mode).into(),
             channel: opts.channel,
             sample_period_s: ts,
             period_tolerance: opts.period_tolerance,
@@ -496,7 +488,7 @@ pub fn variant_override(v: ForceCorrection) -> String {
 
 /// The override that sets the initial contact mode (`auto`, `free`, `contact`).
 pub fn contact_override(mode: &str) -> Result<String, ReplayError> {
-    parse_contact_mode(mode)
+    ContactMode::from_wire(mode)
         .map(|_| format!("observer.contact.mode=\"{mode}\""))
         .ok_or_else(|| ReplayError::Option {
             option: "--contact-mode",

@@ -71,6 +71,41 @@ impl Mode {
     }
 }
 
+/// The contact state declared to the observer: detect it, or declare free motion or
+/// contact. The one type of the config (`[observer.contact] mode`), the protocol
+/// (`contact-mode`), the experiment files and the observer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContactMode {
+    /// Detect contact from the low-passed `|F_s|` (threshold with hysteresis, debounced).
+    Auto,
+    /// Declared free: `y_hat = Delta * y_s_free`.
+    Free,
+    /// Declared contact: the force terms enter `y_hat`.
+    Contact,
+}
+
+impl ContactMode {
+    /// The mode of name `s` (`auto`, `free`, `contact`).
+    pub fn from_wire(s: &str) -> Option<ContactMode> {
+        match s {
+            "auto" => Some(ContactMode::Auto),
+            "free" => Some(ContactMode::Free),
+            "contact" => Some(ContactMode::Contact),
+            _ => None,
+        }
+    }
+
+    /// Its name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ContactMode::Auto => "auto",
+            ContactMode::Free => "free",
+            ContactMode::Contact => "contact",
+        }
+    }
+}
+
 /// Event bits carried in [`Frame::events`].
 pub mod events {
     /// The output stage clamped the voltage to the hard limit.
