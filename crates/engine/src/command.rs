@@ -1,0 +1,199 @@
+//! The commands the loop takes ([`Command`]), prepared off the real-time thread, and how the
+//! engine applies them between ticks ([`Engine::apply`]): mode switches (bumpless),
+//! references, resets, faults and their clearing, the contact mode, the calibration.
+
+use selfsense_hal::Daq;
+use selfsense_observer::ContactMode;
+use selfsense_telemetry::Mode;
+
+use crate::{Engine, FaultReason, Garbage, LeaveControl, Waveform};
+
+/// A command to the loop, prepared off the real-time thread. `channel: None` means all.
+#[derive(Debug)]
+pub enum Command {
+    /// Switch mode (bumpless).
+    SetMode {
+        /// Channel.
+        channel: Option<u8>,
+        /// The new mode (not [`Mode::Fault`]: use [`Command::Fault`]).
+        mode: Mode,
+    },
+    /// A new displacement reference (metres), starting now. Range-checked by the sender.
+    SetReference {
+        /// Channel.
+        channel: u8,
+        /// The waveform, its time origin at the tick the command is applied.
+        wave: Box<Waveform>,
+    },
+    /// A new open-loop voltage (volts) for observe mode, starting now.
+    SetVoltage {
+        /// Channel.
+        channel: u8,
+        /// The waveform, its time origin at the tick the command is applied.
+        wave: Box<Waveform>,
+    },
+    /// Close the charge-amplifier reset relay for the configured time.
+    ResetChargeAmp {
+        /// Channel.
+        channel: Option<u8>,
+    },
+    /// Declare contact, free motion, or let the observer detect it.
+    SetContactMode {
+        /// Channel.
+        channel: Option<u8>,
+        /// The mode.
+        mode: ContactMode,
+    },
+    /// Turn the free-motion self-calibration's learning on or off, or forget what it
+    /// learnt (channels without one ignore it).
+    Calibration {
+        /// Channel.
+        channel: Option<u8>,
+        /// What to do.
+        action: CalibrationControl,
+    },
+    /// Enter the fault state: every output ramps to 0 V and stays there.
+    Fault,
+    /// Leave the fault state (to off).
+    ClearFault,
+}
+
+/// What [`Command::Calibration`] does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CalibrationControl {
+    /// Learn (in the free motion the calibration is configured to learn in).
+    Enable,
+    /// Stop learning; the corrections stay.
+    Disable,
+    /// Corrections to 0, uncertainty to the prior.
+    Reset,
+}
+
+impl<D: Daq> Engine<D> {
+    pub(crate) fn each(&mut self, channel: Option<u8>) -> core::ops::Range<usize> {
+        match channel {
+            Some(c) if (c as usize) < self.channels.len() => c as usize..c as usize + 1,
+            Some(_) => 0..0,
+            None => 0..self.channels.len(),
+        }
+    }
+
+    /// Applies a command before the next tick. Returns the replaced waveform (if any), which
+    /// the caller must drop off the real-time thread. RT-safe: yes.
+    pub fn apply(&mut self, cmd: Command) -> Option<Garbage> {
+        let t = self.tick as f64 * self.ts_s;
+        let leave = self.leave_control;
+        match cmd {
+            Command::SetMode { channel, mode } => {
+                for i in self.each(channel) {
+                    let c = &mut self.channels[i];
+                    if c.mode == Mode::Fault || c.mode == mode || mode == Mode::Fault {
+                        continue;
+                    }
+                    match mode {
+                        Mode::Control => {
+                            // Bumpless: the controller continues from the present voltage, the
+                            // reference holds the present estimate unless one is set later.
+                            c.controller.bumpless_start(c.u_now_v);
+                            if !c.ref_explicit {
+                                c.ref_hold = Some(c.last_y_hat_m);
+                            }
+                        }
+                        Mode::Observe => {
+                            let hold = match (c.mode, leave) {
+                                (Mode::Control, LeaveControl::RampToZero) => 0.0,
+                                _ => c.u_now_v,
+                            };
+                            c.volt_hold = Some(hold);
+                            c.ref_explicit = false;
+                        }
+                        Mode::Off | Mode::Fault => {}
+                    }
+                    c.force_limited = false;
+                    c.guard_restart = true;
+                    c.mode = mode;
+                    c.mode_changed = true;
+                }
+                None
+            }
+            Command::SetReference { channel, wave } => {
+                let c = match self.channels.get_mut(channel as usize) {
+                    Some(c) => c,
+                    None => return Some(wave),
+                };
+                c.ref_origin_s = t;
+                c.ref_hold = None;
+                c.ref_explicit = true;
+                Some(core::mem::replace(&mut c.reference, wave))
+            }
+            Command::SetVoltage { channel, wave } => {
+                let c = match self.channels.get_mut(channel as usize) {
+                    Some(c) => c,
+                    None => return Some(wave),
+                };
+                c.volt_origin_s = t;
+                c.volt_hold = None;
+                Some(core::mem::replace(&mut c.voltage, wave))
+            }
+            Command::ResetChargeAmp { channel } => {
+                let n = self.reset_ticks;
+                for i in self.each(channel) {
+                    self.channels[i].reset_ticks_left = n;
+                }
+                None
+            }
+            Command::SetContactMode { channel, mode } => {
+                for i in self.each(channel) {
+                    self.channels[i].observer.set_contact_mode(mode);
+                }
+                None
+            }
+            Command::Calibration { channel, action } => {
+                for i in self.each(channel) {
+                    if let Some(cal) = self.channels[i].observer.calibration_mut() {
+                        match action {
+                            CalibrationControl::Enable => cal.set_enabled(true),
+                            CalibrationControl::Disable => cal.set_enabled(false),
+                            CalibrationControl::Reset => cal.reset(),
+                        }
+                    }
+                }
+                None
+            }
+            Command::Fault => {
+                self.fault_all(FaultReason::Commanded);
+                None
+            }
+            Command::ClearFault => {
+                self.fault_reason = None;
+                let n = self.reset_ticks;
+                for c in &mut self.channels {
+                    if c.mode == Mode::Fault {
+                        c.mode = Mode::Off;
+                        c.mode_changed = true;
+                        c.stage.resume();
+                        c.controller.reset();
+                        if !c.observer.is_finite() {
+                            // A non-finite state stays non-finite: start the observer
+                            // afresh and re-baseline it on a charge-amplifier reset.
+                            c.observer.reset();
+                            c.last_y_hat_m = 0.0;
+                            c.reset_ticks_left = n;
+                        }
+                    }
+                }
+                None
+            }
+        }
+    }
+
+    pub(crate) fn fault_all(&mut self, reason: FaultReason) {
+        self.fault_reason.get_or_insert(reason);
+        for c in &mut self.channels {
+            if c.mode != Mode::Fault {
+                c.mode = Mode::Fault;
+                c.mode_changed = true;
+            }
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! One tick of the engine ([`Engine::tick`]): the exchange, then per channel the observer,
+//! the checks that fault, the mode's voltage, the output stage and the frame.
+
+use selfsense_hal::{Daq, Error as _};
+use selfsense_observer::FrameIo;
+use selfsense_telemetry::{events, Frame, Mode};
+
+use crate::{Engine, FaultReason};
+
+impl<D: Daq> Engine<D> {
+    /// One tick. Returns one frame per channel. RT-safe: yes.
+    pub fn tick(&mut self) -> &[Frame] {
+        let t_s = self.tick as f64 * self.ts_s;
+        let mut io_events = 0;
+        for (i, c) in self.channels.iter().enumerate() {
+            self.outputs.u_volts[i] = c.u_now_v;
+        }
+        let previous = self.inputs;
+        let io_error_before = self.io_error_before;
+        if let Err(e) = self.daq.exchange(&self.outputs, &mut self.inputs) {
+            let kind = e.kind();
+            io_events = match kind {
+                selfsense_hal::ErrorKind::Write => events::IO_WRITE_ERROR,
+                _ => events::IO_READ_ERROR,
+            };
+            // Outputs not written (a write error, a device gone, or a backend whose failed
+            // read stops the transaction): these count towards `output_lost`.
+            let write = !e.outputs_written();
+            self.inputs = previous;
+            self.io_errors_in_a_row = self.io_errors_in_a_row.saturating_add(1);
+            self.write_errors_in_a_row = if write {
+                self.write_errors_in_a_row.saturating_add(1)
+            } else {
+                0
+            };
+            self.io_error_before = true;
+            if self.io_errors_in_a_row > self.io_error_limit {
+                self.fault_all(match kind {
+                    selfsense_hal::ErrorKind::Read | selfsense_hal::ErrorKind::Saturated => {
+                        FaultReason::ReadErrors
+                    }
+                    _ => FaultReason::WriteErrors,
+                });
+            }
+        } else {
+            self.io_errors_in_a_row = 0;
+            self.write_errors_in_a_row = 0;
+            self.io_error_before = false;
+            self.confirmed_v = self.outputs.u_volts;
+        }
+        let mut relays = 0_u8;
+        let mut any_fault: Option<FaultReason> = None;
+        for (i, c) in self.channels.iter_mut().enumerate() {
+            let uo = self.inputs.uo_volts[i];
+            let resetting = c.reset_ticks_left > 0;
+            // A sample beyond the automatic-reset threshold is not trusted either: it may be
+            // a rail the ADC reads one code short of (`|U_o| >= rail` misses it), and the
+            // reset that follows would re-baseline the observer on it.
+            let auto_reset = !resetting
+                && self
+                    .auto_reset_fraction
+                    .is_some_and(|f| uo.abs() > f * c.rail_v);
+            let est = c
+                .observer
+                .step(c.u_held_v, uo, resetting || auto_reset || io_events != 0);
+            if auto_reset {
+                c.reset_ticks_left = self.reset_ticks;
+            }
+            let mut ev = io_events;
+            let mut y_ref = f64::NAN;
+            let wanted = match c.mode {
+                Mode::Control => {
+                    y_ref = match c.ref_hold {
+                        Some(v) => v,
+                        None => c.reference.eval(t_s - c.ref_origin_s),
+                    };
+                    let f = est.f_hat_n;
+                    let limit = self.force_limit.filter(|(fl, _)| {
+                        let threshold = if c.force_limited {
+                            fl.max_abs_n * fl.release_fraction
+                        } else {
+                            fl.max_abs_n
+                        };
+                        f.abs() > threshold
+                    });
+                    c.force_limited = limit.is_some();
+                    if let Some(g) = c.guard.as_mut() {
+                        let s = c.observer.last_static();
+                        let y_u = (s.q_hys_c + s.q_cr_c - s.q_da_c) * c.inv_alpha;
+                        if c.guard_restart {
+                            g.restart(c.u_held_v, y_u, est.y_hat_m);
+                            c.guard_restart = false;
+                        } else if let Some(cause) =
+                            g.step(c.u_held_v, y_u, est.y_hat_m, f, est.contact_weight > 0.0)
+                        {
+                            ev |= events::RUNAWAY_GUARD;
+                            any_fault.get_or_insert(FaultReason::Runaway {
+                                channel: i as u8,
+                                cause,
+                            });
+                        }
+                    }
+                    match limit {
+                        Some((_, back_off_step_v)) => {
+                            ev |= events::FORCE_LIMIT;
+                            // Away from the force: a positive F_hat (the tip pressing along
+                            // +y) is relieved by a lower voltage.
+                            let v = c.stage.last_v() - back_off_step_v.copysign(f);
+                            c.controller.bumpless_start(v);
+                            v
+                        }
+                        None => c
+                            .controller
+                            .step(y_ref - est.y_hat_m, c.stage.last_v(), &c.limits),
+                    }
+                }
+                Mode::Observe => match c.volt_hold {
+                    Some(v) => v,
+                    None => c.voltage.eval(t_s - c.volt_origin_s),
+                },
+                Mode::Off | Mode::Fault => {
+                    ev |= events::RAMPING_DOWN;
+                    let last = c.stage.last_v();
+                    last - last.clamp(-c.ramp_step_v, c.ramp_step_v)
+                }
+            };
+            let next = c.stage.apply(wanted);
+            let oe = c.stage.events();
+            c.stage.clear_events();
+            if oe.clamped {
+                ev |= events::CLAMPED;
+            }
+            if oe.slew_limited {
+                ev |= events::SLEW_LIMITED;
+            }
+            if oe.non_finite_input || !est.y_hat_m.is_finite() || !est.f_hat_n.is_finite() {
+                ev |= events::NON_FINITE;
+                any_fault.get_or_insert(FaultReason::NonFinite { channel: i as u8 });
+            }
+            // A sample after a failed exchange may show the voltage of the tick before (the
+            // DAC kept its code): not trusted by the stuck check either.
+            let trusted = !est.bridging && io_events == 0 && !io_error_before;
+            if let Some(s) = c.stuck.as_mut() {
+                if s.step(c.u_held_v, uo, trusted) {
+                    ev |= events::UO_STUCK;
+                    any_fault.get_or_insert(FaultReason::UoStuck { channel: i as u8 });
+                }
+            }
+            if est.bridging {
+                c.bridged_in_a_row = c.bridged_in_a_row.saturating_add(1);
+            } else {
+                c.bridged_in_a_row = 0;
+            }
+            if let Some(max) = c.max_bridging_ticks {
+                // Every tick past the limit out of fault (again after a clear: the count
+                // runs on while the bridging does).
+                if c.bridged_in_a_row > max && c.mode != Mode::Fault {
+                    ev |= events::BRIDGING_TIMEOUT;
+                    any_fault.get_or_insert(FaultReason::BridgingTimeout { channel: i as u8 });
+                }
+            }
+            if auto_reset {
+                ev |= events::AUTO_RESET;
+            }
+            if resetting {
+                ev |= events::RESET_RELAY;
+                relays |= 1 << i;
+                c.reset_ticks_left -= 1;
+            }
+            if c.mode_changed {
+                ev |= events::MODE_CHANGE;
+                c.mode_changed = false;
+            }
+            let truth = self.daq.truth(i);
+            self.frames[i] = est.frame(FrameIo {
+                tick: self.tick,
+                t_s,
+                channel: i as u8,
+                mode: c.mode,
+                y_ref_m: y_ref,
+                u_v: c.u_held_v,
+                uo_v: uo,
+                y_true_m: truth.map_or(f64::NAN, |t| t.y_m),
+                f_true_n: truth.map_or(f64::NAN, |t| t.f_n),
+                events: ev,
+            });
+            if est.y_hat_m.is_finite() {
+                c.last_y_hat_m = est.y_hat_m;
+            }
+            c.u_held_v = c.u_now_v;
+            c.u_now_v = next;
+        }
+        if let Some(reason) = any_fault {
+            // NaN or infinity anywhere, a stuck U_o, bridging for too long: the safe state,
+            // latched.
+            self.fault_all(reason);
+        }
+        self.outputs.reset_relays = relays;
+        self.tick += 1;
+        &self.frames[..self.channels.len()]
+    }
+}
