@@ -4,7 +4,7 @@
 use crate::RunawayCause;
 
 /// Why the engine entered the fault state: the first cause since the last
-/// [`Command::ClearFault`].
+/// [`Command::ClearFault`](crate::Command::ClearFault).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FaultReason {
     /// [`Command::Fault`] (the daemon's overrun fault uses it too).
