@@ -7,7 +7,7 @@ use crate::RunawayCause;
 /// [`Command::ClearFault`](crate::Command::ClearFault).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum FaultReason {
-    /// [`Command::Fault`] (the daemon's overrun fault uses it too).
+    /// [`Command::Fault`](crate::Command::Fault) (the daemon's overrun fault uses it too).
     Commanded,
     /// A channel's estimate or output stage went non-finite.
     NonFinite {
@@ -18,7 +18,7 @@ pub enum FaultReason {
     ReadErrors,
     /// More than `io_error_limit` failed exchanges in a row, the last a write error (or
     /// the device gone): the DAC keeps the last code it took, whatever the engine asks;
-    /// see [`Engine::output_lost`].
+    /// see [`Engine::output_lost`](crate::Engine::output_lost).
     WriteErrors,
     /// U moved and U_o did not (stuck charge amplifier, ADC or cable, or no voltage at the
     /// piezo): event `UO_STUCK`.
