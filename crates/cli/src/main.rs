@@ -36,6 +36,10 @@ enum Cmd {
         /// Output directory (created).
         #[arg(long)]
         out: PathBuf,
+        /// Run it with this actuator model instead of the one the experiment names (its
+        /// `model_overrides` still apply): your own model through the shipped experiments.
+        #[arg(long, value_name = "FILE")]
+        model: Option<PathBuf>,
         /// Also draw the PNG plots into DIR.
         #[arg(long)]
         plot: bool,
@@ -96,8 +100,9 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Simulate {
             experiment,
             out,
+            model,
             plot,
-        } => simulate::run(&experiment, &out, plot).map(|_| ()),
+        } => simulate::run(&experiment, model.as_deref(), &out, plot).map(|_| ()),
         Cmd::Summary { recording } => {
             println!("{}", report::summary_of(&recording)?);
             Ok(())

@@ -14,8 +14,8 @@ pub fn software_version() -> String {
 
 /// Runs `experiment` and writes `out/recording.csv`, its sidecar and `out/summary.json`;
 /// prints the summary. Returns the summary's path.
-pub fn run(experiment: &Path, out: &Path, plot: bool) -> Result<PathBuf> {
-    let exp = Experiment::load(experiment)?;
+pub fn run(experiment: &Path, model: Option<&Path>, out: &Path, plot: bool) -> Result<PathBuf> {
+    let exp = Experiment::load_with_model(experiment, model)?;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let info = RecordingInfo {
         experiment: exp.raw.name.clone(),

@@ -27,9 +27,14 @@ pub struct SynthArgs {
     /// Reduce the controller to this order (balanced truncation; the near-integrator kept).
     #[arg(long)]
     pub reduce: Option<usize>,
-    /// Write the controller section here (a TOML fragment to paste into the model).
+    /// Write the controller section here (a TOML fragment).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Put the controller section into this model file in place of its `[controller]`,
+    /// keeping the rest of the file and its comments (written atomically). It may be the
+    /// `--config` file itself.
+    #[arg(long, value_name = "MODEL")]
+    pub into: Option<PathBuf>,
 }
 
 fn parse_poly(text: &str, what: &str) -> Result<Vec<f64>> {
@@ -74,17 +79,35 @@ pub fn run(a: &SynthArgs) -> Result<()> {
         gamma_backoff: a.backoff,
         fixed_gamma: a.gamma,
         reduce_to: a.reduce,
+        sample_rate_hz: 1.0 / plan.ts_s,
         ..SynthOptions::default()
     };
     let syn = synthesize(&problem, &opts).context("H-infinity synthesis")?;
     println!("{syn}");
     let toml = syn.to_toml();
-    match &a.out {
-        Some(p) => {
-            std::fs::write(p, &toml).with_context(|| format!("writing {}", p.display()))?;
-            println!("controller section written to {}", p.display());
-        }
-        None => println!("{toml}"),
+    if let Some(p) = &a.out {
+        std::fs::write(p, &toml).with_context(|| format!("writing {}", p.display()))?;
+        println!("controller section written to {}", p.display());
+    }
+    if let Some(model) = &a.into {
+        let text = std::fs::read_to_string(model)
+            .with_context(|| format!("reading {}", model.display()))?;
+        let (new, _) = selfsense_config::edit::replace_tables(&text, &toml)
+            .with_context(|| format!("putting the controller into {}", model.display()))?;
+        selfsense_config::parse_actuator(model, &new, &[]).with_context(|| {
+            format!(
+                "{} with the new controller does not load (left unchanged)",
+                model.display()
+            )
+        })?;
+        selfsense_config::edit::write_atomically(model, &new)?;
+        println!(
+            "[controller] of {} replaced (the rest kept)",
+            model.display()
+        );
+    }
+    if a.out.is_none() && a.into.is_none() {
+        println!("{toml}");
     }
     Ok(())
 }

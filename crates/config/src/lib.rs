@@ -13,6 +13,8 @@
 //! tree before validation, so they get exactly the same checks.
 #![forbid(unsafe_code)]
 
+pub mod edit;
+
 use std::path::{Path, PathBuf};
 
 use selfsense_control::{ControllerSpec, OutputLimits};

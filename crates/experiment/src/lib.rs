@@ -201,18 +201,35 @@ pub struct Experiment {
 impl Experiment {
     /// Loads and validates an experiment file and its model.
     pub fn load(path: &Path) -> Result<Self, ExperimentError> {
+        Self::load_with_model(path, None)
+    }
+
+    /// Loads an experiment with another actuator model than the one it names (`simulate
+    /// --model`: the same experiment on your own model file); the file's `model_overrides`
+    /// still apply.
+    pub fn load_with_model(path: &Path, model: Option<&Path>) -> Result<Self, ExperimentError> {
         let text = FileError::read(path)?;
-        Self::parse(path, &text)
+        Self::parse_with_model(path, &text, model)
     }
 
     /// Parses and validates an experiment (`path` locates relative files and names errors).
     pub fn parse(path: &Path, text: &str) -> Result<Self, ExperimentError> {
+        Self::parse_with_model(path, text, None)
+    }
+
+    /// [`Experiment::parse`] with the model file `model` instead of the one it names.
+    pub fn parse_with_model(
+        path: &Path,
+        text: &str,
+        model: Option<&Path>,
+    ) -> Result<Self, ExperimentError> {
         let raw: RawExperiment = toml::from_str(text).map_err(|e| FileError::parse(path, e))?;
         let invalid = |key: &str, message: String| -> ExperimentError {
             FileError::invalid(path, key, message).into()
         };
         let dir = path.parent().unwrap_or(Path::new("."));
-        let plan = load_actuator(&dir.join(&raw.model), &raw.model_overrides)?;
+        let model_path = model.map_or_else(|| dir.join(&raw.model), Path::to_path_buf);
+        let plan = load_actuator(&model_path, &raw.model_overrides)?;
         if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= 7200.0) {
             return Err(invalid(
                 "duration_s",

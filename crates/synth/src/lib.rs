@@ -164,6 +164,9 @@ pub struct SynthOptions {
     pub slow_pole_rad_s: f64,
     /// Prewarp frequency written to the TOML; None: the plant's least damped resonance.
     pub prewarp_rad_s: Option<f64>,
+    /// The loop's sample rate, Hz: where the written controller may roll off (ten times its
+    /// Nyquist frequency, see [`Synthesis::loadable_tf`]).
+    pub sample_rate_hz: f64,
     /// Pure delay added to the loop for the second set of margins, seconds: the daemon's
     /// one sample of computation delay plus half a sample for the zero-order hold
     /// (1.5 / 20 kHz = 75 us). None: no delayed margins.
@@ -180,6 +183,7 @@ impl Default for SynthOptions {
             reduce_to: None,
             slow_pole_rad_s: 1.0,
             prewarp_rad_s: None,
+            sample_rate_hz: 20_000.0,
             loop_delay_s: Some(75e-6),
         }
     }
@@ -290,6 +294,8 @@ pub struct Synthesis {
     pub delayed_margins: Option<(f64, Margins)>,
     /// Prewarp frequency for the TOML (the plant's resonance), rad/s.
     pub prewarp_rad_s: Option<f64>,
+    /// The loop's sample rate the controller is written for, Hz.
+    pub sample_rate_hz: f64,
     /// The lower bound on gamma that holds for every controller at s = 0,
     /// 1 / sqrt(1/|W1(0)|^2 + |G(0)|^2/|W2(0)|^2) (docs/synthesis.md).
     pub gamma_dc_bound: f64,
@@ -471,6 +477,7 @@ pub fn synthesize(problem: &SynthProblem, opts: &SynthOptions) -> Result<Synthes
         prewarp_rad_s: opts
             .prewarp_rad_s
             .or_else(|| resonance_rad_s(&problem.plant)),
+        sample_rate_hz: opts.sample_rate_hz,
         gamma_dc_bound: gamma_dc_bound(problem),
     })
 }
@@ -519,10 +526,55 @@ fn fmt_root(z: &Complex<f64>) -> String {
 }
 
 impl Synthesis {
+    /// The controller as the daemon's loader realises it: strictly proper (the loader splits
+    /// off the near-integrator and needs a proper remainder). The central controller is
+    /// usually biproper; then its fastest real zero, when it lies beyond ten times the
+    /// Nyquist frequency, becomes its static gain (a Tustin zero that close to z = -1 is one
+    /// anyway), else a unit-gain first-order roll-off is added there. Either changes K's
+    /// phase by well under a degree below the resonance. Returns the note to print with it.
+    pub fn loadable_tf(&self) -> (Tf, Option<String>) {
+        let tf = self.controller_tf.clone();
+        let (nz, np) = tf.degrees();
+        if nz < np {
+            return (tf, None);
+        }
+        let far = 10.0 * std::f64::consts::PI * self.sample_rate_hz;
+        let fastest = tf
+            .num
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| f.len() == 2 && f[0] != 0.0)
+            .max_by(|a, b| (a.1[1] / a.1[0]).abs().total_cmp(&(b.1[1] / b.1[0]).abs()));
+        match fastest {
+            Some((i, f)) if (f[1] / f[0]).abs() >= far => {
+                let z = f[1] / f[0];
+                let mut out = tf.clone();
+                out.num.remove(i);
+                out.gain *= f[1];
+                let note = format!(
+                    "the zero at {:.4e} rad/s (beyond 10 x Nyquist, {far:.4e} rad/s) is replaced \
+                     by its static gain, so that K is strictly proper",
+                    -z
+                );
+                (out, Some(note))
+            }
+            _ => {
+                let mut out = tf;
+                out.den.push(vec![1.0, far]);
+                out.gain *= far;
+                let note = format!(
+                    "a unit-gain roll-off pole at -{far:.4e} rad/s (10 x Nyquist) is added, so                      that K is strictly proper"
+                );
+                (out, Some(note))
+            }
+        }
+    }
+
     /// The `[controller]` section of a config, in the form the daemon loads (gain times
-    /// monic real factors, highest power first).
+    /// monic real factors, highest power first, strictly proper: [`Synthesis::loadable_tf`]).
     pub fn to_toml(&self) -> String {
-        let tf = &self.controller_tf;
+        let (tf, note) = self.loadable_tf();
+        let tf = &tf;
         let mut s = String::new();
         s.push_str(&format!(
             "# H-infinity mixed-sensitivity controller from `selfsense synth`: gamma = {:.6} \
@@ -536,6 +588,9 @@ impl Synthesis {
                 "# Static gain K(0) = {k0:.6e} V/um; gain_v_per_um is the leading coefficient of \
                  the monic factors (the high-frequency gain).\n"
             ));
+        }
+        if let Some(n) = note {
+            s.push_str(&format!("# As written here {n}.\n"));
         }
         s.push_str("[controller]\nkind = \"hinf\"\n");
         s.push_str(&format!("gain_v_per_um = {}\n", toml_f64(tf.gain)));

@@ -287,12 +287,34 @@ fn toml_round_trips_the_controller() {
         assert!(fac.len() == 2 || fac.len() == 3);
         assert_eq!(fac[0], 1.0);
     }
-    // 10 significant digits in the file: the response agrees to 1e-7.
+    // 10 significant digits in the file: the response agrees with what was meant to be
+    // written (the strictly proper form) to 1e-7.
+    let (loadable, note) = syn.loadable_tf();
+    assert!(note.is_some(), "the paper's central controller is biproper");
     for w in [1e-4, 1.0, 100.0, 3688.0, 1e5] {
         let s = Complex::new(0.0, w);
         let a = k.eval_at(s);
-        let b = syn.controller.eval_siso(s).expect("eval");
+        let b = loadable.eval_at(s);
         assert!((a - b).norm() < 1e-7 * b.norm(), "w = {w}: {a} vs {b}");
+    }
+    // And that form is the synthesised K but for the dropped zero's factor (its zero is at
+    // 2.05e6 rad/s, so atan(w / 2.05e6): 0.10 degree at the resonance, 0.31 at 3x it).
+    for (w, mag, deg) in [
+        (1e-4, 1e-6, 1e-4),
+        (1.0, 1e-6, 1e-4),
+        (100.0, 1e-6, 0.01),
+        (3688.0, 1e-5, 0.15),
+        (1.1e4, 5e-5, 0.35),
+    ] {
+        let s = Complex::new(0.0, w);
+        let a = loadable.eval_at(s);
+        let b = syn.controller.eval_siso(s).expect("eval");
+        assert!(
+            (a.norm() / b.norm() - 1.0).abs() < mag,
+            "w = {w}: |{a}| vs |{b}|"
+        );
+        let dphi = (a / b).arg().to_degrees().abs();
+        assert!(dphi < deg, "w = {w}: phase {dphi} deg");
     }
 }
 
