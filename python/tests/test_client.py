@@ -139,6 +139,8 @@ def test_recording_then_load(client: selfsense.Client, daemon: selfsense.SimDaem
     assert (np.diff(df["tick"].to_numpy().astype(np.int64)) == 1).all()
     assert set(df["mode"].unique()) == {"observe", "control"}
     assert df["ev_mode_change"].sum() >= 1
+    # The event table comes from the daemon's sidecar, every bit of it.
+    assert rec.events["contact"] == 8 and rec.events["runaway_guard"] == 1 << 16
     control = df[df["mode"] == "control"]
     assert control["y_ref_m"].iloc[-1] == pytest.approx(3e-6)
     assert abs(control["y_hat_m"].iloc[-1] - 3e-6) < 0.3e-6

@@ -12,13 +12,17 @@ import pandas as pd
 import pytest
 
 from selfsense import (
-    EVENTS,
     DroppedFramesError,
     DroppedFramesWarning,
     decode_events,
     load_recording,
 )
-from selfsense.recording import COLUMNS, MODES
+from selfsense.recording import MODES
+
+# The columns of a recording (crates/telemetry COLUMNS), as test data.
+COLUMNS = (
+    "tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events"
+).split(",")
 
 ROWS = [
     # tick, t_s, channel, mode, y_ref_m, u_v, uo_v, y_hat_m, f_hat_n, y_hat_qs_m, y_true_m,
@@ -37,6 +41,8 @@ def write(tmp_path: Path, dropped: int = 0, tail: str = "", sidecar: bool = True
         meta = {
             "format": "selfsense-csv-1",
             "columns": list(COLUMNS),
+            # The bits these rows use, as a writer's sidecar names them.
+            "events": {"slew_limited": 2, "contact": 8, "mode_change": 1024, "force_limit": 2048},
             "sample_rate_hz": 20000.0,
             "channels": [0],
             "complete": True,
@@ -62,8 +68,8 @@ def test_columns_modes_events(tmp_path: Path) -> None:
     assert list(df["ev_mode_change"]) == [False, True, False]  # 1026 = mode_change | slew
     assert list(df["ev_slew_limited"]) == [False, True, False]
     assert list(df["ev_force_limit"]) == [False, False, True]  # 2056 = force_limit | contact
-    assert decode_events(2056) == ["contact", "force_limit"]
-    assert {f"ev_{n}" for n in EVENTS} <= set(df.columns)
+    assert decode_events(2056, rec.events) == ["contact", "force_limit"]
+    assert {f"ev_{n}" for n in rec.events} <= set(df.columns)
     assert rec.dropped_frames == 0 and rec.complete and rec.sample_rate_hz == 20000.0
     assert len(rec.channel(0)) == 3 and rec.channel(1).empty
 
@@ -110,6 +116,7 @@ def test_hdf5_layout(tmp_path: Path) -> None:
                 ds.attrs["names"] = "off,observe,control,fault"
         f.attrs["format"] = "selfsense-hdf5-1"
         f.attrs["columns"] = ",".join(COLUMNS)
+        f.attrs["events"] = "slew_limited=2,contact=8,mode_change=1024,force_limit=2048"
         f.attrs["sample_rate_hz"] = 20000.0
         f.attrs["channels"] = np.array([0], dtype=np.uint8)
         f.attrs["complete"] = np.uint8(1)
@@ -117,4 +124,5 @@ def test_hdf5_layout(tmp_path: Path) -> None:
     rec = load_recording(path)
     assert rec.complete and rec.channels == [0] and rec.sample_rate_hz == 20000.0
     assert rec.meta["columns"] == list(COLUMNS)
+    assert rec.events == {"slew_limited": 2, "contact": 8, "mode_change": 1024, "force_limit": 2048}
     pd.testing.assert_frame_equal(rec.data, csv)

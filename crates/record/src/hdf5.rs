@@ -202,6 +202,12 @@ impl Hdf5Recorder {
         let root: &h5::Location = &file;
         text_attr(root, "format", super::hdf5::FORMAT_HDF5)?;
         text_attr(root, "columns", &COLUMNS.join(","))?;
+        // The event bits by name, as "name=bit,..." (the sidecar's `events`).
+        let names: Vec<String> = selfsense_telemetry::events::NAMES
+            .iter()
+            .map(|(n, b)| format!("{n}={b}"))
+            .collect();
+        text_attr(root, "events", &names.join(","))?;
         text_attr(root, "experiment", &info.experiment)?;
         text_attr(root, "software_version", &info.software_version)?;
         text_attr(root, "recorder_version", env!("CARGO_PKG_VERSION"))?;
@@ -224,7 +230,11 @@ impl Hdf5Recorder {
             }
             .map_err(wrap("create dataset"))?;
             if i == 3 {
-                text_attr(&ds, "names", "off,observe,control,fault")?;
+                let modes: Vec<&str> = selfsense_telemetry::Mode::ALL
+                    .iter()
+                    .map(|m| m.as_str())
+                    .collect();
+                text_attr(&ds, "names", &modes.join(","))?;
             }
             datasets.push(ds);
         }

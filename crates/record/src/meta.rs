@@ -33,6 +33,12 @@ pub struct RecordingMeta {
     pub format: String,
     /// The CSV's columns, in order (the telemetry `COLUMNS`).
     pub columns: Vec<String>,
+    /// The `mode` column's names, by code (HDF5 stores the code).
+    #[serde(default)]
+    pub modes: Vec<String>,
+    /// The `events` column's bits by name (`selfsense_telemetry::events::NAMES`).
+    #[serde(default)]
+    pub events: std::collections::BTreeMap<String, u32>,
     /// Experiment or session name.
     pub experiment: String,
     /// Version of the recording program.

@@ -5,7 +5,7 @@ use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime};
 
-use selfsense_telemetry::{Frame, COLUMNS};
+use selfsense_telemetry::{events, Frame, Mode, COLUMNS};
 
 use crate::format::{push_f64, push_u64, utc_rfc3339};
 use crate::meta::{RecordingInfo, RecordingMeta, FORMAT_CSV};
@@ -203,6 +203,11 @@ impl CsvRecorder {
         let meta = RecordingMeta {
             format: FORMAT_CSV.to_owned(),
             columns: COLUMNS.iter().map(|c| (*c).to_owned()).collect(),
+            modes: Mode::ALL.iter().map(|m| m.as_str().to_owned()).collect(),
+            events: events::NAMES
+                .iter()
+                .map(|(n, b)| ((*n).to_owned(), *b))
+                .collect(),
             experiment: info.experiment.clone(),
             software_version: info.software_version.clone(),
             recorder_version: env!("CARGO_PKG_VERSION").to_owned(),

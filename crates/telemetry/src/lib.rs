@@ -49,6 +49,9 @@ pub enum Mode {
 }
 
 impl Mode {
+    /// Every mode, by code (`Mode::ALL[m as usize] == m`).
+    pub const ALL: [Mode; 4] = [Mode::Off, Mode::Observe, Mode::Control, Mode::Fault];
+
     /// The name used in recordings and on the CLI.
     pub const fn as_str(self) -> &'static str {
         match self {
@@ -150,6 +153,28 @@ pub mod events {
     /// against U in contact, y_hat farther from the model's free displacement than the
     /// maximum force explains, or |F_hat| past a plausible force); the channel faults.
     pub const RUNAWAY_GUARD: u32 = 1 << 16;
+
+    /// Every bit with its name, as recordings' sidecars carry them (`events` of
+    /// `.meta.json`) for readers in other languages: one table, here.
+    pub const NAMES: &[(&str, u32)] = &[
+        ("clamped", CLAMPED),
+        ("slew_limited", SLEW_LIMITED),
+        ("non_finite", NON_FINITE),
+        ("contact", CONTACT),
+        ("bridging", BRIDGING),
+        ("uo_at_rail", UO_AT_RAIL),
+        ("reset_relay", RESET_RELAY),
+        ("io_read_error", IO_READ_ERROR),
+        ("io_write_error", IO_WRITE_ERROR),
+        ("overrun", OVERRUN),
+        ("mode_change", MODE_CHANGE),
+        ("force_limit", FORCE_LIMIT),
+        ("ramping_down", RAMPING_DOWN),
+        ("auto_reset", AUTO_RESET),
+        ("uo_stuck", UO_STUCK),
+        ("bridging_timeout", BRIDGING_TIMEOUT),
+        ("runaway_guard", RUNAWAY_GUARD),
+    ];
 }
 
 /// One channel's record of one tick. `Copy`, fixed size, no heap.
@@ -230,6 +255,28 @@ pub const COLUMNS: [&str; 14] = [
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_mode_is_at_its_code() {
+        for (i, m) in Mode::ALL.iter().enumerate() {
+            assert_eq!(*m as usize, i);
+        }
+    }
+
+    #[test]
+    fn the_event_names_cover_every_bit_once() {
+        let mut all = 0u32;
+        for (i, (name, bit)) in events::NAMES.iter().enumerate() {
+            assert_eq!(bit.count_ones(), 1, "{name}");
+            assert_eq!(
+                *bit,
+                1 << i,
+                "{name}: the table is in bit order, without gaps"
+            );
+            assert_eq!(all & bit, 0, "{name} twice");
+            all |= bit;
+        }
+    }
 
     #[test]
     fn modes_round_trip_by_name() {

@@ -41,7 +41,6 @@ from .payloads import (
     WatchChannel,
 )
 from .recording import (
-    EVENTS,
     MODES,
     DroppedFramesError,
     DroppedFramesWarning,
@@ -66,7 +65,6 @@ __version__ = "0.1.0"
 
 __all__ = [
     "DEFAULT_SOCKET",
-    "EVENTS",
     "MODES",
     "CalibrationParameter",
     "CalibrationState",

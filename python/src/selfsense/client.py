@@ -25,7 +25,9 @@ import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
+
+_C = TypeVar("_C", bound="Closing")
 
 from . import units
 from .payloads import (
@@ -39,6 +41,25 @@ from .payloads import (
     build,
 )
 from .units import Dimension, Value
+
+
+class Closing:
+    """A context manager whose exit calls ``close()`` (the client, a watch stream, the
+    simulated daemon)."""
+
+    def close(self) -> None:
+        """Release what the object holds."""
+
+    def __enter__(self: _C) -> _C:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
 
 __all__ = [
     "DEFAULT_SOCKET",
@@ -192,7 +213,7 @@ def _error(msg: Mapping[str, Any], command: str | None) -> DaemonError:
     return DaemonError(str(body.get("code", "unknown")), str(body.get("message", "")), command)
 
 
-class Client:
+class Client(Closing):
     """A connection to ``selfsensed``; a context manager (``with Client() as c:``).
 
     ``socket``: the daemon's socket path; default ``$SELFSENSE_SOCKET``, else
@@ -218,17 +239,6 @@ class Client:
         """Seconds to wait for an answer."""
         self._next_id = 1
         self._conn: _Connection | None = _Connection(self.socket, timeout)
-
-    def __enter__(self) -> Client:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def close(self) -> None:
         """Close the connection (a later request opens a new one)."""
@@ -438,7 +448,7 @@ class Client:
         return self.wait_status(lambda s: (s.ticks or 0) >= target, timeout)
 
 
-class Watch(Iterator[Frame]):
+class Watch(Closing, Iterator[Frame]):
     """A stream of watch frames on its own connection (see :meth:`Client.watch`)."""
 
     def __init__(
@@ -494,17 +504,6 @@ class Watch(Iterator[Frame]):
         if self._conn is not None:
             self._conn.close()
             self._conn = None
-
-    def __enter__(self) -> Watch:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __del__(self) -> None:
         self.close()

@@ -24,7 +24,7 @@ column          unit     what
 ``dropped``     --       frames lost just before this row (uint32)
 ``events``      --       the event bits (uint32), decoded into the columns below
 ``contact``     --       the observer's contact state, ``free`` or ``contact`` (categorical)
-``ev_<name>``   --       one boolean column per bit of :data:`EVENTS` (``ev_clamped``, ...)
+``ev_<name>``   --       one boolean column per bit of ``Recording.events`` (``ev_clamped``, ...)
 ==============  =======  ============================================================
 
 Dropped frames (a full telemetry ring or a writer error) are gaps in the data: the loader
@@ -47,9 +47,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = [
-    "COLUMNS",
     "MODES",
-    "EVENTS",
     "Recording",
     "DroppedFramesError",
     "DroppedFramesWarning",
@@ -57,71 +55,16 @@ __all__ = [
     "load_recording",
 ]
 
-COLUMNS = (
-    "tick",
-    "t_s",
-    "channel",
-    "mode",
-    "y_ref_m",
-    "u_v",
-    "uo_v",
-    "y_hat_m",
-    "f_hat_n",
-    "y_hat_qs_m",
-    "y_true_m",
-    "f_true_n",
-    "dropped",
-    "events",
-)
-"""The recording's columns, in order (``selfsense_telemetry::COLUMNS``)."""
-
 MODES = ("off", "observe", "control", "fault")
-"""The mode names; in HDF5 ``mode`` is their index (``selfsense_telemetry::Mode``)."""
+"""The mode names by code, as a recording's sidecar lists them (``modes``; in HDF5 the
+``mode`` dataset's ``names``), here for recordings written before the sidecar had them."""
 
-EVENTS = {
-    "clamped": 1 << 0,
-    "slew_limited": 1 << 1,
-    "non_finite": 1 << 2,
-    "contact": 1 << 3,
-    "bridging": 1 << 4,
-    "uo_at_rail": 1 << 5,
-    "reset_relay": 1 << 6,
-    "io_read_error": 1 << 7,
-    "io_write_error": 1 << 8,
-    "overrun": 1 << 9,
-    "mode_change": 1 << 10,
-    "force_limit": 1 << 11,
-    "ramping_down": 1 << 12,
-    "auto_reset": 1 << 13,
-    "uo_stuck": 1 << 14,
-    "bridging_timeout": 1 << 15,
-    "runaway_guard": 1 << 16,
-}
-"""The event bits of the ``events`` column (``selfsense_telemetry::events``): clamped to
-``u_max_v``, slew-limited, non-finite estimate or output, in contact, bridging a reset or a
-railed sample, U_o at the rail, reset relay closed, HAL read / write error, overrun, mode
-change, force limit, ramping down to 0 V, automatic charge-amp reset, U_o stuck, bridging
-too long, runaway guard."""
+_INTEGERS = {"tick": "uint64", "channel": "uint8", "dropped": "uint32", "events": "uint32"}
+"""The integer columns and their types; ``mode`` is text (a category); every other column
+of a recording is a float in SI units (the names say which: ``_m``, ``_v``, ``_n``, ``_s``)."""
 
-_FLOATS = (
-    "t_s",
-    "y_ref_m",
-    "u_v",
-    "uo_v",
-    "y_hat_m",
-    "f_hat_n",
-    "y_hat_qs_m",
-    "y_true_m",
-    "f_true_n",
-)
-_CSV_DTYPES = {
-    "tick": "uint64",
-    "channel": "uint8",
-    "mode": "category",
-    "dropped": "uint32",
-    "events": "uint32",
-    **{c: "float64" for c in _FLOATS},
-}
+_REQUIRED = ("tick", "t_s", "channel", "mode", "u_v", "uo_v", "y_hat_m", "f_hat_n", "events")
+"""The columns the loader needs; the rest are taken as the recording names them."""
 
 
 class DroppedFramesWarning(UserWarning):
@@ -132,9 +75,10 @@ class DroppedFramesError(ValueError):
     """A recording has gaps and ``on_dropped="raise"`` was asked for."""
 
 
-def decode_events(bits: int) -> list[str]:
-    """The names of the event bits set in ``bits``, e.g. ``['contact', 'force_limit']``."""
-    return [name for name, bit in EVENTS.items() if bits & bit]
+def decode_events(bits: int, events: dict[str, int]) -> list[str]:
+    """The names of the event bits set in ``bits``, e.g. ``['contact', 'force_limit']``, by
+    a recording's table (``Recording.events``)."""
+    return [name for name, bit in events.items() if bits & bit]
 
 
 @dataclass
@@ -149,6 +93,9 @@ class Recording:
     """Frames lost in the recording (gaps); see the module's docstring."""
     warnings: list[str] = field(default_factory=list)
     """What the loader noticed: a cut last line, an incomplete sidecar, dropped frames."""
+    events: dict[str, int] = field(default_factory=dict)
+    """The ``events`` column's bits by name, from the recording itself (its sidecar's
+    ``events``, the HDF5 root attribute ``events``): the writer's table, not a copy."""
 
     @property
     def sample_rate_hz(self) -> float:
@@ -188,11 +135,18 @@ def load_recording(
     else:
         df = _read_csv(p, notes)
         meta = _read_sidecar(p, notes)
-    bad = set(df["mode"].cat.categories) - set(MODES)
+    modes = tuple(meta.get("modes") or MODES)
+    bad = set(df["mode"].cat.categories) - set(modes)
     if bad:
-        raise ValueError(f"{p}: unknown mode(s) {sorted(bad)}: this loader knows {MODES}")
-    df["mode"] = df["mode"].cat.set_categories(MODES)
-    _decode(df)
+        raise ValueError(f"{p}: unknown mode(s) {sorted(bad)}: the recording knows {modes}")
+    df["mode"] = df["mode"].cat.set_categories(modes)
+    events = _event_table(meta)
+    if not events:
+        notes.append(
+            f"{p}: its sidecar has no event table (a recording older than the table): the "
+            "events column is left undecoded"
+        )
+    _decode(df, events)
     if meta.get("complete"):
         dropped = int(meta.get("dropped_frames", 0))
     else:
@@ -207,7 +161,9 @@ def load_recording(
             raise DroppedFramesError(msg)
         warnings.warn(msg, DroppedFramesWarning, stacklevel=2)
         notes.append(msg)
-    return Recording(path=p, data=df, meta=meta, dropped_frames=dropped, warnings=notes)
+    return Recording(
+        path=p, data=df, meta=meta, dropped_frames=dropped, warnings=notes, events=events
+    )
 
 
 def _read_csv(p: Path, notes: list[str]) -> pd.DataFrame:
@@ -226,9 +182,13 @@ def _read_csv(p: Path, notes: list[str]) -> pd.DataFrame:
             data = f.read()
             source = io.BytesIO(data[: data.rfind(b"\n") + 1])
             notes.append(f"{p}: last line truncated (crash?): skipped")
-    df = pd.read_csv(source, dtype=_CSV_DTYPES, float_precision="round_trip")
-    if tuple(df.columns) != COLUMNS:
-        raise ValueError(f"{p}: columns {list(df.columns)} are not a recording's {list(COLUMNS)}")
+    with open(p, "rb") as f:
+        names = f.readline().decode("utf-8", "replace").strip().split(",")
+    missing = [c for c in _REQUIRED if c not in names]
+    if missing:
+        raise ValueError(f"{p}: columns {names} lack {missing}: not a selfsense recording")
+    dtypes = {c: _INTEGERS.get(c, "category" if c == "mode" else "float64") for c in names}
+    df = pd.read_csv(source, dtype=dtypes, float_precision="round_trip")
     return df
 
 
@@ -256,11 +216,19 @@ def _read_h5(p: Path) -> tuple[dict[str, Any], dict[str, Any]]:
 
     with h5py.File(p, "r") as f:
         meta = {k: _attr(v) for k, v in f.attrs.items()}
-        cols: dict[str, Any] = {c: f[c][()] for c in COLUMNS}
-        names = _attr(f["mode"].attrs.get("names", ",".join(MODES))).split(",")
-    meta["columns"] = meta.get("columns", ",".join(COLUMNS)).split(",")
+        if isinstance(meta.get("events"), str):
+            meta["events"] = {
+                n: int(b) for n, b in (kv.split("=") for kv in meta["events"].split(",") if kv)
+            }
+        names = _attr(f.attrs.get("columns", "")).split(",")
+        missing = [c for c in _REQUIRED if c not in names]
+        if missing:
+            raise ValueError(f"{p}: its columns attribute lacks {missing}: not a recording")
+        cols: dict[str, Any] = {c: f[c][()] for c in names}
+        modes = _attr(f["mode"].attrs.get("names", ",".join(MODES))).split(",")
+    meta["columns"] = names
     meta["complete"] = bool(meta.get("complete", False))
-    cols["mode"] = pd.Categorical.from_codes(cols["mode"].astype(np.int64), categories=names)
+    cols["mode"] = pd.Categorical.from_codes(cols["mode"].astype(np.int64), categories=modes)
     return cols, meta
 
 
@@ -273,12 +241,19 @@ def _attr(v: Any) -> Any:
     return v
 
 
-def _decode(df: pd.DataFrame) -> None:
-    """Adds ``contact`` and one ``ev_<name>`` column per event bit."""
+def _event_table(meta: dict[str, Any]) -> dict[str, int]:
+    """The recording's event bits by name (its sidecar's ``events``), empty if it has none."""
+    table = meta.get("events") or {}
+    return {str(k): int(v) for k, v in table.items()}
+
+
+def _decode(df: pd.DataFrame, events: dict[str, int]) -> None:
+    """Adds ``contact`` and one ``ev_<name>`` column per event bit of ``events``."""
     import pandas as pd
 
     ev = df["events"].to_numpy()
-    in_contact = (ev & EVENTS["contact"]) != 0
-    df["contact"] = pd.Categorical.from_codes(in_contact.astype("int8"), ["free", "contact"])
-    for name, bit in EVENTS.items():
+    if "contact" in events:
+        in_contact = (ev & events["contact"]) != 0
+        df["contact"] = pd.Categorical.from_codes(in_contact.astype("int8"), ["free", "contact"])
+    for name, bit in events.items():
         df[f"ev_{name}"] = (ev & bit) != 0

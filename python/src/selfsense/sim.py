@@ -19,9 +19,8 @@ import subprocess
 import tempfile
 import time
 from pathlib import Path
-from types import TracebackType
 
-from .client import Client
+from .client import Client, Closing
 
 __all__ = ["SimDaemon", "find_selfsensed"]
 
@@ -38,7 +37,7 @@ def find_selfsensed(binary: str | os.PathLike[str] | None = None) -> Path:
     return Path(candidate)
 
 
-class SimDaemon:
+class SimDaemon(Closing):
     """``selfsensed`` on the simulated plant in a temporary directory; a context manager.
 
     ``model``: the actuator model file (``config/paper-actuator.toml``), one channel per
@@ -144,15 +143,8 @@ class SimDaemon:
             self._tmp.cleanup()
             self._tmp = None
 
-    def __enter__(self) -> SimDaemon:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def close(self) -> None:
+        """Stop the daemon (the context manager's exit)."""
         self.stop()
 
 
