@@ -27,6 +27,16 @@ pub(crate) struct Charges {
 }
 
 pub(crate) fn charges(base: &ObserverParams, s: &Signals) -> Result<Charges, IdentifyError> {
+    charges_of(base, s, true)
+}
+
+/// As [`charges`], but `qp` is the measured charge `q` itself when `remove_leak_da` is false
+/// (the hold fit identifies the leakage and the absorption from it).
+pub(crate) fn charges_of(
+    base: &ObserverParams,
+    s: &Signals,
+    remove_leak_da: bool,
+) -> Result<Charges, IdentifyError> {
     let mut p = base.clone();
     p.ts_s = s.ts_s;
     p.hysteresis_thresholds_v = vec![0.0];
@@ -40,7 +50,11 @@ pub(crate) fn charges(base: &ObserverParams, s: &Signals) -> Result<Charges, Ide
     let mut any = false;
     for k in 0..s.len() {
         let e = so.step(s.u_v[k], s.uo_v[k]);
-        qp.push(e.q_c - e.leakage_c - e.q_da_c);
+        qp.push(if remove_leak_da {
+            e.q_c - e.leakage_c - e.q_da_c
+        } else {
+            e.q_c
+        });
         if s.invalid[k] {
             if any {
                 in_gap = true;
@@ -137,7 +151,7 @@ fn quasi_static(
     Ok(q.iter().map(|v| f.step(*v)).collect())
 }
 
-fn quality(data: &[f64], fit: &[f64]) -> Quality {
+pub(crate) fn quality(data: &[f64], fit: &[f64]) -> Quality {
     let n = data.len().max(1) as f64;
     let mean = data.iter().sum::<f64>() / n;
     let var = data.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n;
@@ -170,7 +184,7 @@ fn lag(u: &[f64], tau: f64, ts: f64) -> Vec<f64> {
 }
 
 /// The runs of constant value of `u`: (start, end, value).
-fn constant_runs(u: &[f64]) -> Vec<(usize, usize, f64)> {
+pub(crate) fn constant_runs(u: &[f64]) -> Vec<(usize, usize, f64)> {
     let mut runs = Vec::new();
     let mut a = 0;
     for k in 1..=u.len() {
@@ -184,7 +198,7 @@ fn constant_runs(u: &[f64]) -> Vec<(usize, usize, f64)> {
 
 /// Block means of [`lag`] over `blocks` (sorted, each inside one run), in closed form per
 /// run of constant input: within a run of value U from row s, x[s + j] = U + (x[s] - U) a^j.
-fn lag_block_means(
+pub(crate) fn lag_block_means(
     runs: &[(usize, usize, f64)],
     blocks: &[(usize, usize)],
     tau: f64,
@@ -213,7 +227,7 @@ fn lag_block_means(
 }
 
 /// Block means of `x` over the rows of `blocks` (start, end).
-fn block_means(x: &[f64], blocks: &[(usize, usize)]) -> Vec<f64> {
+pub(crate) fn block_means(x: &[f64], blocks: &[(usize, usize)]) -> Vec<f64> {
     blocks
         .iter()
         .map(|(a, b)| x[*a..*b].iter().sum::<f64>() / (b - a) as f64)
@@ -221,7 +235,7 @@ fn block_means(x: &[f64], blocks: &[(usize, usize)]) -> Vec<f64> {
 }
 
 /// Blocks of `len` rows inside runs of rows with the same `key` (`usize::MAX`: skip).
-fn blocks_by(key: &[usize], len: usize) -> Vec<(usize, usize, usize)> {
+pub(crate) fn blocks_by(key: &[usize], len: usize) -> Vec<(usize, usize, usize)> {
     let mut out = Vec::new();
     let mut k = 0;
     while k < key.len() {

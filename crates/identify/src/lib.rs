@@ -1,8 +1,14 @@
 //! Identification of the self-sensing actuator model from recordings (MODEL.md section 5):
 //! what `selfsense identify` runs. See `docs/identification.md` for the methods.
 //!
-//! Four recordings, each optional, each fitting what it allows:
+//! Five recordings, each optional, each fitting what it allows:
 //!
+//! - **hold** (long free holds at a few voltages, external displacement sensor): the
+//!   leakage resistance R_fp and the dielectric absorption k_DA, tau_DA, from the charge the
+//!   displacement does not explain: `q_s - alpha y = (1 / R_fp) integral U dt + k_DA / (1 +
+//!   tau_DA s) U + I_0 t + q_0` (actuator creep and hysteresis move the tip, so `alpha y`
+//!   takes them out). Fitted first: the other fits remove the leakage and absorption with
+//!   the identified values.
 //! - **creep** (a long voltage step, free): the creep `F_tfcr(s) = sum_j g_j / (tau_j s + 1)`
 //!   in C/V, from the slow part of the charge `q - L - Q_DA + C (H(s) - H(0)) U` (the
 //!   observer's own subtraction) with one free level per constant-voltage interval (that is
@@ -23,6 +29,7 @@
 
 mod data;
 mod fits;
+mod hold;
 pub mod linalg;
 pub mod lti;
 
@@ -68,6 +75,76 @@ pub struct Quality {
     pub max_abs: f64,
     /// Variance accounted for, percent: `100 (1 - var(residual) / var(data))`.
     pub vaf_percent: f64,
+}
+
+/// A fitted value and its standard error (from the linearised least-squares covariance, the
+/// residual's variance scaled for its lag-1 autocorrelation: a residual with more structure
+/// than that, a drift over minutes, makes it optimistic).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    /// The value.
+    pub value: f64,
+    /// Its standard error.
+    pub se: f64,
+}
+
+/// The hold fit: leakage and dielectric absorption.
+#[derive(Debug, Clone)]
+pub struct HoldFit {
+    /// Charge per displacement over the holds, C/m (a by-product: the step fit's alpha is
+    /// the one the model takes).
+    pub alpha_c_per_m: Estimate,
+    /// Leakage conductance 1 / R_fp, S.
+    pub leak_conductance_s: Estimate,
+    /// R_fp, ohm; None when the conductance is not three standard errors above zero.
+    pub r_leak_ohm: Option<f64>,
+    /// k_DA, C/V.
+    pub k_da_c_per_v: Estimate,
+    /// tau_DA, s (meaningless unless `da_detected`).
+    pub tau_da_s: Estimate,
+    /// Whether k_DA is three standard errors away from zero.
+    pub da_detected: bool,
+    /// A constant current into the charge amplifier's input (op-amp bias, an offset of the
+    /// HV amplifier's output through R_fp), A. Not part of the observer's model.
+    pub drift_current_a: Estimate,
+    /// Correlation coefficients of the estimates, pairwise, among alpha, 1/R_fp, k_DA,
+    /// tau_DA, I_0.
+    pub correlation: Vec<(&'static str, &'static str, f64)>,
+    /// Residual of the quasi-static charge (block means), C.
+    pub quality: Quality,
+    /// The leakage charge at the record's largest |integral U dt|, C.
+    pub leak_charge_c: f64,
+    /// The absorption's settled charge at the record's largest |U|, C.
+    pub da_charge_c: f64,
+    /// Constant-voltage holds in the record.
+    pub holds: usize,
+    /// Lag-1 autocorrelation of the block residuals (0 to 0.999; the standard errors
+    /// include its factor `sqrt((1 + rho) / (1 - rho))`).
+    pub residual_rho: f64,
+    /// Charge-amplifier resets stitched.
+    pub resets: usize,
+    /// Length of the record, s.
+    pub span_s: f64,
+}
+
+impl HoldFit {
+    /// The correlation coefficient of two estimates by name (`"1/R_fp"`, `"k_DA"`, ...).
+    pub fn corr(&self, a: &str, b: &str) -> Option<f64> {
+        self.correlation
+            .iter()
+            .find(|(x, y, _)| (*x == a && *y == b) || (*x == b && *y == a))
+            .map(|(_, _, r)| *r)
+    }
+
+    /// The largest |correlation| between two of 1/R_fp, k_DA, tau_DA and I_0, with the pair.
+    pub fn worst_correlation(&self) -> (&'static str, &'static str, f64) {
+        self.correlation
+            .iter()
+            .filter(|(a, b, _)| *a != "alpha" && *b != "alpha")
+            .copied()
+            .max_by(|x, y| x.2.abs().total_cmp(&y.2.abs()))
+            .unwrap_or(("", "", f64::NAN))
+    }
 }
 
 /// The creep fit.
@@ -175,6 +252,10 @@ pub struct Options {
     /// Orders of H's numerator and denominator (real roots only are usual); None: the base
     /// model's (3+0 / 3+0).
     pub h_orders: Option<(Order, Order)>,
+    /// Time left out after each voltage change in the hold record, s. Default 0.5.
+    pub hold_settle_s: f64,
+    /// Block length of the hold fit, s. Default 0.1.
+    pub hold_block_s: f64,
 }
 
 impl Default for Options {
@@ -187,6 +268,8 @@ impl Default for Options {
             creep_settle_s: 0.5,
             d_orders: None,
             h_orders: None,
+            hold_settle_s: 0.5,
+            hold_block_s: 0.1,
         }
     }
 }
@@ -194,6 +277,8 @@ impl Default for Options {
 /// The recordings of one identification (any subset).
 #[derive(Debug, Clone, Default)]
 pub struct Recordings {
+    /// Long holds at a few voltages, free, with a displacement column.
+    pub hold: Option<Signals>,
     /// Steps or PRBS, free, with a displacement column.
     pub step: Option<Signals>,
     /// Slow triangular sweep with minor loops, free.
@@ -208,8 +293,11 @@ pub struct Recordings {
 /// Everything identified.
 #[derive(Debug, Clone)]
 pub struct Identified {
-    /// The base model the charge was computed with.
+    /// The base model (the report compares with it). The other fits computed the charge
+    /// with its values, the leakage and absorption replaced by the hold fit's.
     pub base: ObserverParams,
+    /// From the hold record.
+    pub hold: Option<HoldFit>,
     /// From the step record.
     pub step: Option<StepFit>,
     /// From the sweep.
@@ -230,10 +318,11 @@ pub fn load_base_model(path: &std::path::Path) -> Result<ObserverParams, Identif
 }
 
 /// Runs every fit the recordings allow. `base` gives what is not identified here (C, C_r,
-/// R_fp, k_DA, tau_DA, the initial D and H, the discretisations): the leakage, dielectric
-/// absorption and H dynamics are removed from the charge with its values.
+/// the initial D and H, the discretisations; R_fp, k_DA, tau_DA without a hold record): the
+/// leakage, dielectric absorption and H dynamics are removed from the charge with its values
+/// (the leakage and absorption with the hold fit's when there is one).
 pub fn identify(
-    base: &ObserverParams,
+    base_model: &ObserverParams,
     rec: &Recordings,
     opts: &Options,
 ) -> Result<Identified, IdentifyError> {
@@ -249,7 +338,48 @@ pub fn identify(
             opts.creep_terms
         )));
     }
+    if !(opts.hold_settle_s >= 0.0 && opts.hold_block_s > 0.0) {
+        return Err(IdentifyError::Fit(format!(
+            "hold_settle_s = {}, hold_block_s = {}: use >= 0 and > 0",
+            opts.hold_settle_s, opts.hold_block_s
+        )));
+    }
     let mut notes = Vec::new();
+    let hold = match &rec.hold {
+        Some(s) => {
+            let c = fits::charges_of(base_model, s, false)?;
+            Some(hold::fit_hold(
+                s,
+                &c,
+                opts.hold_settle_s,
+                opts.hold_block_s,
+            )?)
+        }
+        None => None,
+    };
+    let mut base_eff = base_model.clone();
+    match &hold {
+        Some(h) => {
+            apply_hold(&mut base_eff, h);
+            if h.r_leak_ohm.is_none() {
+                notes.push(format!(
+                    "hold: no leakage three standard errors above zero (1/R_fp = {:.3e} +/- {:.1e} S): R_fp kept from the base model",
+                    h.leak_conductance_s.value, h.leak_conductance_s.se
+                ));
+            }
+            if !h.da_detected {
+                notes.push(format!(
+                    "hold: no dielectric absorption three standard errors away from zero (k_DA = {:.3e} +/- {:.1e} C/V): tau_DA kept from the base model",
+                    h.k_da_c_per_v.value, h.k_da_c_per_v.se
+                ));
+            }
+        }
+        None => notes.push(
+            "no hold record: R_fp, k_DA and tau_DA taken from the base model unchecked (an error there goes into the creep fit)"
+                .into(),
+        ),
+    }
+    let base = &base_eff;
     let creep = match &rec.creep {
         Some(s) => {
             let c = fits::charges(base, s)?;
@@ -310,13 +440,26 @@ pub fn identify(
         None => None,
     };
     Ok(Identified {
-        base: base.clone(),
+        base: base_model.clone(),
+        hold,
         step,
         hysteresis,
         creep,
         force,
         notes,
     })
+}
+
+/// The hold fit's leakage and absorption in `p` (each only where it was identified; k_DA
+/// always, as fitted).
+fn apply_hold(p: &mut ObserverParams, h: &HoldFit) {
+    if let Some(r) = h.r_leak_ohm {
+        p.r_leak_ohm = r;
+    }
+    p.k_da_c_per_v = h.k_da_c_per_v.value;
+    if h.da_detected {
+        p.tau_da_s = h.tau_da_s.value;
+    }
 }
 
 /// Truncates or extends the root lists of `m` to the requested orders.
@@ -537,9 +680,13 @@ fn quality_line(q: &Quality, unit: &str, scale: f64) -> String {
 
 impl Identified {
     /// The observer parameters of `base` with every identified value in place. D, H, d_p,
-    /// s_p, alpha and beta only if `all` (the hysteresis and the creep always).
+    /// s_p, alpha and beta only if `all` (the hysteresis, the creep, the leakage and the
+    /// absorption always).
     pub fn apply(&self, base: &ObserverParams, all: bool) -> ObserverParams {
         let mut p = base.clone();
+        if let Some(h) = &self.hold {
+            apply_hold(&mut p, h);
+        }
         if let Some(h) = &self.hysteresis {
             p.hysteresis_thresholds_v = h.thresholds_v.clone();
             p.hysteresis_weights_c_per_v = h.weights_c_per_v.clone();
@@ -642,6 +789,7 @@ impl Identified {
                     num(if w.is_finite() { w } else { 3688.0 })
                 );
             }
+            self.hold_toml(&mut o);
             let h = &st.h;
             let _ = writeln!(o, "\n[charge_amp.transfer]");
             let _ = writeln!(
@@ -664,6 +812,9 @@ impl Identified {
             let _ = writeln!(o, "num = {}", factors(&h.num));
             let _ = writeln!(o, "den = {}", factors(&h.den));
             let _ = writeln!(o, "discretisation = \"tustin\"");
+        }
+        if step.is_none() {
+            self.hold_toml(&mut o);
         }
         if let Some(h) = &self.hysteresis {
             let alpha = self.base.alpha_c_per_m;
@@ -721,11 +872,148 @@ impl Identified {
         o
     }
 
+    /// The `[charge_amp]` section of the hold fit (C, C_r and the rails the base model's, so
+    /// that the section replaces the file's).
+    fn hold_toml(&self, o: &mut String) {
+        let Some(h) = &self.hold else { return };
+        let b = &self.base;
+        let _ = writeln!(o, "\n[charge_amp]");
+        let _ = writeln!(
+            o,
+            "# hold fit, {} holds over {:.0} s: charge residual {}",
+            h.holds,
+            h.span_s,
+            quality_line(&h.quality, "pC", 1e12)
+        );
+        let _ = writeln!(
+            o,
+            "# 1/R_fp = {:.5e} +/- {:.2e} S (1 s.e.); leakage charge up to {:.3} nC",
+            h.leak_conductance_s.value,
+            h.leak_conductance_s.se,
+            h.leak_charge_c * 1e9
+        );
+        let _ = writeln!(
+            o,
+            "# k_DA = {:.5e} +/- {:.2e} C/V, tau_DA = {:.4} +/- {:.3} s; absorption up to {:.3} nC",
+            h.k_da_c_per_v.value,
+            h.k_da_c_per_v.se,
+            h.tau_da_s.value,
+            h.tau_da_s.se,
+            h.da_charge_c * 1e9
+        );
+        let (wa, wb, wr) = h.worst_correlation();
+        let _ = writeln!(
+            o,
+            "# largest correlation {wa} / {wb}: {wr:.3}; constant input current {:.3} +/- {:.3} pA (not in the model)",
+            h.drift_current_a.value * 1e12,
+            h.drift_current_a.se * 1e12
+        );
+        let _ = writeln!(o, "# C, C_r and rail_v: the base model's (not identified)");
+        let _ = writeln!(o, "c_feedback_f = {}", num(b.c_feedback_f));
+        let _ = writeln!(o, "c_reference_f = {}", num(b.c_reference_f));
+        match h.r_leak_ohm {
+            Some(r) => {
+                let _ = writeln!(o, "r_leak_ohm = {}", num(round_sig(r, 6)));
+            }
+            None => {
+                let _ = writeln!(
+                    o,
+                    "r_leak_ohm = {}  # base model: no leakage identified",
+                    num(b.r_leak_ohm)
+                );
+            }
+        }
+        let _ = writeln!(
+            o,
+            "k_da_c_per_v = {}",
+            num(round_sig(h.k_da_c_per_v.value, 6))
+        );
+        if h.da_detected {
+            let _ = writeln!(o, "tau_da_s = {}", num(round_sig(h.tau_da_s.value, 6)));
+        } else {
+            let _ = writeln!(
+                o,
+                "tau_da_s = {}  # base model: no absorption identified",
+                num(b.tau_da_s)
+            );
+        }
+        let _ = writeln!(o, "rail_v = {}", num(b.rail_v));
+    }
+
     /// A human-readable report: every identified value, its fit quality, and the base
     /// model's value beside it.
     pub fn report(&self) -> String {
         let b = &self.base;
         let mut o = String::new();
+        if let Some(h) = &self.hold {
+            let pct = |e: &Estimate| 100.0 * e.se / e.value.abs();
+            let _ = writeln!(
+                o,
+                "hold: {} holds over {:.0} s, {} resets stitched",
+                h.holds, h.span_s, h.resets
+            );
+            let _ = writeln!(
+                o,
+                "  charge {} (as displacement: rms {:.3} nm), lag-1 autocorrelation {:.3}",
+                quality_line(&h.quality, "pC", 1e12),
+                h.quality.rms / b.alpha_c_per_m * 1e9,
+                h.residual_rho
+            );
+            match h.r_leak_ohm {
+                Some(r) => {
+                    let _ = writeln!(
+                        o,
+                        "  R_fp = {:.5e} ohm +/- {:.3} % (base {:.5e}); leakage charge up to {:.3} nC",
+                        r,
+                        pct(&h.leak_conductance_s),
+                        b.r_leak_ohm,
+                        h.leak_charge_c * 1e9
+                    );
+                }
+                None => {
+                    let _ = writeln!(
+                        o,
+                        "  R_fp not identified: 1/R_fp = {:.3e} +/- {:.1e} S (base {:.5e} ohm kept)",
+                        h.leak_conductance_s.value, h.leak_conductance_s.se, b.r_leak_ohm
+                    );
+                }
+            }
+            let _ = writeln!(
+                o,
+                "  k_DA = {:.5e} C/V +/- {:.3} % (base {:.5e}); absorption up to {:.3} nC",
+                h.k_da_c_per_v.value,
+                pct(&h.k_da_c_per_v),
+                b.k_da_c_per_v,
+                h.da_charge_c * 1e9
+            );
+            if h.da_detected {
+                let _ = writeln!(
+                    o,
+                    "  tau_DA = {:.4} s +/- {:.3} % (base {:.4})",
+                    h.tau_da_s.value,
+                    pct(&h.tau_da_s),
+                    b.tau_da_s
+                );
+            } else {
+                let _ = writeln!(
+                    o,
+                    "  tau_DA not identified (no absorption): base {:.4} s kept",
+                    b.tau_da_s
+                );
+            }
+            let _ = writeln!(
+                o,
+                "  alpha on the holds = {:.6e} C/m +/- {:.2e} (base {:.6e})",
+                h.alpha_c_per_m.value, h.alpha_c_per_m.se, b.alpha_c_per_m
+            );
+            let (wa, wb, wr) = h.worst_correlation();
+            let _ = writeln!(
+                o,
+                "  constant input current {:.3} +/- {:.3} pA (not in the model); largest correlation {wa} / {wb}: {wr:.3}",
+                h.drift_current_a.value * 1e12,
+                h.drift_current_a.se * 1e12
+            );
+        }
         if let Some(st) = &self.step {
             let _ = writeln!(o, "step:");
             if let Some(d) = &st.d {

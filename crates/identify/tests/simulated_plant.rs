@@ -135,6 +135,7 @@ fn identified_parameters_match_the_plant_truth_and_the_observer_meets_the_paper(
     .plan
     .observer;
     let rec = Recordings {
+        hold: None,
         step: Some(record("step", 10000.0, STEP)),
         sweep: Some(record("sweep", 2000.0, SWEEP)),
         creep: Some(record("creep", 2000.0, CREEP)),
