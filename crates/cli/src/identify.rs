@@ -6,10 +6,15 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use selfsense_identify::{identify, load_base_model, Options, Order, Recordings, Signals};
 
-/// Identify d_p, D(s), H(s), s_p, beta, the Prandtl-Ishlinskii hysteresis and the creep from
-/// recordings (any subset); print the fit quality and write the config sections.
+/// Identify d_p, D(s), H(s), s_p, beta, the Prandtl-Ishlinskii hysteresis, the creep, the
+/// leakage resistance and the dielectric absorption from recordings (any subset); print the
+/// fit quality and write the config sections.
 #[derive(Debug, clap::Args)]
 pub struct IdentifyArgs {
+    /// Long voltage holds in free conditions with an external displacement column
+    /// (identify-hold): R_fp, k_DA, tau_DA. The other fits then use these values.
+    #[arg(long)]
+    pub hold: Option<PathBuf>,
     /// Voltage steps (or a PRBS) in free conditions with an external displacement column
     /// (identify-step): D(s), H(s), alpha, d_p. A recording .csv or its directory.
     #[arg(long)]
@@ -24,8 +29,8 @@ pub struct IdentifyArgs {
     /// (identify-force): s_p and beta.
     #[arg(long)]
     pub force: Option<PathBuf>,
-    /// The actuator model whose circuit values (C, C_r, R_fp, k_DA, tau_DA, H's
-    /// discretisation) compute the charge, and whose D and H start the fits.
+    /// The actuator model whose circuit values (C, C_r, H's discretisation; R_fp, k_DA,
+    /// tau_DA without --hold) compute the charge, and whose D and H start the fits.
     #[arg(long, default_value = "config/paper-actuator.toml")]
     pub model: PathBuf,
     /// Number of plays of the hysteresis, the linear (r = 0) one included.
@@ -78,8 +83,13 @@ fn read(path: &Option<PathBuf>) -> Result<Option<Signals>> {
 
 /// Runs `selfsense identify`.
 pub fn run(args: &IdentifyArgs) -> Result<()> {
-    if args.step.is_none() && args.sweep.is_none() && args.creep.is_none() && args.force.is_none() {
-        bail!("give at least one of --step, --sweep, --creep, --force");
+    if args.hold.is_none()
+        && args.step.is_none()
+        && args.sweep.is_none()
+        && args.creep.is_none()
+        && args.force.is_none()
+    {
+        bail!("give at least one of --hold, --step, --sweep, --creep, --force");
     }
     let base = load_base_model(&args.model)?;
     let opts = Options {
@@ -92,6 +102,7 @@ pub fn run(args: &IdentifyArgs) -> Result<()> {
         ..Options::default()
     };
     let rec = Recordings {
+        hold: read(&args.hold)?,
         step: read(&args.step)?,
         sweep: read(&args.sweep)?,
         creep: read(&args.creep)?,
@@ -119,6 +130,7 @@ fn write(p: &Path, text: &str) -> Result<()> {
 fn command_line(args: &IdentifyArgs) -> String {
     let mut s = String::from("selfsense identify");
     for (flag, v) in [
+        ("--hold", &args.hold),
         ("--step", &args.step),
         ("--sweep", &args.sweep),
         ("--creep", &args.creep),

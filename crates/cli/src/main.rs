@@ -55,8 +55,9 @@ enum Cmd {
         out: Option<PathBuf>,
     },
     /// Identify the self-sensing parameters (d_p and D, H, s_p, beta, the Prandtl-Ishlinskii
-    /// weights, the creep) from recordings of the identify-* experiments, and write the
-    /// model sections in the config's form.
+    /// weights, the creep, the leakage R_fp and the dielectric absorption k_DA, tau_DA) from
+    /// recordings of the identify-* experiments, and write the model sections in the
+    /// config's form.
     Identify(identify::IdentifyArgs),
     /// Mixed-sensitivity H-infinity synthesis (Glover-Doyle, gamma bisection) for the
     /// model's plant d_p D(s): prints gamma, poles, zeros, margins, step metrics, and the
