@@ -11,7 +11,9 @@
 use std::path::PathBuf;
 
 use selfsense_experiment::Experiment;
-use selfsense_identify::{identify, HoldFit, IdentifyError, Options, Recordings, Signals};
+use selfsense_identify::{
+    identify, HoldFit, Identified, IdentifyError, Options, Recordings, Signals,
+};
 use selfsense_observer::ObserverParams;
 use selfsense_telemetry::Frame;
 
@@ -71,7 +73,7 @@ fn paper_record() -> Signals {
     REC.get_or_init(|| hold_record("")).clone()
 }
 
-fn fit(s: Signals) -> HoldFit {
+fn identify_hold(s: Signals) -> Identified {
     let rec = Recordings {
         hold: Some(s),
         ..Default::default()
@@ -80,7 +82,11 @@ fn fit(s: Signals) -> HoldFit {
     let id = identify(&base(), &rec, &Options::default()).unwrap();
     eprintln!("identified in {:.1} s", t0.elapsed().as_secs_f64());
     eprintln!("{}", id.report());
-    id.hold.unwrap()
+    id
+}
+
+fn fit(s: Signals) -> HoldFit {
+    identify_hold(s).hold.unwrap()
 }
 
 fn rel(a: f64, b: f64) -> f64 {
@@ -110,10 +116,42 @@ fn check(h: &HoldFit, r: f64, k: f64, tau: f64) {
     );
 }
 
+/// Also: the `[charge_amp]` section written is a complete replacement of the model file's
+/// (every key but the transfer function), and the config accepts its values.
 #[test]
 fn the_paper_plant() {
-    let h = fit(paper_record());
+    let id = identify_hold(paper_record());
+    let h = id.hold.clone().unwrap();
     check(&h, R_FP, K_DA, TAU_DA);
+    let text = id.to_toml();
+    let tree: toml::Table = toml::from_str(&text).unwrap();
+    let section = tree["charge_amp"].as_table().unwrap();
+    let model_path =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/paper-actuator.toml");
+    let model: toml::Table =
+        toml::from_str(&std::fs::read_to_string(&model_path).unwrap()).unwrap();
+    let mut keys: Vec<&String> = model["charge_amp"]
+        .as_table()
+        .unwrap()
+        .keys()
+        .filter(|k| *k != "transfer")
+        .collect();
+    let mut written: Vec<&String> = section.keys().collect();
+    keys.sort();
+    written.sort();
+    assert_eq!(keys, written);
+    let overrides: Vec<String> = section
+        .iter()
+        .map(|(k, v)| format!("charge_amp.{k}={v}"))
+        .collect();
+    let plan = selfsense_config::load_actuator(&model_path, &overrides).unwrap();
+    let o = plan.observer;
+    assert!(rel(o.r_leak_ohm, h.r_leak_ohm.unwrap()) < 1e-5);
+    assert!(rel(o.k_da_c_per_v, h.k_da_c_per_v.value) < 1e-5);
+    assert!(rel(o.tau_da_s, h.tau_da_s.value) < 1e-5);
+    let applied = id.apply(&base(), false);
+    assert_eq!(applied.r_leak_ohm, h.r_leak_ohm.unwrap());
+    assert_eq!(applied.tau_da_s, h.tau_da_s.value);
     // The charge residual is the ADC noise and the DAC's quantisation (the recorded U is
     // the command; the piezo gets the nearest code, C_r x up to 3 mV).
     assert!(h.quality.rms < 30e-12, "{} C rms", h.quality.rms);
