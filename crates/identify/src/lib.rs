@@ -1006,13 +1006,18 @@ impl Identified {
                 "  alpha on the holds = {:.6e} C/m +/- {:.2e} (base {:.6e})",
                 h.alpha_c_per_m.value, h.alpha_c_per_m.se, b.alpha_c_per_m
             );
-            let (wa, wb, wr) = h.worst_correlation();
             let _ = writeln!(
                 o,
-                "  constant input current {:.3} +/- {:.3} pA (not in the model); largest correlation {wa} / {wb}: {wr:.3}",
+                "  constant input current {:.3} +/- {:.3} pA (not in the model)",
                 h.drift_current_a.value * 1e12,
                 h.drift_current_a.se * 1e12
             );
+            let pairs: Vec<String> = h
+                .correlation
+                .iter()
+                .map(|(a, b, r)| format!("({a}, {b}) {r:.3}"))
+                .collect();
+            let _ = writeln!(o, "  correlations: {}", pairs.join(", "));
         }
         if let Some(st) = &self.step {
             let _ = writeln!(o, "step:");

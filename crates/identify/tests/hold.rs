@@ -6,7 +6,7 @@
 //! the same, so the fit sees 10 times fewer samples.
 //!
 //! Tolerances: R_fp and k_DA within 1 %, tau_DA within 2 %. Measured here: at most 0.15 %,
-//! 0.16 % and 0.27 % (the DAC's quantisation, docs/identification.md).
+//! 0.15 % and 0.27 % (the DAC's quantisation, docs/identification.md).
 
 use std::path::PathBuf;
 
@@ -230,8 +230,8 @@ fn leakage_30_pct_high_absorption_30_pct_faster_and_half_stronger() {
 }
 
 /// A creep with the absorption's own time constant, 3 % of the displacement (its charge,
-/// 20 nC at 40 V, is 74 % of the absorption's): the displacement sensor sees it, so it is not
-/// taken for absorption.
+/// 20.5 nC at 40 V, is 1.5 times the absorption's and of the opposite sign): the
+/// displacement sensor sees it, so it is not taken for absorption.
 #[test]
 fn creep_at_the_absorptions_time_constant_is_not_taken_for_absorption() {
     let h = fit(hold_record(
