@@ -30,9 +30,10 @@ pub struct IdentifyArgs {
     #[arg(long)]
     pub force: Option<PathBuf>,
     /// The actuator model whose circuit values (C, C_r, H's discretisation; R_fp, k_DA,
-    /// tau_DA without --hold) compute the charge, and whose D and H start the fits.
-    #[arg(long, default_value = "config/paper-actuator.toml")]
-    pub model: PathBuf,
+    /// tau_DA without --hold) compute the charge, and whose D and H start the fits
+    /// (default: $SELFSENSE_MODEL, else the shipped paper-actuator.toml, from any directory).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
     /// Number of plays of the hysteresis, the linear (r = 0) one included.
     #[arg(long, default_value_t = 15)]
     pub n_plays: usize,
@@ -56,6 +57,12 @@ pub struct IdentifyArgs {
     /// Write the config sections (TOML) here; default: standard output.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Put the identified sections into this model file in place of its own, keeping the
+    /// rest of the file and its comments (written atomically, after the result loads). It
+    /// may be the --model file itself: `cp config/paper-actuator.toml my-actuator.toml`,
+    /// then `--model my-actuator.toml --into my-actuator.toml`.
+    #[arg(long, value_name = "MODEL")]
+    pub into: Option<PathBuf>,
 }
 
 fn orders(text: &Option<String>, flag: &str) -> Result<Option<(Order, Order)>> {
@@ -91,7 +98,8 @@ pub fn run(args: &IdentifyArgs) -> Result<()> {
     {
         bail!("give at least one of --hold, --step, --sweep, --creep, --force");
     }
-    let base = load_base_model(&args.model)?;
+    let model = crate::paths::model_or_default(args.model.as_deref())?;
+    let base = load_base_model(&model)?;
     let opts = Options {
         n_plays: args.n_plays,
         threshold_span_v: args.threshold_span_v,
@@ -111,14 +119,22 @@ pub fn run(args: &IdentifyArgs) -> Result<()> {
     let id = identify(&base, &rec, &opts)?;
     eprint!("{}", id.report());
     let mut toml = String::new();
-    toml.push_str(&format!("# {}\n", command_line(args)));
+    toml.push_str(&format!("# {}\n", command_line(args, &model)));
     toml.push_str(&id.to_toml());
-    match &args.out {
-        Some(p) => {
-            write(p, &toml)?;
-            eprintln!("wrote {}", p.display());
-        }
-        None => print!("{toml}"),
+    if let Some(p) = &args.out {
+        write(p, &toml)?;
+        eprintln!("wrote {}", p.display());
+    }
+    if let Some(m) = &args.into {
+        let tables = crate::paths::write_into_model(m, &toml)?;
+        eprintln!(
+            "{}: [{}] replaced (the rest kept)",
+            m.display(),
+            tables.join("], [")
+        );
+    }
+    if args.out.is_none() && args.into.is_none() {
+        print!("{toml}");
     }
     Ok(())
 }
@@ -127,7 +143,7 @@ fn write(p: &Path, text: &str) -> Result<()> {
     std::fs::write(p, text).with_context(|| format!("cannot write {}", p.display()))
 }
 
-fn command_line(args: &IdentifyArgs) -> String {
+fn command_line(args: &IdentifyArgs, model: &Path) -> String {
     let mut s = String::from("selfsense identify");
     for (flag, v) in [
         ("--hold", &args.hold),
@@ -142,7 +158,7 @@ fn command_line(args: &IdentifyArgs) -> String {
     }
     s.push_str(&format!(
         " --model {} --n-plays {} --creep-terms {}",
-        args.model.display(),
+        model.display(),
         args.n_plays,
         args.creep_terms
     ));

@@ -11,6 +11,7 @@ use clap::{Parser, Subcommand};
 mod calibration;
 mod campaign;
 mod identify;
+mod paths;
 mod remote;
 mod replay;
 mod report;

@@ -8,9 +8,10 @@ use selfsense_synth::{synthesize, tf, SynthOptions, SynthProblem, Tf};
 /// Arguments of `selfsense synth`.
 #[derive(Debug, clap::Args)]
 pub struct SynthArgs {
-    /// The actuator model whose plant G = d_p D(s) is used (its piezo section).
-    #[arg(long, default_value = "config/paper-actuator.toml")]
-    pub config: PathBuf,
+    /// The actuator model whose plant G = d_p D(s) is used (its piezo section; default:
+    /// $SELFSENSE_MODEL, else the shipped paper-actuator.toml, from any directory).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Weight W1 on the error as `NUM/DEN`, polynomial coefficients highest power first,
     /// comma-separated (default: the paper's Eq. 39, `0.03,1/1,0.001`).
     #[arg(long, default_value = "0.03,1/1,0.001")]
@@ -60,7 +61,8 @@ fn parse_weight(text: &str, what: &str) -> Result<Tf> {
 
 /// Runs the synthesis and prints the report; writes the TOML section if asked.
 pub fn run(a: &SynthArgs) -> Result<()> {
-    let plan = selfsense_config::load_actuator(&a.config, &[])?;
+    let config = crate::paths::model_or_default(a.config.as_deref())?;
+    let plan = selfsense_config::load_actuator(&config, &[])?;
     let d = &plan.observer.dynamics.tf;
     let plant = tf(
         d.gain * plan.observer.d_p_m_per_v * 1e6,
@@ -90,17 +92,7 @@ pub fn run(a: &SynthArgs) -> Result<()> {
         println!("controller section written to {}", p.display());
     }
     if let Some(model) = &a.into {
-        let text = std::fs::read_to_string(model)
-            .with_context(|| format!("reading {}", model.display()))?;
-        let (new, _) = selfsense_config::edit::replace_tables(&text, &toml)
-            .with_context(|| format!("putting the controller into {}", model.display()))?;
-        selfsense_config::parse_actuator(model, &new, &[]).with_context(|| {
-            format!(
-                "{} with the new controller does not load (left unchanged)",
-                model.display()
-            )
-        })?;
-        selfsense_config::edit::write_atomically(model, &new)?;
+        crate::paths::write_into_model(model, &toml)?;
         println!(
             "[controller] of {} replaced (the rest kept)",
             model.display()
