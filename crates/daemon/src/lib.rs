@@ -26,6 +26,7 @@
 //! R6).
 #![forbid(unsafe_code)]
 
+pub mod calstate;
 pub mod config;
 pub mod logger;
 pub mod notify;

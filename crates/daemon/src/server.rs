@@ -1035,15 +1035,11 @@ fn channel_calibration(
         };
     };
     let s = p.state;
-    let parameters = (0..s.n)
-        .map(|i| CalibrationParameter {
-            name: if i < s.n_plays {
-                format!("play[{i}]")
-            } else if i < s.n_plays + s.n_lags {
-                format!("lag {} s", s.lags_s[i - s.n_plays])
-            } else {
-                "leakage".to_string()
-            },
+    let parameters = crate::calstate::state_names(&s)
+        .into_iter()
+        .enumerate()
+        .map(|(i, name)| CalibrationParameter {
+            name,
             value: s.theta[i],
             sd: s.sd[i],
         })
