@@ -192,7 +192,13 @@ mod tests {
         other[0].observer.calibration.as_mut().unwrap().lags_s.pop();
         let said = restore(&path, &mut other);
         assert!(said[0].contains("are not its model's"), "{said:?}");
-        assert!(other[0].observer.calibration.as_ref().unwrap().initial.is_empty());
+        assert!(other[0]
+            .observer
+            .calibration
+            .as_ref()
+            .unwrap()
+            .initial
+            .is_empty());
         // A corrupt file is reported, never fatal.
         std::fs::write(&path, "channel = 3\n").unwrap();
         let said = restore(&path, &mut p);

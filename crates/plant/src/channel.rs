@@ -275,6 +275,16 @@ impl Channel {
         &self.params
     }
 
+    /// The tip's compliance, m/N.
+    pub(crate) fn s_p(&self) -> f64 {
+        self.k.s_p
+    }
+
+    /// The contact the tip meets now.
+    pub(crate) fn contact(&self) -> Option<Contact> {
+        self.contact
+    }
+
     pub(crate) fn truth(&self) -> &ChannelTruth {
         &self.truth
     }
@@ -455,9 +465,9 @@ impl Channel {
                     ContactSide::Negative => y_free < c.y_c_m,
                 };
                 if touching {
-                    let sk = k.s_p * c.k_env_n_per_m;
-                    let y = (y_free + sk * c.y_c_m) / (1.0 + sk);
-                    (y, c.k_env_n_per_m * (y - c.y_c_m), true)
+                    let (d, f) = c.penetration((y_free - c.y_c_m).abs(), k.s_p);
+                    let sign = (y_free - c.y_c_m).signum();
+                    (c.y_c_m + sign * d, sign * f, true)
                 } else {
                     (y_free, 0.0, false)
                 }

@@ -61,14 +61,17 @@
 
 mod channel;
 mod lti;
+mod object;
 mod params;
 mod rng;
 
+pub use object::{ObjectParams, ObjectTruth, DROP_AFTER_S};
 pub use rng::Rng;
 
 use selfsense_hal::{Daq, ErrorKind, ErrorType, Inputs, Outputs, Truth, MAX_CHANNELS};
 
 use channel::Channel;
+use object::Object;
 pub use params::{
     BoucWenParams, ChargeAmpParams, Contact, ContactSide, CreepParams, DaqParams, FaultInjection,
     FaultWindow, HvAmpParams, HysteresisParams, MechanicsParams, NoiseBurst, PlantParams, Rail,
@@ -191,6 +194,7 @@ pub struct ChannelTruth {
 #[derive(Debug, Clone)]
 pub struct SimulatedPlant {
     channels: Vec<Channel>,
+    object: Option<Object>,
     ts_s: f64,
     tick: u64,
 }
@@ -224,6 +228,7 @@ impl SimulatedPlant {
         }
         Ok(Self {
             channels: built,
+            object: None,
             ts_s,
             tick: 0,
         })
@@ -275,6 +280,27 @@ impl SimulatedPlant {
         Ok(())
     }
 
+    /// Puts an object between two fingers (or removes it with `None`), from the next
+    /// exchange on: the fingers' own contacts are then the object's faces, moved with it
+    /// every tick (see [`ObjectParams`]). RT-safe: yes (allocates only to report an error).
+    pub fn set_object(&mut self, object: Option<ObjectParams>) -> Result<(), PlantError> {
+        if let Some(o) = &object {
+            o.validate("object", self.channels.len())?;
+        }
+        if let Some(old) = &self.object {
+            for f in old.p.fingers {
+                self.channels[f as usize].set_contact(None);
+            }
+        }
+        self.object = object.map(Object::new);
+        Ok(())
+    }
+
+    /// The object between the fingers at the last exchange, if there is one.
+    pub fn object_truth(&self) -> Option<&ObjectTruth> {
+        self.object.as_ref().map(Object::truth)
+    }
+
     /// Replaces the fault injection of `channel` (tick windows count from the first
     /// exchange). RT-safe: yes (allocates only to report an error).
     pub fn set_faults(&mut self, channel: usize, faults: FaultInjection) -> Result<(), PlantError> {
@@ -295,6 +321,9 @@ impl SimulatedPlant {
     pub fn reset(&mut self) {
         for (i, ch) in self.channels.iter_mut().enumerate() {
             ch.reset(i);
+        }
+        if let Some(o) = &mut self.object {
+            *o = Object::new(o.p);
         }
         self.tick = 0;
     }
@@ -318,6 +347,11 @@ impl Daq for SimulatedPlant {
         // A failed write is reported before a failed read: the engine must know the outputs
         // did not all reach the piezos.
         let (mut read_error, mut write_error) = (None, None);
+        if let Some(o) = &self.object {
+            for (f, c) in o.p.fingers.iter().zip(o.contacts()) {
+                self.channels[*f as usize].set_contact(c);
+            }
+        }
         for (i, ch) in self.channels.iter_mut().enumerate() {
             if tick > 0 {
                 ch.advance();
@@ -332,6 +366,19 @@ impl Daq for SimulatedPlant {
             if let Err(e) = ch.latch(outputs.u_volts[i], relay, tick) {
                 write_error.get_or_insert(e);
             }
+        }
+        if let Some(o) = &mut self.object {
+            let mut f = [0.0; 2];
+            let mut gaps = [0.0; 2];
+            let mut s_p = [0.0; 2];
+            for (k, idx) in o.p.fingers.iter().enumerate() {
+                let ch = &self.channels[*idx as usize];
+                let t = ch.truth();
+                f[k] = t.f_n;
+                gaps[k] = ch.contact().map_or(0.0, |c| t.y_free_m - c.y_c_m);
+                s_p[k] = ch.s_p();
+            }
+            o.step(tick as f64 * self.ts_s, self.ts_s, f, gaps, s_p);
         }
         self.tick += 1;
         match write_error.or(read_error) {

@@ -315,6 +315,11 @@ pub enum ContactSide {
 /// side (so `y = y_free - s_p F`); out of contact F = 0 and y = y_free. A negative `y_c`
 /// on the positive side is an object pushed past the rest position: the tip is
 /// deflected towards -y and pressed (F > 0) at U = 0.
+///
+/// With `stiffening_m = d_s` the object stiffens as it is pressed (a soft object, a
+/// Hertz-like contact): `|F| = k_env d (1 + d / d_s)` for a penetration `d = |y - y_c|`, so
+/// its tangent stiffness is `k_env (1 + 2 d / d_s)`; then `d` solves
+/// `(s_p k_env / d_s) d^2 + (1 + s_p k_env) d = |y_free - y_c|` (closed form).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct Contact {
@@ -325,6 +330,10 @@ pub struct Contact {
     /// Side of the tip the object is on. Default positive.
     #[serde(default)]
     pub side: ContactSide,
+    /// Penetration at which the stiffness has doubled, m: a stiffening contact law
+    /// (absent: linear).
+    #[serde(default)]
+    pub stiffening_m: Option<f64>,
 }
 
 impl Contact {
@@ -334,7 +343,38 @@ impl Contact {
             y_c_m,
             k_env_n_per_m,
             side: ContactSide::Positive,
+            stiffening_m: None,
         }
+    }
+
+    /// The penetration `d >= 0` and the force magnitude `|F|` for a free tip `gap = |y_free -
+    /// y_c|` past the surface, with the tip's compliance `s_p` (m/N). RT-safe: yes.
+    pub fn penetration(&self, gap: f64, s_p: f64) -> (f64, f64) {
+        let k = self.k_env_n_per_m;
+        let d = match self.stiffening_m {
+            Some(ds) if ds > 0.0 && k > 0.0 => {
+                // a d^2 + b d - gap = 0, a > 0: the positive root, without cancellation.
+                let a = s_p * k / ds;
+                let b = 1.0 + s_p * k;
+                2.0 * gap / (b + (b * b + 4.0 * a * gap).sqrt())
+            }
+            _ => gap / (1.0 + s_p * k),
+        };
+        let f = match self.stiffening_m {
+            Some(ds) if ds > 0.0 => k * d * (1.0 + d / ds),
+            _ => k * d,
+        };
+        (d, f)
+    }
+
+    /// The contact's tangent stiffness seen through the tip, `dF/dy_c` in magnitude, at
+    /// penetration `d`: `k_t / (1 + s_p k_t)` with `k_t` the object's own. RT-safe: yes.
+    pub fn effective_stiffness(&self, d: f64, s_p: f64) -> f64 {
+        let kt = match self.stiffening_m {
+            Some(ds) if ds > 0.0 => self.k_env_n_per_m * (1.0 + 2.0 * d / ds),
+            _ => self.k_env_n_per_m,
+        };
+        kt / (1.0 + s_p * kt)
     }
 
     /// Checks that the contact can be simulated; `key` prefixes the message.
@@ -345,6 +385,9 @@ impl Contact {
         }
         if !(self.k_env_n_per_m.is_finite() && self.k_env_n_per_m >= 0.0) {
             non_negative(&format!("{key}.k_env_n_per_m"), self.k_env_n_per_m)?;
+        }
+        if let Some(ds) = self.stiffening_m {
+            positive(&format!("{key}.stiffening_m"), ds)?;
         }
         Ok(())
     }
@@ -722,7 +765,7 @@ pub(crate) fn invalid(key: &str, reason: &str) -> PlantError {
     }
 }
 
-fn finite(key: &str, v: f64) -> Result<(), PlantError> {
+pub(crate) fn finite(key: &str, v: f64) -> Result<(), PlantError> {
     if v.is_finite() {
         Ok(())
     } else {
@@ -730,7 +773,7 @@ fn finite(key: &str, v: f64) -> Result<(), PlantError> {
     }
 }
 
-fn positive(key: &str, v: f64) -> Result<(), PlantError> {
+pub(crate) fn positive(key: &str, v: f64) -> Result<(), PlantError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
@@ -741,7 +784,7 @@ fn positive(key: &str, v: f64) -> Result<(), PlantError> {
     }
 }
 
-fn non_negative(key: &str, v: f64) -> Result<(), PlantError> {
+pub(crate) fn non_negative(key: &str, v: f64) -> Result<(), PlantError> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {

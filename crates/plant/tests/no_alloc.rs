@@ -8,7 +8,8 @@ use std::alloc::System;
 
 use selfsense_hal::{Daq, Inputs, Outputs};
 use selfsense_plant::{
-    BoucWenParams, Contact, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
+    BoucWenParams, Contact, FaultWindow, NoiseBurst, ObjectParams, PlantParams, Rail, RailFault,
+    SimulatedPlant,
 };
 
 use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
@@ -93,9 +94,50 @@ fn exchange_does_not_allocate() {
     assert!(sum.is_finite() && sum != 0.0);
 }
 
+/// Two fingers on a stiffening object that slides, is lifted and dropped: no allocation.
+fn gripper_does_not_allocate() {
+    let p = PlantParams::default();
+    let mut plant = SimulatedPlant::new(20_000.0, &[p.clone(), p]).expect("valid parameters");
+    plant
+        .set_object(Some(ObjectParams {
+            fingers: [0, 1],
+            gap_m: 30e-6,
+            width_m: 20e-6,
+            center_m: 1e-6,
+            stiffness_n_per_m: 1500.0,
+            stiffening_m: Some(3e-6),
+            substrate_friction_n: 1e-4,
+            lift_at_s: Some(2.0),
+            weight_n: 0.02,
+            grip_friction: 0.5,
+        }))
+        .expect("valid object");
+    let mut out = Outputs::default();
+    let mut inp = Inputs::default();
+    let mut sum = 0.0;
+    let before = allocations();
+    for k in 0..100_000u64 {
+        let t = k as f64 / 20_000.0;
+        out.u_volts[0] = 100.0 * (t / 2.0).min(1.0);
+        out.u_volts[1] = 80.0 * (t / 2.0).min(1.0) * (1.0 - (t - 3.0).max(0.0));
+        plant.exchange(&out, &mut inp).expect("no fault");
+        sum += plant.object_truth().expect("object").force_0_n;
+    }
+    let after = allocations();
+    assert_eq!(
+        after - before,
+        0,
+        "exchange allocated {} times",
+        after - before
+    );
+    let o = plant.object_truth().expect("object");
+    assert!(o.dropped && sum > 0.0, "the run did something: {o:?}");
+}
+
 /// Own test binary without the test runner (`harness = false`): no runner thread allocates
 /// while the counter is armed (a loaded machine once showed 4 such allocations).
 fn main() {
     exchange_does_not_allocate();
+    gripper_does_not_allocate();
     println!("no_alloc: ok");
 }

@@ -291,6 +291,7 @@ fn contact_on_the_negative_side_and_a_preloaded_object() {
         y_c_m: -2e-6,
         k_env_n_per_m: k,
         side: ContactSide::Negative,
+        stiffening_m: None,
     };
     p.set_contact(0, Some(below)).unwrap();
     let t = hold(&mut p, -10.0, 40_000);
