@@ -21,7 +21,7 @@ pub fn run(experiment: &Path, model: Option<&Path>, out: &Path, plot: bool) -> R
         experiment: exp.raw.name.clone(),
         software_version: software_version(),
         sample_rate_hz: 1.0 / exp.plan.ts_s,
-        channels: vec![0],
+        channels: (0..exp.channels() as u8).collect(),
         config: format!(
             "# experiment {}\n{}\n# model {}\n{}",
             exp.path.display(),

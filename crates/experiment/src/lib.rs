@@ -33,7 +33,7 @@ use selfsense_engine::{
     Command, Engine, EngineError, EngineOptions, Table, Waveform, WaveformError,
 };
 use selfsense_observer::ContactMode;
-use selfsense_plant::{Contact, PlantParams, SimulatedPlant};
+use selfsense_plant::{Contact, ObjectParams, PlantParams, SimulatedPlant};
 use selfsense_telemetry::{Frame, Mode};
 use serde::Deserialize;
 
@@ -140,6 +140,28 @@ pub struct RawMetrics {
     pub window: Vec<RawWindow>,
 }
 
+/// One channel of a several-channel experiment (`[[channel]]`): what it leaves out, it takes
+/// from the file's top level.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawChannel {
+    /// Its actuator model file (default: the top level's `model`).
+    pub model: Option<PathBuf>,
+    /// Its model overrides (default: the top level's).
+    pub model_overrides: Option<Vec<String>>,
+    /// Its plant truth overrides (default: the top level's `[plant]`).
+    pub plant: Option<toml::Table>,
+    /// Its mode schedule (default: the top level's).
+    pub mode: Option<Vec<RawModeChange>>,
+    /// Its open-loop voltage, V (default: the top level's).
+    pub voltage_v: Option<RawWaveform>,
+    /// Its displacement reference, um (default: the top level's).
+    pub reference_um: Option<RawWaveform>,
+    /// Its own object at the tip (default: the top level's; a finger of `[object]` has
+    /// the object's faces instead).
+    pub contact: Option<RawContact>,
+}
+
 /// An experiment file as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -171,6 +193,12 @@ pub struct RawExperiment {
     /// Plant truth overrides (`selfsense_plant::PlantParams`).
     #[serde(default)]
     pub plant: Option<toml::Table>,
+    /// Several channels (`[[channel]]`); absent: one channel, the top level.
+    #[serde(default)]
+    pub channel: Vec<RawChannel>,
+    /// An object between two fingers (`selfsense_plant::ObjectParams`, SI units).
+    #[serde(default)]
+    pub object: Option<ObjectParams>,
     /// Metrics.
     #[serde(default)]
     pub metrics: RawMetrics,
@@ -185,17 +213,40 @@ pub struct Experiment {
     pub text: String,
     /// The raw file.
     pub raw: RawExperiment,
-    /// The actuator.
+    /// The actuator of channel 0.
     pub plan: ActuatorPlan,
-    /// The plant truth.
+    /// The plant truth of channel 0 (what a campaign draws).
     pub plant: PlantParams,
+    /// The other channels' actuators and plants (`[[channel]]` 1, 2, ...).
+    pub others: Vec<(ActuatorPlan, PlantParams)>,
+    /// The object between two fingers.
+    pub object: Option<ObjectParams>,
+    /// Each channel's schedule and waveforms.
+    drives: Vec<Drive>,
+    /// Ticks to run.
+    pub ticks: u64,
+}
+
+/// What drives one channel.
+#[derive(Debug, Clone)]
+struct Drive {
     /// Mode schedule in ticks (with the contact mode declared, if any).
     schedule: Vec<(u64, Mode, Option<ContactMode>)>,
     voltage: Option<Waveform>,
     reference: Option<Waveform>,
     contact: Option<(f64, Waveform)>,
-    /// Ticks to run.
-    pub ticks: u64,
+}
+
+/// One channel as the file gives it, the top level filling in what `[[channel]]` leaves out.
+struct ChannelText<'a> {
+    key: String,
+    model: &'a Path,
+    overrides: &'a [String],
+    plant: Option<&'a toml::Table>,
+    mode: &'a [RawModeChange],
+    voltage: Option<&'a RawWaveform>,
+    reference: Option<&'a RawWaveform>,
+    contact: Option<&'a RawContact>,
 }
 
 impl Experiment {
@@ -228,98 +279,75 @@ impl Experiment {
             FileError::invalid(path, key, message).into()
         };
         let dir = path.parent().unwrap_or(Path::new("."));
-        let model_path = model.map_or_else(|| dir.join(&raw.model), Path::to_path_buf);
-        let plan = load_actuator(&model_path, &raw.model_overrides)?;
         if !(raw.duration_s.is_finite() && raw.duration_s > 0.0 && raw.duration_s <= 7200.0) {
             return Err(invalid(
                 "duration_s",
                 format!("{} s: must be positive and at most 2 hours", raw.duration_s),
             ));
         }
-        let mut plant = match &raw.plant {
-            Some(t) => PlantParams::deserialize(toml::Value::Table(t.clone()))
-                .map_err(|e| invalid("plant", e.to_string()))?,
-            None => PlantParams::default(),
+        let texts: Vec<ChannelText<'_>> = if raw.channel.is_empty() {
+            vec![channel_text(&raw, 0, None)]
+        } else {
+            raw.channel
+                .iter()
+                .enumerate()
+                .map(|(i, c)| channel_text(&raw, i, Some(c)))
+                .collect()
         };
-        if let Some(seed) = raw.seed {
-            plant.seed = seed;
+        if texts.len() > selfsense_hal::MAX_CHANNELS {
+            return Err(invalid(
+                "channel",
+                format!(
+                    "{} channels: at most {}",
+                    texts.len(),
+                    selfsense_hal::MAX_CHANNELS
+                ),
+            ));
         }
-        plant
-            .validate()
-            .map_err(|e| invalid("plant", e.to_string()))?;
-        let ts = plan.ts_s;
-        let mut schedule = Vec::new();
-        for (i, m) in raw.mode.iter().enumerate() {
-            let mode = match Mode::parse(&m.mode) {
-                Some(Mode::Fault) | None => {
-                    return Err(invalid(
-                        &format!("mode[{i}].mode"),
-                        format!("\"{}\": use \"off\", \"observe\" or \"control\"", m.mode),
-                    ))
-                }
-                Some(mode) => mode,
+        let mut channels = Vec::with_capacity(texts.len());
+        for (i, c) in texts.iter().enumerate() {
+            // `--model` replaces channel 0's model (the one a single-channel file names).
+            let model_path = match model {
+                Some(m) if i == 0 => m.to_path_buf(),
+                _ => dir.join(c.model),
             };
-            if !(m.at_s.is_finite() && m.at_s >= 0.0) {
-                return Err(invalid(
-                    &format!("mode[{i}].at_s"),
-                    format!("{} must be >= 0", m.at_s),
-                ));
-            }
-            let contact = match &m.contact {
-                None => None,
-                Some(c) => Some(ContactMode::from_wire(c).ok_or_else(|| {
-                    invalid(
-                        &format!("mode[{i}].contact"),
-                        format!("\"{c}\": use \"auto\", \"free\" or \"contact\""),
-                    )
-                })?),
-            };
-            schedule.push(((m.at_s / ts).round() as u64, mode, contact));
+            channels.push(channel(path, dir, &model_path, c, raw.seed)?);
         }
-        schedule.sort_by_key(|(t, _, _)| *t);
-        let voltage = match &raw.voltage_v {
-            Some(w) => {
-                let w = waveform(dir, w, 1.0).map_err(|e| invalid("voltage_v", e))?;
-                w.check_voltage(plan.output.u_max_v)
-                    .map_err(|e| invalid("voltage_v", e.to_string()))?;
-                Some(w)
-            }
-            None => None,
-        };
-        let reference = match &raw.reference_um {
-            Some(w) => {
-                let w = waveform(dir, w, 1e-6).map_err(|e| invalid("reference_um", e))?;
-                w.check_reference(plan.y_ref_min_m, plan.y_ref_max_m)
-                    .map_err(|e| invalid("reference_um", e.to_string()))?;
-                Some(w)
-            }
-            None => None,
-        };
-        let contact = match &raw.contact {
-            Some(c) => {
-                if !(c.k_env_n_per_m.is_finite() && c.k_env_n_per_m >= 0.0) {
-                    return Err(invalid("contact.k_env_n_per_m", "must be >= 0".into()));
-                }
-                Some((
-                    c.k_env_n_per_m,
-                    waveform(dir, &c.position_um, 1e-6)
-                        .map_err(|e| invalid("contact.position_um", e))?,
-                ))
-            }
-            None => None,
-        };
+        if let Some(o) = &raw.object {
+            o.validate("object", channels.len())
+                .map_err(|e| invalid("object", e.to_string()))?;
+        }
+        let ts = channels[0].0.ts_s;
+        if let Some(i) = channels.iter().position(|c| c.0.ts_s != ts) {
+            return Err(invalid(
+                &format!("channel[{i}].model"),
+                "its sample rate differs from channel 0's: one loop runs every channel".into(),
+            ));
+        }
+        let mut channels = channels.into_iter();
+        let (plan, plant, first) = channels.next().expect("at least one channel");
+        let mut others = Vec::new();
+        let mut drives = vec![first];
+        for (p, pl, d) in channels {
+            others.push((p, pl));
+            drives.push(d);
+        }
         Ok(Self {
             path: path.to_owned(),
             text: text.to_owned(),
             ticks: (raw.duration_s / ts).round() as u64,
+            object: raw.object,
             raw,
             plan,
             plant,
-            schedule,
-            voltage,
-            reference,
-            contact,
+            others,
+            drives,
         })
+    }
+
+    /// The number of channels.
+    pub fn channels(&self) -> usize {
+        1 + self.others.len()
     }
 
     /// Runs the experiment, handing every frame to `sink` in tick order.
@@ -334,54 +362,60 @@ impl Experiment {
     /// observers' calibration, for example).
     pub fn run_inspect(&self, sink: &mut InspectSink<'_>) -> Result<RunStats, ExperimentError> {
         let rate = 1.0 / self.plan.ts_s;
-        let plant = SimulatedPlant::new(rate, std::slice::from_ref(&self.plant))
+        let plants: Vec<PlantParams> = std::iter::once(self.plant.clone())
+            .chain(self.others.iter().map(|(_, p)| p.clone()))
+            .collect();
+        let plans: Vec<ActuatorPlan> = std::iter::once(self.plan.clone())
+            .chain(self.others.iter().map(|(p, _)| p.clone()))
+            .collect();
+        let mut plant = SimulatedPlant::new(rate, &plants)
             .map_err(|e| ExperimentError::Plant(e.to_string()))?;
-        let mut engine = Engine::new(
-            plant,
-            std::slice::from_ref(&self.plan),
-            EngineOptions::default(),
-        )?;
-        let mut next_mode = 0;
-        let mut contact = self.contact.clone();
+        plant
+            .set_object(self.object)
+            .map_err(|e| ExperimentError::Plant(e.to_string()))?;
+        let fingers = self.object.map_or([u8::MAX; 2], |o| o.fingers);
+        let mut engine = Engine::new(plant, &plans, EngineOptions::default())?;
+        let mut next_mode = vec![0; self.drives.len()];
+        let mut contacts: Vec<Option<(f64, Waveform)>> =
+            self.drives.iter().map(|d| d.contact.clone()).collect();
         let mut peak_u = 0.0_f64;
         let start = std::time::Instant::now();
         for k in 0..self.ticks {
-            while next_mode < self.schedule.len() && self.schedule[next_mode].0 <= k {
-                let (_, mode, contact) = self.schedule[next_mode];
-                engine.apply(Command::SetMode {
-                    channel: None,
-                    mode,
-                });
-                if let Some(mode) = contact {
-                    engine.apply(Command::SetContactMode {
-                        channel: None,
-                        mode,
-                    });
+            for (ch, d) in self.drives.iter().enumerate() {
+                let channel = Some(ch as u8);
+                while next_mode[ch] < d.schedule.len() && d.schedule[next_mode[ch]].0 <= k {
+                    let (_, mode, contact) = d.schedule[next_mode[ch]];
+                    engine.apply(Command::SetMode { channel, mode });
+                    if let Some(mode) = contact {
+                        engine.apply(Command::SetContactMode { channel, mode });
+                    }
+                    // A waveform in the file starts with the mode that uses it, at its own
+                    // t = 0 measured from the start of the experiment.
+                    next_mode[ch] += 1;
                 }
-                // A waveform in the file starts with the mode that uses it, at its own t = 0
-                // measured from the start of the experiment.
-                next_mode += 1;
-            }
-            if k == 0 {
-                if let Some(v) = &self.voltage {
-                    engine.apply(Command::SetVoltage {
-                        channel: 0,
-                        wave: Box::new(v.clone()),
-                    });
+                if k == 0 {
+                    if let Some(v) = &d.voltage {
+                        engine.apply(Command::SetVoltage {
+                            channel: ch as u8,
+                            wave: Box::new(v.clone()),
+                        });
+                    }
+                    if let Some(r) = &d.reference {
+                        engine.apply(Command::SetReference {
+                            channel: ch as u8,
+                            wave: Box::new(r.clone()),
+                        });
+                    }
                 }
-                if let Some(r) = &self.reference {
-                    engine.apply(Command::SetReference {
-                        channel: 0,
-                        wave: Box::new(r.clone()),
-                    });
+                if let (Some((k_env, pos)), false) =
+                    (contacts[ch].as_mut(), fingers.contains(&(ch as u8)))
+                {
+                    let y_c = pos.eval(k as f64 * self.plan.ts_s);
+                    engine
+                        .daq_mut()
+                        .set_contact(ch, Some(Contact::new(y_c, *k_env)))
+                        .map_err(|e| ExperimentError::Plant(e.to_string()))?;
                 }
-            }
-            if let Some((k_env, pos)) = contact.as_mut() {
-                let y_c = pos.eval(k as f64 * self.plan.ts_s);
-                engine
-                    .daq_mut()
-                    .set_contact(0, Some(Contact::new(y_c, *k_env)))
-                    .map_err(|e| ExperimentError::Plant(e.to_string()))?;
             }
             let n = engine.tick().len();
             for i in 0..n {
@@ -413,6 +447,130 @@ pub struct RunStats {
     pub wall_s: f64,
     /// Peak |U|, V.
     pub peak_u_v: f64,
+}
+
+/// Channel `i` as the file gives it: `c`'s keys, else the top level's.
+fn channel_text<'a>(
+    raw: &'a RawExperiment,
+    i: usize,
+    c: Option<&'a RawChannel>,
+) -> ChannelText<'a> {
+    ChannelText {
+        key: if raw.channel.is_empty() {
+            String::new()
+        } else {
+            format!("channel[{i}].")
+        },
+        model: c.and_then(|c| c.model.as_deref()).unwrap_or(&raw.model),
+        overrides: c
+            .and_then(|c| c.model_overrides.as_deref())
+            .unwrap_or(&raw.model_overrides),
+        plant: c.and_then(|c| c.plant.as_ref()).or(raw.plant.as_ref()),
+        mode: c.and_then(|c| c.mode.as_deref()).unwrap_or(&raw.mode),
+        voltage: c
+            .and_then(|c| c.voltage_v.as_ref())
+            .or(raw.voltage_v.as_ref()),
+        reference: c
+            .and_then(|c| c.reference_um.as_ref())
+            .or(raw.reference_um.as_ref()),
+        contact: c.and_then(|c| c.contact.as_ref()).or(raw.contact.as_ref()),
+    }
+}
+
+/// One channel's model, plant and drive, checked; errors name `channel[i].` keys.
+fn channel(
+    path: &Path,
+    dir: &Path,
+    model_path: &Path,
+    c: &ChannelText<'_>,
+    seed: Option<u64>,
+) -> Result<(ActuatorPlan, PlantParams, Drive), ExperimentError> {
+    let invalid = |key: &str, message: String| -> ExperimentError {
+        FileError::invalid(path, &format!("{}{key}", c.key), message).into()
+    };
+    let plan = load_actuator(model_path, c.overrides)?;
+    let mut plant = match c.plant {
+        Some(t) => PlantParams::deserialize(toml::Value::Table(t.clone()))
+            .map_err(|e| invalid("plant", e.to_string()))?,
+        None => PlantParams::default(),
+    };
+    if let Some(seed) = seed {
+        plant.seed = seed;
+    }
+    plant
+        .validate()
+        .map_err(|e| invalid("plant", e.to_string()))?;
+    let ts = plan.ts_s;
+    let mut schedule = Vec::new();
+    for (i, m) in c.mode.iter().enumerate() {
+        let mode = match Mode::parse(&m.mode) {
+            Some(Mode::Fault) | None => {
+                return Err(invalid(
+                    &format!("mode[{i}].mode"),
+                    format!("\"{}\": use \"off\", \"observe\" or \"control\"", m.mode),
+                ))
+            }
+            Some(mode) => mode,
+        };
+        if !(m.at_s.is_finite() && m.at_s >= 0.0) {
+            return Err(invalid(
+                &format!("mode[{i}].at_s"),
+                format!("{} must be >= 0", m.at_s),
+            ));
+        }
+        let contact = match &m.contact {
+            None => None,
+            Some(cm) => Some(ContactMode::from_wire(cm).ok_or_else(|| {
+                invalid(
+                    &format!("mode[{i}].contact"),
+                    format!("\"{cm}\": use \"auto\", \"free\" or \"contact\""),
+                )
+            })?),
+        };
+        schedule.push(((m.at_s / ts).round() as u64, mode, contact));
+    }
+    schedule.sort_by_key(|(t, _, _)| *t);
+    let voltage = match c.voltage {
+        Some(w) => {
+            let w = waveform(dir, w, 1.0).map_err(|e| invalid("voltage_v", e))?;
+            w.check_voltage(plan.output.u_max_v)
+                .map_err(|e| invalid("voltage_v", e.to_string()))?;
+            Some(w)
+        }
+        None => None,
+    };
+    let reference = match c.reference {
+        Some(w) => {
+            let w = waveform(dir, w, 1e-6).map_err(|e| invalid("reference_um", e))?;
+            w.check_reference(plan.y_ref_min_m, plan.y_ref_max_m)
+                .map_err(|e| invalid("reference_um", e.to_string()))?;
+            Some(w)
+        }
+        None => None,
+    };
+    let contact = match c.contact {
+        Some(ct) => {
+            if !(ct.k_env_n_per_m.is_finite() && ct.k_env_n_per_m >= 0.0) {
+                return Err(invalid("contact.k_env_n_per_m", "must be >= 0".into()));
+            }
+            Some((
+                ct.k_env_n_per_m,
+                waveform(dir, &ct.position_um, 1e-6)
+                    .map_err(|e| invalid("contact.position_um", e))?,
+            ))
+        }
+        None => None,
+    };
+    Ok((
+        plan,
+        plant,
+        Drive {
+            schedule,
+            voltage,
+            reference,
+            contact,
+        },
+    ))
 }
 
 fn waveform(dir: &Path, w: &RawWaveform, scale: f64) -> Result<Waveform, String> {
