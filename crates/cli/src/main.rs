@@ -1,12 +1,13 @@
 //! `selfsense`: the command line of the selfsense self-sensing piezo controller.
 //!
-//! Exit codes: 0 success, 1 an error (the message says what and where), 2 bad arguments.
+//! Exit codes: [`EXIT_CODES`] (shown by `--help`, the man page and the README).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use selfsense_manual::{ExitStatus, Shell, EXIT_USAGE};
 
 mod calibration;
 mod campaign;
@@ -18,9 +19,33 @@ mod simulate;
 mod synth;
 mod watch;
 
+/// The exit codes of `selfsense`. The daemon's own codes (`selfsensed --help`) are other
+/// numbers except 0, 1 and 64, which mean the same in both.
+const EXIT_CODES: &[ExitStatus] = &[
+    ExitStatus {
+        code: 0,
+        meaning: "success",
+    },
+    ExitStatus {
+        code: 1,
+        meaning: "the command failed, or the daemon refused it or cannot be reached (the \
+                  message says what and where)",
+    },
+    ExitStatus {
+        code: EXIT_USAGE,
+        meaning: "bad arguments: an unknown subcommand or option, a missing or malformed \
+                  value (sysexits EX_USAGE)",
+    },
+];
+
 /// Self-sensing control of piezoelectric cantilevers: offline tools and the daemon's CLI.
 #[derive(Debug, Parser)]
-#[command(name = "selfsense", version, about)]
+#[command(
+    name = "selfsense",
+    version,
+    about,
+    after_help = selfsense_manual::exit_codes_help(EXIT_CODES)
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -93,6 +118,20 @@ enum Cmd {
     },
     #[command(flatten)]
     Daemon(remote::DaemonCmd),
+    /// Print the completion script for SHELL (bash, zsh, fish, elvish, powershell): the
+    /// Debian package installs them; from source, e.g. `selfsense completions bash >
+    /// ~/.local/share/bash-completion/completions/selfsense`.
+    #[command(hide = true)]
+    Completions {
+        /// The shell.
+        shell: Shell,
+    },
+    /// Write the man pages (selfsense.1 and one per subcommand) into DIR.
+    #[command(hide = true)]
+    Man {
+        /// The directory (created).
+        dir: PathBuf,
+    },
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -136,11 +175,26 @@ fn run(cli: Cli) -> Result<()> {
             Err(e) => anyhow::bail!("probe {}: {e}", device.display()),
         },
         Cmd::Daemon(c) => remote::run(c),
+        Cmd::Completions { shell } => {
+            selfsense_manual::completions::<Cli>(shell, &mut std::io::stdout());
+            Ok(())
+        }
+        Cmd::Man { dir } => {
+            let pages = selfsense_manual::man_pages::<Cli>(&dir, EXIT_CODES, &["selfsensed(1)"])
+                .with_context(|| format!("writing the man pages into {}", dir.display()))?;
+            for p in pages {
+                println!("{}", p.display());
+            }
+            Ok(())
+        }
     }
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match selfsense_manual::parse::<Cli>() {
+        Ok(cli) => cli,
+        Err(code) => return code,
+    };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

@@ -17,13 +17,14 @@
 //!               advances), shutdown; signal thread: sigwait(SIGTERM, SIGINT)
 //! ```
 //!
-//! Exit codes of `selfsensed`: 0 clean shutdown; 1 runtime error; 2 bad arguments or config;
-//! 3 the RT thread panicked (outputs were put in their safe state first); 4 real-time refused
-//! while driving hardware without `--allow-non-rt`; 5 the outputs were lost (more than
-//! `io_error_limit` failed exchanges in a row that did not write the outputs: the DAC keeps
-//! its last code, the backend's safe state was tried once, and only the hardware interlock,
-//! the HV amplifier's enable line, can take the voltage off the piezo; `docs/safety.md` row
-//! R6).
+//! Exit codes of `selfsensed` ([`EXIT_CODES`], shown by `--help` and the man page): 0 clean
+//! shutdown; 1 runtime error; 2 config (or its backend cannot be opened); 3 the RT thread
+//! panicked (outputs were put in their safe state first); 4 real-time refused while driving
+//! hardware without `--allow-non-rt`; 5 the outputs were lost (more than `io_error_limit`
+//! failed exchanges in a row that did not write the outputs: the DAC keeps its last code, the
+//! backend's safe state was tried once, and only the hardware interlock, the HV amplifier's
+//! enable line, can take the voltage off the piezo; `docs/safety.md` row R6); 64 bad
+//! arguments (sysexits `EX_USAGE`, as the CLI's).
 #![forbid(unsafe_code)]
 
 pub mod config;
@@ -39,6 +40,7 @@ use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use selfsense_engine::{Command, Engine};
+use selfsense_manual::{ExitStatus, Shell};
 use selfsense_proto::status::Limits;
 use selfsense_record::RecordingInfo;
 use selfsense_rt::ring::{command_mailbox, telemetry_ring_prefaulted};
@@ -54,7 +56,7 @@ use crate::task::{Backend, LoopTask, RtCommand, RtShared};
 pub const EXIT_OK: u8 = 0;
 /// Exit code: a runtime error.
 pub const EXIT_ERROR: u8 = 1;
-/// Exit code: bad arguments or config.
+/// Exit code: the config (or a model it names) is invalid, or its backend cannot be opened.
 pub const EXIT_CONFIG: u8 = 2;
 /// Exit code: the RT thread panicked.
 pub const EXIT_PANIC: u8 = 3;
@@ -63,14 +65,64 @@ pub const EXIT_NOT_RT: u8 = 4;
 /// Exit code: the outputs were lost (persistent DAC write errors); the piezo may still hold
 /// its last voltage.
 pub const EXIT_OUTPUT_LOST: u8 = 5;
+/// Exit code: bad arguments (clap's usage errors; sysexits `EX_USAGE`, the same as the CLI's).
+pub use selfsense_manual::EXIT_USAGE;
+
+/// Every exit code of `selfsensed` and its meaning: `--help` and the man page show this table,
+/// `systemd/selfsensed.service`'s `RestartPreventExitStatus` names the codes that a restart
+/// cannot help.
+pub const EXIT_CODES: &[ExitStatus] = &[
+    ExitStatus {
+        code: EXIT_OK,
+        meaning: "clean shutdown (SIGTERM, SIGINT or the shutdown command), or --check, \
+                  --safe-outputs done",
+    },
+    ExitStatus {
+        code: EXIT_ERROR,
+        meaning: "runtime error (the socket, a thread, the safe outputs could not be written)",
+    },
+    ExitStatus {
+        code: EXIT_CONFIG,
+        meaning: "the config or a model it names is invalid (the message names the key), or \
+                  the backend cannot be opened",
+    },
+    ExitStatus {
+        code: EXIT_PANIC,
+        meaning: "the RT thread panicked; the outputs were put in their safe state first",
+    },
+    ExitStatus {
+        code: EXIT_NOT_RT,
+        meaning: "real time (SCHED_FIFO, mlockall) refused while driving hardware without \
+                  --allow-non-rt",
+    },
+    ExitStatus {
+        code: EXIT_OUTPUT_LOST,
+        meaning: "the outputs were lost (persistent DAQ errors): the piezo may still hold its \
+                  last voltage, only the hardware interlock takes it off; systemd does not \
+                  restart",
+    },
+    ExitStatus {
+        code: EXIT_USAGE,
+        meaning: "bad arguments (sysexits EX_USAGE); systemd does not restart",
+    },
+];
 
 /// Command-line options of `selfsensed`.
 #[derive(Debug, Clone, clap::Parser)]
-#[command(name = "selfsensed", version, about = "The selfsense real-time daemon")]
+#[command(
+    name = "selfsensed",
+    version,
+    about = "The selfsense real-time daemon",
+    long_about = "The selfsense real-time daemon: the 20 kHz observer and control loop of \
+                  self-sensing piezo actuators over a Comedi card or the simulated plant, its \
+                  recorder and its control socket (driven by selfsense(1)). Run it as the \
+                  systemd service selfsensed.service.",
+    after_help = selfsense_manual::exit_codes_help(EXIT_CODES)
+)]
 pub struct Args {
-    /// The daemon config (config/selfsensed.toml).
-    #[arg(long)]
-    pub config: PathBuf,
+    /// The daemon config (config/selfsensed.toml; installed: /etc/selfsense/selfsensed.toml).
+    #[arg(long, required_unless_present_any = ["man", "completions"])]
+    pub config: Option<PathBuf>,
     /// Drive hardware even where SCHED_FIFO, mlockall or a PREEMPT_RT kernel is missing.
     #[arg(long)]
     pub allow_non_rt: bool,
@@ -84,6 +136,12 @@ pub struct Args {
     /// exit: systemd's ExecStopPost after a crash that did not unwind. No-op for `sim`.
     #[arg(long)]
     pub safe_outputs: bool,
+    /// Write the man page selfsensed.1 into DIR and exit (packaging).
+    #[arg(long, value_name = "DIR", hide = true, exclusive = true)]
+    pub man: Option<PathBuf>,
+    /// Print the completion script for SHELL and exit (packaging).
+    #[arg(long, value_name = "SHELL", hide = true, exclusive = true)]
+    pub completions: Option<Shell>,
 }
 
 fn say(msg: impl AsRef<str>) {
@@ -110,7 +168,30 @@ fn initial_sim_faults(plan: &config::DaemonPlan) -> Vec<serde_json::Value> {
 
 /// The daemon's main: returns the exit code.
 pub fn run(args: Args) -> ExitCode {
-    let mut plan = match config::load(&args.config) {
+    if let Some(shell) = args.completions {
+        selfsense_manual::completions::<Args>(shell, &mut std::io::stdout());
+        return ExitCode::from(EXIT_OK);
+    }
+    if let Some(dir) = &args.man {
+        return match selfsense_manual::man_pages::<Args>(dir, EXIT_CODES, &["selfsense(1)"]) {
+            Ok(pages) => {
+                for p in pages {
+                    println!("{}", p.display());
+                }
+                ExitCode::from(EXIT_OK)
+            }
+            Err(e) => {
+                say(format!("writing the man page into {}: {e}", dir.display()));
+                ExitCode::from(EXIT_ERROR)
+            }
+        };
+    }
+    // clap requires --config unless --man or --completions is given.
+    let Some(config_path) = &args.config else {
+        say("--config FILE is required");
+        return ExitCode::from(EXIT_USAGE);
+    };
+    let mut plan = match config::load(config_path) {
         Ok(p) => p,
         Err(e) => {
             say(format!("config: {e}"));

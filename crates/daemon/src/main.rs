@@ -1,9 +1,11 @@
-//! `selfsensed --config FILE`: the selfsense real-time daemon. Exit codes: see the library.
+//! `selfsensed --config FILE`: the selfsense real-time daemon. Exit codes:
+//! [`selfsense_daemon::EXIT_CODES`] (a usage error is [`selfsense_daemon::EXIT_USAGE`]).
 
 use std::process::ExitCode;
 
-use clap::Parser;
-
 fn main() -> ExitCode {
-    selfsense_daemon::run(selfsense_daemon::Args::parse())
+    match selfsense_manual::parse::<selfsense_daemon::Args>() {
+        Ok(args) => selfsense_daemon::run(args),
+        Err(code) => code,
+    }
 }
