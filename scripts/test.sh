@@ -3,7 +3,8 @@
 # backend against the real comedilib, the Python package against the real daemon
 # (python/run-tests.sh), and (in CI, or with SELFSENSE_VM_TEST=1) the Comedi
 # backend and the daemon against the real comedi_test kernel driver in a PREEMPT_RT VM, then
-# a short soak of the daemon (scripts/soak.sh, 60 s) and the 1-hour drift check (simulated time).
+# a short soak of the daemon (scripts/soak.sh, 60 s), the 1-hour drift check (simulated time) and
+# the Debian package built, installed, checked and purged (scripts/package-test.sh, root).
 #
 # Needs Debian's libcomedi-dev for the Comedi tests; as root it installs what is missing
 # (scripts/deps.sh), otherwise it says what it skips.
@@ -58,6 +59,9 @@ if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   step "charge-amplifier drift: one simulated hour of observation at 40 V, drift within 20 nm"
   cargo build --profile vm --locked -q -p selfsense-faults --example drift
   "${CARGO_TARGET_DIR:-target}/vm/examples/drift" 1 40 20 | tail -2
+  # The package reuses the VM step's binaries (profile vm, Comedi backend): about 30 s.
+  step "Debian package: build (lintian), install, systemd-analyze verify, --check, purge (scripts/package-test.sh)"
+  bash scripts/package-test.sh
 else
   step "SKIPPED: PREEMPT_RT VM test (runs in CI; locally: sudo SELFSENSE_VM_TEST=1 scripts/test.sh)"
 fi
