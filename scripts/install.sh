@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Install selfsense on a bench PC: the binaries (release, with the Comedi backend), the
-# systemd unit, a config, the service user and group, and the udev rule for /dev/comedi*.
+# Install selfsense on a bench PC from source: the binaries (release, with the Comedi backend),
+# the systemd unit, a config, the service user and group, the udev rule for /dev/comedi*, the
+# man pages and the shell completions. The Debian package (scripts/package.sh) installs the
+# same under /usr; use one or the other.
 #
 #   scripts/install.sh            # Comedi bench: /etc/selfsense/selfsensed.toml from
 #                                 # config/selfsensed-comedi.toml (edit it, then start)
@@ -19,10 +21,14 @@ for a in "$@"; do
 	case $a in
 	--sim) SIM=1 ;;
 	--built) BUILT=1 ;;
-	-h | --help) sed -n '2,11p' "$self"; exit 0 ;;
+	-h | --help) sed -n '2,13p' "$self"; exit 0 ;;
 	*) echo "install.sh: unknown option $a" >&2; exit 2 ;;
 	esac
 done
+if [ "$(dpkg-query -W -f='${db:Status-Status}' selfsense 2>/dev/null || true)" = installed ]; then
+	echo "install.sh: the Debian package selfsense is installed: remove it first (apt-get remove selfsense)" >&2
+	exit 1
+fi
 features=()
 if [ $SIM = 0 ]; then
 	if ! pkg-config --exists comedilib 2>/dev/null && [ ! -e /usr/include/comedilib.h ]; then
@@ -45,6 +51,23 @@ fi
 install -d "$PREFIX/bin" "$PREFIX/share/doc/selfsense"
 install -m 0755 "$target/selfsensed" "$target/selfsense" "$PREFIX/bin/"
 install -m 0644 docs/daemon.md docs/comedi.md "$PREFIX/share/doc/selfsense/"
+# Man pages and completions from the binaries' clap definitions (bash-completion, Debian's
+# zsh and fish search these directories under /usr/local too).
+man1=$PREFIX/share/man/man1
+install -d "$man1" "$PREFIX/share/bash-completion/completions" "$PREFIX/share/zsh/site-functions" \
+	"$PREFIX/share/fish/vendor_completions.d"
+pages=$(mktemp -d)
+"$target/selfsense" man "$pages" >/dev/null
+"$target/selfsensed" --man "$pages" >/dev/null
+for m in "$pages"/*.1; do gzip -9n <"$m" >"$man1/$(basename "$m").gz"; done
+rm -rf "$pages"
+for b in selfsense selfsensed; do
+	gen=(--completions)
+	[ $b = selfsense ] && gen=(completions)
+	"$target/$b" "${gen[@]}" bash >"$PREFIX/share/bash-completion/completions/$b"
+	"$target/$b" "${gen[@]}" zsh >"$PREFIX/share/zsh/site-functions/_$b"
+	"$target/$b" "${gen[@]}" fish >"$PREFIX/share/fish/vendor_completions.d/$b.fish"
+done
 
 getent group selfsense >/dev/null || groupadd --system selfsense
 id -u selfsense >/dev/null 2>&1 ||
