@@ -8,7 +8,9 @@ use selfsense_experiment::Experiment;
 use selfsense_telemetry::Frame;
 
 fn repo(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..").join(p)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .join(p)
 }
 
 #[test]
@@ -24,7 +26,11 @@ fn two_fingers_squeeze_one_object_with_equal_and_opposite_forces_each_self_sense
     assert_eq!(frames[0].len(), frames[1].len());
     let squeezed = |f: &&Frame| f.t_s >= 1.5 && f.t_s < 2.0;
     let (mut n, mut worst_pair, mut worst_est) = (0, 0.0_f64, 0.0_f64);
-    for (a, b) in frames[0].iter().filter(squeezed).zip(frames[1].iter().filter(squeezed)) {
+    for (a, b) in frames[0]
+        .iter()
+        .filter(squeezed)
+        .zip(frames[1].iter().filter(squeezed))
+    {
         assert_eq!(a.tick, b.tick);
         // Both press the object (F > 0 on each finger's own axis): 1500 N/m, 5 um away.
         assert!(a.f_true_n > 5e-3 && b.f_true_n > 5e-3, "{a:?} {b:?}");
