@@ -62,6 +62,14 @@ if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   # The package reuses the VM step's binaries (profile vm, Comedi backend): about 30 s.
   step "Debian package: build (lintian), install, systemd-analyze verify, --check, purge (scripts/package-test.sh)"
   bash scripts/package-test.sh
+  # Each fuzz target for a bounded time besides the corpus replay of the test suite (about
+  # 3 min to build instrumented, 60 s a target); a crash fails CI, its input printed and
+  # copied to fuzz/regressions/<target>/.
+  step "fuzzing: each cargo-fuzz target for ${FUZZ_SECONDS:-60} s (scripts/fuzz.sh)"
+  if ! cargo fuzz --version >/dev/null 2>&1; then
+    cargo install cargo-fuzz --locked --quiet
+  fi
+  bash scripts/fuzz.sh "${FUZZ_SECONDS:-60}"
 else
   step "SKIPPED: PREEMPT_RT VM test (runs in CI; locally: sudo SELFSENSE_VM_TEST=1 scripts/test.sh)"
 fi
