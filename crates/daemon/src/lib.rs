@@ -14,7 +14,7 @@
 //!                          '-----> logger thread <--telemetry ring (wait-free, Frame, drops counted)
 //!                                    | CSV recording, watch streams   <--garbage queue (waveforms to free)
 //!  main thread: config, backend, spawn, sd_notify READY / WATCHDOG (only while the heartbeat
-//!               advances), shutdown; signal thread: sigwait(SIGTERM, SIGINT)
+//!               advances), shutdown; signal thread: sigwait(every stop signal, STOP_SIGNALS)
 //! ```
 //!
 //! Exit codes of `selfsensed`: 0 clean shutdown; 1 runtime error; 2 bad arguments or config;
@@ -38,6 +38,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use nix::sys::signal::{SigSet, Signal};
 use selfsense_engine::{Command, Engine};
 use selfsense_proto::status::{LatencySummary, Limits, LoopTiming};
 use selfsense_record::RecordingInfo;
@@ -149,11 +150,9 @@ pub fn run(args: Args) -> ExitCode {
         return ExitCode::from(EXIT_OK);
     }
     // Signals go to the signal thread alone: block them before any thread exists.
-    let mut sigs = nix::sys::signal::SigSet::empty();
-    sigs.add(nix::sys::signal::Signal::SIGTERM);
-    sigs.add(nix::sys::signal::Signal::SIGINT);
+    let sigs = handled_signals();
     if let Err(e) = sigs.thread_block() {
-        say(format!("cannot block SIGTERM/SIGINT: {e}"));
+        say(format!("cannot block the stop signals: {e}"));
         return ExitCode::from(EXIT_ERROR);
     }
     let u_max = plan
@@ -186,6 +185,50 @@ pub fn run(args: Args) -> ExitCode {
             }
         },
     }
+}
+
+/// The signals that stop the daemon through its safe stop (ramp every output to 0 V, close
+/// the recording with its sidecar, remove the socket, exit 0): every catchable signal whose
+/// default action ends the process, except the synchronous faults (SIGSEGV, SIGBUS, SIGFPE,
+/// SIGILL, SIGTRAP, SIGSYS, SIGABRT), which the kernel delivers to the faulting thread
+/// whatever the mask. SIGHUP is one of them: a daemon started from a terminal stops safely
+/// when the terminal closes (nothing is reloaded). SIGPIPE sent by `kill` stops it too; a
+/// write to a socket whose peer has gone raises SIGPIPE on the writing thread only, where it
+/// stays blocked and the write fails with EPIPE (the client is dropped). SIGXFSZ likewise:
+/// a recording past the file size limit fails with EFBIG (R18). The real-time signals
+/// (SIGRTMIN to SIGRTMAX) are not handled: they still end the process at once (systemd's
+/// `ExecStopPost=selfsensed --safe-outputs` then writes 0 V).
+pub const STOP_SIGNALS: [Signal; 15] = [
+    Signal::SIGTERM,
+    Signal::SIGINT,
+    Signal::SIGHUP,
+    Signal::SIGQUIT,
+    Signal::SIGUSR1,
+    Signal::SIGUSR2,
+    Signal::SIGALRM,
+    Signal::SIGPIPE,
+    Signal::SIGXCPU,
+    Signal::SIGXFSZ,
+    Signal::SIGVTALRM,
+    Signal::SIGPROF,
+    Signal::SIGIO,
+    Signal::SIGPWR,
+    Signal::SIGSTKFLT,
+];
+
+/// The terminal's stop signals (Ctrl-Z, background reads and writes): logged and ignored,
+/// so that a terminal cannot freeze the loop with a voltage held. SIGSTOP cannot be caught:
+/// the stall it causes is detected (`daemon.stall_limit_ms`).
+pub const IGNORED_SIGNALS: [Signal; 3] = [Signal::SIGTSTP, Signal::SIGTTIN, Signal::SIGTTOU];
+
+/// [`STOP_SIGNALS`] and [`IGNORED_SIGNALS`]: blocked in every thread, taken by the signal
+/// thread with `sigwait`.
+pub fn handled_signals() -> SigSet {
+    let mut set = SigSet::empty();
+    for s in STOP_SIGNALS.iter().chain(IGNORED_SIGNALS.iter()) {
+        set.add(*s);
+    }
+    set
 }
 
 fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
@@ -231,12 +274,7 @@ fn timing_report(t: &LoopTiming) -> String {
     )
 }
 
-fn run_with<D: Backend>(
-    daq: D,
-    plan: &DaemonPlan,
-    sigs: nix::sys::signal::SigSet,
-    policy: RtPolicy,
-) -> ExitCode {
+fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolicy) -> ExitCode {
     let mut engine = match Engine::new(daq, &plan.channels, plan.engine) {
         Ok(e) => e,
         Err(e) => {
@@ -379,9 +417,16 @@ fn run_with<D: Backend>(
         let _ = std::thread::Builder::new()
             .name("selfsense-signal".into())
             .spawn(move || loop {
-                if let Ok(sig) = sigs.wait() {
-                    got.store(sig as usize, Ordering::Release);
-                    let _ = tx.send(MainEvent::Shutdown);
+                match sigs.wait() {
+                    Ok(sig) if IGNORED_SIGNALS.contains(&sig) => say(format!(
+                        "{sig} ignored: the loop cannot be suspended from a terminal (stop the \
+                         daemon with `selfsense shutdown` or SIGTERM)"
+                    )),
+                    Ok(sig) => {
+                        got.store(sig as usize, Ordering::Release);
+                        let _ = tx.send(MainEvent::Shutdown);
+                    }
+                    Err(_) => {}
                 }
             });
     }
@@ -406,12 +451,16 @@ fn run_with<D: Backend>(
         .map(|w| (w / 4).min(Duration::from_millis(100)))
         .unwrap_or(Duration::from_millis(100));
     let mut last_beat = handle.control().heartbeat();
-    let mut why = "shutdown requested";
+    let mut why = String::from("shutdown requested");
     loop {
         match events_rx.recv_timeout(poll) {
             Ok(MainEvent::Shutdown) => {
-                if signal_got.load(Ordering::Acquire) != 0 {
-                    why = "signal received";
+                let n = signal_got.load(Ordering::Acquire);
+                if n != 0 {
+                    why = format!(
+                        "{} received",
+                        Signal::try_from(n as i32).map_or("a signal", Signal::as_str)
+                    );
                 }
                 break;
             }
@@ -419,7 +468,7 @@ fn run_with<D: Backend>(
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
         if handle.is_finished() {
-            why = "the loop ended";
+            why = "the loop ended".into();
             break;
         }
         let beat = handle.control().heartbeat();

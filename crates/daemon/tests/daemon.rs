@@ -374,6 +374,66 @@ fn sigterm_during_recording_closes_the_file() {
     assert!(d.dir.path().join("term.timing.json").exists());
 }
 
+/// Issue 13, defect 3: SIGHUP, SIGQUIT, SIGUSR1, SIGUSR2, SIGALRM and SIGPIPE ended the
+/// daemon at once (exit 129 to 142) with U held, the socket left behind and the sidecar
+/// incomplete. Each now goes through the safe stop, as SIGTERM does: 0 V, the recording
+/// closed complete, the socket removed, exit 0. SIGTSTP (Ctrl-Z) is logged and ignored.
+#[test]
+fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
+    use nix::sys::signal::Signal;
+    let _machine = serial();
+    for (i, sig) in [
+        Signal::SIGHUP,
+        Signal::SIGQUIT,
+        Signal::SIGUSR1,
+        Signal::SIGUSR2,
+        Signal::SIGALRM,
+        Signal::SIGPIPE,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut d = Daemon::start(Opts::default());
+        let rec = d.dir.path().join("sig.csv");
+        d.ok(&["record", "start", rec.to_str().unwrap()]);
+        d.ok(&["ref", "25V"]);
+        d.run_ticks(4_000);
+        if i == 0 {
+            d.signal(Signal::SIGTSTP);
+            d.run_ticks(2_000);
+            assert!(d.log().contains("SIGTSTP ignored"), "{}", d.log());
+        }
+        let u = d.status()["channels"][0]["u_v"].as_f64().unwrap();
+        assert!((u - 25.0).abs() < 0.5, "{sig}: U {u} V before the signal");
+        d.signal(sig);
+        let st = d.wait_exit();
+        assert!(st.success(), "{sig}: exit {st}:\n{}", d.log());
+        assert!(
+            d.log()
+                .contains(&format!("{sig} received: ramping the outputs to 0 V")),
+            "{sig}: {}",
+            d.log()
+        );
+        assert!(!d.socket.exists(), "{sig}: the socket is left behind");
+        let meta =
+            selfsense_record::RecordingMeta::read(&d.dir.path().join("sig.meta.json")).unwrap();
+        assert!(meta.complete, "{sig}: the sidecar is incomplete");
+        let (frames, warnings) = read_recording(&rec);
+        assert!(warnings.is_empty(), "{sig}: {warnings:?}");
+        let last = frames.last().unwrap();
+        assert_eq!(last.mode, Mode::Off, "{sig}");
+        assert!(
+            last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
+            "{sig}: last U {} V",
+            last.u_v
+        );
+        assert!(
+            frames.iter().any(|f| f.events & events::RAMPING_DOWN != 0),
+            "{sig}: no ramp in the recording"
+        );
+    }
+}
+
 /// `kill -9` during a recording: the file is readable, and everything older than about a
 /// second is on disk. A restart on the same socket path then works (stale socket removed).
 #[test]
