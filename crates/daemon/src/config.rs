@@ -10,6 +10,8 @@
 //! cpus = [3]                                  # pin the RT thread (isolcpus)
 //! ring_frames = 65536                         # telemetry ring, frames
 //! overrun_limit = 20                          # consecutive overruns -> fault (0: never)
+//! stall_event_ms = 10.0                       # a gap between two ticks beyond this: event STALL
+//! stall_limit_ms = 100.0                      # ... beyond this: fault (0: never)
 //! recording_dir = "/var/lib/selfsense/recordings"
 //!
 //! [backend]
@@ -82,6 +84,12 @@ fn default_ring() -> usize {
 fn default_overrun_limit() -> u64 {
     20
 }
+fn default_stall_event_ms() -> f64 {
+    10.0
+}
+fn default_stall_limit_ms() -> f64 {
+    100.0
+}
 fn default_recording_dir() -> PathBuf {
     PathBuf::from(DEFAULT_RECORDING_DIR)
 }
@@ -133,6 +141,14 @@ pub struct RawDaemon {
     /// (0: never).
     #[serde(default = "default_overrun_limit")]
     pub overrun_limit: u64,
+    /// A gap between two wake-ups of the loop longer than this is a stall (the thread was
+    /// stopped, SIGSTOP, or starved of CPU): event `STALL` on the tick that ends it, counted
+    /// with its duration in `status` and the recording's `.timing.json`, logged. ms.
+    #[serde(default = "default_stall_event_ms")]
+    pub stall_event_ms: f64,
+    /// A stall longer than this faults every channel (outputs ramp to 0 V); 0: never. ms.
+    #[serde(default = "default_stall_limit_ms")]
+    pub stall_limit_ms: f64,
     /// Overrides the sample rate of every channel's model, Hz.
     #[serde(default)]
     pub sample_rate_hz: Option<f64>,
@@ -173,6 +189,8 @@ impl Default for RawDaemon {
             prefault_stack_kib: default_prefault(),
             ring_frames: default_ring(),
             overrun_limit: default_overrun_limit(),
+            stall_event_ms: default_stall_event_ms(),
+            stall_limit_ms: default_stall_limit_ms(),
             sample_rate_hz: None,
             recording_dir: default_recording_dir(),
             max_clients: default_max_clients(),
@@ -278,6 +296,10 @@ pub struct DaemonPlan {
     pub ring_frames: usize,
     /// Consecutive overruns before fault (0: never).
     pub overrun_limit: u64,
+    /// A gap between two wake-ups beyond this is a stall (event `STALL`), ns.
+    pub stall_event_ns: u64,
+    /// A stall beyond this faults every channel, ns (0: never).
+    pub stall_limit_ns: u64,
     /// Where pathless recordings go.
     pub recording_dir: PathBuf,
     /// Clients at once.
@@ -360,6 +382,25 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         return Err(invalid(
             "daemon.client_idle_timeout_s",
             format!("{}: use 0.1 to 86400 s", d.client_idle_timeout_s),
+        ));
+    }
+    if !(d.stall_event_ms.is_finite() && (1.0..=10_000.0).contains(&d.stall_event_ms)) {
+        return Err(invalid(
+            "daemon.stall_event_ms",
+            format!("{}: use 1 to 10000 ms", d.stall_event_ms),
+        ));
+    }
+    if !(d.stall_limit_ms == 0.0
+        || (d.stall_limit_ms.is_finite()
+            && d.stall_limit_ms >= d.stall_event_ms
+            && d.stall_limit_ms <= 60_000.0))
+    {
+        return Err(invalid(
+            "daemon.stall_limit_ms",
+            format!(
+                "{}: use 0 (never fault) or stall_event_ms ({}) to 60000 ms",
+                d.stall_limit_ms, d.stall_event_ms
+            ),
         ));
     }
     let leave_control = match d.leave_control.as_str() {
@@ -557,6 +598,8 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         },
         ring_frames: d.ring_frames,
         overrun_limit: d.overrun_limit,
+        stall_event_ns: (d.stall_event_ms * 1e6).round() as u64,
+        stall_limit_ns: (d.stall_limit_ms * 1e6).round() as u64,
         recording_dir: d.recording_dir.clone(),
         max_clients: d.max_clients,
         client_idle_timeout: Duration::from_secs_f64(d.client_idle_timeout_s),

@@ -49,7 +49,7 @@ use selfsense_rt::MonotonicClock;
 use crate::config::{BackendPlan, DaemonPlan};
 use crate::logger::{Logger, LoggerMsg, LoggerShared};
 use crate::server::{ChannelLimits, MainEvent, ServerCtx};
-use crate::task::{Backend, LoopTask, RtCommand, RtShared};
+use crate::task::{Backend, FaultCause, LoopTask, RtCommand, RtShared};
 
 /// Exit code: clean shutdown.
 pub const EXIT_OK: u8 = 0;
@@ -263,12 +263,15 @@ pub fn latency_line(name: &str, s: &LatencySummary) -> String {
 
 fn timing_report(t: &LoopTiming) -> String {
     format!(
-        "loop: {} ticks at {} ns, {} overruns, {} periods skipped, max {} in a row\n  {}\n  {}",
+        "loop: {} ticks at {} ns, {} overruns, {} periods skipped, max {} in a row, {} stall(s) \
+         (longest {:.3} s)\n  {}\n  {}",
         t.ticks,
         t.period_ns,
         t.overruns,
         t.skipped_periods,
         t.max_consecutive_overruns,
+        t.stalls,
+        t.longest_stall_ns as f64 * 1e-9,
         latency_line("wake-up lateness", &t.wake_lateness),
         latency_line("tick compute", &t.compute)
     )
@@ -300,12 +303,14 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         rt_shared.clone(),
         plan.overrun_limit,
     )
-    .with_compute_delay_us(plan.compute_delay_us);
+    .with_compute_delay_us(plan.compute_delay_us)
+    .with_stall_limits(plan.stall_event_ns, plan.stall_limit_ns);
     let loop_config = LoopConfig {
         period_ns: plan.period_ns(),
         rt: plan.rt.clone(),
         policy,
         thread_name: "selfsense-rt".into(),
+        stall_ns: plan.stall_event_ns,
     };
     let handle = match spawn_loop(loop_config, MonotonicClock::new(), task) {
         Ok(h) => h,
@@ -393,6 +398,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
             config: plan.text.clone(),
         },
         overrun_limit: plan.overrun_limit,
+        stall_limit_ns: plan.stall_limit_ns,
         events: Mutex::new(events_tx.clone()),
         clients: AtomicUsize::new(0),
         max_clients: plan.max_clients,
@@ -451,6 +457,8 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         .map(|w| (w / 4).min(Duration::from_millis(100)))
         .unwrap_or(Duration::from_millis(100));
     let mut last_beat = handle.control().heartbeat();
+    let mut stalls_seen = 0;
+    let mut fault_seen = FaultCause::None;
     let mut why = String::from("shutdown requested");
     loop {
         match events_rx.recv_timeout(poll) {
@@ -470,6 +478,25 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         if handle.is_finished() {
             why = "the loop ended".into();
             break;
+        }
+        let stalls = handle.stats().stalls();
+        if stalls.count != stalls_seen {
+            stalls_seen = stalls.count;
+            say(format!(
+                "WARNING: the loop stalled: no tick for {:.3} s, up to tick {} (the thread was \
+                 stopped or starved of CPU; {} stall(s) so far, the longest {:.3} s)",
+                stalls.last_ns as f64 * 1e-9,
+                stalls.last_tick,
+                stalls.count,
+                stalls.longest_ns as f64 * 1e-9
+            ));
+        }
+        let cause = rt_shared.fault_cause();
+        if cause != fault_seen {
+            fault_seen = cause;
+            if cause != FaultCause::None {
+                say(format!("ERROR: FAULT: {}", ctx.fault_reason()));
+            }
         }
         let beat = handle.control().heartbeat();
         if wd.is_some() && beat != last_beat {

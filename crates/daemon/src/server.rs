@@ -93,6 +93,8 @@ pub struct ServerCtx {
     pub recording_info: RecordingInfo,
     /// Overrun limit (for the fault message).
     pub overrun_limit: u64,
+    /// Stall limit, ns (for the fault message).
+    pub stall_limit_ns: u64,
     /// To the main thread.
     pub events: Mutex<mpsc::Sender<MainEvent>>,
     /// Clients connected now.
@@ -195,7 +197,8 @@ impl ServerCtx {
         Ok(Payload::Ack)
     }
 
-    fn fault_reason(&self) -> String {
+    /// Why the loop is in fault, in words (the status's reason, the log's).
+    pub fn fault_reason(&self) -> String {
         match self.rt.fault_cause() {
             FaultCause::Overruns => format!(
                 "{} consecutive overruns (limit {}): outputs ramped to 0 V",
@@ -208,6 +211,12 @@ impl ServerCtx {
                          outputs ramped to 0 V"
                     .into(),
             },
+            FaultCause::Stall => format!(
+                "the loop stalled for {:.3} s (no tick; daemon.stall_limit_ms = {}): outputs \
+                 ramped to 0 V",
+                self.rt.fault_stall_ns() as f64 * 1e-9,
+                self.stall_limit_ns as f64 * 1e-6
+            ),
             FaultCause::Commanded => "fault commanded".into(),
             FaultCause::None => "fault".into(),
         }

@@ -4,7 +4,9 @@
 //! (replaced waveforms go back to the non-RT side through a second wait-free queue), the
 //! engine ticks (read, observe, control, clamp, write), and one [`Frame`] per channel is
 //! pushed into the telemetry ring, stamped with the drop count and the overrun bit. After
-//! `overrun_limit` consecutive overruns the engine enters fault (outputs ramp to 0 V).
+//! `overrun_limit` consecutive overruns the engine enters fault (outputs ramp to 0 V). A gap
+//! between two wake-ups beyond `stall_event_ns` (the thread was stopped or starved) stamps
+//! [`events::STALL`] into the tick's frames; beyond `stall_limit_ns` it faults too.
 //! A [`RtCommand::Shutdown`] sets every channel off; the loop stops once all outputs are at
 //! 0 V. RT-safe: [`LoopTask::tick`] allocates nothing, takes no lock and makes no syscall
 //! but the backend's I/O (`tests/no_alloc.rs` counts).
@@ -154,6 +156,8 @@ pub enum FaultCause {
     Engine = 2,
     /// A `fault` command.
     Commanded = 3,
+    /// The loop stalled longer than `stall_limit_ms`.
+    Stall = 4,
 }
 
 /// State the RT side publishes for the non-RT side (atomics only).
@@ -161,6 +165,7 @@ pub enum FaultCause {
 pub struct RtShared {
     fault_cause: AtomicU8,
     fault_overruns: AtomicU64,
+    fault_stall_ns: AtomicU64,
     engine_fault: AtomicU16,
     output_lost: AtomicBool,
     safe_state_failed: AtomicBool,
@@ -298,6 +303,7 @@ impl RtShared {
             1 => FaultCause::Overruns,
             2 => FaultCause::Engine,
             3 => FaultCause::Commanded,
+            4 => FaultCause::Stall,
             _ => FaultCause::None,
         }
     }
@@ -305,6 +311,11 @@ impl RtShared {
     /// The consecutive overruns that caused an overrun fault.
     pub fn fault_overruns(&self) -> u64 {
         self.fault_overruns.load(Ordering::Acquire)
+    }
+
+    /// The gap of the stall that caused a stall fault, ns.
+    pub fn fault_stall_ns(&self) -> u64 {
+        self.fault_stall_ns.load(Ordering::Acquire)
     }
 
     /// The engine's own reason for its fault (None: no fault since the last clear).
@@ -346,6 +357,8 @@ pub struct LoopTask<D: Backend> {
     telemetry: TelemetryProducer<Frame>,
     shared: Arc<RtShared>,
     overrun_limit: u64,
+    stall_event_ns: u64,
+    stall_limit_ns: u64,
     stopping: bool,
     slack_set: bool,
     delay: Duration,
@@ -368,6 +381,8 @@ impl<D: Backend> LoopTask<D> {
             telemetry,
             shared,
             overrun_limit,
+            stall_event_ns: selfsense_rt::stats::DEFAULT_STALL_NS,
+            stall_limit_ns: 0,
             stopping: false,
             slack_set: false,
             delay: Duration::ZERO,
@@ -378,6 +393,14 @@ impl<D: Backend> LoopTask<D> {
     /// `[backend.sim] compute_delay_us`.
     pub fn with_compute_delay_us(mut self, us: u32) -> Self {
         self.set_delay(us);
+        self
+    }
+
+    /// A gap between two wake-ups beyond `event_ns` stamps [`events::STALL`]; beyond
+    /// `limit_ns` (0: never) every channel faults. Default: 10 ms, never.
+    pub fn with_stall_limits(mut self, event_ns: u64, limit_ns: u64) -> Self {
+        self.stall_event_ns = event_ns;
+        self.stall_limit_ns = limit_ns;
         self
     }
 
@@ -498,7 +521,20 @@ impl<D: Backend> Task for LoopTask<D> {
             self.set_cause(FaultCause::Overruns);
             let _ = self.engine.apply(Command::Fault);
         }
-        let overrun = if info.overran { events::OVERRUN } else { 0 };
+        let stalled = self.stall_event_ns > 0 && info.gap_ns > self.stall_event_ns;
+        if stalled
+            && self.stall_limit_ns > 0
+            && info.gap_ns > self.stall_limit_ns
+            && self.shared.fault_cause() == FaultCause::None
+        {
+            self.shared
+                .fault_stall_ns
+                .store(info.gap_ns, Ordering::Release);
+            self.set_cause(FaultCause::Stall);
+            let _ = self.engine.apply(Command::Fault);
+        }
+        let overrun = if info.overran { events::OVERRUN } else { 0 }
+            | if stalled { events::STALL } else { 0 };
         let mut any_fault = false;
         let Self {
             engine, telemetry, ..

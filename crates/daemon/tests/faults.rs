@@ -256,6 +256,11 @@ fn overrun_storm_faults_and_ramps_to_zero() {
         "{st}"
     );
     assert_eq!(st["compute_delay_us"], 80, "{st}");
+    // Issue 13, defect 8: the overrun-storm fault wrote nothing to the log.
+    d.wait_status("the fault in the log", |_| {
+        d.log()
+            .contains("ERROR: FAULT: 20 consecutive overruns (limit 20)")
+    });
     let text = d.ok(&["status"]);
     assert!(
         text.contains("FAULT: 20 consecutive overruns") && text.contains("DEBUG: compute delay"),
@@ -333,6 +338,70 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     let last = frames.last().unwrap();
     assert_eq!(last.mode, Mode::Off);
     assert!(last.u_v.abs() < 1e-9, "last U {} V", last.u_v);
+}
+
+/// Issue 13, defect 3: SIGSTOP for 2 s counted as one overrun with 40,000 skipped periods
+/// and no event. Now the gap is a stall: event `STALL` on the row that ends it, its duration
+/// in `status`, the log and the recording's `.timing.json`, and past `daemon.stall_limit_ms`
+/// (500 ms here) a fault that ramps the 25 V to 0 V, logged at error level.
+#[test]
+fn sigstop_for_2_s_is_a_stall_event_logged_recorded_and_a_fault_past_the_bound() {
+    use nix::sys::signal::Signal;
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        stall_limit_ms: 500.0,
+        ..Opts::default()
+    });
+    let rec = d.dir.path().join("stall.csv");
+    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["ref", "25V"]);
+    d.run_ticks(4_000);
+    d.signal(Signal::SIGSTOP);
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    d.signal(Signal::SIGCONT);
+    let st = d.wait_status("the stall fault", |s| state(s) == "fault");
+    let reason = st["loop_state"]["reason"].as_str().unwrap_or("");
+    assert!(
+        reason.contains("the loop stalled for 2.") && reason.contains("stall_limit_ms = 500"),
+        "{st}"
+    );
+    let t = &st["timing"];
+    assert!(t["stalls"].as_u64().unwrap() >= 1, "{t}");
+    assert!(
+        t["longest_stall_ns"].as_u64().unwrap() >= 1_900_000_000,
+        "{t}"
+    );
+    let text = d.ok(&["status"]);
+    assert!(text.contains("STALLS: "), "{text}");
+    d.wait_status("0 V", |s| {
+        s["channels"][0]["u_v"]
+            .as_f64()
+            .is_some_and(|u| u.abs() < 1e-9)
+    });
+    let log = d.log();
+    assert!(log.contains("the loop stalled: no tick for 2."), "{log}");
+    assert!(
+        log.contains("ERROR: FAULT: the loop stalled for 2."),
+        "{log}"
+    );
+    let frames = stop_and_read(&mut d, &rec);
+    assert_ticks_accounted(&frames, 1);
+    let i = frames
+        .iter()
+        .position(|f| f.events & events::STALL != 0)
+        .expect("no STALL row");
+    assert!((frames[i - 1].u_v - 25.0).abs() < 0.5, "U before the stall");
+    assert_eq!(frames[i].mode, Mode::Fault, "the stall's row faults");
+    let zero = frames[i..]
+        .iter()
+        .position(|f| f.u_v.abs() < 1e-9)
+        .expect("0 V after the stall");
+    assert!(zero <= 260, "25 V took {zero} rows to 0 V");
+    let timing: selfsense_proto::status::LoopTiming = serde_json::from_str(
+        &std::fs::read_to_string(d.dir.path().join("stall.timing.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(timing.stalls >= 1 && timing.longest_stall_ns >= 1_900_000_000);
 }
 
 /// R17, G7: the logger sleeps 200 ms after every batch with a 1024-frame ring (51 ms of

@@ -141,6 +141,23 @@ pub struct LoopTiming {
     pub consecutive_overruns: u64,
     /// The longest run of consecutive overruns seen.
     pub max_consecutive_overruns: u64,
+    /// A gap between two wake-ups of the loop longer than this is a stall, ns (0: not
+    /// counted).
+    #[serde(default)]
+    pub stall_threshold_ns: u64,
+    /// Stalls: gaps between two wake-ups longer than `stall_threshold_ns` (the thread was
+    /// stopped, SIGSTOP, or starved of CPU).
+    #[serde(default)]
+    pub stalls: u64,
+    /// The longest stall's gap, ns.
+    #[serde(default)]
+    pub longest_stall_ns: u64,
+    /// The last stall's gap, ns.
+    #[serde(default)]
+    pub last_stall_ns: u64,
+    /// The tick that ended the last stall.
+    #[serde(default)]
+    pub last_stall_tick: u64,
     /// Wake-up lateness: actual wake time minus deadline.
     pub wake_lateness: LatencySummary,
     /// Compute time of a tick: end of the tick minus wake time.

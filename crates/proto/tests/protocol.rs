@@ -455,6 +455,11 @@ fn sample_status() -> StatusReport {
             skipped_periods: 4,
             consecutive_overruns: 0,
             max_consecutive_overruns: 2,
+            stall_threshold_ns: 10_000_000,
+            stalls: 1,
+            longest_stall_ns: 2_000_000_000,
+            last_stall_ns: 2_000_000_000,
+            last_stall_tick: 99_000,
             wake_lateness: LatencySummary {
                 count: 1_000_000,
                 min_ns: 900,

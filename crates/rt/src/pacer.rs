@@ -35,6 +35,10 @@ pub struct TickInfo {
     pub skipped_total: u64,
     /// Ticks run, this one included.
     pub ticks: u64,
+    /// Time since the previous tick woke, ns (0 on the first tick): about one period
+    /// normally, far more after the thread was stopped (SIGSTOP) or starved of CPU, whether
+    /// the stop fell in the sleep (a late wake-up) or in a tick (skipped periods).
+    pub gap_ns: u64,
 }
 
 impl TickInfo {
@@ -62,6 +66,7 @@ pub struct Pacer<C> {
     skipped: u64,
     consecutive: u64,
     max_consecutive: u64,
+    prev_woke_ns: u64,
 }
 
 impl<C: Clock> Pacer<C> {
@@ -81,6 +86,7 @@ impl<C: Clock> Pacer<C> {
             skipped: 0,
             consecutive: 0,
             max_consecutive: 0,
+            prev_woke_ns: 0,
         })
     }
 
@@ -123,6 +129,12 @@ impl<C: Clock> Pacer<C> {
         }
         self.clock.sleep_until_ns(deadline)?;
         let woke = self.clock.now_ns();
+        let gap_ns = if self.ticks > 0 {
+            woke.saturating_sub(self.prev_woke_ns)
+        } else {
+            0
+        };
+        self.prev_woke_ns = woke;
         let index = self.next_index;
         self.next_index += 1;
         self.ticks += 1;
@@ -138,6 +150,7 @@ impl<C: Clock> Pacer<C> {
             overruns_total: self.overruns,
             skipped_total: self.skipped,
             ticks: self.ticks,
+            gap_ns,
         })
     }
 
@@ -230,6 +243,24 @@ mod tests {
         assert_eq!((t.overruns_total, t.skipped_total), (2, 3));
         assert_eq!(p.max_consecutive_overruns(), 2);
         assert_eq!(t.ticks, 4);
+    }
+
+    /// Issue 13, defect 3: SIGSTOP for 2 s counted as 1 overrun and 40,000 skipped periods,
+    /// with nothing saying how long the loop had stopped. The gap between wake-ups says it.
+    #[test]
+    fn a_stopped_loop_shows_its_gap_between_wake_ups() {
+        let mut p = Pacer::new(VirtualClock::new(0), 50_000).unwrap();
+        assert_eq!(p.wait().unwrap().gap_ns, 0);
+        let t = p.wait().unwrap();
+        assert_eq!(t.gap_ns, 50_000);
+        // Stopped inside a tick for 2 s: the next wake-up is on a boundary 2 s later.
+        p.clock_mut().advance_ns(2_000_000_000);
+        let t = p.wait().unwrap();
+        assert!(t.overran);
+        assert_eq!(t.skipped_periods, 40_000);
+        assert_eq!(t.gap_ns, 2_000_050_000);
+        let t = p.wait().unwrap();
+        assert_eq!(t.gap_ns, 50_000);
     }
 
     #[test]

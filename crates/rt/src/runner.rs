@@ -280,6 +280,9 @@ pub struct LoopConfig {
     pub policy: RtPolicy,
     /// Thread name (at most 15 bytes show in `ps`).
     pub thread_name: String,
+    /// A gap between two wake-ups longer than this is counted as a stall, ns (0: never;
+    /// [`crate::stats::DEFAULT_STALL_NS`] by default).
+    pub stall_ns: u64,
 }
 
 impl Default for LoopConfig {
@@ -290,6 +293,7 @@ impl Default for LoopConfig {
             rt: RtConfig::default(),
             policy: RtPolicy::Require,
             thread_name: String::from("selfsense-rt"),
+            stall_ns: crate::stats::DEFAULT_STALL_NS,
         }
     }
 }
@@ -371,6 +375,7 @@ where
 {
     let mut pacer = Pacer::new(clock, config.period_ns)?;
     let (mut recorder, reader) = loop_stats(config.period_ns);
+    recorder.set_stall_threshold_ns(config.stall_ns);
     let control = LoopControl::new();
     let thread_control = control.clone();
     let (report_tx, report_rx) = mpsc::sync_channel::<(SetupReport, bool)>(1);
@@ -498,6 +503,7 @@ mod tests {
             rt: RtConfig::none(),
             policy: RtPolicy::BestEffort,
             thread_name: "rt-test".into(),
+            ..LoopConfig::default()
         };
         let h = spawn_loop(config, MonotonicClock::new(), Probe::default()).unwrap();
         assert!(h.setup_report().all_granted());
@@ -524,6 +530,7 @@ mod tests {
             rt: RtConfig::none(),
             policy: RtPolicy::BestEffort,
             thread_name: "rt-test".into(),
+            ..LoopConfig::default()
         };
         let probe = Probe {
             panic_at: Some(3),
@@ -552,6 +559,7 @@ mod tests {
             },
             policy: RtPolicy::Require,
             thread_name: "rt-test".into(),
+            ..LoopConfig::default()
         };
         match spawn_loop(config, VirtualClock::new(0), Probe::default()) {
             Err(SpawnError::NotRealtime { report }) => {

@@ -11,7 +11,10 @@
 //! A snapshot taken while the writer records may straddle a few samples; each counter in it
 //! is a value the counter really had.
 
-use std::sync::atomic::{AtomicU64, Ordering::Relaxed};
+use std::sync::atomic::{
+    AtomicU64,
+    Ordering::{Acquire, Relaxed, Release},
+};
 use std::sync::Arc;
 
 use selfsense_proto::status::{LatencySummary, LoopTiming};
@@ -220,6 +223,29 @@ struct Shared {
     skipped: AtomicU64,
     consecutive: AtomicU64,
     max_consecutive: AtomicU64,
+    stall_ns: AtomicU64,
+    stalls: AtomicU64,
+    longest_stall_ns: AtomicU64,
+    last_stall_ns: AtomicU64,
+    last_stall_tick: AtomicU64,
+}
+
+/// A gap between two wake-ups longer than this is a stall by default, ns (10 ms: 200
+/// periods at 20 kHz; the soak's worst wake-up on a loaded non-RT machine was 34 ms late).
+pub const DEFAULT_STALL_NS: u64 = 10_000_000;
+
+/// The stalls of a loop: gaps between two wake-ups longer than the threshold (the thread
+/// was stopped, SIGSTOP, or starved).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Stalls {
+    /// Stalls since the start.
+    pub count: u64,
+    /// The last one's gap, ns.
+    pub last_ns: u64,
+    /// The tick that ended it (its `ticks` count).
+    pub last_tick: u64,
+    /// The longest gap, ns.
+    pub longest_ns: u64,
 }
 
 /// Records the loop's timing. One per loop, on the RT thread. RT-safe: every method.
@@ -244,6 +270,11 @@ pub fn loop_stats(period_ns: u64) -> (StatsRecorder, StatsReader) {
         skipped: AtomicU64::new(0),
         consecutive: AtomicU64::new(0),
         max_consecutive: AtomicU64::new(0),
+        stall_ns: AtomicU64::new(DEFAULT_STALL_NS),
+        stalls: AtomicU64::new(0),
+        longest_stall_ns: AtomicU64::new(0),
+        last_stall_ns: AtomicU64::new(0),
+        last_stall_tick: AtomicU64::new(0),
     });
     (StatsRecorder { s: s.clone() }, StatsReader { s })
 }
@@ -262,6 +293,22 @@ impl StatsRecorder {
         if info.consecutive_overruns > s.max_consecutive.load(Relaxed) {
             s.max_consecutive.store(info.consecutive_overruns, Relaxed);
         }
+        let limit = s.stall_ns.load(Relaxed);
+        if limit > 0 && info.gap_ns > limit {
+            s.last_stall_ns.store(info.gap_ns, Relaxed);
+            s.last_stall_tick.store(info.ticks, Relaxed);
+            if info.gap_ns > s.longest_stall_ns.load(Relaxed) {
+                s.longest_stall_ns.store(info.gap_ns, Relaxed);
+            }
+            // Last: a reader that sees the count sees the values above.
+            s.stalls.fetch_add(1, Release);
+        }
+    }
+
+    /// A gap between two wake-ups longer than `ns` counts as a stall (0: never). RT-safe:
+    /// yes; meant to be set before the loop starts.
+    pub fn set_stall_threshold_ns(&mut self, ns: u64) {
+        self.s.stall_ns.store(ns, Relaxed);
     }
 }
 
@@ -277,8 +324,24 @@ impl StatsReader {
             skipped_periods: s.skipped.load(Relaxed),
             consecutive_overruns: s.consecutive.load(Relaxed),
             max_consecutive_overruns: s.max_consecutive.load(Relaxed),
+            stall_threshold_ns: s.stall_ns.load(Relaxed),
+            stalls: s.stalls.load(Acquire),
+            longest_stall_ns: s.longest_stall_ns.load(Relaxed),
+            last_stall_ns: s.last_stall_ns.load(Relaxed),
+            last_stall_tick: s.last_stall_tick.load(Relaxed),
             wake_lateness: s.lateness.summary(),
             compute: s.compute.summary(),
+        }
+    }
+
+    /// The stalls so far (four loads: cheap enough to poll).
+    pub fn stalls(&self) -> Stalls {
+        let s = &*self.s;
+        Stalls {
+            count: s.stalls.load(Acquire),
+            last_ns: s.last_stall_ns.load(Relaxed),
+            last_tick: s.last_stall_tick.load(Relaxed),
+            longest_ns: s.longest_stall_ns.load(Relaxed),
         }
     }
 
@@ -431,5 +494,39 @@ mod tests {
         assert_eq!(s.compute.max_ns, 80_000);
         assert_eq!(s.compute.min_ns, 10_000);
         assert_eq!(s.wake_lateness.count, 3);
+        assert_eq!(s.stalls, 0);
+    }
+
+    #[test]
+    fn a_gap_beyond_the_threshold_is_a_stall_with_its_duration() {
+        let (mut rec, rd) = loop_stats(50_000);
+        rec.set_stall_threshold_ns(10_000_000);
+        let mut info = TickInfo {
+            ticks: 1,
+            gap_ns: 50_000,
+            ..TickInfo::default()
+        };
+        rec.record_tick(&info, 1_000);
+        info.ticks = 2;
+        info.gap_ns = 10_000_000; // at the threshold: not a stall
+        rec.record_tick(&info, 1_000);
+        assert_eq!(rd.stalls(), Stalls::default());
+        info.ticks = 3;
+        info.gap_ns = 2_000_000_000;
+        rec.record_tick(&info, 1_000);
+        info.ticks = 4;
+        info.gap_ns = 20_000_000;
+        rec.record_tick(&info, 1_000);
+        let st = rd.stalls();
+        assert_eq!(
+            (st.count, st.last_ns, st.last_tick, st.longest_ns),
+            (2, 20_000_000, 4, 2_000_000_000)
+        );
+        let s = rd.snapshot();
+        assert_eq!(
+            (s.stalls, s.longest_stall_ns, s.last_stall_tick),
+            (2, 2_000_000_000, 4)
+        );
+        assert_eq!(s.stall_threshold_ns, 10_000_000);
     }
 }

@@ -93,6 +93,10 @@ pub mod events {
     /// against U in contact, y_hat farther from the model's free displacement than the
     /// maximum force explains, or |F_hat| past a plausible force); the channel faults.
     pub const RUNAWAY_GUARD: u32 = 1 << 16;
+    /// The loop stalled just before this tick: the gap since the previous tick's wake-up
+    /// exceeded the daemon's `stall_event_ms` (the thread was stopped, SIGSTOP, or starved
+    /// of CPU); the gap is in the loop's timing (`status`, the recording's `.timing.json`).
+    pub const STALL: u32 = 1 << 17;
 }
 
 /// One channel's record of one tick. `Copy`, fixed size, no heap.

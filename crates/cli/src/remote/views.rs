@@ -23,8 +23,21 @@ fn latency(name: &str, s: &LatencySummary) -> String {
 
 /// The timing block of `status` and `stats`.
 pub fn timing_text(t: &LoopTiming) -> String {
+    let stalls = if t.stalls == 0 {
+        String::new()
+    } else {
+        format!(
+            "\nSTALLS: {} (no tick for more than {} ms), the longest {:.3} s, the last {:.3} s \
+             up to tick {}",
+            t.stalls,
+            t.stall_threshold_ns as f64 * 1e-6,
+            t.longest_stall_ns as f64 * 1e-9,
+            t.last_stall_ns as f64 * 1e-9,
+            t.last_stall_tick
+        )
+    };
     format!(
-        "loop: {} ticks, period {} us, {} overruns, {} periods skipped, {} in a row now (max {})\n{}\n{}",
+        "loop: {} ticks, period {} us, {} overruns, {} periods skipped, {} in a row now (max {}){stalls}\n{}\n{}",
         t.ticks,
         t.period_ns as f64 / 1000.0,
         t.overruns,

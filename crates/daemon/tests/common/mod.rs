@@ -90,6 +90,8 @@ pub struct Opts {
     pub env: Vec<(String, String)>,
     /// `daemon.overrun_limit` (0 here by default: a loaded test machine must not fault).
     pub overrun_limit: u64,
+    /// `daemon.stall_limit_ms` (0 here by default, for the same reason).
+    pub stall_limit_ms: f64,
     /// `daemon.ring_frames`.
     pub ring_frames: usize,
     /// Shell commands run before the daemon is exec'd (`ulimit -f 64;`), if any.
@@ -105,6 +107,7 @@ impl Default for Opts {
             daemon: String::new(),
             env: Vec::new(),
             overrun_limit: 0,
+            stall_limit_ms: 0.0,
             ring_frames: 262_144,
             shell_prefix: None,
             sim: String::new(),
@@ -119,11 +122,12 @@ impl Daemon {
         let socket = dir.path().join("selfsensed.sock");
         let mut text = format!(
             "[daemon]\nsocket = {socket:?}\nrecording_dir = {rec:?}\nring_frames = {ring}\n\
-             overrun_limit = {limit}\nlock_memory = false\nclient_idle_timeout_s = 2.0\n{extra}\n\
+             overrun_limit = {limit}\nstall_limit_ms = {stall:?}\nlock_memory = false\nclient_idle_timeout_s = 2.0\n{extra}\n\
              [backend]\nkind = \"sim\"\n[backend.sim]\nseed = 3\n{sim}\n",
             rec = dir.path(),
             ring = opts.ring_frames,
             limit = opts.overrun_limit,
+            stall = opts.stall_limit_ms,
             extra = opts.daemon,
             sim = opts.sim
         );
