@@ -896,6 +896,27 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
     };
     selfsense_control::build_controller(&controller, ts_s)
         .map_err(|e| c.invalid("controller", e.to_string()))?;
+    // The nominal closed loop must be stable: the controller as built, on this model's plant
+    // d_p D(s) by zero-order hold, with the loop's tick of delay (selfsense_control::stability).
+    let mut plant = observer.dynamics.tf.clone();
+    plant.gain *= observer.d_p_m_per_v;
+    let unstable = selfsense_control::unstable_closed_loop_poles(&controller, &plant, ts_s)
+        .map_err(|e| c.invalid("controller", format!("closed-loop check: {e}")))?;
+    if !unstable.is_empty() {
+        let poles: Vec<String> = unstable.iter().map(|p| p.to_string()).collect();
+        return Err(c.invalid(
+            "controller",
+            format!(
+                "the nominal closed loop with this model's plant (d_p D(s), zero-order hold at \
+                 {} us, one tick of delay) is unstable: {} closed-loop pole(s) on or outside \
+                 the unit circle: {}. Check the sign and the size of the gain (a negative gain \
+                 is positive feedback)",
+                ts_s * 1e6,
+                poles.len(),
+                poles.join("; ")
+            ),
+        ));
+    }
 
     let l = &raw.limits;
     let output = OutputLimits {
@@ -1075,6 +1096,42 @@ mod tests {
                 method: selfsense_control::PAPER_K_METHOD,
             }
         );
+    }
+
+    /// Issue 13, defect 4: `gain_v_per_um = -163` loaded ("config OK"), and `mode control;
+    /// ref 5um` drove U to -150 V. The nominal closed loop is checked at load.
+    #[test]
+    fn a_negative_gain_controller_is_refused_with_its_closed_loop_poles() {
+        let e = parse_actuator(p(), PAPER, &["controller.gain_v_per_um=-163.0".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("controller: the nominal closed loop") && e.contains("unstable"),
+            "{e}"
+        );
+        assert!(
+            e.contains("pole(s) on or outside the unit circle: z = "),
+            "{e}"
+        );
+        // Ten times the gain is unstable too; a tenth of it is not.
+        assert!(parse_actuator(p(), PAPER, &["controller.gain_v_per_um=1630.0".into()]).is_err());
+        parse_actuator(p(), PAPER, &["controller.gain_v_per_um=16.3".into()]).unwrap();
+        // A PID of the wrong sign, and a state space of the wrong sign.
+        let pid = PAPER.replace(
+            &PAPER[PAPER.find("[controller]").unwrap()..PAPER.find("[limits]").unwrap()],
+            "[controller]\nkind = \"pid\"\nkp_v_per_um = 0.0\nki_v_per_um_s = -100.0\n\n",
+        );
+        let e = parse_actuator(p(), &pid, &[]).unwrap_err().to_string();
+        assert!(e.contains("closed-loop pole(s)"), "{e}");
+        parse_actuator(p(), &pid.replace("-100.0", "100.0"), &[]).unwrap();
+        let ss = PAPER.replace(
+            &PAPER[PAPER.find("[controller]").unwrap()..PAPER.find("[limits]").unwrap()],
+            "[controller]\nkind = \"state-space\"\na = [[0.0]]\nb = [1.0]\nc = [-100.0]\nd = 0.0\n\
+             discretisation = \"tustin\"\n\n",
+        );
+        let e = parse_actuator(p(), &ss, &[]).unwrap_err().to_string();
+        assert!(e.contains("closed-loop pole(s)"), "{e}");
+        parse_actuator(p(), &ss.replace("-100.0", "100.0"), &[]).unwrap();
     }
 
     #[test]

@@ -64,6 +64,7 @@ mod integrator;
 mod linalg;
 mod output;
 mod pid;
+pub mod stability;
 mod state_space;
 
 pub use error::ControlError;
@@ -71,6 +72,7 @@ pub use hinf::{paper_k, HinfController, INTEGRATOR_SPLIT_RAD_S, PAPER_K_METHOD};
 pub use output::{OutputEvents, OutputLimits, OutputStage};
 pub use pid::{PidController, PidParams};
 pub use selfsense_dsp::{ContinuousTf, Discretisation};
+pub use stability::{closed_loop_poles, unstable_closed_loop_poles, ClosedLoopPole};
 pub use state_space::StateSpaceController;
 
 /// A feedback controller: displacement error in metres in, wanted voltage out, one call per

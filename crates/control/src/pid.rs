@@ -75,6 +75,14 @@ impl PidController {
     }
 }
 
+impl PidController {
+    /// The integral's and the derivative's sections, their linear parts (the load-time
+    /// closed-loop check reads them).
+    pub(crate) fn sections(&self) -> (FirstOrderSection, FirstOrderSection) {
+        (*self.integral.section(), self.derivative)
+    }
+}
+
 impl Controller for PidController {
     #[inline]
     fn step(&mut self, error_m: f64, applied_v: f64, limits: &VoltageLimits) -> f64 {

@@ -160,3 +160,25 @@ fn a_d_p_error_shows_in_the_y_hat_error_as_physics_says() {
     .unwrap();
     assert_eq!(100.0 * (sum / n).abs() / (y / n), m.max);
 }
+
+/// Issue 13, defect 4: the load-time closed-loop check (every controller must close a stable
+/// nominal loop with its model's plant) refuses no shipped experiment or campaign.
+#[test]
+fn every_shipped_experiment_and_campaign_loads_with_the_closed_loop_check() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../experiments");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_none_or(|e| e != "toml") {
+            continue;
+        }
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if name.starts_with("campaign-") {
+            Campaign::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+        } else {
+            selfsense_experiment::Experiment::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"));
+        }
+        n += 1;
+    }
+    assert!(n >= 16, "{n} files");
+}
