@@ -56,10 +56,79 @@ pub enum FileError {
     },
 }
 
+/// The largest config, model or experiment file read, bytes (the shipped ones are under
+/// 16 KiB).
+pub const MAX_CONFIG_FILE_BYTES: u64 = 4 << 20;
+
+/// Reads the regular file `path` whole, at most `max_bytes`: a directory, a device
+/// (`/dev/zero`), a FIFO or a socket is refused before it is opened (opening a FIFO would
+/// block, reading `/dev/zero` would never end), and the read stops at `max_bytes + 1`
+/// whatever the file grows to meanwhile. Errors say why, never what the file holds.
+pub fn read_regular_file(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let kind = |m: &std::fs::Metadata| {
+        use std::os::unix::fs::FileTypeExt;
+        let t = m.file_type();
+        if t.is_dir() {
+            "a directory"
+        } else if t.is_char_device() {
+            "a character device"
+        } else if t.is_block_device() {
+            "a block device"
+        } else if t.is_fifo() {
+            "a FIFO"
+        } else if t.is_socket() {
+            "a socket"
+        } else {
+            "not a regular file"
+        }
+    };
+    let refuse = |what: &str| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{what}, not a regular file: refused"),
+        )
+    };
+    let too_big = || {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("larger than {max_bytes} bytes: refused"),
+        )
+    };
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(refuse(kind(&meta)));
+    }
+    if meta.len() > max_bytes {
+        return Err(too_big());
+    }
+    let file = std::fs::File::open(path)?;
+    // The path may have been replaced between the two looks: check what was opened.
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        return Err(refuse(kind(&meta)));
+    }
+    let mut bytes = Vec::new();
+    file.take(max_bytes + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(too_big());
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!(
+                "not UTF-8 text (invalid byte at {})",
+                e.utf8_error().valid_up_to()
+            ),
+        )
+    })
+}
+
 impl FileError {
-    /// Reads `path` whole.
+    /// Reads `path` whole: a regular file of at most [`MAX_CONFIG_FILE_BYTES`]
+    /// ([`read_regular_file`]).
     pub fn read(path: &Path) -> Result<String, FileError> {
-        std::fs::read_to_string(path).map_err(|source| FileError::Io {
+        read_regular_file(path, MAX_CONFIG_FILE_BYTES).map_err(|source| FileError::Io {
             path: path.to_owned(),
             source,
         })
@@ -82,6 +151,10 @@ impl FileError {
         }
     }
 }
+
+/// The longest stop allowed, s: `limits.u_max_v / limits.ramp_down_v_per_s` (a stop or a
+/// fault from the hard voltage limit ramps to 0 V within this time).
+pub const MAX_STOP_S: f64 = 10.0;
 
 /// An error in an actuator model file, with where it is.
 #[derive(Debug, thiserror::Error)]
@@ -933,6 +1006,19 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
             ),
         ));
     }
+    let stop_s = output.u_max_v / output.ramp_down_v_per_s;
+    if stop_s.is_nan() || stop_s > MAX_STOP_S {
+        return Err(c.invalid(
+            "limits.ramp_down_v_per_s",
+            format!(
+                "{} V/s takes {stop_s:.3e} s to bring {} V (limits.u_max_v) to 0 V: use at least \
+                 {} V/s, so that a stop or a fault from the hard limit ends within {MAX_STOP_S} s",
+                output.ramp_down_v_per_s,
+                output.u_max_v,
+                output.u_max_v / MAX_STOP_S
+            ),
+        ));
+    }
     selfsense_control::OutputStage::new(&output, ts_s)
         .map_err(|e| c.invalid("limits", e.to_string()))?;
     let (lo, hi) = (
@@ -1096,6 +1182,50 @@ mod tests {
                 method: selfsense_control::PAPER_K_METHOD,
             }
         );
+    }
+
+    /// Issue 13, defect 4: `ramp_down_v_per_s = 1e-6` was accepted, and SIGTERM then never
+    /// completed. The ramp must bring the hard limit to 0 V within MAX_STOP_S.
+    #[test]
+    fn a_ramp_down_too_slow_to_stop_within_10_s_is_refused() {
+        let e = parse_actuator(p(), PAPER, &["limits.ramp_down_v_per_s=1e-6".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("limits.ramp_down_v_per_s") && e.contains("use at least 15 V/s"),
+            "{e}"
+        );
+        // 150 V at 15 V/s: exactly 10 s, accepted.
+        parse_actuator(p(), PAPER, &["limits.ramp_down_v_per_s=15.0".into()]).unwrap();
+        assert!(parse_actuator(p(), PAPER, &["limits.ramp_down_v_per_s=14.9".into()]).is_err());
+    }
+
+    /// Issue 13, defect 4: a model path `/dev/zero` made `selfsensed --check` hang (and a
+    /// FIFO would block it). Only regular files of bounded size are read.
+    #[test]
+    fn a_model_path_to_dev_zero_a_fifo_or_a_directory_is_refused_at_once() {
+        let e = load_actuator(Path::new("/dev/zero"), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("/dev/zero") && e.contains("a character device"),
+            "{e}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let e = load_actuator(dir.path(), &[]).unwrap_err().to_string();
+        assert!(e.contains("a directory"), "{e}");
+        let fifo = dir.path().join("fifo.toml");
+        let status = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let e = load_actuator(&fifo, &[]).unwrap_err().to_string();
+        assert!(e.contains("a FIFO"), "{e}");
+        let big = dir.path().join("big.toml");
+        std::fs::write(&big, vec![b'#'; (MAX_CONFIG_FILE_BYTES + 1) as usize]).unwrap();
+        let e = load_actuator(&big, &[]).unwrap_err().to_string();
+        assert!(e.contains("larger than"), "{e}");
     }
 
     /// Issue 13, defect 4: `gain_v_per_um = -163` loaded ("config OK"), and `mode control;

@@ -724,6 +724,20 @@ mod tests {
         );
     }
 
+    /// Issue 13, defect 4: a model path `/dev/zero` made `selfsensed --check` hang.
+    #[test]
+    fn a_config_or_model_at_dev_zero_is_refused_at_once() {
+        let e = load(Path::new("/dev/zero")).unwrap_err().to_string();
+        assert!(e.contains("a character device, not a regular file"), "{e}");
+        let e = try_parse("[backend]\nkind = \"sim\"\n[[channel]]\nmodel = \"/dev/zero\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("channel[0].model") && e.contains("a character device"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn shipped_configs_validate() {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config");

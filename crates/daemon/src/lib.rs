@@ -514,13 +514,15 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         if let Ok(mut tx) = ctx.commands.lock() {
             let _ = tx.send(RtCommand::Shutdown);
         }
-        // The ramp takes u_max / ramp_down at most; then the loop stops by itself.
+        // The ramp takes u_max / ramp_down at most (at most MAX_STOP_S, checked at load);
+        // then the loop stops by itself.
         let ramp_s = plan
             .channels
             .iter()
             .map(|c| c.output.u_max_v / c.output.ramp_down_v_per_s.max(1e-9))
             .fold(0.0, f64::max);
-        let deadline = Instant::now() + Duration::from_secs_f64(ramp_s.min(60.0) + 2.0);
+        let deadline = Instant::now()
+            + Duration::from_secs_f64(ramp_s.min(selfsense_config::MAX_STOP_S) + 2.0);
         while !handle.is_finished() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }
