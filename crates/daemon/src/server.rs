@@ -6,8 +6,9 @@
 //!
 //! One accept thread; one thread per client, at most `max_clients` (more are answered with
 //! an error and closed). Every request is validated and prepared here, off the RT thread:
-//! waveforms are built and range-checked, files read and parsed; only then does a
-//! prepared command go into the loop's wait-free mailbox. A line longer than
+//! waveforms are built and range-checked (a reference table arrives inline: no path from a
+//! client is ever opened for reading); only then does a prepared command go into the loop's
+//! wait-free mailbox. A line longer than
 //! [`MAX_LINE_BYTES`] is answered with `line-too-long` and the connection closed; a client
 //! that sends no complete request for `client_idle_timeout_s` (and is not watching) is told
 //! so and closed; a client that does not read its replies is cut off by a write timeout.
@@ -33,7 +34,6 @@ use selfsense_proto::status::{
     ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
     StatusReport,
 };
-use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
 use selfsense_record::RecordingInfo;
 use selfsense_rt::ring::CommandSender;
@@ -47,9 +47,6 @@ use crate::task::{FaultCause, RtCommand, RtShared, SimContact, MAX_COMPUTE_DELAY
 
 /// The simulated object's stiffness when `sim-contact` gives none, N/m.
 pub const DEFAULT_K_ENV_N_PER_M: f64 = 2000.0;
-
-/// The largest reference file read, bytes.
-pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
 
 /// One channel's limits, from its model.
 #[derive(Debug, Clone, Copy)]
@@ -408,8 +405,7 @@ impl ServerCtx {
                 *signal,
                 EngineWave::sine(*amplitude, *frequency_hz, *offset, *cycles).map_err(bad)?,
             ),
-            Waveform::File { path } => {
-                let t = read_table(Path::new(path))?;
+            Waveform::Table(t) => {
                 let pts: Vec<(f64, f64)> = t
                     .times_s
                     .iter()
@@ -789,42 +785,6 @@ impl ServerCtx {
             .encode_line(),
         )
     }
-}
-
-fn read_table(path: &Path) -> Result<WaveformTable, ErrorBody> {
-    if !path.is_absolute() {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!(
-                "reference file '{}' is not an absolute path (the CLI makes it absolute)",
-                path.display()
-            ),
-        ));
-    }
-    let meta = std::fs::metadata(path).map_err(|e| {
-        err(
-            ErrorCode::BadValue,
-            format!("cannot read reference file {}: {e}", path.display()),
-        )
-    })?;
-    if meta.len() > MAX_TABLE_FILE_BYTES {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!(
-                "reference file {} is {} bytes: at most {MAX_TABLE_FILE_BYTES}",
-                path.display(),
-                meta.len()
-            ),
-        ));
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        err(
-            ErrorCode::BadValue,
-            format!("cannot read reference file {}: {e}", path.display()),
-        )
-    })?;
-    WaveformTable::parse(&text, MAX_TABLE_POINTS)
-        .map_err(|e| err(ErrorCode::BadValue, format!("{}: {e}", path.display())))
 }
 
 /// Where `record start [path]` writes: `(dir, stem)`. `x.csv` names the file; an existing

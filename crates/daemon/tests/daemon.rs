@@ -272,14 +272,14 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
     let e = d.fails(&["ref", "file", bad_table.to_str().unwrap()]);
     assert!(e.contains("line 3"), "{e}");
 
-    // A megabyte without a newline: line-too-long, then the connection is closed.
+    // Two megabytes without a newline: line-too-long, then the connection is closed.
     let mut big = UnixStream::connect(&d.socket).unwrap();
     big.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
     let writer = {
         let mut w = big.try_clone().unwrap();
         std::thread::spawn(move || {
             let chunk = vec![b'x'; 64 * 1024];
-            for _ in 0..16 {
+            for _ in 0..(2 * selfsense_proto::MAX_LINE_BYTES / chunk.len()) {
                 if w.write_all(&chunk).is_err() {
                     break;
                 }
@@ -372,6 +372,76 @@ fn sigterm_during_recording_closes_the_file() {
         last.u_v
     );
     assert!(d.dir.path().join("term.timing.json").exists());
+}
+
+/// Issue 13, defects 1 and 2: `ref file /dev/zero` grew the daemon to 14 GB (the size check
+/// read metadata().len(), 0 for a device), a FIFO hung the client, and `ref file
+/// /etc/shadow` from a group member returned the file's first line in the error. The daemon
+/// now opens no path from a client: the CLI reads the table with the user's permissions
+/// (regular files only, bounded) and sends its points inline.
+#[test]
+fn ref_file_is_read_by_the_cli_and_sent_inline_the_daemon_opens_no_path() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let table = d.dir.path().join("volts.csv");
+    std::fs::write(&table, "# a ramp\nt [ms], U [V]\n0, 0\n100, 20\n").unwrap();
+    let out = d.ok(&["ref", "file", table.to_str().unwrap()]);
+    assert!(out.contains("reference set"), "{out}");
+    d.run_ticks(3_000);
+    let u = d.status()["channels"][0]["u_v"].as_f64().unwrap();
+    assert!((u - 20.0).abs() < 1e-6, "U {u} V after the table's end");
+    // The old wire form naming a path is refused without touching the path.
+    let secret = d.dir.path().join("secret.txt");
+    std::fs::write(&secret, "root:SECRET-CONTENT\n").unwrap();
+    let line = format!(
+        r#"{{"v":1,"cmd":"ref","ref":{{"waveform":"file","path":{:?}}}}}"#,
+        secret.to_str().unwrap()
+    );
+    let v = d.try_request(&line).unwrap();
+    assert_eq!(v["error"]["code"], "bad-value", "{v}");
+    let m = v["error"]["message"].as_str().unwrap();
+    assert!(m.contains("opens no file") && !m.contains("SECRET"), "{m}");
+    // A device, a FIFO and a directory are refused by the CLI at once.
+    let t0 = std::time::Instant::now();
+    let e = d.fails(&["ref", "file", "/dev/zero"]);
+    assert!(e.contains("a character device, not a regular file"), "{e}");
+    let fifo = d.dir.path().join("fifo.csv");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let e = d.fails(&["ref", "file", fifo.to_str().unwrap()]);
+    assert!(e.contains("a FIFO, not a regular file"), "{e}");
+    let e = d.fails(&["ref", "file", d.dir.path().to_str().unwrap()]);
+    assert!(e.contains("a directory"), "{e}");
+    assert!(
+        t0.elapsed() < Duration::from_secs(30),
+        "the refusals took {:?}",
+        t0.elapsed()
+    );
+    // Too many points: refused by the CLI, with the limit.
+    let mut long = String::from("t [s], U [V]\n");
+    for i in 0..=selfsense_proto::table::MAX_INLINE_TABLE_POINTS {
+        long.push_str(&format!("{i}, 1\n"));
+    }
+    let long_path = d.dir.path().join("long.csv");
+    std::fs::write(&long_path, long).unwrap();
+    let e = d.fails(&["ref", "file", long_path.to_str().unwrap()]);
+    assert!(e.contains("more than 20000 points"), "{e}");
+    // A table of the most points travels in one request line.
+    let mut most = String::from("t [s], U [V]\n");
+    for i in 0..selfsense_proto::table::MAX_INLINE_TABLE_POINTS {
+        most.push_str(&format!(
+            "{}, {}\n",
+            i as f64 * 1.234567e-3,
+            0.123456789 * (i % 7) as f64
+        ));
+    }
+    std::fs::write(&long_path, most).unwrap();
+    d.ok(&["ref", "file", long_path.to_str().unwrap()]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
 }
 
 /// Issue 13, defect 3: SIGHUP, SIGQUIT, SIGUSR1, SIGUSR2, SIGALRM and SIGPIPE ended the

@@ -378,20 +378,25 @@ fn sigstop_for_2_s_is_a_stall_event_logged_recorded_and_a_fault_past_the_bound()
             .as_f64()
             .is_some_and(|u| u.abs() < 1e-9)
     });
-    let log = d.log();
-    assert!(log.contains("the loop stalled: no tick for 2."), "{log}");
-    assert!(
-        log.contains("ERROR: FAULT: the loop stalled for 2."),
-        "{log}"
-    );
+    // The main thread logs what it sees at its next poll (0.1 s).
+    d.wait_status("the stall and the fault in the log", |_| {
+        let log = d.log();
+        log.contains("the loop stalled: no tick for 2.")
+            && log.contains("ERROR: FAULT: the loop stalled for 2.")
+    });
     let frames = stop_and_read(&mut d, &rec);
     assert_ticks_accounted(&frames, 1);
+    // The row after the gap faults and carries STALL (a loaded machine may have shown short
+    // stalls before: those have no fault).
     let i = frames
         .iter()
-        .position(|f| f.events & events::STALL != 0)
-        .expect("no STALL row");
+        .position(|f| f.mode == Mode::Fault)
+        .expect("no fault row");
+    assert!(
+        frames[i].events & events::STALL != 0,
+        "the fault row has no STALL"
+    );
     assert!((frames[i - 1].u_v - 25.0).abs() < 0.5, "U before the stall");
-    assert_eq!(frames[i].mode, Mode::Fault, "the stall's row faults");
     let zero = frames[i..]
         .iter()
         .position(|f| f.u_v.abs() < 1e-9)

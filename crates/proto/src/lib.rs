@@ -47,6 +47,8 @@ pub const DEFAULT_SOCKET: &str = "/run/selfsense/selfsensed.sock";
 /// The protocol version this crate speaks, sent as `"v"` in every message.
 pub const PROTOCOL_VERSION: u32 = 1;
 
-/// The longest line accepted from a peer, bytes (64 KiB). A longer line is answered with
-/// `line-too-long` and the connection is closed.
-pub const MAX_LINE_BYTES: usize = 64 * 1024;
+/// The longest line accepted from a peer, bytes (1 MiB: room for an inline reference table
+/// of [`table::MAX_INLINE_TABLE_POINTS`] points). A longer line is answered with
+/// `line-too-long` and the connection is closed. A daemon holds at most this (and its parse)
+/// per client: `max_clients` times it bounds what requests can make it allocate.
+pub const MAX_LINE_BYTES: usize = 1 << 20;

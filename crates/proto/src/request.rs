@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use crate::error::{DecodeError, ErrorCode};
+use crate::table::{WaveformTable, MAX_INLINE_TABLE_POINTS};
 use crate::units::{self, clip, Dimension, Quantity, UnitError};
 use crate::PROTOCOL_VERSION;
 
@@ -95,8 +96,9 @@ pub static SPECS: &[CommandSpec] = &[
         extension: false,
         help: "`ref`: a value (\"5um\", \"20V\"), or {\"waveform\": \"step\", \"to\", \"at\"?}, \
                {\"waveform\": \"ramp\", \"to\", \"rate\" or \"duration\"}, {\"waveform\": \"sine\", \
-               \"amplitude\", \"frequency\", \"offset\"?, \"cycles\"?}, {\"waveform\": \"file\", \
-               \"path\"}; `channel`?",
+               \"amplitude\", \"frequency\", \"offset\"?, \"cycles\"?}, {\"waveform\": \"table\", \
+               \"signal\": displacement|voltage, \"t_s\": [..], \"values\": [..] (SI, at most \
+               MAX_INLINE_TABLE_POINTS)}; `channel`?",
         decode: |f| {
             Ok(Command::Ref(Reference {
                 channel: f.channel()?,
@@ -614,12 +616,11 @@ pub enum Waveform {
         /// Number of periods, forever when `None` (> 0).
         cycles: Option<f64>,
     },
-    /// A table of (time, value) read from a file by the daemon, off the RT thread (see
-    /// [`crate::table::WaveformTable`]).
-    File {
-        /// Path of the file, as the daemon sees it (the CLI sends an absolute path).
-        path: String,
-    },
+    /// A table of (time, value) points sent inline (see [`crate::table::WaveformTable`]):
+    /// linear between the points, held at both ends. The daemon never opens a file for a
+    /// client: `selfsense ref file PATH` reads the file with the user's own permissions and
+    /// sends its points. At most [`crate::table::MAX_INLINE_TABLE_POINTS`] points.
+    Table(WaveformTable),
 }
 
 impl Waveform {
@@ -677,14 +678,14 @@ impl Waveform {
         .waveform()
     }
 
-    /// What the waveform sets; `None` for a file until it is read.
-    pub fn signal(&self) -> Option<Signal> {
+    /// What the waveform sets.
+    pub fn signal(&self) -> Signal {
         match self {
             Waveform::Hold { signal, .. }
             | Waveform::Step { signal, .. }
             | Waveform::Ramp { signal, .. }
-            | Waveform::Sine { signal, .. } => Some(*signal),
-            Waveform::File { .. } => None,
+            | Waveform::Sine { signal, .. } => *signal,
+            Waveform::Table(t) => t.signal,
         }
     }
 }
@@ -1109,9 +1110,18 @@ fn waveform_value(w: &Waveform) -> Value {
                 m.insert("cycles".into(), Value::from(*c));
             }
         }
-        Waveform::File { path } => {
-            m.insert("waveform".into(), "file".into());
-            m.insert("path".into(), Value::from(path.as_str()));
+        Waveform::Table(t) => {
+            m.insert("waveform".into(), "table".into());
+            m.insert(
+                "signal".into(),
+                Value::from(match t.signal {
+                    Signal::Displacement => "displacement",
+                    Signal::Voltage => "voltage",
+                    Signal::Force => "force",
+                }),
+            );
+            m.insert("t_s".into(), Value::from(t.times_s.clone()));
+            m.insert("values".into(), Value::from(t.values.clone()));
         }
     }
     Value::Object(m)
@@ -1349,7 +1359,7 @@ impl<'a> Fields<'a> {
             None | Some(Value::Null) => {
                 return Err(self.err(
                     ErrorCode::MissingField,
-                    "ref.waveform is missing: use step, ramp, sine or file".into(),
+                    "ref.waveform is missing: use step, ramp, sine or table".into(),
                 ))
             }
             Some(other) => {
@@ -1363,10 +1373,18 @@ impl<'a> Fields<'a> {
             "step" => &["to", "at"],
             "ramp" => &["to", "rate", "duration"],
             "sine" => &["amplitude", "frequency", "offset", "cycles"],
-            "file" => &["path"],
+            "table" => &["signal", "t_s", "values"],
+            "file" => {
+                return Err(self.bad_value(
+                    "ref.waveform 'file': the daemon opens no file for a client; send the points \
+                     inline as {\"waveform\":\"table\",\"signal\":...,\"t_s\":[...],\"values\":[...]} \
+                     (`selfsense ref file PATH` reads the file and does)"
+                        .into(),
+                ))
+            }
             other => {
                 return Err(self.bad_value(format!(
-                    "ref.waveform '{}' is not a waveform: use step, ramp, sine or file",
+                    "ref.waveform '{}' is not a waveform: use step, ramp, sine or table",
                     clip(other)
                 )))
             }
@@ -1490,30 +1508,95 @@ impl<'a> Fields<'a> {
                     cycles,
                 })
             }
-            _ => {
-                let p = match obj.get("path") {
-                    Some(Value::String(p)) => p,
-                    None | Some(Value::Null) => {
-                        return Err(self.err(
-                            ErrorCode::MissingField,
-                            "a file reference needs ref.path".into(),
-                        ))
-                    }
-                    Some(other) => {
-                        return Err(self.err(
-                            ErrorCode::BadField,
-                            format!("ref.path must be a string, got {}", describe(other)),
-                        ))
-                    }
-                };
-                if p.is_empty() || p.len() > MAX_PATH_BYTES || p.contains('\0') {
-                    return Err(self.bad_value(format!(
-                        "ref.path must be a non-empty path of at most {MAX_PATH_BYTES} bytes without NUL"
-                    )));
-                }
-                Ok(Waveform::File { path: p.clone() })
-            }
+            _ => self.table(obj).map(Waveform::Table),
         }
+    }
+}
+
+impl Fields<'_> {
+    /// An inline table: `signal`, `t_s` and `values`, checked as a table file is.
+    fn table(&self, obj: &Map<String, Value>) -> Result<WaveformTable, DecodeError> {
+        let signal = match obj.get("signal") {
+            Some(Value::String(s)) if s == "displacement" => Signal::Displacement,
+            Some(Value::String(s)) if s == "voltage" => Signal::Voltage,
+            Some(Value::String(s)) if s == "force" => Signal::Force,
+            None | Some(Value::Null) => {
+                return Err(self.err(
+                    ErrorCode::MissingField,
+                    "a table reference needs ref.signal: displacement or voltage".into(),
+                ))
+            }
+            Some(other) => {
+                return Err(self.bad_value(format!(
+                    "ref.signal {} is not one: use \"displacement\" (m) or \"voltage\" (V)",
+                    clip(&other.to_string())
+                )))
+            }
+        };
+        let column = |name: &str| -> Result<Vec<f64>, DecodeError> {
+            let arr = match obj.get(name) {
+                Some(Value::Array(a)) => a,
+                None | Some(Value::Null) => {
+                    return Err(self.err(
+                        ErrorCode::MissingField,
+                        format!("a table reference needs ref.{name}, an array of numbers"),
+                    ))
+                }
+                Some(other) => {
+                    return Err(self.err(
+                        ErrorCode::BadField,
+                        format!(
+                            "ref.{name} must be an array of numbers, got {}",
+                            describe(other)
+                        ),
+                    ))
+                }
+            };
+            if arr.is_empty() || arr.len() > MAX_INLINE_TABLE_POINTS {
+                return Err(self.bad_value(format!(
+                    "ref.{name} has {} points: give 1 to {MAX_INLINE_TABLE_POINTS}",
+                    arr.len()
+                )));
+            }
+            arr.iter()
+                .enumerate()
+                .map(|(i, v)| match v.as_f64() {
+                    Some(x) if x.is_finite() => Ok(x),
+                    _ => Err(self.bad_value(format!(
+                        "ref.{name}[{i}] is {}: every point must be a finite number",
+                        describe(v)
+                    ))),
+                })
+                .collect()
+        };
+        let times_s = column("t_s")?;
+        let values = column("values")?;
+        if times_s.len() != values.len() {
+            return Err(self.bad_value(format!(
+                "ref.t_s has {} points and ref.values {}: give one value per time",
+                times_s.len(),
+                values.len()
+            )));
+        }
+        if times_s[0] < 0.0 {
+            return Err(self.bad_value(format!(
+                "ref.t_s[0] is {} s: times start at 0 or later",
+                times_s[0]
+            )));
+        }
+        if let Some(i) = times_s.windows(2).position(|w| w[1] <= w[0]) {
+            return Err(self.bad_value(format!(
+                "ref.t_s[{}] = {} s is not after ref.t_s[{i}] = {} s: times must increase",
+                i + 1,
+                times_s[i + 1],
+                times_s[i]
+            )));
+        }
+        Ok(WaveformTable {
+            signal,
+            times_s,
+            values,
+        })
     }
 }
 

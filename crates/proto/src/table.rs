@@ -1,4 +1,6 @@
-//! Reference tables read from a file (`ref {"waveform": "file"}`), parsed off the RT thread.
+//! Reference tables: the file format `selfsense ref file PATH` reads (on the client, with the
+//! user's permissions), and the table the request carries inline (`ref {"waveform": "table"}`,
+//! [`crate::request::Waveform::Table`]): the daemon opens no file for a client.
 //!
 //! The format is comma-separated text: `#` starts a comment, the first other line is a header
 //! naming both columns with their unit in brackets, then one `time, value` pair per line.
@@ -27,6 +29,13 @@ use crate::units::{clip, decimal_value, parse_unit, split_number, Dimension};
 
 /// The largest table accepted by default (points).
 pub const MAX_TABLE_POINTS: usize = 1_000_000;
+
+/// The most points a request's inline table may carry: 20 000 time-value pairs fit in a
+/// request line ([`crate::MAX_LINE_BYTES`]) at up to 24 characters a number.
+pub const MAX_INLINE_TABLE_POINTS: usize = 20_000;
+
+/// The largest table file `selfsense ref file` reads, bytes.
+pub const MAX_TABLE_FILE_BYTES: u64 = 4 << 20;
 
 /// Why a table file was refused. Line numbers count from 1.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

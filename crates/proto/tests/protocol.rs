@@ -13,6 +13,7 @@ use selfsense_proto::status::{
     CalibrationBrief, ChannelStatus, ContactState, LatencyHistograms, LatencySummary, Limits,
     LoopState, LoopTiming, RealtimeGrant, RecordingInfo, StatusReport, WatchChannel, WatchFrame,
 };
+use selfsense_proto::table::WaveformTable;
 
 fn decode(s: &str) -> Result<Request, (ErrorCode, String)> {
     Request::decode(s.as_bytes()).map_err(|e| (e.error.code, e.error.message))
@@ -108,12 +109,14 @@ fn every_command_decodes_from_its_documented_form() {
             }),
         ),
         (
-            r#"{"v":1,"cmd":"ref","ref":{"waveform":"file","path":"/tmp/stairs.csv"}}"#,
+            r#"{"v":1,"cmd":"ref","ref":{"waveform":"table","signal":"displacement","t_s":[0,0.1,0.2],"values":[0,5e-6,5e-6]}}"#,
             Command::Ref(Reference {
                 channel: None,
-                waveform: Waveform::File {
-                    path: "/tmp/stairs.csv".into(),
-                },
+                waveform: Waveform::Table(WaveformTable {
+                    signal: Signal::Displacement,
+                    times_s: vec![0.0, 0.1, 0.2],
+                    values: vec![0.0, 5e-6, 5e-6],
+                }),
             }),
         ),
         (
@@ -342,7 +345,7 @@ fn the_errors_a_user_meets_say_exactly_what_is_wrong() {
         (
             r#"{"v":1,"cmd":"ref","ref":{"waveform":"square","to":"5um"}}"#,
             ErrorCode::BadValue,
-            "ref.waveform 'square' is not a waveform: use step, ramp, sine or file",
+            "ref.waveform 'square' is not a waveform: use step, ramp, sine or table",
         ),
         (
             r#"{"v":1,"cmd":"ref","ref":{"waveform":"step","to":"5um","at":"-1 s"}}"#,
@@ -593,7 +596,10 @@ fn reader_cuts_an_oversize_line_and_keeps_going_after_a_bad_one() {
     let mut input = Vec::new();
     input.extend_from_slice(b"{\"v\":1,\"cmd\":\"nope\"}\n");
     input.extend_from_slice(b"{\"v\":1,\"cmd\":\"status\"}\r\n");
-    input.extend(std::iter::repeat_n(b'x', 70 * 1024));
+    input.extend(std::iter::repeat_n(
+        b'x',
+        selfsense_proto::MAX_LINE_BYTES + 6 * 1024,
+    ));
     input.extend_from_slice(b"\n{\"v\":1,\"cmd\":\"status\"}\n");
     let mut r = RequestReader::new(&input[..]);
     match r.next_request().unwrap() {
@@ -661,7 +667,24 @@ fn arb_waveform() -> impl Strategy<Value = Waveform> {
                     cycles,
                 }
             ),
-        "[a-z/._ -]{1,40}".prop_map(|path| Waveform::File { path }),
+        (
+            arb_signal(),
+            proptest::collection::vec((positive(), finite()), 1..20)
+        )
+            .prop_map(|(signal, steps)| {
+                let mut t = 0.0;
+                let (mut times_s, mut values) = (Vec::new(), Vec::new());
+                for (dt, v) in steps {
+                    times_s.push(t);
+                    values.push(v);
+                    t += dt;
+                }
+                Waveform::Table(WaveformTable {
+                    signal,
+                    times_s,
+                    values,
+                })
+            }),
     ]
 }
 
@@ -830,4 +853,48 @@ proptest! {
         let q = Quantity::new(v, d);
         prop_assert_eq!(parse_quantity("x", &q.to_string()), Ok(q));
     }
+}
+
+/// Issue 13, defects 1 and 2: the daemon read `{"waveform":"file","path":...}` itself
+/// (`/dev/zero` grew it to 14 GB, `/etc/shadow` came back in an error). A file reference is
+/// refused by the decoder; the table travels inline and is checked point by point.
+#[test]
+fn a_file_reference_is_refused_and_the_table_travels_inline_checked() {
+    let e =
+        Request::decode(br#"{"v":1,"cmd":"ref","ref":{"waveform":"file","path":"/etc/shadow"}}"#)
+            .unwrap_err();
+    assert_eq!(e.error.code, ErrorCode::BadValue);
+    assert!(
+        e.error.message.contains("opens no file"),
+        "{}",
+        e.error.message
+    );
+    let bad = |table: &str| {
+        let line = format!(r#"{{"v":1,"cmd":"ref","ref":{{"waveform":"table",{table}}}}}"#);
+        Request::decode(line.as_bytes()).unwrap_err().error.message
+    };
+    let m = bad(r#""signal":"voltage","t_s":[0,0.1,0.1],"values":[0,1,2]"#);
+    assert_eq!(
+        m,
+        "ref.t_s[2] = 0.1 s is not after ref.t_s[1] = 0.1 s: times must increase"
+    );
+    let m = bad(r#""signal":"voltage","t_s":[0,1],"values":[0]"#);
+    assert!(m.contains("one value per time"), "{m}");
+    let m = bad(r#""signal":"voltage","t_s":[-1],"values":[0]"#);
+    assert!(m.contains("times start at 0"), "{m}");
+    let m = bad(r#""signal":"voltage","t_s":[0,"x"],"values":[0,1]"#);
+    assert!(m.contains("ref.t_s[1]"), "{m}");
+    let m = bad(r#""signal":"heat","t_s":[0],"values":[0]"#);
+    assert!(m.contains("ref.signal"), "{m}");
+    let m = bad(r#""signal":"voltage","t_s":[],"values":[]"#);
+    assert!(m.contains("give 1 to 20000"), "{m}");
+    let many = format!(
+        r#""signal":"voltage","t_s":[{}],"values":[{}]"#,
+        (0..=selfsense_proto::table::MAX_INLINE_TABLE_POINTS)
+            .map(|i| i.to_string())
+            .collect::<Vec<_>>()
+            .join(","),
+        vec!["0"; selfsense_proto::table::MAX_INLINE_TABLE_POINTS + 1].join(",")
+    );
+    assert!(bad(&many).contains("give 1 to 20000"));
 }

@@ -61,7 +61,8 @@ pub enum RefWave {
     },
     /// A table file: header `t [s], y [um]` (or `U [V]`), then `time, value` lines.
     File {
-        /// The file (sent to the daemon as an absolute path).
+        /// The file, read here with your permissions (a regular file of at most 4 MiB and
+        /// 20 000 points); its points are sent to the daemon, which opens no file.
         path: PathBuf,
         #[command(flatten)]
         common: RefCommon,

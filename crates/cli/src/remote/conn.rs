@@ -70,8 +70,17 @@ impl Client {
             id: Some(id),
             command,
         };
+        let line = req.encode_line();
+        if line.len() > selfsense_proto::MAX_LINE_BYTES {
+            bail!(
+                "the request is {} bytes long, more than the protocol's {} per line (a reference \
+                 table of fewer points, or shorter numbers, fits)",
+                line.len(),
+                selfsense_proto::MAX_LINE_BYTES
+            );
+        }
         self.stream
-            .write_all(req.encode_line().as_bytes())
+            .write_all(line.as_bytes())
             .context("sending the request")?;
         loop {
             match self.next_message()? {

@@ -4,6 +4,7 @@ use std::path::Path;
 
 use anyhow::{anyhow, Context, Result};
 use selfsense_proto::request::{ContactMode, Mode, RecordFormat, Reference, Waveform};
+use selfsense_proto::table::{WaveformTable, MAX_INLINE_TABLE_POINTS, MAX_TABLE_FILE_BYTES};
 use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::{Command, DecodeError, Payload};
 
@@ -29,6 +30,17 @@ fn absolute(p: &Path) -> Result<String> {
             .join(p)
     };
     Ok(abs.display().to_string())
+}
+
+/// `ref file PATH`: the table is read here, with the user's own permissions (the daemon
+/// opens no file for a client), from a regular file of at most [`MAX_TABLE_FILE_BYTES`]
+/// (a FIFO or a device such as `/dev/zero` is refused before it is opened), with at most
+/// [`MAX_INLINE_TABLE_POINTS`] points; the points travel inline in the request.
+fn read_reference_table(path: &Path) -> Result<WaveformTable> {
+    let text = selfsense_config::read_regular_file(path, MAX_TABLE_FILE_BYTES)
+        .with_context(|| format!("cannot read reference file {}", path.display()))?;
+    WaveformTable::parse(&text, MAX_INLINE_TABLE_POINTS)
+        .with_context(|| format!("reference file {}", path.display()))
 }
 
 fn unexpected(what: &str, p: Payload) -> anyhow::Error {
@@ -104,12 +116,9 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
                     Waveform::sine_text(&amplitude, &frequency, offset.as_deref(), cycles),
                     common,
                 ),
-                Some(RefWave::File { path, common }) => (
-                    Ok(Waveform::File {
-                        path: absolute(&path)?,
-                    }),
-                    common,
-                ),
+                Some(RefWave::File { path, common }) => {
+                    (Ok(Waveform::Table(read_reference_table(&path)?)), common)
+                }
             };
             common.conn.request(Command::Ref(Reference {
                 channel: common.channel,
