@@ -31,7 +31,7 @@ export SELFSENSE_SOCKET=$tmp/selfsensed.sock
 rm -f "$OUT/demo.csv" "$OUT/demo.meta.json" "$OUT/demo.timing.json"
 
 echo "== starting selfsensed on the simulated plant (config/selfsensed.toml)"
-"$bin/selfsensed" --config config/selfsensed.toml --socket "$SELFSENSE_SOCKET" 2>"$OUT/selfsensed.log" &
+"$bin/selfsensed" --config config/selfsensed.toml --socket "$SELFSENSE_SOCKET" --recording-dir "$OUT" 2>"$OUT/selfsensed.log" &
 dpid=$!
 for _ in $(seq 200); do
 	"$bin/selfsense" status >/dev/null 2>&1 && break
@@ -42,7 +42,7 @@ sed 's/^/   /' "$OUT/selfsensed.log"
 s() { echo "\$ selfsense $*"; "$bin/selfsense" "$@"; }
 
 echo "== the experiment"
-s record start "$OUT/demo.csv"
+s record start demo.csv                 # under --recording-dir "$OUT"
 s contact-mode auto                     # the observer detects contact from F_hat (default)
 s ref 10V                               # observe: open-loop voltage step
 sleep 0.5

@@ -78,7 +78,7 @@ for _ in $(seq 1 600); do
     kill -0 "$pid" 2>/dev/null || { echo "soak.sh: selfsensed exited at start:"; cat "$dir/selfsensed.log"; exit 1; }
     sleep 0.1
 done
-cli record start "$rec" >>"$dir/schedule.log"
+cli record start soak.csv >>"$dir/schedule.log"   # under recording_dir = $dir
 
 # The schedule: one step every 2 s, cycling.
 steps=(

@@ -40,8 +40,8 @@ grep -q 'backend comedi' /tmp/status.txt || bad "daemon: status does not name th
 cli probe probe $DEV && { grep -q 'driver comedi_test' /tmp/cli.txt || bad "daemon: selfsense probe output"; }
 
 # Observation (open-loop voltage), then control (a 1 um step), recorded across both.
-REC=/var/lib/selfsense/vm-rec
-cli "record start" record start $REC
+REC=/var/lib/selfsense/recordings/vm-rec   # daemon.recording_dir of selfsensed-vm.toml
+cli "record start" record start vm-rec
 cli "mode observe" mode observe
 cli "ref 2V" ref 2V
 sleep "$OBS_S"

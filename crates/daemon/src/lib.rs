@@ -78,6 +78,9 @@ pub struct Args {
     /// Override `daemon.socket`.
     #[arg(long)]
     pub socket: Option<PathBuf>,
+    /// Override `daemon.recording_dir` (every recording goes there, named relative to it).
+    #[arg(long)]
+    pub recording_dir: Option<PathBuf>,
     /// Validate the config (and every model it names), print a summary and exit.
     #[arg(long)]
     pub check: bool,
@@ -120,6 +123,9 @@ pub fn run(args: Args) -> ExitCode {
     };
     if let Some(s) = &args.socket {
         plan.socket = s.clone();
+    }
+    if let Some(d) = &args.recording_dir {
+        plan.recording_dir = d.clone();
     }
     say(format!(
         "config {}: {} channel(s) at {} Hz, backend {}, start mode {}, socket {}",

@@ -374,7 +374,12 @@ impl Logger {
             let timing = stats.snapshot();
             let tpath = timing_path_for(&path);
             if let Ok(text) = serde_json::to_string_pretty(&timing) {
-                let _ = std::fs::write(&tpath, text + "\n");
+                // Atomic: a full disk leaves no 0-byte or temporary file.
+                if let Err(e) =
+                    selfsense_record::write_file_atomic(&tpath, (text + "\n").as_bytes())
+                {
+                    eprintln!("selfsensed: {}: {e}", tpath.display());
+                }
             }
         }
         match result {
@@ -397,6 +402,18 @@ impl Logger {
         format: RecordFormat,
         recording: &mut Option<Recording>,
     ) -> Result<PathBuf, String> {
+        // Nothing of the set may exist: a recording never overwrites a file (the CSV's and the
+        // sidecar's creation check again, without a race).
+        if let Some(p) = selfsense_record::recording_files(dir, name)
+            .iter()
+            .find(|p| std::fs::symlink_metadata(p).is_ok())
+        {
+            return Err(format!(
+                "cannot start the recording: {} exists already: a recording never overwrites a \
+                 file (choose another name)",
+                p.display()
+            ));
+        }
         #[cfg(feature = "hdf5")]
         let h5 = match format {
             RecordFormat::Csv => None,

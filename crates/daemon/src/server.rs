@@ -84,7 +84,7 @@ pub struct ServerCtx {
     pub sample_rate_hz: f64,
     /// `sim` or `comedi`.
     pub backend: &'static str,
-    /// Where pathless recordings go.
+    /// Where every recording goes (`daemon.recording_dir`).
     pub recording_dir: PathBuf,
     /// Metadata of every recording.
     pub recording_info: RecordingInfo,
@@ -451,18 +451,16 @@ impl ServerCtx {
         if format == RecordFormat::Hdf5 {
             return Err(err(ErrorCode::NotPermitted, crate::logger::NO_HDF5));
         }
+        std::fs::create_dir_all(&self.recording_dir).map_err(|e| {
+            err(
+                ErrorCode::BadState,
+                format!(
+                    "cannot create the recording directory {} (daemon.recording_dir): {e}",
+                    self.recording_dir.display()
+                ),
+            )
+        })?;
         let (dir, name) = resolve_record_path(path, &self.recording_dir)?;
-        if path.is_none() {
-            std::fs::create_dir_all(&dir).map_err(|e| {
-                err(
-                    ErrorCode::BadState,
-                    format!(
-                        "cannot create the recording directory {} (daemon.recording_dir): {e}",
-                        dir.display()
-                    ),
-                )
-            })?;
-        }
         let (tx, rx) = mpsc::channel();
         self.logger_send(LoggerMsg::Start {
             dir,
@@ -787,12 +785,17 @@ impl ServerCtx {
     }
 }
 
-/// Where `record start [path]` writes: `(dir, stem)`. `x.csv` names the file; an existing
-/// directory gets a time-stamped name; any other path names the file without its `.csv`.
+/// Where `record start [name]` writes: `(dir, stem)`, always under `recording_dir`. `name`
+/// is relative to it: plain components only (no `..`, `.`, or root: an absolute path from
+/// the socket is refused), each directory on the way an existing real directory (not a
+/// symbolic link) inside `recording_dir`; `x.csv` names the recording `x`, an existing
+/// directory gets a time-stamped name. Nothing outside `recording_dir` is looked at, so the
+/// answer says nothing about other paths.
 pub fn resolve_record_path(
-    path: Option<&str>,
-    default_dir: &Path,
+    name: Option<&str>,
+    recording_dir: &Path,
 ) -> Result<(PathBuf, String), ErrorBody> {
+    use std::path::Component;
     let stamp = || {
         let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -800,39 +803,63 @@ pub fn resolve_record_path(
             .unwrap_or(0);
         format!("selfsense-{secs}")
     };
-    let Some(p) = path else {
-        return Ok((default_dir.to_owned(), stamp()));
+    let Some(name) = name else {
+        return Ok((recording_dir.to_owned(), stamp()));
     };
-    let p = Path::new(p);
-    if !p.is_absolute() {
-        return Err(err(
+    let bad = |why: String| {
+        err(
             ErrorCode::BadValue,
             format!(
-                "recording path '{}' is not absolute (the CLI makes it absolute)",
-                p.display()
+                "recording name '{}': {why}; recordings go under the daemon's recording \
+                 directory (daemon.recording_dir), named relative to it, e.g. run1 or \
+                 session/run1",
+                name.chars().take(100).collect::<String>()
             ),
-        ));
+        )
+    };
+    let rel = Path::new(name);
+    let mut parts = Vec::new();
+    for c in rel.components() {
+        match c {
+            Component::Normal(p) => parts.push(p.to_owned()),
+            Component::RootDir | Component::Prefix(_) => {
+                return Err(bad("an absolute path is not accepted".into()))
+            }
+            Component::ParentDir => return Err(bad("'..' is not accepted".into())),
+            Component::CurDir => return Err(bad("'.' is not accepted".into())),
+        }
     }
-    if p.is_dir() {
-        return Ok((p.to_owned(), stamp()));
+    let Some(last) = parts.pop() else {
+        return Err(bad("empty".into()));
+    };
+    // Every directory on the way must be a real directory inside recording_dir.
+    let mut dir = recording_dir.to_owned();
+    for p in &parts {
+        dir.push(p);
+        match std::fs::symlink_metadata(&dir) {
+            Ok(m) if m.is_dir() => {}
+            Ok(_) => {
+                return Err(bad(format!(
+                    "'{}' is not a directory of the recording directory",
+                    Path::new(p).display()
+                )))
+            }
+            Err(_) => {
+                return Err(bad(format!(
+                    "directory '{}' does not exist in the recording directory",
+                    Path::new(p).display()
+                )))
+            }
+        }
     }
-    let dir = p.parent().unwrap_or(Path::new("/")).to_owned();
-    let file = p
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let here = dir.join(&last);
+    if std::fs::symlink_metadata(&here).is_ok_and(|m| m.is_dir()) {
+        return Ok((here, stamp()));
+    }
+    let file = last.to_string_lossy().into_owned();
     let stem = file.strip_suffix(".csv").unwrap_or(&file).to_string();
     if stem.is_empty() || stem.starts_with('.') {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!("recording path '{}' has no usable file name", p.display()),
-        ));
-    }
-    if !dir.is_dir() {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!("directory {} does not exist", dir.display()),
-        ));
+        return Err(bad("no usable file name".into()));
     }
     Ok((dir, stem))
 }

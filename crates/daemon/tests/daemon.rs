@@ -27,7 +27,7 @@ fn scenario_observe_control_steps_contact_record_shutdown() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("scenario.csv");
-    let out = d.ok(&["record", "start", rec.to_str().unwrap()]);
+    let out = d.ok(&["record", "start", &d.rec_name(&rec)]);
     assert!(out.contains("scenario.csv"), "{out}");
     // Observe: open-loop 5 V.
     d.ok(&["ref", "5V"]);
@@ -165,7 +165,7 @@ fn gripper_two_channels_record_both() {
         ..Opts::default()
     });
     let rec = d.dir.path().join("gripper");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["mode", "control", "--channel", "1"]);
     d.ok(&["ref", "step", "6um", "--channel", "1"]);
     d.ok(&["ref", "15V", "--channel", "0"]);
@@ -340,7 +340,7 @@ fn sigterm_during_recording_closes_the_file() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("term.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["mode", "control"]);
     d.ok(&[
         "ref",
@@ -372,6 +372,82 @@ fn sigterm_during_recording_closes_the_file() {
         last.u_v
     );
     assert!(d.dir.path().join("term.timing.json").exists());
+}
+
+/// Issue 13, defects 2 and 7: `record start /root/x` wrote wherever the daemon could, and
+/// `record start X` refused an existing X.csv but overwrote X.meta.json and X.timing.json.
+/// Recordings go under daemon.recording_dir only, named relative to it, and never replace a
+/// file of the set.
+#[test]
+fn record_start_stays_in_the_recording_dir_and_never_overwrites_a_file_of_the_set() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let dir = d.dir.path().to_owned();
+    let outside = tempfile::tempdir().unwrap();
+    for name in [
+        outside.path().join("x").to_str().unwrap().to_string(),
+        "../x".to_string(),
+        "a/../../x".to_string(),
+        "./x".to_string(),
+    ] {
+        let e = d.fails(&["record", "start", &name]);
+        assert!(
+            e.contains("recording name") && e.contains("not accepted"),
+            "{name}: {e}"
+        );
+    }
+    assert_eq!(std::fs::read_dir(outside.path()).unwrap().count(), 0);
+    // A subdirectory that is not there, or a link out of the directory: refused.
+    let e = d.fails(&["record", "start", "nope/x"]);
+    assert!(
+        e.contains("does not exist in the recording directory"),
+        "{e}"
+    );
+    std::os::unix::fs::symlink(outside.path(), dir.join("out")).unwrap();
+    let e = d.fails(&["record", "start", "out/x"]);
+    assert!(
+        e.contains("is not a directory of the recording directory"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read_dir(outside.path()).unwrap().count(), 0);
+    // No file of the set is overwritten: each one alone blocks the name.
+    for ext in ["csv", "meta.json", "timing.json", "h5"] {
+        let taken = dir.join(format!("taken-{ext}.{ext}"));
+        std::fs::write(&taken, b"mine").unwrap();
+        let e = d.fails(&["record", "start", &format!("taken-{ext}")]);
+        assert!(e.contains("exists already"), "{ext}: {e}");
+        assert_eq!(std::fs::read(&taken).unwrap(), b"mine", "{ext} overwritten");
+        let others = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter(|e| {
+                let n = e
+                    .as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .into_owned();
+                n.starts_with(&format!("taken-{ext}.")) && n != format!("taken-{ext}.{ext}")
+            })
+            .count();
+        assert_eq!(others, 0, "{ext}: files created beside the taken one");
+    }
+    // A relative name in a real subdirectory works, and the answer names the file.
+    std::fs::create_dir(dir.join("session")).unwrap();
+    let out = d.ok(&["record", "start", "session/run1"]);
+    assert!(
+        out.contains(&format!("{}/session/run1.csv", dir.display())),
+        "{out}"
+    );
+    d.run_ticks(1_000);
+    d.ok(&["record", "stop"]);
+    assert!(dir.join("session/run1.timing.json").exists());
+    // The same name again: refused, the first recording kept whole.
+    let e = d.fails(&["record", "start", "session/run1.csv"]);
+    assert!(e.contains("exists already"), "{e}");
+    let meta = selfsense_record::RecordingMeta::read(&dir.join("session/run1.meta.json")).unwrap();
+    assert!(meta.complete);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
 }
 
 /// Issue 13, defects 1 and 2: `ref file /dev/zero` grew the daemon to 14 GB (the size check
@@ -465,7 +541,7 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
     {
         let mut d = Daemon::start(Opts::default());
         let rec = d.dir.path().join("sig.csv");
-        d.ok(&["record", "start", rec.to_str().unwrap()]);
+        d.ok(&["record", "start", &d.rec_name(&rec)]);
         d.ok(&["ref", "25V"]);
         d.run_ticks(4_000);
         if i == 0 {
@@ -511,7 +587,7 @@ fn kill_9_keeps_the_recording_up_to_the_last_second() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("killed.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "30V"]);
     d.run_ticks(10_000);
     // Every tick up to `mark` was produced more than 1.5 s of loop time before the kill.
@@ -604,7 +680,7 @@ fn panic_in_the_rt_thread_goes_safe_and_exits_3() {
         ..Opts::default()
     });
     let rec = d.dir.path().join("panic.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "40V"]);
     d.run_ticks(4_000);
     let v = d

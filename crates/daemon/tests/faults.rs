@@ -54,7 +54,7 @@ fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("simfault.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "16V"]);
     d.run_ticks(2_000);
     let out = d.ok(&["sim", "fault", "adc-read-error", "--ticks", "5"]);
@@ -235,7 +235,7 @@ fn overrun_storm_faults_and_ramps_to_zero() {
         ..Opts::default()
     });
     let rec = d.dir.path().join("storm.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "20V"]);
     d.run_ticks(3_000);
     // Control, bumpless from 20 V: the controller holds the present estimate.
@@ -353,7 +353,7 @@ fn sigstop_for_2_s_is_a_stall_event_logged_recorded_and_a_fault_past_the_bound()
         ..Opts::default()
     });
     let rec = d.dir.path().join("stall.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "25V"]);
     d.run_ticks(4_000);
     d.signal(Signal::SIGSTOP);
@@ -423,7 +423,7 @@ fn stalled_logger_drops_frames_and_counts_every_one() {
     let rec = d.dir.path().join("stall.csv");
     d.ok(&["ref", "10V"]);
     d.run_ticks(2_000);
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.run_ticks(2_000);
     let dropped0 = d.status()["telemetry_dropped"].as_u64().unwrap();
     let out = d.ok(&["debug", "logger-stall", "200ms"]);
@@ -486,7 +486,7 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     let rec = dir.join("full.csv");
     d.ok(&["ref", "12V"]);
     d.run_ticks(1_000);
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     let st = d.wait_status("the recording error", |s| s["recording_error"].is_string());
     let e = st["recording_error"].as_str().unwrap().to_string();
     assert!(
@@ -535,6 +535,17 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     // else the start one stays; either way it does not claim a complete recording.
     let meta = selfsense_record::RecordingMeta::read(&dir.join("full.meta.json")).unwrap();
     assert!(!meta.complete, "{meta:?}");
+    // Issue 13, defect 7: a full disk left a 0-byte timing.json and a .meta.json.tmp.
+    // Nothing is left half-written: no temporary file, no empty file of the set.
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !name.starts_with("full.") {
+            continue;
+        }
+        assert!(!name.ends_with(".tmp"), "{name} left behind");
+        assert!(entry.metadata().unwrap().len() > 0, "{name} is empty");
+    }
     if meta.error.is_some() {
         assert_eq!(meta.frames, frames.len() as u64, "{meta:?}");
         assert!(meta.writer_dropped_frames > 0, "{meta:?}");
@@ -548,7 +559,7 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     // Room again: a new recording starts (the error is cleared) and closes complete.
     free();
     let rec2 = dir.join("again.csv");
-    d.ok(&["record", "start", rec2.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec2)]);
     let st = d.status();
     assert!(st["recording_error"].is_null(), "{st}");
     d.run_ticks(2_000);

@@ -26,24 +26,12 @@ fn hdf5_recording_holds_the_rows_of_the_csv() {
     let dir = d.dir.path().to_owned();
 
     std::fs::write(dir.join("taken.h5"), b"not mine").unwrap();
-    let err = d.fails(&[
-        "record",
-        "start",
-        dir.join("taken").to_str().unwrap(),
-        "--format",
-        "hdf5",
-    ]);
+    let err = d.fails(&["record", "start", "taken", "--format", "hdf5"]);
     assert!(err.contains("cannot start the HDF5 recording"), "{err}");
     assert!(!dir.join("taken.csv").exists());
     assert_eq!(std::fs::read(dir.join("taken.h5")).unwrap(), b"not mine");
 
-    let out = d.ok(&[
-        "record",
-        "start",
-        dir.join("run.csv").to_str().unwrap(),
-        "--format",
-        "hdf5",
-    ]);
+    let out = d.ok(&["record", "start", "run.csv", "--format", "hdf5"]);
     assert!(out.contains("run.h5"), "{out}");
     let st = d.status();
     assert_eq!(st["recording"]["format"], "hdf5", "{st}");

@@ -52,7 +52,10 @@ pub mod writer;
 
 #[cfg(feature = "hdf5")]
 pub use hdf5::{Hdf5Error, Hdf5Recorder, FORMAT_HDF5};
-pub use meta::{meta_path_for, MetaError, RecordingInfo, RecordingMeta, FORMAT_CSV};
+pub use meta::{
+    meta_path_for, recording_files, write_file_atomic, MetaError, RecordingInfo, RecordingMeta,
+    FORMAT_CSV,
+};
 pub use reader::{
     ColumnReader, ColumnSpec, ReadError, RecordingReader, ESTIMATE_COLUMNS, NAN_COLUMNS,
     TRUNCATED_WARNING,

@@ -109,17 +109,40 @@ impl RecordingMeta {
         })
     }
 
-    /// Writes the sidecar to `path` atomically: to `path.tmp`, fsync, rename over `path`.
+    /// Writes the sidecar to `path` atomically ([`write_file_atomic`]).
     pub(crate) fn write_atomic(&self, path: &Path) -> std::io::Result<()> {
-        let mut tmp = path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        let tmp = PathBuf::from(tmp);
         let mut text = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
         text.push(b'\n');
-        let mut f = File::create(&tmp)?;
-        f.write_all(&text)?;
+        write_file_atomic(path, &text)
+    }
+}
+
+/// Writes `bytes` to `path` atomically: to `path.tmp` (created anew), fsync, rename over
+/// `path`. On any error the temporary file is removed and `path` is untouched: a full disk
+/// leaves neither a `.tmp` file nor a 0-byte or half-written `path`.
+pub fn write_file_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    // A temporary file left by a killed writer (or a link someone put there) is removed,
+    // not followed.
+    let _ = fs::remove_file(&tmp);
+    let result = (|| {
+        let mut f = File::options().write(true).create_new(true).open(&tmp)?;
+        f.write_all(bytes)?;
         f.sync_all()?;
         drop(f);
         fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
     }
+    result
+}
+
+/// The files of the recording `dir/<name>`: the CSV, its sidecar, the daemon's loop timing
+/// and the HDF5 file (`.csv`, `.meta.json`, `.timing.json`, `.h5`). A new recording must
+/// find none of them: none is ever overwritten.
+pub fn recording_files(dir: &Path, name: &str) -> [PathBuf; 4] {
+    ["csv", "meta.json", "timing.json", "h5"].map(|ext| dir.join(format!("{name}.{ext}")))
 }

@@ -60,6 +60,9 @@ pub enum RecordError {
         /// The cause.
         source: io::Error,
     },
+    /// A file of the recording's set already exists (append mode never overwrites one).
+    #[error("{0}: exists already: a recording never overwrites a file (choose another name)")]
+    Exists(PathBuf),
     /// The recording name is empty or contains a path separator.
     #[error("invalid recording name {0:?}: must be a plain file name without extension")]
     BadName(String),
@@ -190,6 +193,9 @@ impl CsvRecorder {
         } else {
             (csv_path.clone(), None)
         };
+        if !opts.atomic && fs::symlink_metadata(&meta_path).is_ok() {
+            return Err(RecordError::Exists(meta_path));
+        }
         let mut oo = OpenOptions::new();
         if opts.atomic {
             // A partial file left by a killed run is ours to overwrite.
@@ -197,9 +203,17 @@ impl CsvRecorder {
         } else {
             oo.append(true).create_new(true);
         }
-        let file = oo
-            .open(&write_path)
-            .map_err(io_err(&write_path, "create"))?;
+        let file = oo.open(&write_path).map_err(|source| {
+            if source.kind() == io::ErrorKind::AlreadyExists {
+                RecordError::Exists(write_path.clone())
+            } else {
+                RecordError::Io {
+                    path: write_path.clone(),
+                    op: "create",
+                    source,
+                }
+            }
+        })?;
         let meta = RecordingMeta {
             format: FORMAT_CSV.to_owned(),
             columns: COLUMNS.iter().map(|c| (*c).to_owned()).collect(),
@@ -244,17 +258,29 @@ impl CsvRecorder {
             .partial_meta_path
             .clone()
             .unwrap_or(rec.meta_path.clone());
-        rec.meta
+        let started = rec
+            .meta
             .write_atomic(&start_meta)
-            .map_err(io_err(&start_meta, "write sidecar"))?;
-        for (i, c) in COLUMNS.iter().enumerate() {
-            if i > 0 {
-                rec.buf.push(b',');
-            }
-            rec.buf.extend_from_slice(c.as_bytes());
+            .map_err(io_err(&start_meta, "write sidecar"))
+            .and_then(|()| {
+                for (i, c) in COLUMNS.iter().enumerate() {
+                    if i > 0 {
+                        rec.buf.push(b',');
+                    }
+                    rec.buf.extend_from_slice(c.as_bytes());
+                }
+                rec.buf.push(b'\n');
+                rec.write_out()
+            });
+        if let Err(e) = started {
+            // No room for the start (a full disk): leave nothing behind, not even an empty
+            // CSV or a sidecar without its CSV.
+            rec.done = true;
+            rec.file = None;
+            let _ = fs::remove_file(&rec.write_path);
+            let _ = fs::remove_file(&start_meta);
+            return Err(e);
         }
-        rec.buf.push(b'\n');
-        rec.write_out()?;
         Ok(rec)
     }
 

@@ -191,7 +191,14 @@ fn append_mode_refuses_an_existing_recording() {
     let rec = CsvRecorder::create(dir.path(), "r", &info(), RecorderOptions::APPEND).unwrap();
     rec.finish().unwrap();
     let e = CsvRecorder::create(dir.path(), "r", &info(), RecorderOptions::APPEND).unwrap_err();
-    assert!(matches!(e, RecordError::Io { op: "create", .. }), "{e}");
+    assert!(matches!(e, RecordError::Exists(_)), "{e}");
+    // Issue 13, defect 7: an existing X.meta.json alone was overwritten. Now it blocks the
+    // name too, and no CSV is created beside it.
+    fs::write(dir.path().join("s.meta.json"), b"mine").unwrap();
+    let e = CsvRecorder::create(dir.path(), "s", &info(), RecorderOptions::APPEND).unwrap_err();
+    assert!(matches!(e, RecordError::Exists(_)), "{e}");
+    assert_eq!(fs::read(dir.path().join("s.meta.json")).unwrap(), b"mine");
+    assert!(!dir.path().join("s.csv").exists());
     assert!(matches!(
         CsvRecorder::create(dir.path(), "../x", &info(), RecorderOptions::APPEND),
         Err(RecordError::BadName(_))

@@ -86,9 +86,12 @@ pub struct RefArgs {
 /// `record start|stop`.
 #[derive(Debug, Clone, Subcommand)]
 pub enum RecordCmd {
-    /// Start recording: PATH.csv, a file in directory PATH, or the daemon's recording_dir.
+    /// Start recording under the daemon's recording directory (daemon.recording_dir):
+    /// NAME.csv, a time-stamped file in its subdirectory NAME, or a time-stamped file there.
     Start {
-        /// Where (made absolute; `x` and `x.csv` both write x.csv and x.meta.json).
+        /// The recording's name, relative to the daemon's recording directory (`x` and
+        /// `x.csv` both write x.csv and x.meta.json; no `..`, no absolute path). An existing
+        /// file of the set (.csv, .meta.json, .timing.json, .h5) is never overwritten.
         path: Option<PathBuf>,
         /// `csv`: the CSV and its sidecar. `hdf5`: the CSV as always plus x.h5 next to it
         /// (chunked datasets, the config and versions as attributes); needs a daemon built

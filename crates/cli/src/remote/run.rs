@@ -21,17 +21,6 @@ fn refused(e: DecodeError) -> anyhow::Error {
     anyhow!("{}: {}", e.error.code.as_str(), e.error.message)
 }
 
-fn absolute(p: &Path) -> Result<String> {
-    let abs = if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        std::env::current_dir()
-            .context("the current directory")?
-            .join(p)
-    };
-    Ok(abs.display().to_string())
-}
-
 /// `ref file PATH`: the table is read here, with the user's own permissions (the daemon
 /// opens no file for a client), from a regular file of at most [`MAX_TABLE_FILE_BYTES`]
 /// (a FIFO or a device such as `/dev/zero` is refused before it is opened), with at most
@@ -128,7 +117,9 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
         }
         DaemonCmd::Record(RecordCmd::Start { path, format, conn }) => {
             let format = wire(RecordFormat::from_wire(&format), "format", &format)?;
-            let path = path.as_deref().map(absolute).transpose()?;
+            // A name relative to the daemon's recording directory, sent as typed: the daemon
+            // writes nowhere else.
+            let path = path.map(|p| p.display().to_string());
             match conn.request(Command::RecordStart { path, format })? {
                 Payload::Recording(info) if info.format == RecordFormat::Hdf5 => {
                     let h5 = Path::new(&info.path).with_extension("h5");

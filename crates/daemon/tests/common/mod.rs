@@ -189,6 +189,15 @@ impl Daemon {
         }
     }
 
+    /// The name `record start` takes for the recording at `path`: relative to the daemon's
+    /// recording directory (this daemon's temporary directory).
+    pub fn rec_name(&self, path: &Path) -> String {
+        path.strip_prefix(self.dir.path())
+            .expect("a recording inside the daemon's directory")
+            .display()
+            .to_string()
+    }
+
     /// The daemon's stderr so far.
     pub fn log(&self) -> String {
         std::fs::read_to_string(self.dir.path().join("selfsensed.log")).unwrap_or_default()
