@@ -407,6 +407,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         stall_limit_ns: plan.stall_limit_ns,
         events: Mutex::new(events_tx.clone()),
         clients: AtomicUsize::new(0),
+        registry: Mutex::new(Vec::new()),
         max_clients: plan.max_clients,
         idle_timeout: plan.client_idle_timeout,
         stopping: AtomicBool::new(false),

@@ -4,8 +4,10 @@
 //! `contact-mode`, `clear-fault`, and the debug switches behind `daemon.debug_commands`
 //! (`debug-panic`, `debug-delay`, `debug-logger-stall`).
 //!
-//! One accept thread; one thread per client, at most `max_clients` (more are answered with
-//! an error and closed). Every request is validated and prepared here, off the RT thread:
+//! One accept thread; one thread per client, at most `max_clients`: when that many are
+//! connected, a new client makes the one idle longest (no complete request for at least
+//! [`EVICT_IDLE_AFTER`], not watching) be told and closed; only when none is idle is the new
+//! one answered with an error and closed. Every request is validated and prepared here, off the RT thread:
 //! waveforms are built and range-checked (a reference table arrives inline: no path from a
 //! client is ever opened for reading); only then does a prepared command go into the loop's
 //! wait-free mailbox. A line longer than
@@ -17,7 +19,7 @@
 use std::io::{ErrorKind as IoKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -96,6 +98,8 @@ pub struct ServerCtx {
     pub events: Mutex<mpsc::Sender<MainEvent>>,
     /// Clients connected now.
     pub clients: AtomicUsize,
+    /// The connected clients, for [`ServerCtx::evict_oldest_idle`].
+    pub registry: Mutex<Vec<Arc<ClientState>>>,
     /// Clients at once.
     pub max_clients: usize,
     /// Idle timeout.
@@ -110,6 +114,48 @@ pub struct ServerCtx {
     pub sim_faults: Mutex<Vec<Value>>,
 }
 
+/// A client idle this long may be closed to make room for a new one when `max_clients` are
+/// connected.
+pub const EVICT_IDLE_AFTER: Duration = Duration::from_millis(500);
+
+/// What the accept thread knows of one client's thread.
+#[derive(Debug)]
+pub struct ClientState {
+    connected: Instant,
+    /// Ms since `connected` of its last complete request.
+    last_request_ms: AtomicU64,
+    watching: AtomicBool,
+    /// Set by the accept thread: close now, the room is needed.
+    evict: AtomicBool,
+}
+
+impl ClientState {
+    fn new() -> Self {
+        Self {
+            connected: Instant::now(),
+            last_request_ms: AtomicU64::new(0),
+            watching: AtomicBool::new(false),
+            evict: AtomicBool::new(false),
+        }
+    }
+
+    fn touch(&self) {
+        self.last_request_ms.store(
+            self.connected.elapsed().as_millis() as u64,
+            Ordering::Release,
+        );
+    }
+
+    /// How long since its last complete request (or its connection).
+    fn idle(&self) -> Duration {
+        self.connected
+            .elapsed()
+            .saturating_sub(Duration::from_millis(
+                self.last_request_ms.load(Ordering::Acquire),
+            ))
+    }
+}
+
 fn err(code: ErrorCode, msg: impl Into<String>) -> ErrorBody {
     ErrorBody::new(code, msg)
 }
@@ -119,6 +165,32 @@ fn um(v: f64) -> String {
 }
 
 impl ServerCtx {
+    /// Marks the client idle longest (no complete request for at least
+    /// [`EVICT_IDLE_AFTER`], not watching, not already marked) to be closed, so that a new
+    /// client can be served: idle connections cannot lock the operator out. Returns whether
+    /// one was found; its thread closes it within 0.1 s.
+    pub fn evict_oldest_idle(&self) -> bool {
+        let reg = match self.registry.lock() {
+            Ok(r) => r,
+            Err(p) => p.into_inner(),
+        };
+        let victim = reg
+            .iter()
+            .filter(|c| {
+                !c.watching.load(Ordering::Acquire)
+                    && !c.evict.load(Ordering::Acquire)
+                    && c.idle() >= EVICT_IDLE_AFTER
+            })
+            .max_by_key(|c| c.idle());
+        match victim {
+            Some(c) => {
+                c.evict.store(true, Ordering::Release);
+                true
+            }
+            None => false,
+        }
+    }
+
     fn send(&self, cmd: RtCommand) -> Result<(), ErrorBody> {
         if self.control.phase() != LoopPhase::Running {
             return Err(err(
@@ -868,8 +940,21 @@ fn write_line(stream: &mut UnixStream, line: &str) -> bool {
     stream.write_all(line.as_bytes()).is_ok()
 }
 
-/// Serves one client until it closes, errs, idles or the daemon stops.
-pub fn serve_client(ctx: &ServerCtx, mut stream: UnixStream) {
+/// Serves one client until it closes, errs, idles, is evicted or the daemon stops.
+pub fn serve_client(ctx: &ServerCtx, stream: UnixStream) {
+    let me = Arc::new(ClientState::new());
+    match ctx.registry.lock() {
+        Ok(mut r) => r.push(me.clone()),
+        Err(p) => p.into_inner().push(me.clone()),
+    }
+    serve(ctx, stream, &me);
+    match ctx.registry.lock() {
+        Ok(mut r) => r.retain(|c| !Arc::ptr_eq(c, &me)),
+        Err(p) => p.into_inner().retain(|c| !Arc::ptr_eq(c, &me)),
+    }
+}
+
+fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
     let _ = stream.set_write_timeout(Some(Duration::from_secs(2)));
     let mut pending: Vec<u8> = Vec::new();
     let mut buf = [0u8; 8192];
@@ -879,6 +964,24 @@ pub fn serve_client(ctx: &ServerCtx, mut stream: UnixStream) {
         if ctx.stopping.load(Ordering::Acquire) {
             return;
         }
+        if me.evict.load(Ordering::Acquire) {
+            let _ = write_line(
+                &mut stream,
+                &ServerMessage::error(
+                    None,
+                    ErrorCode::BadState,
+                    format!(
+                        "idle for {:.1} s while daemon.max_clients = {} clients were connected: \
+                         the connection is closed to make room for a new client",
+                        me.idle().as_secs_f64(),
+                        ctx.max_clients
+                    ),
+                )
+                .encode_line(),
+            );
+            return;
+        }
+        me.watching.store(watch.is_some(), Ordering::Release);
         let timeout = if watch.is_some() { 10 } else { 100 };
         let _ = stream.set_read_timeout(Some(Duration::from_millis(timeout)));
         if let Some(rx) = &watch {
@@ -908,6 +1011,7 @@ pub fn serve_client(ctx: &ServerCtx, mut stream: UnixStream) {
                         line.pop();
                     }
                     last_request = Instant::now();
+                    me.touch();
                     if line.len() > MAX_LINE_BYTES {
                         let _ = write_line(&mut stream, &too_long());
                         return;
@@ -963,7 +1067,9 @@ pub fn accept_loop(ctx: Arc<ServerCtx>, listener: UnixListener) {
             Ok((mut stream, _)) => {
                 let _ = stream.set_nonblocking(false);
                 let n = ctx.clients.fetch_add(1, Ordering::AcqRel);
-                if n >= ctx.max_clients {
+                // Full: close the client idle longest instead of refusing this one (its
+                // thread ends within 0.1 s; meanwhile one more thread runs).
+                if n >= ctx.max_clients && !ctx.evict_oldest_idle() {
                     ctx.clients.fetch_sub(1, Ordering::AcqRel);
                     let _ = stream.set_write_timeout(Some(Duration::from_millis(200)));
                     let _ = write_line(

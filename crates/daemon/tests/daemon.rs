@@ -13,6 +13,9 @@ use selfsense_telemetry::{events, Frame, Mode};
 
 const TS: f64 = 5e-5;
 
+/// Longer than the server's EVICT_IDLE_AFTER (0.5 s).
+const EVICT_WAIT: Duration = Duration::from_millis(700);
+
 fn window(frames: &[Frame], ch: u8, from: u64, to: u64) -> Vec<&Frame> {
     frames
         .iter()
@@ -305,7 +308,7 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
     let mut conns: Vec<UnixStream> = (0..100)
         .map(|_| UnixStream::connect(&d.socket).unwrap())
         .collect();
-    let (mut served, mut refused) = (0, 0);
+    let (mut served, mut refused, mut evicted) = (0, 0, 0);
     for c in &mut conns {
         c.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
         let _ = c.write_all(b"{\"v\":1,\"cmd\":\"limits\"}\n");
@@ -318,12 +321,15 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
             served += 1;
         } else if line.contains("too many clients") {
             refused += 1;
+        } else if line.contains("to make room for a new client") {
+            // A slow machine: a connection idle for 0.5 s before its request made room.
+            evicted += 1;
         } else {
             panic!("unexpected answer {line}");
         }
     }
-    assert_eq!(served + refused, 100);
-    assert_eq!(served, 32, "max_clients is 32");
+    assert_eq!(served + refused + evicted, 100);
+    assert!(served >= 32, "max_clients is 32: {served} served");
     drop(conns);
     // The loop kept ticking throughout, and the daemon still works.
     d.run_ticks(2_000);
@@ -372,6 +378,68 @@ fn sigterm_during_recording_closes_the_file() {
         last.u_v
     );
     assert!(d.dir.path().join("term.timing.json").exists());
+}
+
+/// Issue 13, defect 6: `{"v":1,"cmd":"status","cmd":"shutdown"}` shut the daemon down and
+/// `{"ref":"10V","ref":"149V"}` drove 149 V: the last of two equal keys won. Both are refused
+/// now, and nothing reaches the loop.
+#[test]
+fn duplicate_keys_are_refused_neither_shutdown_nor_149_v() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let v = d
+        .try_request(r#"{"v":1,"cmd":"status","cmd":"shutdown"}"#)
+        .unwrap();
+    assert_eq!(code(&v), "bad-json", "{v}");
+    let v = d
+        .try_request(r#"{"v":1,"cmd":"ref","ref":"10V","ref":"149V"}"#)
+        .unwrap();
+    assert_eq!(code(&v), "bad-json", "{v}");
+    d.run_ticks(2_000);
+    let st = d.status();
+    assert!(
+        st["channels"][0]["u_v"].as_f64().unwrap().abs() < 1e-9,
+        "{st}"
+    );
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
+
+/// Issue 13, defect 7: 500 idle clients locked the operator out for 30 s (the idle
+/// timeout). With `max_clients` connected, a new client now closes the one idle longest.
+#[test]
+fn idle_clients_cannot_lock_the_operator_out() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        daemon: "max_clients = 8\n".into(),
+        ..Opts::default()
+    });
+    // Far more idle connections than max_clients (the harness's idle timeout is 2 s: stay
+    // well inside it).
+    let mut idle: Vec<UnixStream> = (0..100)
+        .map(|_| UnixStream::connect(&d.socket).unwrap())
+        .collect();
+    std::thread::sleep(crate::EVICT_WAIT);
+    // The operator gets an answer at once, on the first try, every time.
+    for _ in 0..5 {
+        let st = d.status();
+        assert_eq!(st["kind"], "status", "{st}");
+        let out = d.ok(&["status"]);
+        assert!(out.contains("selfsensed"), "{out}");
+    }
+    // The evicted clients were told why.
+    let mut told = 0;
+    for c in &mut idle {
+        c.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let mut line = String::new();
+        let _ = BufReader::new(c.try_clone().unwrap()).read_line(&mut line);
+        told += usize::from(line.contains("to make room for a new client"));
+    }
+    assert!(told >= 1, "no idle client was closed");
+    drop(idle);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
 }
 
 /// Issue 13, defects 2 and 7: `record start /root/x` wrote wherever the daemon could, and

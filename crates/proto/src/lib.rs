@@ -13,7 +13,8 @@
 //!   is allowed.
 //! - [`response`], [`status`]: results, errors and the status payload.
 //! - [`reader`]: a line reader with a length limit ([`MAX_LINE_BYTES`]) for untrusted peers.
-//! - [`table`]: reference tables from a file, parsed off the RT thread.
+//! - [`table`]: reference tables (the file format the CLI reads, the inline table it sends).
+//! - [`strict`]: the JSON parser of every message: an object that repeats a key is refused.
 //!
 //! There is no request that changes a limit: the hard voltage limit is set by the config file
 //! alone.
@@ -33,6 +34,7 @@ pub mod reader;
 pub mod request;
 pub mod response;
 pub mod status;
+pub mod strict;
 pub mod table;
 pub mod units;
 

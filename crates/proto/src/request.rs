@@ -849,7 +849,8 @@ impl Request {
                 format!("request is not UTF-8 (invalid byte at {})", e.valid_up_to()),
             )
         })?;
-        let value: Value = serde_json::from_str(text).map_err(|e| {
+        // Strict: `{"cmd":"status","cmd":"shutdown"}` is an error, not the last key's command.
+        let value: Value = crate::strict::from_str(text).map_err(|e| {
             DecodeError::new(None, ErrorCode::BadJson, format!("malformed JSON: {e}"))
         })?;
         Self::from_value(&value)

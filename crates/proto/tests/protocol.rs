@@ -898,3 +898,33 @@ fn a_file_reference_is_refused_and_the_table_travels_inline_checked() {
     );
     assert!(bad(&many).contains("give 1 to 20000"));
 }
+
+/// Issue 13, defect 6: with serde_json's `Value` the last of two equal keys won:
+/// `{"v":1,"cmd":"status","cmd":"shutdown"}` shut the daemon down and
+/// `{"ref":"10V","ref":"149V"}` drove 149 V. A repeated key, at any depth, is `bad-json`.
+#[test]
+fn duplicate_keys_are_refused_not_the_last_one_wins() {
+    for line in [
+        r#"{"v":1,"cmd":"status","cmd":"shutdown"}"#,
+        r#"{"v":1,"cmd":"ref","ref":"10V","ref":"149V"}"#,
+        r#"{"v":1,"v":1,"cmd":"status"}"#,
+        r#"{"v":1,"id":1,"id":2,"cmd":"status"}"#,
+        r#"{"v":1,"cmd":"ref","ref":{"waveform":"step","to":"1um","to":"50um"}}"#,
+        r#"{"v":1,"cmd":"sim-fault","faults":{"adc_read_error":{"start_tick":0,"start_tick":5}}}"#,
+    ] {
+        let e = Request::decode(line.as_bytes()).unwrap_err();
+        assert_eq!(e.error.code, ErrorCode::BadJson, "{line}");
+        assert!(
+            e.error.message.contains("duplicate key"),
+            "{line}: {}",
+            e.error.message
+        );
+    }
+    // The same keys once each decode as before.
+    assert_eq!(
+        Request::decode(br#"{"v":1,"cmd":"status"}"#)
+            .unwrap()
+            .command,
+        Command::Status
+    );
+}
