@@ -1108,12 +1108,109 @@ pub fn accept_loop(ctx: Arc<ServerCtx>, listener: UnixListener) {
     }
 }
 
-/// Binds the socket: refuses if another daemon answers on it, removes a stale one, sets mode
-/// 0660 and the group.
+/// Why a directory on the socket's path cannot be trusted, if it cannot: it must be owned by
+/// root or by `euid`, and not writable by group or others, except (for an ancestor, not the
+/// socket's own directory) with the sticky bit, as `/tmp`: there only an entry's owner can
+/// remove or rename it.
+fn untrusted_dir(meta: &std::fs::Metadata, euid: u32, own_dir: bool) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let mode = meta.mode() & 0o7777;
+    if meta.uid() != 0 && meta.uid() != euid {
+        return Some(format!(
+            "it is owned by uid {} (neither root nor this daemon's uid {euid})",
+            meta.uid()
+        ));
+    }
+    let sticky = mode & 0o1000 != 0;
+    if mode & 0o022 != 0 && (own_dir || !sticky) {
+        return Some(format!(
+            "group or others can write to it (mode {mode:o}{})",
+            if sticky { ", sticky" } else { "" }
+        ));
+    }
+    None
+}
+
+/// Checks the whole path of the socket: its directory and every ancestor up to `/`, both as
+/// written (each link included) and as resolved, must be directories that only root or this
+/// daemon's user can change ([`untrusted_dir`]). Otherwise someone else could replace the
+/// socket and answer the operator in the daemon's place.
+pub fn check_socket_path(path: &Path, euid: u32) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let abs = if path.is_absolute() {
+        path.to_owned()
+    } else {
+        std::env::current_dir()
+            .context("the current directory")?
+            .join(path)
+    };
+    let dir = abs.parent().unwrap_or(Path::new("/"));
+    if !dir.is_dir() {
+        anyhow::bail!(
+            "{}: directory {} does not exist (systemd creates /run/selfsense with \
+             RuntimeDirectory=selfsense)",
+            path.display(),
+            dir.display()
+        );
+    }
+    let refuse = |d: &Path, why: String| {
+        anyhow::anyhow!(
+            "{}: refusing a control socket under {}: {why}; anyone who can change that \
+             directory could replace the socket. Use a directory such as /run/selfsense \
+             (RuntimeDirectory=selfsense) owned by root or by this daemon's user, with every \
+             directory above it the same (or sticky, like /tmp)",
+            path.display(),
+            d.display()
+        )
+    };
+    // As written: each prefix, without following a final link (a link itself can only be
+    // replaced by whoever can write the directory holding it, which is checked as its parent).
+    let mut chains = vec![dir.to_owned()];
+    let real = dir
+        .canonicalize()
+        .with_context(|| format!("resolving {}", dir.display()))?;
+    if real != dir {
+        chains.push(real);
+    }
+    for d in &chains {
+        for (k, a) in d.ancestors().enumerate() {
+            let meta = std::fs::symlink_metadata(a)
+                .with_context(|| format!("reading the mode of {}", a.display()))?;
+            if meta.file_type().is_symlink() {
+                continue;
+            }
+            if let Some(why) = untrusted_dir(&meta, euid, k == 0) {
+                return Err(refuse(a, why));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Binds the socket: checks its whole path ([`check_socket_path`]); refuses if another daemon
+/// answers on it; removes a stale socket, but refuses (and keeps) anything else at that path
+/// (a regular file, a directory, a link); sets mode 0660 and the group.
 pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListener> {
     use anyhow::Context;
-    use std::os::unix::fs::PermissionsExt;
-    if path.exists() {
+    use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+    check_socket_path(path, nix::unistd::geteuid().as_raw())?;
+    if let Ok(meta) = std::fs::symlink_metadata(path) {
+        if !meta.file_type().is_socket() {
+            let what = if meta.file_type().is_symlink() {
+                "a symbolic link"
+            } else if meta.is_dir() {
+                "a directory"
+            } else if meta.is_file() {
+                "a regular file"
+            } else {
+                "not a socket"
+            };
+            anyhow::bail!(
+                "{}: {what} is at the socket's path: refusing to replace it (it is kept; remove \
+                 it yourself, or give another daemon.socket)",
+                path.display()
+            );
+        }
         if UnixStream::connect(path).is_ok() {
             anyhow::bail!(
                 "{}: another selfsensed is listening on this socket",
@@ -1122,35 +1219,6 @@ pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListe
         }
         std::fs::remove_file(path)
             .with_context(|| format!("removing the stale socket {}", path.display()))?;
-    }
-    if let Some(dir) = path.parent() {
-        if !dir.as_os_str().is_empty() && !dir.is_dir() {
-            anyhow::bail!(
-                "{}: directory {} does not exist (systemd creates /run/selfsense with \
-                 RuntimeDirectory=selfsense)",
-                path.display(),
-                dir.display()
-            );
-        }
-        let dir = if dir.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            dir
-        };
-        let mode = std::fs::metadata(dir)
-            .with_context(|| format!("reading the mode of {}", dir.display()))?
-            .permissions()
-            .mode();
-        if mode & 0o002 != 0 {
-            anyhow::bail!(
-                "{}: refusing a control socket in {}, which others can write to (mode {:o}): \
-                 anyone could replace the socket; use a directory such as /run/selfsense \
-                 (RuntimeDirectory=selfsense) or chmod o-w it",
-                path.display(),
-                dir.display(),
-                mode & 0o7777
-            );
-        }
     }
     let listener =
         UnixListener::bind(path).with_context(|| format!("binding {}", path.display()))?;
@@ -1209,25 +1277,113 @@ fn channel_calibration(
 
 #[cfg(test)]
 mod bind_tests {
-    use super::bind;
+    use super::{bind, check_socket_path};
     use std::os::unix::fs::PermissionsExt;
+
+    fn mode(p: &std::path::Path, m: u32) {
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(m)).unwrap();
+    }
 
     #[test]
     fn a_socket_directory_that_others_can_write_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let open = dir.path().join("open");
         std::fs::create_dir(&open).unwrap();
-        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o777)).unwrap();
+        mode(&open, 0o777);
         let e = bind(&open.join("s.sock"), None).unwrap_err().to_string();
-        assert!(e.contains("others can write"), "{e}");
+        assert!(e.contains("group or others can write to it"), "{e}");
         assert!(!open.join("s.sock").exists());
-        // The same directory without o+w is accepted, and the socket is 0660.
-        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o750)).unwrap();
+        // Group-writable, or sticky: the socket's own directory is refused too.
+        mode(&open, 0o770);
+        assert!(bind(&open.join("s.sock"), None).is_err());
+        mode(&open, 0o1777);
+        assert!(bind(&open.join("s.sock"), None).is_err());
+        // The same directory without g+w, o+w is accepted, and the socket is 0660.
+        mode(&open, 0o750);
         let _l = bind(&open.join("s.sock"), None).unwrap();
         let m = std::fs::metadata(open.join("s.sock"))
             .unwrap()
             .permissions()
             .mode();
         assert_eq!(m & 0o777, 0o660);
+    }
+
+    /// Issue 13, defect 5: only the "others" write bit of the immediate parent was read.
+    /// Every ancestor counts: one that others can write (not sticky) is refused, by name.
+    #[test]
+    fn an_ancestor_that_others_can_write_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let open = dir.path().join("open");
+        let inner = open.join("inner");
+        std::fs::create_dir_all(&inner).unwrap();
+        mode(&inner, 0o700);
+        mode(&open, 0o777);
+        let e = check_socket_path(&inner.join("s.sock"), 0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("under {}:", open.display())) && e.contains("mode 777"),
+            "{e}"
+        );
+        // Sticky, like /tmp: an ancestor may be.
+        mode(&open, 0o1777);
+        check_socket_path(&inner.join("s.sock"), 0).unwrap();
+        // Reached through a link: the link's target chain is checked too.
+        mode(&open, 0o777);
+        let link = dir.path().join("link");
+        std::os::unix::fs::symlink(&inner, &link).unwrap();
+        let e = check_socket_path(&link.join("s.sock"), 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("under {}:", open.display())), "{e}");
+    }
+
+    /// Issue 13, defect 5: with the socket in a 0700 directory owned by another user, that
+    /// user replaced the socket and answered the operator. A directory on the path owned by
+    /// neither root nor the daemon's user is refused.
+    #[test]
+    fn a_socket_directory_owned_by_another_user_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let theirs = dir.path().join("theirs");
+        std::fs::create_dir(&theirs).unwrap();
+        mode(&theirs, 0o700);
+        // As root: give the directory to nobody. Otherwise: check as a uid that owns
+        // nothing here.
+        let me = nix::unistd::geteuid().as_raw();
+        let euid = if me == 0 {
+            std::os::unix::fs::chown(&theirs, Some(65534), None).unwrap();
+            0
+        } else {
+            me.wrapping_add(12345)
+        };
+        let e = check_socket_path(&theirs.join("s.sock"), euid)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("it is owned by uid"), "{e}");
+    }
+
+    /// Issue 13, defect 5: binding deleted whatever file was at the socket path, even a
+    /// regular file, before refusing. Anything but a stale socket is refused and kept.
+    #[test]
+    fn a_non_socket_file_at_the_socket_path_is_refused_and_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        mode(dir.path(), 0o700);
+        let p = dir.path().join("s.sock");
+        std::fs::write(&p, b"precious").unwrap();
+        let e = bind(&p, None).unwrap_err().to_string();
+        assert!(e.contains("a regular file is at the socket's path"), "{e}");
+        assert_eq!(std::fs::read(&p).unwrap(), b"precious");
+        std::fs::remove_file(&p).unwrap();
+        std::os::unix::fs::symlink("/etc/passwd", &p).unwrap();
+        let e = bind(&p, None).unwrap_err().to_string();
+        assert!(e.contains("a symbolic link"), "{e}");
+        assert!(std::fs::symlink_metadata(&p)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        std::fs::remove_file(&p).unwrap();
+        // A stale socket (nobody listening) is replaced.
+        drop(std::os::unix::net::UnixListener::bind(&p).unwrap());
+        let _l = bind(&p, None).unwrap();
     }
 }

@@ -6,6 +6,7 @@ mod common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
+use std::path::Path;
 use std::time::Duration;
 
 use common::{assert_ticks_accounted, read_recording, serial, Daemon, Opts};
@@ -378,6 +379,79 @@ fn sigterm_during_recording_closes_the_file() {
         last.u_v
     );
     assert!(d.dir.path().join("term.timing.json").exists());
+}
+
+/// Issue 13, defect 5: another user replaced the socket, and the operator's `selfsense
+/// shutdown` printed "ok: shutting down" to a fake while the real daemon kept running. The
+/// CLI now checks who listens (SO_PEERCRED) before sending anything: root, the CLI's own
+/// user or the daemon's user only. A fake answering as `nobody` is refused, and gets nothing.
+/// Needs root (to run the fake as another user) and /usr/bin/python3; skipped otherwise.
+#[test]
+fn the_cli_refuses_a_socket_answered_by_another_user() {
+    if !nix::unistd::geteuid().is_root() || !Path::new("/usr/bin/python3").exists() {
+        eprintln!("skipped: needs root and /usr/bin/python3");
+        return;
+    }
+    use std::os::unix::fs::PermissionsExt;
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o777)).unwrap();
+    let sock = dir.path().join("fake.sock");
+    let got = dir.path().join("got");
+    let fake = r#"
+import socket, sys
+s = socket.socket(socket.AF_UNIX)
+s.bind(sys.argv[1]); s.listen(1)
+open(sys.argv[2] + ".ready", "w").close()
+c, _ = s.accept()
+c.settimeout(20)
+data = b""
+try:
+    while True:
+        b = c.recv(65536)
+        if not b: break
+        data += b
+        c.sendall(b'{"v":1,"id":1,"result":{"kind":"ack"}}\n')
+except Exception:
+    pass
+open(sys.argv[2], "wb").write(data)
+"#;
+    let mut child = std::process::Command::new("/usr/bin/python3")
+        .arg("-c")
+        .arg(fake)
+        .arg(&sock)
+        .arg(&got)
+        .uid(65534)
+        .gid(65534)
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !dir.path().join("got.ready").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the fake did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = std::process::Command::new(common::selfsense())
+        .args(["shutdown", "--socket"])
+        .arg(&sock)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(!out.status.success(), "the CLI trusted the fake: {stdout}");
+    assert!(!stdout.contains("ok"), "{stdout}");
+    assert!(
+        stderr.contains("refusing the process on") && stderr.contains("uid 65534"),
+        "{stderr}"
+    );
+    let _ = child.wait();
+    assert_eq!(
+        std::fs::read(&got).unwrap(),
+        b"",
+        "the CLI sent something to the fake"
+    );
 }
 
 /// Issue 13, defect 6: `{"v":1,"cmd":"status","cmd":"shutdown"}` shut the daemon down and

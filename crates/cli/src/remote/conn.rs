@@ -1,7 +1,7 @@
 //! The connection to `selfsensed`: typed requests out, typed answers in. The protocol crate
 //! encodes and decodes every line; nothing here spells the wire format.
 
-use std::io::{BufRead, BufReader, Write};
+use std::io::{BufReader, Write};
 use std::os::unix::net::UnixStream;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -34,6 +34,49 @@ impl Conn {
     }
 }
 
+/// The longest answer line read from the daemon, bytes (a status with histograms is far
+/// smaller): a peer that never ends its line cannot grow the CLI without bound.
+pub const MAX_ANSWER_BYTES: usize = 16 << 20;
+
+/// The user the installed daemon runs as (the unit's `User=`), unless
+/// `$SELFSENSE_DAEMON_USER` names another.
+pub const DAEMON_USER: &str = "selfsense";
+
+/// Whether the process at the other end of the socket may be trusted as the daemon: it runs
+/// as root, as the CLI's own user, or as the daemon's user ([`DAEMON_USER`] or
+/// `$SELFSENSE_DAEMON_USER`). Anyone else who answers on the socket has replaced it.
+pub fn trusted_peer(peer_uid: u32, own_uid: u32, daemon_uid: Option<u32>) -> bool {
+    peer_uid == 0 || peer_uid == own_uid || Some(peer_uid) == daemon_uid
+}
+
+/// Checks the credentials of the process listening on `stream` (SO_PEERCRED) before
+/// anything is sent to it or read from it.
+fn check_peer(stream: &UnixStream, path: &Path) -> Result<()> {
+    let cred = nix::sys::socket::getsockopt(stream, nix::sys::socket::sockopt::PeerCredentials)
+        .with_context(|| format!("reading the credentials of the peer on {}", path.display()))?;
+    let peer = cred.uid();
+    let own = nix::unistd::getuid().as_raw();
+    let user = std::env::var("SELFSENSE_DAEMON_USER").unwrap_or_else(|_| DAEMON_USER.into());
+    let daemon = nix::unistd::User::from_name(&user)
+        .ok()
+        .flatten()
+        .map(|u| u.uid.as_raw());
+    if trusted_peer(peer, own, daemon) {
+        return Ok(());
+    }
+    let name = nix::unistd::User::from_uid(nix::unistd::Uid::from_raw(peer))
+        .ok()
+        .flatten()
+        .map_or_else(|| "?".to_string(), |u| u.name);
+    bail!(
+        "refusing the process on {} (pid {}): it runs as uid {peer} ({name}), which is neither \
+         root, you (uid {own}) nor the daemon's user '{user}' ($SELFSENSE_DAEMON_USER): someone \
+         else may have replaced the socket. Nothing was sent",
+        path.display(),
+        cred.pid()
+    )
+}
+
 /// A connection to the daemon.
 pub struct Client {
     stream: UnixStream,
@@ -51,6 +94,7 @@ impl Client {
                 path.display()
             )
         })?;
+        check_peer(&stream, path)?;
         stream.set_read_timeout(Some(Duration::from_secs(60)))?;
         stream.set_write_timeout(Some(Duration::from_secs(10)))?;
         let reader = BufReader::new(stream.try_clone()?);
@@ -94,15 +138,17 @@ impl Client {
 
     /// The next decoded message.
     pub fn next_message(&mut self) -> Result<ServerMessage> {
-        let mut line = String::new();
-        let n = self
-            .reader
-            .read_line(&mut line)
-            .context("reading the daemon's answer")?;
-        if n == 0 {
+        let mut line = Vec::new();
+        let got = selfsense_proto::reader::read_line_limited(
+            &mut self.reader,
+            &mut line,
+            MAX_ANSWER_BYTES,
+        )
+        .context("reading the daemon's answer")?;
+        if !got {
             bail!("the daemon closed the connection");
         }
-        ServerMessage::decode(line.trim_end().as_bytes()).map_err(|e| anyhow!("{e}"))
+        ServerMessage::decode(&line).map_err(|e| anyhow!("{e}"))
     }
 }
 
@@ -111,4 +157,18 @@ pub fn subscribe(path: &Path, rate_hz: f64) -> Result<Client> {
     let mut c = Client::connect(path)?;
     c.request(Command::Watch { rate_hz })?;
     Ok(c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::trusted_peer;
+
+    #[test]
+    fn only_root_yourself_or_the_daemons_user_are_trusted() {
+        assert!(trusted_peer(0, 1000, None));
+        assert!(trusted_peer(1000, 1000, None));
+        assert!(trusted_peer(998, 1000, Some(998)));
+        assert!(!trusted_peer(1001, 1000, Some(998)));
+        assert!(!trusted_peer(65534, 0, None));
+    }
 }
