@@ -204,6 +204,12 @@ pub struct Summary {
     pub wall_time_s: f64,
     /// Per channel, in channel order.
     pub channels: Vec<ChannelSummary>,
+    /// What the reader found wrong in the rows (cut lines, unexplained gaps, duplicated rows,
+    /// unknown channels, non-physical values); all zero for a whole recording and for a run
+    /// summarised as it goes.
+    pub anomalies: selfsense_record::Anomalies,
+    /// The reader's warnings, one per anomaly up to a limit.
+    pub warnings: Vec<String>,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -441,6 +447,8 @@ impl Metrics {
             duration_s,
             wall_time_s,
             channels,
+            anomalies: selfsense_record::Anomalies::default(),
+            warnings: Vec::new(),
         }
     }
 }
@@ -463,8 +471,12 @@ pub fn summarize_recording(
     wall_time_s: f64,
 ) -> Result<Summary, SummarizeError> {
     let mut m = Metrics::new(spec)?;
-    for f in selfsense_record::RecordingReader::open(csv)? {
-        m.push(&f?);
+    let mut reader = selfsense_record::RecordingReader::open(csv)?;
+    while let Some(f) = reader.read_frame()? {
+        m.push(&f);
     }
-    Ok(m.finish(wall_time_s))
+    let mut s = m.finish(wall_time_s);
+    s.anomalies = reader.anomalies();
+    s.warnings = reader.warnings().to_vec();
+    Ok(s)
 }

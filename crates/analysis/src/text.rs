@@ -20,6 +20,9 @@ pub fn summary_text(s: &Summary) -> String {
         "recording: {} ticks ({:.3} s), {} frames, {} dropped\n",
         s.ticks, s.duration_s, s.frames, s.dropped_frames
     );
+    if s.anomalies.total() > 0 {
+        out.push_str(&format!("ANOMALIES: {}\n", s.anomalies.describe()));
+    }
     for c in &s.channels {
         out.push_str(&format!(
             "\nchannel {}: {} frames, peak |U| {:.2} V\n",

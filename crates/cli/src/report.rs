@@ -94,6 +94,14 @@ pub fn summary_table(summary: &Value) -> String {
         out.push_str(&format!(" ({r:.1} x real time)"));
     }
     out.push('\n');
+    if let Some(a) = summary
+        .get("anomalies")
+        .and_then(|a| serde_json::from_value::<selfsense_record::Anomalies>(a.clone()).ok())
+    {
+        if a.total() > 0 {
+            out.push_str(&format!("   ANOMALIES: {}\n", a.describe()));
+        }
+    }
     let channels = summary
         .get("channels")
         .and_then(Value::as_array)

@@ -90,6 +90,23 @@ pub struct Args {
     pub safe_outputs: bool,
 }
 
+/// Installs the log subscriber: every `tracing` event of the daemon and its libraries
+/// (faults at `error`, stalls and recorder problems at `warn`) goes to stderr, the daemon's
+/// log (journald under systemd). `info` and above by default; `$SELFSENSE_LOG` (or
+/// `$RUST_LOG`) is an env-filter.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("SELFSENSE_LOG")
+        .or_else(|_| tracing_subscriber::EnvFilter::try_from_default_env())
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .without_time()
+        .with_target(false)
+        .with_ansi(false)
+        .try_init();
+}
+
 fn say(msg: impl AsRef<str>) {
     eprintln!("selfsensed: {}", msg.as_ref());
 }
@@ -489,20 +506,20 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         let stalls = handle.stats().stalls();
         if stalls.count != stalls_seen {
             stalls_seen = stalls.count;
-            say(format!(
-                "WARNING: the loop stalled: no tick for {:.3} s, up to tick {} (the thread was \
-                 stopped or starved of CPU; {} stall(s) so far, the longest {:.3} s)",
+            tracing::warn!(
+                "selfsensed: the loop stalled: no tick for {:.3} s, up to tick {} (the thread \
+                 was stopped or starved of CPU; {} stall(s) so far, the longest {:.3} s)",
                 stalls.last_ns as f64 * 1e-9,
                 stalls.last_tick,
                 stalls.count,
                 stalls.longest_ns as f64 * 1e-9
-            ));
+            );
         }
         let cause = rt_shared.fault_cause();
         if cause != fault_seen {
             fault_seen = cause;
             if cause != FaultCause::None {
-                say(format!("ERROR: FAULT: {}", ctx.fault_reason()));
+                tracing::error!("selfsensed: FAULT: {}", ctx.fault_reason());
             }
         }
         let beat = handle.control().heartbeat();

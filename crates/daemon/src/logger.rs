@@ -184,8 +184,11 @@ impl Recording {
     fn write_frame(&mut self, f: &Frame, shared: &LoggerShared) {
         if let Err(e) = self.rec.write_frame(f) {
             if !matches!(e, selfsense_record::RecordError::Stopped) {
+                // The writer logs its I/O errors itself (error level).
                 let msg = format!("recording stopped: {e}");
-                eprintln!("selfsensed: {msg}");
+                if !matches!(e, selfsense_record::RecordError::Io { .. }) {
+                    tracing::error!("selfsensed: {msg}");
+                }
                 shared.with_recorder(|s| s.error = Some(msg));
             }
         }

@@ -5,5 +5,6 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    selfsense_daemon::init_logging();
     selfsense_daemon::run(selfsense_daemon::Args::parse())
 }

@@ -259,7 +259,7 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     // Issue 13, defect 8: the overrun-storm fault wrote nothing to the log.
     d.wait_status("the fault in the log", |_| {
         d.log()
-            .contains("ERROR: FAULT: 20 consecutive overruns (limit 20)")
+            .contains("ERROR selfsensed: FAULT: 20 consecutive overruns (limit 20)")
     });
     let text = d.ok(&["status"]);
     assert!(
@@ -381,8 +381,8 @@ fn sigstop_for_2_s_is_a_stall_event_logged_recorded_and_a_fault_past_the_bound()
     // The main thread logs what it sees at its next poll (0.1 s).
     d.wait_status("the stall and the fault in the log", |_| {
         let log = d.log();
-        log.contains("the loop stalled: no tick for 2.")
-            && log.contains("ERROR: FAULT: the loop stalled for 2.")
+        log.contains("WARN selfsensed: the loop stalled: no tick for 2.")
+            && log.contains("ERROR selfsensed: FAULT: the loop stalled for 2.")
     });
     let frames = stop_and_read(&mut d, &rec);
     assert_ticks_accounted(&frames, 1);
@@ -524,8 +524,16 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     for (i, l) in lines[..whole].iter().enumerate() {
         assert_eq!(l.split(',').count(), header, "line {} is cut: {l}", i + 1);
     }
+    // At most the cut line, and the reader's summary saying so: no other anomaly.
     let (frames, warnings) = read_recording(&rec);
-    assert!(warnings.len() <= 1, "{warnings:?}");
+    assert!(
+        warnings.len() <= 2
+            && warnings
+                .iter()
+                .all(|w| w.contains(selfsense_record::TRUNCATED_WARNING)
+                    || w.ends_with("ANOMALIES: 1 cut line(s) skipped")),
+        "{warnings:?}"
+    );
     assert_eq!(frames.len(), whole - 1);
     assert!(frames.len() > 500, "{} rows", frames.len());
     assert_ticks_accounted(&frames, 1);

@@ -57,7 +57,7 @@ pub use meta::{
     FORMAT_CSV,
 };
 pub use reader::{
-    ColumnReader, ColumnSpec, ReadError, RecordingReader, ESTIMATE_COLUMNS, NAN_COLUMNS,
+    Anomalies, ColumnReader, ColumnSpec, ReadError, RecordingReader, ESTIMATE_COLUMNS, NAN_COLUMNS,
     TRUNCATED_WARNING,
 };
 pub use writer::{CsvRecorder, FinishedRecording, RecordError, RecorderOptions, RecorderStatus};

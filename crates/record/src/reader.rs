@@ -19,6 +19,80 @@ pub const MAX_LINE: usize = 64 * 1024;
 /// The warning for a final line without its `\n` (the writer always ends lines).
 pub const TRUNCATED_WARNING: &str = "last line truncated (crash?)";
 
+/// A displacement beyond this is not physical (a cantilever's tip moves by micrometres), m.
+pub const MAX_PHYSICAL_M: f64 = 1.0;
+/// A voltage beyond this is not physical (no config allows more than 250 V), V.
+pub const MAX_PHYSICAL_V: f64 = 1e4;
+/// A force beyond this is not physical (the tip's forces are millinewtons), N.
+pub const MAX_PHYSICAL_N: f64 = 1e3;
+/// The anomalies described one by one in [`RecordingReader::warnings`]; the rest are counted.
+pub const MAX_DETAILED_ANOMALIES: u64 = 20;
+
+/// What a recording's rows show that a whole, consistent recording would not. Every one is
+/// also a warning ([`RecordingReader::warnings`], the first [`MAX_DETAILED_ANOMALIES`] of
+/// each kind by line) and a `tracing` warning, and the summaries carry the counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Anomalies {
+    /// A last line without its newline (a crash or a full disk mid-write), skipped.
+    pub cut_lines: u64,
+    /// Frames missing between two rows beyond what the `dropped` column counts (a gap in the
+    /// ticks that nothing explains).
+    pub missing_frames: u64,
+    /// Places where such frames are missing.
+    pub gaps: u64,
+    /// Rows repeating a (tick, channel) already read, or going back within a tick.
+    pub duplicated_rows: u64,
+    /// Rows of a channel the sidecar does not list.
+    pub unknown_channel_rows: u64,
+    /// Rows with a non-physical value: |U| or |U_o| above [`MAX_PHYSICAL_V`], a displacement
+    /// above [`MAX_PHYSICAL_M`], a force above [`MAX_PHYSICAL_N`].
+    pub non_physical_rows: u64,
+}
+
+impl Anomalies {
+    /// The total count.
+    pub fn total(&self) -> u64 {
+        self.cut_lines
+            + self.gaps
+            + self.duplicated_rows
+            + self.unknown_channel_rows
+            + self.non_physical_rows
+    }
+
+    /// One line: `cut last line 1, 100 frames missing in 1 gap, ...` (empty when none).
+    pub fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        if self.cut_lines > 0 {
+            parts.push(format!("{} cut line(s) skipped", self.cut_lines));
+        }
+        if self.gaps > 0 {
+            parts.push(format!(
+                "{} frame(s) missing in {} gap(s) not counted as dropped",
+                self.missing_frames, self.gaps
+            ));
+        }
+        if self.duplicated_rows > 0 {
+            parts.push(format!(
+                "{} duplicated or out-of-order row(s)",
+                self.duplicated_rows
+            ));
+        }
+        if self.unknown_channel_rows > 0 {
+            parts.push(format!(
+                "{} row(s) of a channel the sidecar does not list",
+                self.unknown_channel_rows
+            ));
+        }
+        if self.non_physical_rows > 0 {
+            parts.push(format!(
+                "{} row(s) with a non-physical value",
+                self.non_physical_rows
+            ));
+        }
+        parts.join(", ")
+    }
+}
+
 /// The recording columns that may hold NaN (no reference outside control, no truth on the
 /// bench). Every other float column must be finite, except [`ESTIMATE_COLUMNS`] on a row
 /// whose `events` has [`events::NON_FINITE`] (the observer diverged: that row records it).
@@ -171,6 +245,7 @@ struct Lines<R> {
     spans: Vec<(usize, usize)>,
     line: u64,
     warnings: Vec<String>,
+    cut_lines: u64,
 }
 
 impl<R: BufRead> Lines<R> {
@@ -182,6 +257,7 @@ impl<R: BufRead> Lines<R> {
             spans: Vec::with_capacity(16),
             line: 0,
             warnings: Vec::new(),
+            cut_lines: 0,
         }
     }
 
@@ -216,6 +292,7 @@ impl<R: BufRead> Lines<R> {
                 let w = format!("{}: line {}: {TRUNCATED_WARNING}", self.path, self.line);
                 tracing::warn!("{w}");
                 self.warnings.push(w);
+                self.cut_lines += 1;
                 return Ok(false);
             }
             if self.line == 1 && self.buf.starts_with(b"\xEF\xBB\xBF") {
@@ -392,17 +469,39 @@ fn missing_hint(wanted: &str, header: &[String]) -> String {
 /// `t_s`. A final line without `\n` (a crash in
 /// the middle of a write) is skipped with the warning [`TRUNCATED_WARNING`]. The iterator
 /// stops after the first error.
+///
+/// It also watches for [`Anomalies`]: rows missing beyond the `dropped` count, duplicated rows,
+/// channels the sidecar does not list, non-physical values. These do not stop the reading
+/// (the frames are returned as they are), but each is a warning, on stderr through `tracing`
+/// and in [`RecordingReader::warnings`], and [`RecordingReader::anomalies`] counts them; a
+/// last summary warning comes at the end of the file.
 #[derive(Debug)]
 pub struct RecordingReader<R> {
     lines: Lines<R>,
     prev: Option<(u64, f64)>,
     failed: bool,
+    /// The channels the sidecar lists (None: no sidecar; every channel is accepted and the
+    /// channel count is the largest channel seen plus one).
+    channels: Option<Vec<u8>>,
+    seen_channels: usize,
+    /// The last row's position in the frame sequence (tick * channels + channel index).
+    last_seq: Option<u64>,
+    anomalies: Anomalies,
+    detailed: [u64; 4],
+    ended: bool,
 }
 
 impl RecordingReader<BufReader<File>> {
-    /// Opens a recording and checks its header.
+    /// Opens a recording and checks its header; the sidecar next to it, if readable, gives
+    /// the channels.
     pub fn open(path: &Path) -> Result<Self, ReadError> {
-        Self::from_reader(open_file(path)?, &path.display().to_string())
+        let mut r = Self::from_reader(open_file(path)?, &path.display().to_string())?;
+        if let Ok(meta) = crate::meta::RecordingMeta::read(&crate::meta::meta_path_for(path)) {
+            if !meta.channels.is_empty() {
+                r.channels = Some(meta.channels);
+            }
+        }
+        Ok(r)
     }
 }
 
@@ -435,12 +534,139 @@ impl<R: BufRead> RecordingReader<R> {
             lines,
             prev: None,
             failed: false,
+            channels: None,
+            seen_channels: 0,
+            last_seq: None,
+            anomalies: Anomalies::default(),
+            detailed: [0; 4],
+            ended: false,
         })
     }
 
-    /// Warnings so far (a truncated last line).
+    /// The channels the rows must belong to (the sidecar's, which [`RecordingReader::open`]
+    /// reads itself).
+    pub fn with_channels(mut self, channels: Vec<u8>) -> Self {
+        self.channels = Some(channels);
+        self
+    }
+
+    /// Warnings so far (a truncated last line, every anomaly up to
+    /// [`MAX_DETAILED_ANOMALIES`] of each kind, the summary at the end).
     pub fn warnings(&self) -> &[String] {
         &self.lines.warnings
+    }
+
+    /// The anomalies found so far.
+    pub fn anomalies(&self) -> Anomalies {
+        Anomalies {
+            cut_lines: self.lines.cut_lines,
+            ..self.anomalies
+        }
+    }
+
+    fn anomaly(&mut self, kind: usize, text: String) {
+        self.detailed[kind] += 1;
+        if self.detailed[kind] <= MAX_DETAILED_ANOMALIES {
+            let w = format!("{}: line {}: {text}", self.lines.path, self.lines.line);
+            tracing::warn!("{w}");
+            self.lines.warnings.push(w);
+        } else if self.detailed[kind] == MAX_DETAILED_ANOMALIES + 1 {
+            let w = format!(
+                "{}: more anomalies of this kind after line {} are counted, not listed",
+                self.lines.path, self.lines.line
+            );
+            tracing::warn!("{w}");
+            self.lines.warnings.push(w);
+        }
+    }
+
+    fn check(&mut self, f: &Frame) {
+        // Non-physical values.
+        let big = |x: f64, max: f64| x.is_finite() && x.abs() > max;
+        let bad = [
+            ("u_v", f.u_v, MAX_PHYSICAL_V, "V"),
+            ("uo_v", f.uo_v, MAX_PHYSICAL_V, "V"),
+            ("y_ref_m", f.y_ref_m, MAX_PHYSICAL_M, "m"),
+            ("y_hat_m", f.y_hat_m, MAX_PHYSICAL_M, "m"),
+            ("y_hat_qs_m", f.y_hat_qs_m, MAX_PHYSICAL_M, "m"),
+            ("y_true_m", f.y_true_m, MAX_PHYSICAL_M, "m"),
+            ("f_hat_n", f.f_hat_n, MAX_PHYSICAL_N, "N"),
+            ("f_true_n", f.f_true_n, MAX_PHYSICAL_N, "N"),
+        ]
+        .into_iter()
+        .find(|(_, x, max, _)| big(*x, *max));
+        if let Some((col, x, max, unit)) = bad {
+            self.anomalies.non_physical_rows += 1;
+            self.anomaly(
+                0,
+                format!("column '{col}': {x:e} {unit} is not physical (beyond {max:e} {unit})"),
+            );
+        }
+        // The channel, and the row's place in the frame sequence.
+        let index = match &self.channels {
+            Some(list) => match list.iter().position(|c| *c == f.channel) {
+                Some(i) => Some((i, list.len())),
+                None => {
+                    self.anomalies.unknown_channel_rows += 1;
+                    let listed = format!("{list:?}");
+                    self.anomaly(
+                        1,
+                        format!(
+                            "channel {} is not one of the sidecar's channels {listed}",
+                            f.channel
+                        ),
+                    );
+                    None
+                }
+            },
+            None => {
+                self.seen_channels = self.seen_channels.max(usize::from(f.channel) + 1);
+                Some((usize::from(f.channel), self.seen_channels))
+            }
+        };
+        let Some((i, n)) = index else { return };
+        let seq = f.tick.saturating_mul(n as u64).saturating_add(i as u64);
+        if let Some(last) = self.last_seq {
+            if seq <= last {
+                self.anomalies.duplicated_rows += 1;
+                self.anomaly(
+                    2,
+                    format!(
+                        "tick {} channel {} repeats or comes before a row already read",
+                        f.tick, f.channel
+                    ),
+                );
+                return;
+            }
+            let expected = last + 1 + u64::from(f.dropped);
+            if seq > expected {
+                let missing = seq - expected;
+                self.anomalies.gaps += 1;
+                self.anomalies.missing_frames += missing;
+                self.anomaly(
+                    3,
+                    format!(
+                        "{missing} frame(s) missing before tick {} channel {} (the dropped \
+                         column counts {})",
+                        f.tick, f.channel, f.dropped
+                    ),
+                );
+            }
+        }
+        self.last_seq = Some(seq);
+    }
+
+    fn end(&mut self) {
+        if self.ended {
+            return;
+        }
+        self.ended = true;
+        let a = self.anomalies();
+        if a.total() > 0 {
+            let w = format!("{}: ANOMALIES: {}", self.lines.path, a.describe());
+            tracing::warn!("{w}");
+            self.lines.warnings.push(w);
+        }
     }
 
     /// The number of the last line read.
@@ -451,6 +677,7 @@ impl<R: BufRead> RecordingReader<R> {
     /// Reads the next frame; `Ok(None)` at the end.
     pub fn read_frame(&mut self) -> Result<Option<Frame>, ReadError> {
         if !self.lines.next_line()? {
+            self.end();
             return Ok(None);
         }
         let l = &self.lines;
@@ -488,7 +715,7 @@ impl<R: BufRead> RecordingReader<R> {
             }
         }
         self.prev = Some((tick, t_s));
-        Ok(Some(Frame {
+        let frame = Frame {
             tick,
             t_s,
             channel,
@@ -503,7 +730,9 @@ impl<R: BufRead> RecordingReader<R> {
             f_true_n: v[7],
             dropped,
             events,
-        }))
+        };
+        self.check(&frame);
+        Ok(Some(frame))
     }
 }
 

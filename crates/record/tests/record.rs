@@ -280,18 +280,90 @@ fn truncated_last_line_is_skipped_with_a_warning() {
     for (a, b) in fs_.iter().zip(&back) {
         assert_same(a, b);
     }
-    assert_eq!(r.warnings().len(), 1);
+    // (These frames hold extreme values on purpose: the reader lists them as anomalies too.)
+    let cut: Vec<&String> = r
+        .warnings()
+        .iter()
+        .filter(|w| w.contains(TRUNCATED_WARNING))
+        .collect();
+    assert_eq!(cut.len(), 1, "{:?}", r.warnings());
+    assert!(cut[0].contains("line 51"), "{:?}", r.warnings());
+    assert_eq!(r.anomalies().cut_lines, 1);
     assert!(
-        r.warnings()[0].contains(TRUNCATED_WARNING),
+        r.warnings()
+            .last()
+            .is_some_and(|w| w.contains("ANOMALIES: 1 cut line(s) skipped")),
         "{:?}",
         r.warnings()
     );
-    assert!(r.warnings()[0].contains("line 51"), "{:?}", r.warnings());
-    // A complete file has no warning.
+    // A complete file has no cut line.
     fs::write(&done.csv_path, &text).unwrap();
     let mut r = RecordingReader::open(&done.csv_path).unwrap();
     assert_eq!(r.by_ref().count(), 50);
-    assert!(r.warnings().is_empty());
+    assert!(!r.warnings().iter().any(|w| w.contains(TRUNCATED_WARNING)));
+    assert_eq!(r.anomalies().cut_lines, 0);
+}
+
+/// Issue 13, defect 8: readers hid problems: a cut last line was skipped with a tracing
+/// warning nothing printed, and `summary` accepted a 100-row gap with dropped = 0, a
+/// duplicated tick, a stray channel 9 and U = 1e300. Each is now an anomaly: a warning (to
+/// stderr through tracing, and in `warnings()`) and a count in `anomalies()`.
+#[test]
+fn the_reader_reports_cut_lines_gaps_duplicates_unknown_channels_and_non_physical_values() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = RecordingInfo {
+        channels: vec![0],
+        ..info()
+    };
+    let mut rec = CsvRecorder::create(dir.path(), "r", &one, RecorderOptions::APPEND).unwrap();
+    let row = |tick: u64| Frame {
+        tick,
+        t_s: tick as f64 * 5e-5,
+        channel: 0,
+        mode: Mode::Observe,
+        u_v: 10.0,
+        ..Frame::EMPTY
+    };
+    let mut frames: Vec<Frame> = (0..1000).map(row).collect();
+    frames.push(row(1100)); // 100 rows gone, dropped 0
+    let mut drop_counted = row(1200);
+    drop_counted.dropped = 99; // 99 gone and counted: not an anomaly
+    frames.push(drop_counted);
+    frames.push(row(1201));
+    frames.push(row(1201)); // duplicated tick
+    let mut stray = row(1202);
+    stray.channel = 9; // not in the sidecar
+    frames.push(stray);
+    frames.push(row(1202));
+    let mut wild = row(1203);
+    wild.u_v = 1e300; // not physical
+    frames.push(wild);
+    frames.push(row(1204));
+    rec.write_frames(&frames).unwrap();
+    let done = rec.finish().unwrap();
+    let text = fs::read(&done.csv_path).unwrap();
+    fs::write(&done.csv_path, &text[..text.len() - 5]).unwrap(); // cut the last row
+    let mut r = RecordingReader::open(&done.csv_path).unwrap();
+    let back: Vec<Frame> = r.by_ref().collect::<Result<_, _>>().unwrap();
+    assert_eq!(back.len(), frames.len() - 1);
+    let a = r.anomalies();
+    assert_eq!(a.cut_lines, 1, "{a:?}");
+    assert_eq!((a.gaps, a.missing_frames), (1, 100), "{a:?}");
+    assert_eq!(a.duplicated_rows, 1, "{a:?}");
+    assert_eq!(a.unknown_channel_rows, 1, "{a:?}");
+    assert_eq!(a.non_physical_rows, 1, "{a:?}");
+    let w = r.warnings().join("\n");
+    assert!(w.contains("100 frame(s) missing before tick 1100"), "{w}");
+    assert!(w.contains("tick 1201 channel 0 repeats"), "{w}");
+    assert!(
+        w.contains("channel 9 is not one of the sidecar's channels [0]"),
+        "{w}"
+    );
+    assert!(w.contains("'u_v': 1e300 V is not physical"), "{w}");
+    assert!(
+        w.contains("ANOMALIES: 1 cut line(s) skipped, 100 frame(s) missing in 1 gap(s)"),
+        "{w}"
+    );
 }
 
 const HEADER: &str =
