@@ -3,11 +3,12 @@
 #   libcomedi-dev libcomedi0     the Comedi backend (comedilib)
 #   qemu-system-x86 busybox-static cpio kmod xz-utils   the PREEMPT_RT VM test
 #   rt-tests                     cyclictest, for the latency comparison
+#   stress-ng                    loads every core for scripts/test-under-load.sh
 #   fonts-dejavu-core            the font of the PNG plots
 #   libhdf5-dev                  HDF5 recordings (features hdf5 of selfsense-record/-daemon)
 #   pkg-config                   locating comedilib and libhdf5
 set -euo pipefail
-pkgs=(pkg-config libcomedi-dev libcomedi0 libhdf5-dev qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests fonts-dejavu-core)
+pkgs=(pkg-config libcomedi-dev libcomedi0 libhdf5-dev qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests stress-ng fonts-dejavu-core)
 missing=()
 for p in "${pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

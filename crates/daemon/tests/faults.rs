@@ -224,14 +224,19 @@ fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
         .all(|f| f.events & events::UO_AT_RAIL == 0 && f.mode == Mode::Observe));
 }
 
+/// The overrun limit of the overrun-storm test.
+const LIMIT: u64 = 100;
+
 /// R15, G6: a compute delay beyond the 50 us period makes every tick overrun; after
-/// `overrun_limit` (20) in a row the loop faults and the outputs ramp to 0 V; without the
+/// `overrun_limit` (100 here) in a row the loop faults and the outputs ramp to 0 V; without the
 /// delay, `clear-fault` brings the channel to `off`.
 #[test]
 fn overrun_storm_faults_and_ramps_to_zero() {
     let _machine = serial();
+    // 100, not the default 20: a loaded test machine can produce 20 overruns in a row on its
+    // own (issue 13, defect 9), which would fault the loop before the injected storm.
     let mut d = debug_daemon(Opts {
-        overrun_limit: 20,
+        overrun_limit: LIMIT,
         ..Opts::default()
     });
     let rec = d.dir.path().join("storm.csv");
@@ -252,18 +257,22 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     let st = d.wait_status("the overrun fault", |s| state(s) == "fault");
     let reason = st["loop_state"]["reason"].as_str().unwrap_or("");
     assert!(
-        reason.contains("20 consecutive overruns (limit 20): outputs ramped to 0 V"),
+        reason.contains(&format!(
+            "{LIMIT} consecutive overruns (limit {LIMIT}): outputs ramped to 0 V"
+        )),
         "{st}"
     );
     assert_eq!(st["compute_delay_us"], 80, "{st}");
     // Issue 13, defect 8: the overrun-storm fault wrote nothing to the log.
     d.wait_status("the fault in the log", |_| {
-        d.log()
-            .contains("ERROR selfsensed: FAULT: 20 consecutive overruns (limit 20)")
+        d.log().contains(&format!(
+            "ERROR selfsensed: FAULT: {LIMIT} consecutive overruns (limit {LIMIT})"
+        ))
     });
     let text = d.ok(&["status"]);
     assert!(
-        text.contains("FAULT: 20 consecutive overruns") && text.contains("DEBUG: compute delay"),
+        text.contains(&format!("FAULT: {LIMIT} consecutive overruns"))
+            && text.contains("DEBUG: compute delay"),
         "{text}"
     );
     // The ramp to 0 V goes on while every tick still overruns.
@@ -274,10 +283,13 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     });
     let t = &st["timing"];
     assert!(
-        t["overruns"].as_u64().unwrap() >= overruns_before + 20,
+        t["overruns"].as_u64().unwrap() >= overruns_before + LIMIT,
         "{t}"
     );
-    assert!(t["max_consecutive_overruns"].as_u64().unwrap() >= 20, "{t}");
+    assert!(
+        t["max_consecutive_overruns"].as_u64().unwrap() >= LIMIT,
+        "{t}"
+    );
     assert!(t["skipped_periods"].as_u64().unwrap() > 0, "{t}");
     // The delay ends; clear-fault leaves the channel off at 0 V.
     d.ok(&["debug", "delay", "0"]);
@@ -293,15 +305,15 @@ fn overrun_storm_faults_and_ramps_to_zero() {
         .iter()
         .position(|f| f.mode == Mode::Fault)
         .expect("no fault row");
-    // The fault row ends a run of exactly 20 rows flagged OVERRUN (itself included), the
+    // The fault row ends a run of exactly LIMIT rows flagged OVERRUN (itself included), the
     // earlier ones still in control.
     let run = frames[..=i_fault]
         .iter()
         .rev()
         .take_while(|f| f.events & events::OVERRUN != 0)
         .count();
-    assert_eq!(run, 20, "overrun rows ending at the fault row");
-    assert!(frames[i_fault - 19..i_fault]
+    assert_eq!(run as u64, LIMIT, "overrun rows ending at the fault row");
+    assert!(frames[i_fault + 1 - LIMIT as usize..i_fault]
         .iter()
         .all(|f| f.mode == Mode::Control));
     // In fault: U falls by one ramp step per row at most, monotonically, to 0 V. (A row's
@@ -415,8 +427,10 @@ fn sigstop_for_2_s_is_a_stall_event_logged_recorded_and_a_fault_past_the_bound()
 #[test]
 fn stalled_logger_drops_frames_and_counts_every_one() {
     let _machine = serial();
+    // No overrun limit: this test is not about overruns, and a loaded machine must not
+    // fault it (issue 13, defect 9: it failed in 2 of 4 full runs with 20 overruns in a row).
     let mut d = debug_daemon(Opts {
-        overrun_limit: 20,
+        overrun_limit: 0,
         ring_frames: 1024,
         ..Opts::default()
     });
@@ -438,8 +452,10 @@ fn stalled_logger_drops_frames_and_counts_every_one() {
     let st = d.wait_status("the logger to catch up", |s| {
         s["logger_stall_ms"] == 0 && s["telemetry_dropped"].as_u64().unwrap() > dropped0
     });
+    // A loaded machine slows the loop (skipped periods), so the logger's 200 ms naps cover
+    // fewer ticks: the counts are bounded loosely, the accounting exactly (below).
     let dropped = st["telemetry_dropped"].as_u64().unwrap() - dropped0;
-    assert!(dropped > 10_000, "only {dropped} frames dropped");
+    assert!(dropped > 2_000, "only {dropped} frames dropped");
     d.run_ticks(2_000);
     let st = d.status();
     assert_eq!(state(&st), "active", "{st}");
@@ -455,10 +471,15 @@ fn stalled_logger_drops_frames_and_counts_every_one() {
     let gaps = frames.iter().filter(|f| f.dropped > 0).count();
     assert!(gaps >= 3, "{gaps} gaps");
     let ticks = frames.last().unwrap().tick - frames[0].tick + 1;
+    // During the stall (the 20 000 ticks from t0) thousands of frames did not get through;
+    // the ticks before and after it are all recorded, however long a loaded machine takes.
+    let stalled = frames
+        .iter()
+        .filter(|f| f.tick >= t0 && f.tick < t0 + 20_000)
+        .count();
     assert!(
-        (frames.len() as u64) < ticks / 2,
-        "{} rows for {ticks} ticks",
-        frames.len()
+        stalled < 18_000,
+        "{stalled} rows for the 20000 ticks of the stall"
     );
     // The loop never waited for the logger: no fault, the voltage held throughout.
     assert!(frames
