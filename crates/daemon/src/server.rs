@@ -1133,8 +1133,9 @@ fn untrusted_dir(meta: &std::fs::Metadata, euid: u32, own_dir: bool) -> Option<S
 
 /// Checks the whole path of the socket: its directory and every ancestor up to `/`, both as
 /// written (each link included) and as resolved, must be directories that only root or this
-/// daemon's user can change ([`untrusted_dir`]). Otherwise someone else could replace the
-/// socket and answer the operator in the daemon's place.
+/// daemon's user can change: owned by root or that user, not writable by group or others
+/// (an ancestor may be sticky, as `/tmp`). Otherwise someone else could replace the socket
+/// and answer the operator in the daemon's place.
 pub fn check_socket_path(path: &Path, euid: u32) -> anyhow::Result<()> {
     use anyhow::Context;
     let abs = if path.is_absolute() {
