@@ -3,6 +3,7 @@
 #   libcomedi-dev libcomedi0     the Comedi backend (comedilib)
 #   qemu-system-x86 busybox-static cpio kmod xz-utils   the PREEMPT_RT VM test
 #   rt-tests                     cyclictest, for the latency comparison
+#   stress-ng                    loads every core for scripts/test-under-load.sh
 #   fonts-dejavu-core            the font of the PNG plots
 #   libhdf5-dev                  HDF5 recordings (features hdf5 of selfsense-record/-daemon)
 #   pkg-config                   locating comedilib and libhdf5
@@ -12,7 +13,7 @@
 #   adduser systemd man-db       installing it and checking the installed unit and man pages
 #                                (scripts/package-test.sh)
 set -euo pipefail
-pkgs=(pkg-config libcomedi-dev libcomedi0 libhdf5-dev qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests fonts-dejavu-core
+pkgs=(pkg-config libcomedi-dev libcomedi0 libhdf5-dev qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests stress-ng fonts-dejavu-core
   python3-pytest python3-numpy python3-pandas python3-matplotlib python3-h5py
   dpkg-dev binutils lintian adduser systemd man-db)
 missing=()

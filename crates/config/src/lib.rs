@@ -58,10 +58,79 @@ pub enum FileError {
     },
 }
 
+/// The largest config, model or experiment file read, bytes (the shipped ones are under
+/// 16 KiB).
+pub const MAX_CONFIG_FILE_BYTES: u64 = 4 << 20;
+
+/// Reads the regular file `path` whole, at most `max_bytes`: a directory, a device
+/// (`/dev/zero`), a FIFO or a socket is refused before it is opened (opening a FIFO would
+/// block, reading `/dev/zero` would never end), and the read stops at `max_bytes + 1`
+/// whatever the file grows to meanwhile. Errors say why, never what the file holds.
+pub fn read_regular_file(path: &Path, max_bytes: u64) -> std::io::Result<String> {
+    use std::io::Read;
+    let kind = |m: &std::fs::Metadata| {
+        use std::os::unix::fs::FileTypeExt;
+        let t = m.file_type();
+        if t.is_dir() {
+            "a directory"
+        } else if t.is_char_device() {
+            "a character device"
+        } else if t.is_block_device() {
+            "a block device"
+        } else if t.is_fifo() {
+            "a FIFO"
+        } else if t.is_socket() {
+            "a socket"
+        } else {
+            "not a regular file"
+        }
+    };
+    let refuse = |what: &str| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("{what}, not a regular file: refused"),
+        )
+    };
+    let too_big = || {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("larger than {max_bytes} bytes: refused"),
+        )
+    };
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(refuse(kind(&meta)));
+    }
+    if meta.len() > max_bytes {
+        return Err(too_big());
+    }
+    let file = std::fs::File::open(path)?;
+    // The path may have been replaced between the two looks: check what was opened.
+    let meta = file.metadata()?;
+    if !meta.is_file() {
+        return Err(refuse(kind(&meta)));
+    }
+    let mut bytes = Vec::new();
+    file.take(max_bytes + 1).read_to_end(&mut bytes)?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(too_big());
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        std::io::Error::new(
+            std::io::ErrorKind::InvalidData,
+            format!(
+                "not UTF-8 text (invalid byte at {})",
+                e.utf8_error().valid_up_to()
+            ),
+        )
+    })
+}
+
 impl FileError {
-    /// Reads `path` whole.
+    /// Reads `path` whole: a regular file of at most [`MAX_CONFIG_FILE_BYTES`]
+    /// ([`read_regular_file`]).
     pub fn read(path: &Path) -> Result<String, FileError> {
-        std::fs::read_to_string(path).map_err(|source| FileError::Io {
+        read_regular_file(path, MAX_CONFIG_FILE_BYTES).map_err(|source| FileError::Io {
             path: path.to_owned(),
             source,
         })
@@ -84,6 +153,10 @@ impl FileError {
         }
     }
 }
+
+/// The longest stop allowed, s: `limits.u_max_v / limits.ramp_down_v_per_s` (a stop or a
+/// fault from the hard voltage limit ramps to 0 V within this time).
+pub const MAX_STOP_S: f64 = 10.0;
 
 /// An error in an actuator model file, with where it is.
 #[derive(Debug, thiserror::Error)]
@@ -898,6 +971,27 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
     };
     selfsense_control::build_controller(&controller, ts_s)
         .map_err(|e| c.invalid("controller", e.to_string()))?;
+    // The nominal closed loop must be stable: the controller as built, on this model's plant
+    // d_p D(s) by zero-order hold, with the loop's tick of delay (selfsense_control::stability).
+    let mut plant = observer.dynamics.tf.clone();
+    plant.gain *= observer.d_p_m_per_v;
+    let unstable = selfsense_control::unstable_closed_loop_poles(&controller, &plant, ts_s)
+        .map_err(|e| c.invalid("controller", format!("closed-loop check: {e}")))?;
+    if !unstable.is_empty() {
+        let poles: Vec<String> = unstable.iter().map(|p| p.to_string()).collect();
+        return Err(c.invalid(
+            "controller",
+            format!(
+                "the nominal closed loop with this model's plant (d_p D(s), zero-order hold at \
+                 {} us, one tick of delay) is unstable: {} closed-loop pole(s) on or outside \
+                 the unit circle: {}. Check the sign and the size of the gain (a negative gain \
+                 is positive feedback)",
+                ts_s * 1e6,
+                poles.len(),
+                poles.join("; ")
+            ),
+        ));
+    }
 
     let l = &raw.limits;
     let output = OutputLimits {
@@ -911,6 +1005,19 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
             format!(
                 "{} V exceeds 250 V, beyond any HV amplifier this tool drives",
                 output.u_max_v
+            ),
+        ));
+    }
+    let stop_s = output.u_max_v / output.ramp_down_v_per_s;
+    if stop_s.is_nan() || stop_s > MAX_STOP_S {
+        return Err(c.invalid(
+            "limits.ramp_down_v_per_s",
+            format!(
+                "{} V/s takes {stop_s:.3e} s to bring {} V (limits.u_max_v) to 0 V: use at least \
+                 {} V/s, so that a stop or a fault from the hard limit ends within {MAX_STOP_S} s",
+                output.ramp_down_v_per_s,
+                output.u_max_v,
+                output.u_max_v / MAX_STOP_S
             ),
         ));
     }
@@ -1067,6 +1174,86 @@ mod tests {
                 method: selfsense_control::PAPER_K_METHOD,
             }
         );
+    }
+
+    /// Issue 13, defect 4: `ramp_down_v_per_s = 1e-6` was accepted, and SIGTERM then never
+    /// completed. The ramp must bring the hard limit to 0 V within MAX_STOP_S.
+    #[test]
+    fn a_ramp_down_too_slow_to_stop_within_10_s_is_refused() {
+        let e = parse_actuator(p(), PAPER, &["limits.ramp_down_v_per_s=1e-6".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("limits.ramp_down_v_per_s") && e.contains("use at least 15 V/s"),
+            "{e}"
+        );
+        // 150 V at 15 V/s: exactly 10 s, accepted.
+        parse_actuator(p(), PAPER, &["limits.ramp_down_v_per_s=15.0".into()]).unwrap();
+        assert!(parse_actuator(p(), PAPER, &["limits.ramp_down_v_per_s=14.9".into()]).is_err());
+    }
+
+    /// Issue 13, defect 4: a model path `/dev/zero` made `selfsensed --check` hang (and a
+    /// FIFO would block it). Only regular files of bounded size are read.
+    #[test]
+    fn a_model_path_to_dev_zero_a_fifo_or_a_directory_is_refused_at_once() {
+        let e = load_actuator(Path::new("/dev/zero"), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("/dev/zero") && e.contains("a character device"),
+            "{e}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let e = load_actuator(dir.path(), &[]).unwrap_err().to_string();
+        assert!(e.contains("a directory"), "{e}");
+        let fifo = dir.path().join("fifo.toml");
+        let status = std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap();
+        assert!(status.success());
+        let e = load_actuator(&fifo, &[]).unwrap_err().to_string();
+        assert!(e.contains("a FIFO"), "{e}");
+        let big = dir.path().join("big.toml");
+        std::fs::write(&big, vec![b'#'; (MAX_CONFIG_FILE_BYTES + 1) as usize]).unwrap();
+        let e = load_actuator(&big, &[]).unwrap_err().to_string();
+        assert!(e.contains("larger than"), "{e}");
+    }
+
+    /// Issue 13, defect 4: `gain_v_per_um = -163` loaded ("config OK"), and `mode control;
+    /// ref 5um` drove U to -150 V. The nominal closed loop is checked at load.
+    #[test]
+    fn a_negative_gain_controller_is_refused_with_its_closed_loop_poles() {
+        let e = parse_actuator(p(), PAPER, &["controller.gain_v_per_um=-163.0".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("controller: the nominal closed loop") && e.contains("unstable"),
+            "{e}"
+        );
+        assert!(
+            e.contains("pole(s) on or outside the unit circle: z = "),
+            "{e}"
+        );
+        // Ten times the gain is unstable too; a tenth of it is not.
+        assert!(parse_actuator(p(), PAPER, &["controller.gain_v_per_um=1630.0".into()]).is_err());
+        parse_actuator(p(), PAPER, &["controller.gain_v_per_um=16.3".into()]).unwrap();
+        // A PID of the wrong sign, and a state space of the wrong sign.
+        let pid = PAPER.replace(
+            &PAPER[PAPER.find("[controller]").unwrap()..PAPER.find("[limits]").unwrap()],
+            "[controller]\nkind = \"pid\"\nkp_v_per_um = 0.0\nki_v_per_um_s = -100.0\n\n",
+        );
+        let e = parse_actuator(p(), &pid, &[]).unwrap_err().to_string();
+        assert!(e.contains("closed-loop pole(s)"), "{e}");
+        parse_actuator(p(), &pid.replace("-100.0", "100.0"), &[]).unwrap();
+        let ss = PAPER.replace(
+            &PAPER[PAPER.find("[controller]").unwrap()..PAPER.find("[limits]").unwrap()],
+            "[controller]\nkind = \"state-space\"\na = [[0.0]]\nb = [1.0]\nc = [-100.0]\nd = 0.0\n\
+             discretisation = \"tustin\"\n\n",
+        );
+        let e = parse_actuator(p(), &ss, &[]).unwrap_err().to_string();
+        assert!(e.contains("closed-loop pole(s)"), "{e}");
+        parse_actuator(p(), &ss.replace("-100.0", "100.0"), &[]).unwrap();
     }
 
     #[test]

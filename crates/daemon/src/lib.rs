@@ -14,7 +14,7 @@
 //!                          '-----> logger thread <--telemetry ring (wait-free, Frame, drops counted)
 //!                                    | CSV recording, watch streams   <--garbage queue (waveforms to free)
 //!  main thread: config, backend, spawn, sd_notify READY / WATCHDOG (only while the heartbeat
-//!               advances), shutdown; signal thread: sigwait(SIGTERM, SIGINT)
+//!               advances), shutdown; signal thread: sigwait(every stop signal, STOP_SIGNALS)
 //! ```
 //!
 //! Exit codes of `selfsensed` ([`EXIT_CODES`], shown by `--help` and the man page): 0 clean
@@ -40,6 +40,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use nix::sys::signal::{SigSet, Signal};
 use selfsense_engine::{Command, Engine};
 use selfsense_manual::{ExitStatus, Shell};
 use selfsense_proto::status::Limits;
@@ -51,7 +52,7 @@ use selfsense_rt::MonotonicClock;
 use crate::config::{BackendPlan, DaemonPlan};
 use crate::logger::{Logger, LoggerMsg, LoggerShared};
 use crate::server::{ChannelLimits, MainEvent, ServerCtx};
-use crate::task::{Backend, LoopTask, RtCommand, RtShared};
+use crate::task::{Backend, FaultCause, LoopTask, RtCommand, RtShared};
 
 /// Exit code: clean shutdown.
 pub const EXIT_OK: u8 = 0;
@@ -130,6 +131,9 @@ pub struct Args {
     /// Override `daemon.socket`.
     #[arg(long)]
     pub socket: Option<PathBuf>,
+    /// Override `daemon.recording_dir` (every recording goes there, named relative to it).
+    #[arg(long)]
+    pub recording_dir: Option<PathBuf>,
     /// Validate the config (and every model it names), print a summary and exit.
     #[arg(long)]
     pub check: bool,
@@ -143,6 +147,23 @@ pub struct Args {
     /// Print the completion script for SHELL and exit (packaging).
     #[arg(long, value_name = "SHELL", hide = true, exclusive = true)]
     pub completions: Option<Shell>,
+}
+
+/// Installs the log subscriber: every `tracing` event of the daemon and its libraries
+/// (faults at `error`, stalls and recorder problems at `warn`) goes to stderr, the daemon's
+/// log (journald under systemd). `info` and above by default; `$SELFSENSE_LOG` (or
+/// `$RUST_LOG`) is an env-filter.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("SELFSENSE_LOG")
+        .or_else(|_| tracing_subscriber::EnvFilter::try_from_default_env())
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .without_time()
+        .with_target(false)
+        .with_ansi(false)
+        .try_init();
 }
 
 fn say(msg: impl AsRef<str>) {
@@ -202,6 +223,9 @@ pub fn run(args: Args) -> ExitCode {
     if let Some(s) = &args.socket {
         plan.socket = s.clone();
     }
+    if let Some(d) = &args.recording_dir {
+        plan.recording_dir = d.clone();
+    }
     say(format!(
         "config {}: {} channel(s) at {} Hz, backend {}, start mode {}, socket {}",
         plan.path.display(),
@@ -231,11 +255,9 @@ pub fn run(args: Args) -> ExitCode {
         return ExitCode::from(EXIT_OK);
     }
     // Signals go to the signal thread alone: block them before any thread exists.
-    let mut sigs = nix::sys::signal::SigSet::empty();
-    sigs.add(nix::sys::signal::Signal::SIGTERM);
-    sigs.add(nix::sys::signal::Signal::SIGINT);
+    let sigs = handled_signals();
     if let Err(e) = sigs.thread_block() {
-        say(format!("cannot block SIGTERM/SIGINT: {e}"));
+        say(format!("cannot block the stop signals: {e}"));
         return ExitCode::from(EXIT_ERROR);
     }
     let u_max = plan
@@ -270,6 +292,50 @@ pub fn run(args: Args) -> ExitCode {
     }
 }
 
+/// The signals that stop the daemon through its safe stop (ramp every output to 0 V, close
+/// the recording with its sidecar, remove the socket, exit 0): every catchable signal whose
+/// default action ends the process, except the synchronous faults (SIGSEGV, SIGBUS, SIGFPE,
+/// SIGILL, SIGTRAP, SIGSYS, SIGABRT), which the kernel delivers to the faulting thread
+/// whatever the mask. SIGHUP is one of them: a daemon started from a terminal stops safely
+/// when the terminal closes (nothing is reloaded). SIGPIPE sent by `kill` stops it too; a
+/// write to a socket whose peer has gone raises SIGPIPE on the writing thread only, where it
+/// stays blocked and the write fails with EPIPE (the client is dropped). SIGXFSZ likewise:
+/// a recording past the file size limit fails with EFBIG (R18). The real-time signals
+/// (SIGRTMIN to SIGRTMAX) are not handled: they still end the process at once (systemd's
+/// `ExecStopPost=selfsensed --safe-outputs` then writes 0 V).
+pub const STOP_SIGNALS: [Signal; 15] = [
+    Signal::SIGTERM,
+    Signal::SIGINT,
+    Signal::SIGHUP,
+    Signal::SIGQUIT,
+    Signal::SIGUSR1,
+    Signal::SIGUSR2,
+    Signal::SIGALRM,
+    Signal::SIGPIPE,
+    Signal::SIGXCPU,
+    Signal::SIGXFSZ,
+    Signal::SIGVTALRM,
+    Signal::SIGPROF,
+    Signal::SIGIO,
+    Signal::SIGPWR,
+    Signal::SIGSTKFLT,
+];
+
+/// The terminal's stop signals (Ctrl-Z, background reads and writes): logged and ignored,
+/// so that a terminal cannot freeze the loop with a voltage held. SIGSTOP cannot be caught:
+/// the stall it causes is detected (`daemon.stall_limit_ms`).
+pub const IGNORED_SIGNALS: [Signal; 3] = [Signal::SIGTSTP, Signal::SIGTTIN, Signal::SIGTTOU];
+
+/// [`STOP_SIGNALS`] and [`IGNORED_SIGNALS`]: blocked in every thread, taken by the signal
+/// thread with `sigwait`.
+pub fn handled_signals() -> SigSet {
+    let mut set = SigSet::empty();
+    for s in STOP_SIGNALS.iter().chain(IGNORED_SIGNALS.iter()) {
+        set.add(*s);
+    }
+    set
+}
+
 fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
     plan.channels
         .iter()
@@ -285,12 +351,7 @@ fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
         .collect()
 }
 
-fn run_with<D: Backend>(
-    daq: D,
-    plan: &DaemonPlan,
-    sigs: nix::sys::signal::SigSet,
-    policy: RtPolicy,
-) -> ExitCode {
+fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolicy) -> ExitCode {
     let mut engine = match Engine::new(daq, &plan.channels, plan.engine) {
         Ok(e) => e,
         Err(e) => {
@@ -316,12 +377,14 @@ fn run_with<D: Backend>(
         rt_shared.clone(),
         plan.overrun_limit,
     )
-    .with_compute_delay_us(plan.compute_delay_us);
+    .with_compute_delay_us(plan.compute_delay_us)
+    .with_stall_limits(plan.stall_event_ns, plan.stall_limit_ns);
     let loop_config = LoopConfig {
         period_ns: plan.period_ns(),
         rt: plan.rt.clone(),
         policy,
         thread_name: "selfsense-rt".into(),
+        stall_ns: plan.stall_event_ns,
     };
     let handle = match spawn_loop(loop_config, MonotonicClock::new(), task) {
         Ok(h) => h,
@@ -409,8 +472,10 @@ fn run_with<D: Backend>(
             config: plan.text.clone(),
         },
         overrun_limit: plan.overrun_limit,
+        stall_limit_ns: plan.stall_limit_ns,
         events: Mutex::new(events_tx.clone()),
         clients: AtomicUsize::new(0),
+        registry: Mutex::new(Vec::new()),
         max_clients: plan.max_clients,
         idle_timeout: plan.client_idle_timeout,
         stopping: AtomicBool::new(false),
@@ -433,9 +498,16 @@ fn run_with<D: Backend>(
         let _ = std::thread::Builder::new()
             .name("selfsense-signal".into())
             .spawn(move || loop {
-                if let Ok(sig) = sigs.wait() {
-                    got.store(sig as usize, Ordering::Release);
-                    let _ = tx.send(MainEvent::Shutdown);
+                match sigs.wait() {
+                    Ok(sig) if IGNORED_SIGNALS.contains(&sig) => say(format!(
+                        "{sig} ignored: the loop cannot be suspended from a terminal (stop the \
+                         daemon with `selfsense shutdown` or SIGTERM)"
+                    )),
+                    Ok(sig) => {
+                        got.store(sig as usize, Ordering::Release);
+                        let _ = tx.send(MainEvent::Shutdown);
+                    }
+                    Err(_) => {}
                 }
             });
     }
@@ -460,12 +532,18 @@ fn run_with<D: Backend>(
         .map(|w| (w / 4).min(Duration::from_millis(100)))
         .unwrap_or(Duration::from_millis(100));
     let mut last_beat = handle.control().heartbeat();
-    let mut why = "shutdown requested";
+    let mut stalls_seen = 0;
+    let mut fault_seen = FaultCause::None;
+    let mut why = String::from("shutdown requested");
     loop {
         match events_rx.recv_timeout(poll) {
             Ok(MainEvent::Shutdown) => {
-                if signal_got.load(Ordering::Acquire) != 0 {
-                    why = "signal received";
+                let n = signal_got.load(Ordering::Acquire);
+                if n != 0 {
+                    why = format!(
+                        "{} received",
+                        Signal::try_from(n as i32).map_or("a signal", Signal::as_str)
+                    );
                 }
                 break;
             }
@@ -473,8 +551,27 @@ fn run_with<D: Backend>(
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
         if handle.is_finished() {
-            why = "the loop ended";
+            why = "the loop ended".into();
             break;
+        }
+        let stalls = handle.stats().stalls();
+        if stalls.count != stalls_seen {
+            stalls_seen = stalls.count;
+            tracing::warn!(
+                "selfsensed: the loop stalled: no tick for {:.3} s, up to tick {} (the thread \
+                 was stopped or starved of CPU; {} stall(s) so far, the longest {:.3} s)",
+                stalls.last_ns as f64 * 1e-9,
+                stalls.last_tick,
+                stalls.count,
+                stalls.longest_ns as f64 * 1e-9
+            );
+        }
+        let cause = rt_shared.fault_cause();
+        if cause != fault_seen {
+            fault_seen = cause;
+            if cause != FaultCause::None {
+                tracing::error!("selfsensed: FAULT: {}", ctx.fault_reason());
+            }
         }
         let beat = handle.control().heartbeat();
         if wd.is_some() && beat != last_beat {
@@ -492,13 +589,15 @@ fn run_with<D: Backend>(
         if let Ok(mut tx) = ctx.commands.lock() {
             let _ = tx.send(RtCommand::Shutdown);
         }
-        // The ramp takes u_max / ramp_down at most; then the loop stops by itself.
+        // The ramp takes u_max / ramp_down at most (at most MAX_STOP_S, checked at load);
+        // then the loop stops by itself.
         let ramp_s = plan
             .channels
             .iter()
             .map(|c| c.output.u_max_v / c.output.ramp_down_v_per_s.max(1e-9))
             .fold(0.0, f64::max);
-        let deadline = Instant::now() + Duration::from_secs_f64(ramp_s.min(60.0) + 2.0);
+        let deadline = Instant::now()
+            + Duration::from_secs_f64(ramp_s.min(selfsense_config::MAX_STOP_S) + 2.0);
         while !handle.is_finished() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }

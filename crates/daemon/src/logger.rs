@@ -184,8 +184,11 @@ impl Recording {
     fn write_frame(&mut self, f: &Frame, shared: &LoggerShared) {
         if let Err(e) = self.rec.write_frame(f) {
             if !matches!(e, selfsense_record::RecordError::Stopped) {
+                // The writer logs its I/O errors itself (error level).
                 let msg = format!("recording stopped: {e}");
-                eprintln!("selfsensed: {msg}");
+                if !matches!(e, selfsense_record::RecordError::Io { .. }) {
+                    tracing::error!("selfsensed: {msg}");
+                }
                 shared.with_recorder(|s| s.error = Some(msg));
             }
         }
@@ -374,7 +377,12 @@ impl Logger {
             let timing = stats.snapshot();
             let tpath = timing_path_for(&path);
             if let Ok(text) = serde_json::to_string_pretty(&timing) {
-                let _ = std::fs::write(&tpath, text + "\n");
+                // Atomic: a full disk leaves no 0-byte or temporary file.
+                if let Err(e) =
+                    selfsense_record::write_file_atomic(&tpath, (text + "\n").as_bytes())
+                {
+                    eprintln!("selfsensed: {}: {e}", tpath.display());
+                }
             }
         }
         match result {
@@ -397,6 +405,18 @@ impl Logger {
         format: RecordFormat,
         recording: &mut Option<Recording>,
     ) -> Result<PathBuf, String> {
+        // Nothing of the set may exist: a recording never overwrites a file (the CSV's and the
+        // sidecar's creation check again, without a race).
+        if let Some(p) = selfsense_record::recording_files(dir, name)
+            .iter()
+            .find(|p| std::fs::symlink_metadata(p).is_ok())
+        {
+            return Err(format!(
+                "cannot start the recording: {} exists already: a recording never overwrites a \
+                 file (choose another name)",
+                p.display()
+            ));
+        }
         #[cfg(feature = "hdf5")]
         let h5 = match format {
             RecordFormat::Csv => None,

@@ -4,6 +4,7 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
+    selfsense_daemon::init_logging();
     match selfsense_manual::parse::<selfsense_daemon::Args>() {
         Ok(args) => selfsense_daemon::run(args),
         Err(code) => code,

@@ -4,10 +4,13 @@
 //! `contact-mode`, `clear-fault`, and the debug switches behind `daemon.debug_commands`
 //! (`debug-panic`, `debug-delay`, `debug-logger-stall`).
 //!
-//! One accept thread; one thread per client, at most `max_clients` (more are answered with
-//! an error and closed). Every request is validated and prepared here, off the RT thread:
-//! waveforms are built and range-checked, files read and parsed; only then does a
-//! prepared command go into the loop's wait-free mailbox. A line longer than
+//! One accept thread; one thread per client, at most `max_clients`: when that many are
+//! connected, a new client makes the one idle longest (no complete request for at least
+//! [`EVICT_IDLE_AFTER`], not watching) be told and closed; only when none is idle is the new
+//! one answered with an error and closed. Every request is validated and prepared here, off the RT thread:
+//! waveforms are built and range-checked (a reference table arrives inline: no path from a
+//! client is ever opened for reading); only then does a prepared command go into the loop's
+//! wait-free mailbox. A line longer than
 //! [`MAX_LINE_BYTES`] is answered with `line-too-long` and the connection closed; a client
 //! that sends no complete request for `client_idle_timeout_s` (and is not watching) is told
 //! so and closed; a client that does not read its replies is cut off by a write timeout.
@@ -16,7 +19,7 @@
 use std::io::{ErrorKind as IoKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -33,7 +36,6 @@ use selfsense_proto::status::{
     ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
     StatusReport,
 };
-use selfsense_proto::table::{WaveformTable, MAX_TABLE_POINTS};
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
 use selfsense_record::RecordingInfo;
 use selfsense_rt::ring::CommandSender;
@@ -47,9 +49,6 @@ use crate::task::{FaultCause, RtCommand, RtShared, SimContact, MAX_COMPUTE_DELAY
 
 /// The simulated object's stiffness when `sim-contact` gives none, N/m.
 pub const DEFAULT_K_ENV_N_PER_M: f64 = 2000.0;
-
-/// The largest reference file read, bytes.
-pub const MAX_TABLE_FILE_BYTES: u64 = 64 << 20;
 
 /// One channel's limits, from its model.
 #[derive(Debug, Clone, Copy)]
@@ -87,16 +86,20 @@ pub struct ServerCtx {
     pub sample_rate_hz: f64,
     /// `sim` or `comedi`.
     pub backend: &'static str,
-    /// Where pathless recordings go.
+    /// Where every recording goes (`daemon.recording_dir`).
     pub recording_dir: PathBuf,
     /// Metadata of every recording.
     pub recording_info: RecordingInfo,
     /// Overrun limit (for the fault message).
     pub overrun_limit: u64,
+    /// Stall limit, ns (for the fault message).
+    pub stall_limit_ns: u64,
     /// To the main thread.
     pub events: Mutex<mpsc::Sender<MainEvent>>,
     /// Clients connected now.
     pub clients: AtomicUsize,
+    /// The connected clients, for [`ServerCtx::evict_oldest_idle`].
+    pub registry: Mutex<Vec<Arc<ClientState>>>,
     /// Clients at once.
     pub max_clients: usize,
     /// Idle timeout.
@@ -111,11 +114,79 @@ pub struct ServerCtx {
     pub sim_faults: Mutex<Vec<Value>>,
 }
 
+/// A client idle this long may be closed to make room for a new one when `max_clients` are
+/// connected.
+pub const EVICT_IDLE_AFTER: Duration = Duration::from_millis(500);
+
+/// What the accept thread knows of one client's thread.
+#[derive(Debug)]
+pub struct ClientState {
+    connected: Instant,
+    /// Ms since `connected` of its last complete request.
+    last_request_ms: AtomicU64,
+    watching: AtomicBool,
+    /// Set by the accept thread: close now, the room is needed.
+    evict: AtomicBool,
+}
+
+impl ClientState {
+    fn new() -> Self {
+        Self {
+            connected: Instant::now(),
+            last_request_ms: AtomicU64::new(0),
+            watching: AtomicBool::new(false),
+            evict: AtomicBool::new(false),
+        }
+    }
+
+    fn touch(&self) {
+        self.last_request_ms.store(
+            self.connected.elapsed().as_millis() as u64,
+            Ordering::Release,
+        );
+    }
+
+    /// How long since its last complete request (or its connection).
+    fn idle(&self) -> Duration {
+        self.connected
+            .elapsed()
+            .saturating_sub(Duration::from_millis(
+                self.last_request_ms.load(Ordering::Acquire),
+            ))
+    }
+}
+
 fn err(code: ErrorCode, msg: impl Into<String>) -> ErrorBody {
     ErrorBody::new(code, msg)
 }
 
 impl ServerCtx {
+    /// Marks the client idle longest (no complete request for at least
+    /// [`EVICT_IDLE_AFTER`], not watching, not already marked) to be closed, so that a new
+    /// client can be served: idle connections cannot lock the operator out. Returns whether
+    /// one was found; its thread closes it within 0.1 s.
+    pub fn evict_oldest_idle(&self) -> bool {
+        let reg = match self.registry.lock() {
+            Ok(r) => r,
+            Err(p) => p.into_inner(),
+        };
+        let victim = reg
+            .iter()
+            .filter(|c| {
+                !c.watching.load(Ordering::Acquire)
+                    && !c.evict.load(Ordering::Acquire)
+                    && c.idle() >= EVICT_IDLE_AFTER
+            })
+            .max_by_key(|c| c.idle());
+        match victim {
+            Some(c) => {
+                c.evict.store(true, Ordering::Release);
+                true
+            }
+            None => false,
+        }
+    }
+
     fn send(&self, cmd: RtCommand) -> Result<(), ErrorBody> {
         if self.control.phase() != LoopPhase::Running {
             return Err(err(
@@ -191,7 +262,8 @@ impl ServerCtx {
         Ok(Payload::Ack)
     }
 
-    fn fault_reason(&self) -> String {
+    /// Why the loop is in fault, in words (the status's reason, the log's).
+    pub fn fault_reason(&self) -> String {
         match self.rt.fault_cause() {
             FaultCause::Overruns => format!(
                 "{} consecutive overruns (limit {}): outputs ramped to 0 V",
@@ -204,6 +276,12 @@ impl ServerCtx {
                          outputs ramped to 0 V"
                     .into(),
             },
+            FaultCause::Stall => format!(
+                "the loop stalled for {:.3} s (no tick; daemon.stall_limit_ms = {}): outputs \
+                 ramped to 0 V",
+                self.rt.fault_stall_ns() as f64 * 1e-9,
+                self.stall_limit_ns as f64 * 1e-6
+            ),
             FaultCause::Commanded => "fault commanded".into(),
             FaultCause::None => "fault".into(),
         }
@@ -370,8 +448,7 @@ impl ServerCtx {
                 *signal,
                 EngineWave::sine(*amplitude, *frequency_hz, *offset, *cycles).map_err(bad)?,
             ),
-            Waveform::File { path } => {
-                let t = read_table(Path::new(path))?;
+            Waveform::Table(t) => {
                 let pts: Vec<(f64, f64)> = t
                     .times_s
                     .iter()
@@ -417,18 +494,16 @@ impl ServerCtx {
         if format == RecordFormat::Hdf5 {
             return Err(err(ErrorCode::NotPermitted, crate::logger::NO_HDF5));
         }
+        std::fs::create_dir_all(&self.recording_dir).map_err(|e| {
+            err(
+                ErrorCode::BadState,
+                format!(
+                    "cannot create the recording directory {} (daemon.recording_dir): {e}",
+                    self.recording_dir.display()
+                ),
+            )
+        })?;
         let (dir, name) = resolve_record_path(path, &self.recording_dir)?;
-        if path.is_none() {
-            std::fs::create_dir_all(&dir).map_err(|e| {
-                err(
-                    ErrorCode::BadState,
-                    format!(
-                        "cannot create the recording directory {} (daemon.recording_dir): {e}",
-                        dir.display()
-                    ),
-                )
-            })?;
-        }
         let (tx, rx) = mpsc::channel();
         self.logger_send(LoggerMsg::Start {
             dir,
@@ -740,48 +815,17 @@ impl ServerCtx {
     }
 }
 
-fn read_table(path: &Path) -> Result<WaveformTable, ErrorBody> {
-    if !path.is_absolute() {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!(
-                "reference file '{}' is not an absolute path (the CLI makes it absolute)",
-                path.display()
-            ),
-        ));
-    }
-    let meta = std::fs::metadata(path).map_err(|e| {
-        err(
-            ErrorCode::BadValue,
-            format!("cannot read reference file {}: {e}", path.display()),
-        )
-    })?;
-    if meta.len() > MAX_TABLE_FILE_BYTES {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!(
-                "reference file {} is {} bytes: at most {MAX_TABLE_FILE_BYTES}",
-                path.display(),
-                meta.len()
-            ),
-        ));
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| {
-        err(
-            ErrorCode::BadValue,
-            format!("cannot read reference file {}: {e}", path.display()),
-        )
-    })?;
-    WaveformTable::parse(&text, MAX_TABLE_POINTS)
-        .map_err(|e| err(ErrorCode::BadValue, format!("{}: {e}", path.display())))
-}
-
-/// Where `record start [path]` writes: `(dir, stem)`. `x.csv` names the file; an existing
-/// directory gets a time-stamped name; any other path names the file without its `.csv`.
+/// Where `record start [name]` writes: `(dir, stem)`, always under `recording_dir`. `name`
+/// is relative to it: plain components only (no `..`, `.`, or root: an absolute path from
+/// the socket is refused), each directory on the way an existing real directory (not a
+/// symbolic link) inside `recording_dir`; `x.csv` names the recording `x`, an existing
+/// directory gets a time-stamped name. Nothing outside `recording_dir` is looked at, so the
+/// answer says nothing about other paths.
 pub fn resolve_record_path(
-    path: Option<&str>,
-    default_dir: &Path,
+    name: Option<&str>,
+    recording_dir: &Path,
 ) -> Result<(PathBuf, String), ErrorBody> {
+    use std::path::Component;
     let stamp = || {
         let secs = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -789,39 +833,63 @@ pub fn resolve_record_path(
             .unwrap_or(0);
         format!("selfsense-{secs}")
     };
-    let Some(p) = path else {
-        return Ok((default_dir.to_owned(), stamp()));
+    let Some(name) = name else {
+        return Ok((recording_dir.to_owned(), stamp()));
     };
-    let p = Path::new(p);
-    if !p.is_absolute() {
-        return Err(err(
+    let bad = |why: String| {
+        err(
             ErrorCode::BadValue,
             format!(
-                "recording path '{}' is not absolute (the CLI makes it absolute)",
-                p.display()
+                "recording name '{}': {why}; recordings go under the daemon's recording \
+                 directory (daemon.recording_dir), named relative to it, e.g. run1 or \
+                 session/run1",
+                name.chars().take(100).collect::<String>()
             ),
-        ));
+        )
+    };
+    let rel = Path::new(name);
+    let mut parts = Vec::new();
+    for c in rel.components() {
+        match c {
+            Component::Normal(p) => parts.push(p.to_owned()),
+            Component::RootDir | Component::Prefix(_) => {
+                return Err(bad("an absolute path is not accepted".into()))
+            }
+            Component::ParentDir => return Err(bad("'..' is not accepted".into())),
+            Component::CurDir => return Err(bad("'.' is not accepted".into())),
+        }
     }
-    if p.is_dir() {
-        return Ok((p.to_owned(), stamp()));
+    let Some(last) = parts.pop() else {
+        return Err(bad("empty".into()));
+    };
+    // Every directory on the way must be a real directory inside recording_dir.
+    let mut dir = recording_dir.to_owned();
+    for p in &parts {
+        dir.push(p);
+        match std::fs::symlink_metadata(&dir) {
+            Ok(m) if m.is_dir() => {}
+            Ok(_) => {
+                return Err(bad(format!(
+                    "'{}' is not a directory of the recording directory",
+                    Path::new(p).display()
+                )))
+            }
+            Err(_) => {
+                return Err(bad(format!(
+                    "directory '{}' does not exist in the recording directory",
+                    Path::new(p).display()
+                )))
+            }
+        }
     }
-    let dir = p.parent().unwrap_or(Path::new("/")).to_owned();
-    let file = p
-        .file_name()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
+    let here = dir.join(&last);
+    if std::fs::symlink_metadata(&here).is_ok_and(|m| m.is_dir()) {
+        return Ok((here, stamp()));
+    }
+    let file = last.to_string_lossy().into_owned();
     let stem = file.strip_suffix(".csv").unwrap_or(&file).to_string();
     if stem.is_empty() || stem.starts_with('.') {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!("recording path '{}' has no usable file name", p.display()),
-        ));
-    }
-    if !dir.is_dir() {
-        return Err(err(
-            ErrorCode::BadValue,
-            format!("directory {} does not exist", dir.display()),
-        ));
+        return Err(bad("no usable file name".into()));
     }
     Ok((dir, stem))
 }
@@ -830,8 +898,21 @@ fn write_line(stream: &mut UnixStream, line: &str) -> bool {
     stream.write_all(line.as_bytes()).is_ok()
 }
 
-/// Serves one client until it closes, errs, idles or the daemon stops.
-pub fn serve_client(ctx: &ServerCtx, mut stream: UnixStream) {
+/// Serves one client until it closes, errs, idles, is evicted or the daemon stops.
+pub fn serve_client(ctx: &ServerCtx, stream: UnixStream) {
+    let me = Arc::new(ClientState::new());
+    match ctx.registry.lock() {
+        Ok(mut r) => r.push(me.clone()),
+        Err(p) => p.into_inner().push(me.clone()),
+    }
+    serve(ctx, stream, &me);
+    match ctx.registry.lock() {
+        Ok(mut r) => r.retain(|c| !Arc::ptr_eq(c, &me)),
+        Err(p) => p.into_inner().retain(|c| !Arc::ptr_eq(c, &me)),
+    }
+}
+
+fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
     let _ = stream.set_write_timeout(Some(Duration::from_secs(2)));
     let mut pending: Vec<u8> = Vec::new();
     let mut buf = [0u8; 8192];
@@ -841,6 +922,24 @@ pub fn serve_client(ctx: &ServerCtx, mut stream: UnixStream) {
         if ctx.stopping.load(Ordering::Acquire) {
             return;
         }
+        if me.evict.load(Ordering::Acquire) {
+            let _ = write_line(
+                &mut stream,
+                &ServerMessage::error(
+                    None,
+                    ErrorCode::BadState,
+                    format!(
+                        "idle for {:.1} s while daemon.max_clients = {} clients were connected: \
+                         the connection is closed to make room for a new client",
+                        me.idle().as_secs_f64(),
+                        ctx.max_clients
+                    ),
+                )
+                .encode_line(),
+            );
+            return;
+        }
+        me.watching.store(watch.is_some(), Ordering::Release);
         let timeout = if watch.is_some() { 10 } else { 100 };
         let _ = stream.set_read_timeout(Some(Duration::from_millis(timeout)));
         if let Some(rx) = &watch {
@@ -870,6 +969,7 @@ pub fn serve_client(ctx: &ServerCtx, mut stream: UnixStream) {
                         line.pop();
                     }
                     last_request = Instant::now();
+                    me.touch();
                     if line.len() > MAX_LINE_BYTES {
                         let _ = write_line(&mut stream, &too_long());
                         return;
@@ -925,7 +1025,9 @@ pub fn accept_loop(ctx: Arc<ServerCtx>, listener: UnixListener) {
             Ok((mut stream, _)) => {
                 let _ = stream.set_nonblocking(false);
                 let n = ctx.clients.fetch_add(1, Ordering::AcqRel);
-                if n >= ctx.max_clients {
+                // Full: close the client idle longest instead of refusing this one (its
+                // thread ends within 0.1 s; meanwhile one more thread runs).
+                if n >= ctx.max_clients && !ctx.evict_oldest_idle() {
                     ctx.clients.fetch_sub(1, Ordering::AcqRel);
                     let _ = stream.set_write_timeout(Some(Duration::from_millis(200)));
                     let _ = write_line(
@@ -964,12 +1066,110 @@ pub fn accept_loop(ctx: Arc<ServerCtx>, listener: UnixListener) {
     }
 }
 
-/// Binds the socket: refuses if another daemon answers on it, removes a stale one, sets mode
-/// 0660 and the group.
+/// Why a directory on the socket's path cannot be trusted, if it cannot: it must be owned by
+/// root or by `euid`, and not writable by group or others, except (for an ancestor, not the
+/// socket's own directory) with the sticky bit, as `/tmp`: there only an entry's owner can
+/// remove or rename it.
+fn untrusted_dir(meta: &std::fs::Metadata, euid: u32, own_dir: bool) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let mode = meta.mode() & 0o7777;
+    if meta.uid() != 0 && meta.uid() != euid {
+        return Some(format!(
+            "it is owned by uid {} (neither root nor this daemon's uid {euid})",
+            meta.uid()
+        ));
+    }
+    let sticky = mode & 0o1000 != 0;
+    if mode & 0o022 != 0 && (own_dir || !sticky) {
+        return Some(format!(
+            "group or others can write to it (mode {mode:o}{})",
+            if sticky { ", sticky" } else { "" }
+        ));
+    }
+    None
+}
+
+/// Checks the whole path of the socket: its directory and every ancestor up to `/`, both as
+/// written (each link included) and as resolved, must be directories that only root or this
+/// daemon's user can change: owned by root or that user, not writable by group or others
+/// (an ancestor may be sticky, as `/tmp`). Otherwise someone else could replace the socket
+/// and answer the operator in the daemon's place.
+pub fn check_socket_path(path: &Path, euid: u32) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let abs = if path.is_absolute() {
+        path.to_owned()
+    } else {
+        std::env::current_dir()
+            .context("the current directory")?
+            .join(path)
+    };
+    let dir = abs.parent().unwrap_or(Path::new("/"));
+    if !dir.is_dir() {
+        anyhow::bail!(
+            "{}: directory {} does not exist (systemd creates /run/selfsense with \
+             RuntimeDirectory=selfsense)",
+            path.display(),
+            dir.display()
+        );
+    }
+    let refuse = |d: &Path, why: String| {
+        anyhow::anyhow!(
+            "{}: refusing a control socket under {}: {why}; anyone who can change that \
+             directory could replace the socket. Use a directory such as /run/selfsense \
+             (RuntimeDirectory=selfsense) owned by root or by this daemon's user, with every \
+             directory above it the same (or sticky, like /tmp)",
+            path.display(),
+            d.display()
+        )
+    };
+    // As written: each prefix, without following a final link (a link itself can only be
+    // replaced by whoever can write the directory holding it, which is checked as its parent).
+    let mut chains = vec![dir.to_owned()];
+    let real = dir
+        .canonicalize()
+        .with_context(|| format!("resolving {}", dir.display()))?;
+    if real != dir {
+        chains.push(real);
+    }
+    for d in &chains {
+        for (k, a) in d.ancestors().enumerate() {
+            let meta = std::fs::symlink_metadata(a)
+                .with_context(|| format!("reading the mode of {}", a.display()))?;
+            if meta.file_type().is_symlink() {
+                continue;
+            }
+            if let Some(why) = untrusted_dir(&meta, euid, k == 0) {
+                return Err(refuse(a, why));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Binds the socket: checks its whole path ([`check_socket_path`]); refuses if another daemon
+/// answers on it; removes a stale socket, but refuses (and keeps) anything else at that path
+/// (a regular file, a directory, a link); sets mode 0660 and the group.
 pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListener> {
     use anyhow::Context;
-    use std::os::unix::fs::PermissionsExt;
-    if path.exists() {
+    use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+    check_socket_path(path, nix::unistd::geteuid().as_raw())?;
+    if let Ok(meta) = std::fs::symlink_metadata(path) {
+        if !meta.file_type().is_socket() {
+            let what = if meta.file_type().is_symlink() {
+                "a symbolic link"
+            } else if meta.is_dir() {
+                "a directory"
+            } else if meta.is_file() {
+                "a regular file"
+            } else {
+                "not a socket"
+            };
+            anyhow::bail!(
+                "{}: {what} is at the socket's path: refusing to replace it (it is kept; remove \
+                 it yourself, or give another daemon.socket)",
+                path.display()
+            );
+        }
         if UnixStream::connect(path).is_ok() {
             anyhow::bail!(
                 "{}: another selfsensed is listening on this socket",
@@ -978,35 +1178,6 @@ pub fn bind(path: &Path, group: Option<(&str, u32)>) -> anyhow::Result<UnixListe
         }
         std::fs::remove_file(path)
             .with_context(|| format!("removing the stale socket {}", path.display()))?;
-    }
-    if let Some(dir) = path.parent() {
-        if !dir.as_os_str().is_empty() && !dir.is_dir() {
-            anyhow::bail!(
-                "{}: directory {} does not exist (systemd creates /run/selfsense with \
-                 RuntimeDirectory=selfsense)",
-                path.display(),
-                dir.display()
-            );
-        }
-        let dir = if dir.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            dir
-        };
-        let mode = std::fs::metadata(dir)
-            .with_context(|| format!("reading the mode of {}", dir.display()))?
-            .permissions()
-            .mode();
-        if mode & 0o002 != 0 {
-            anyhow::bail!(
-                "{}: refusing a control socket in {}, which others can write to (mode {:o}): \
-                 anyone could replace the socket; use a directory such as /run/selfsense \
-                 (RuntimeDirectory=selfsense) or chmod o-w it",
-                path.display(),
-                dir.display(),
-                mode & 0o7777
-            );
-        }
     }
     let listener =
         UnixListener::bind(path).with_context(|| format!("binding {}", path.display()))?;
@@ -1061,25 +1232,113 @@ fn channel_calibration(
 
 #[cfg(test)]
 mod bind_tests {
-    use super::bind;
+    use super::{bind, check_socket_path};
     use std::os::unix::fs::PermissionsExt;
+
+    fn mode(p: &std::path::Path, m: u32) {
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(m)).unwrap();
+    }
 
     #[test]
     fn a_socket_directory_that_others_can_write_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let open = dir.path().join("open");
         std::fs::create_dir(&open).unwrap();
-        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o777)).unwrap();
+        mode(&open, 0o777);
         let e = bind(&open.join("s.sock"), None).unwrap_err().to_string();
-        assert!(e.contains("others can write"), "{e}");
+        assert!(e.contains("group or others can write to it"), "{e}");
         assert!(!open.join("s.sock").exists());
-        // The same directory without o+w is accepted, and the socket is 0660.
-        std::fs::set_permissions(&open, std::fs::Permissions::from_mode(0o750)).unwrap();
+        // Group-writable, or sticky: the socket's own directory is refused too.
+        mode(&open, 0o770);
+        assert!(bind(&open.join("s.sock"), None).is_err());
+        mode(&open, 0o1777);
+        assert!(bind(&open.join("s.sock"), None).is_err());
+        // The same directory without g+w, o+w is accepted, and the socket is 0660.
+        mode(&open, 0o750);
         let _l = bind(&open.join("s.sock"), None).unwrap();
         let m = std::fs::metadata(open.join("s.sock"))
             .unwrap()
             .permissions()
             .mode();
         assert_eq!(m & 0o777, 0o660);
+    }
+
+    /// Issue 13, defect 5: only the "others" write bit of the immediate parent was read.
+    /// Every ancestor counts: one that others can write (not sticky) is refused, by name.
+    #[test]
+    fn an_ancestor_that_others_can_write_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let open = dir.path().join("open");
+        let inner = open.join("inner");
+        std::fs::create_dir_all(&inner).unwrap();
+        mode(&inner, 0o700);
+        mode(&open, 0o777);
+        let e = check_socket_path(&inner.join("s.sock"), 0)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(&format!("under {}:", open.display())) && e.contains("mode 777"),
+            "{e}"
+        );
+        // Sticky, like /tmp: an ancestor may be.
+        mode(&open, 0o1777);
+        check_socket_path(&inner.join("s.sock"), 0).unwrap();
+        // Reached through a link: the link's target chain is checked too.
+        mode(&open, 0o777);
+        let link = dir.path().join("link");
+        std::os::unix::fs::symlink(&inner, &link).unwrap();
+        let e = check_socket_path(&link.join("s.sock"), 0)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(&format!("under {}:", open.display())), "{e}");
+    }
+
+    /// Issue 13, defect 5: with the socket in a 0700 directory owned by another user, that
+    /// user replaced the socket and answered the operator. A directory on the path owned by
+    /// neither root nor the daemon's user is refused.
+    #[test]
+    fn a_socket_directory_owned_by_another_user_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let theirs = dir.path().join("theirs");
+        std::fs::create_dir(&theirs).unwrap();
+        mode(&theirs, 0o700);
+        // As root: give the directory to nobody. Otherwise: check as a uid that owns
+        // nothing here.
+        let me = nix::unistd::geteuid().as_raw();
+        let euid = if me == 0 {
+            std::os::unix::fs::chown(&theirs, Some(65534), None).unwrap();
+            0
+        } else {
+            me.wrapping_add(12345)
+        };
+        let e = check_socket_path(&theirs.join("s.sock"), euid)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("it is owned by uid"), "{e}");
+    }
+
+    /// Issue 13, defect 5: binding deleted whatever file was at the socket path, even a
+    /// regular file, before refusing. Anything but a stale socket is refused and kept.
+    #[test]
+    fn a_non_socket_file_at_the_socket_path_is_refused_and_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        mode(dir.path(), 0o700);
+        let p = dir.path().join("s.sock");
+        std::fs::write(&p, b"precious").unwrap();
+        let e = bind(&p, None).unwrap_err().to_string();
+        assert!(e.contains("a regular file is at the socket's path"), "{e}");
+        assert_eq!(std::fs::read(&p).unwrap(), b"precious");
+        std::fs::remove_file(&p).unwrap();
+        std::os::unix::fs::symlink("/etc/passwd", &p).unwrap();
+        let e = bind(&p, None).unwrap_err().to_string();
+        assert!(e.contains("a symbolic link"), "{e}");
+        assert!(std::fs::symlink_metadata(&p)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        std::fs::remove_file(&p).unwrap();
+        // A stale socket (nobody listening) is replaced.
+        drop(std::os::unix::net::UnixListener::bind(&p).unwrap());
+        let _l = bind(&p, None).unwrap();
     }
 }

@@ -6,12 +6,16 @@ mod common;
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::os::unix::net::UnixStream;
+use std::path::Path;
 use std::time::Duration;
 
 use common::{assert_ticks_accounted, read_recording, serial, Daemon, Opts};
 use selfsense_telemetry::{events, Frame, Mode};
 
 const TS: f64 = 5e-5;
+
+/// Longer than the server's EVICT_IDLE_AFTER (0.5 s).
+const EVICT_WAIT: Duration = Duration::from_millis(700);
 
 fn window(frames: &[Frame], ch: u8, from: u64, to: u64) -> Vec<&Frame> {
     frames
@@ -27,7 +31,7 @@ fn scenario_observe_control_steps_contact_record_shutdown() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("scenario.csv");
-    let out = d.ok(&["record", "start", rec.to_str().unwrap()]);
+    let out = d.ok(&["record", "start", &d.rec_name(&rec)]);
     assert!(out.contains("scenario.csv"), "{out}");
     // Observe: open-loop 5 V.
     d.ok(&["ref", "5V"]);
@@ -165,7 +169,7 @@ fn gripper_two_channels_record_both() {
         ..Opts::default()
     });
     let rec = d.dir.path().join("gripper");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["mode", "control", "--channel", "1"]);
     d.ok(&["ref", "step", "6um", "--channel", "1"]);
     d.ok(&["ref", "15V", "--channel", "0"]);
@@ -275,14 +279,14 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
     let e = d.fails(&["ref", "file", bad_table.to_str().unwrap()]);
     assert!(e.contains("line 3"), "{e}");
 
-    // A megabyte without a newline: line-too-long, then the connection is closed.
+    // Two megabytes without a newline: line-too-long, then the connection is closed.
     let mut big = UnixStream::connect(&d.socket).unwrap();
     big.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
     let writer = {
         let mut w = big.try_clone().unwrap();
         std::thread::spawn(move || {
             let chunk = vec![b'x'; 64 * 1024];
-            for _ in 0..16 {
+            for _ in 0..(2 * selfsense_proto::MAX_LINE_BYTES / chunk.len()) {
                 if w.write_all(&chunk).is_err() {
                     break;
                 }
@@ -308,7 +312,7 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
     let mut conns: Vec<UnixStream> = (0..100)
         .map(|_| UnixStream::connect(&d.socket).unwrap())
         .collect();
-    let (mut served, mut refused) = (0, 0);
+    let (mut served, mut refused, mut evicted) = (0, 0, 0);
     for c in &mut conns {
         c.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
         let _ = c.write_all(b"{\"v\":1,\"cmd\":\"limits\"}\n");
@@ -321,12 +325,15 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
             served += 1;
         } else if line.contains("too many clients") {
             refused += 1;
+        } else if line.contains("to make room for a new client") {
+            // A slow machine: a connection idle for 0.5 s before its request made room.
+            evicted += 1;
         } else {
             panic!("unexpected answer {line}");
         }
     }
-    assert_eq!(served + refused, 100);
-    assert_eq!(served, 32, "max_clients is 32");
+    assert_eq!(served + refused + evicted, 100);
+    assert!(served >= 32, "max_clients is 32: {served} served");
     drop(conns);
     // The loop kept ticking throughout, and the daemon still works.
     d.run_ticks(2_000);
@@ -343,7 +350,7 @@ fn sigterm_during_recording_closes_the_file() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("term.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["mode", "control"]);
     d.ok(&[
         "ref",
@@ -377,6 +384,347 @@ fn sigterm_during_recording_closes_the_file() {
     assert!(d.dir.path().join("term.timing.json").exists());
 }
 
+/// Issue 13, defect 5: another user replaced the socket, and the operator's `selfsense
+/// shutdown` printed "ok: shutting down" to a fake while the real daemon kept running. The
+/// CLI now checks who listens (SO_PEERCRED) before sending anything: root, the CLI's own
+/// user or the daemon's user only. A fake answering as `nobody` is refused, and gets nothing.
+/// Needs root (to run the fake as another user) and /usr/bin/python3; skipped otherwise.
+#[test]
+fn the_cli_refuses_a_socket_answered_by_another_user() {
+    if !nix::unistd::geteuid().is_root() || !Path::new("/usr/bin/python3").exists() {
+        eprintln!("skipped: needs root and /usr/bin/python3");
+        return;
+    }
+    use std::os::unix::fs::PermissionsExt;
+    use std::os::unix::process::CommandExt;
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o777)).unwrap();
+    let sock = dir.path().join("fake.sock");
+    let got = dir.path().join("got");
+    let fake = r#"
+import socket, sys
+s = socket.socket(socket.AF_UNIX)
+s.bind(sys.argv[1]); s.listen(1)
+open(sys.argv[2] + ".ready", "w").close()
+c, _ = s.accept()
+c.settimeout(20)
+data = b""
+try:
+    while True:
+        b = c.recv(65536)
+        if not b: break
+        data += b
+        c.sendall(b'{"v":1,"id":1,"result":{"kind":"ack"}}\n')
+except Exception:
+    pass
+open(sys.argv[2], "wb").write(data)
+"#;
+    let mut child = std::process::Command::new("/usr/bin/python3")
+        .arg("-c")
+        .arg(fake)
+        .arg(&sock)
+        .arg(&got)
+        .uid(65534)
+        .gid(65534)
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while !dir.path().join("got.ready").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the fake did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = std::process::Command::new(common::selfsense())
+        .args(["shutdown", "--socket"])
+        .arg(&sock)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(!out.status.success(), "the CLI trusted the fake: {stdout}");
+    assert!(!stdout.contains("ok"), "{stdout}");
+    assert!(
+        stderr.contains("refusing the process on") && stderr.contains("uid 65534"),
+        "{stderr}"
+    );
+    let _ = child.wait();
+    assert_eq!(
+        std::fs::read(&got).unwrap(),
+        b"",
+        "the CLI sent something to the fake"
+    );
+}
+
+/// Issue 13, defect 6: `{"v":1,"cmd":"status","cmd":"shutdown"}` shut the daemon down and
+/// `{"ref":"10V","ref":"149V"}` drove 149 V: the last of two equal keys won. Both are refused
+/// now, and nothing reaches the loop.
+#[test]
+fn duplicate_keys_are_refused_neither_shutdown_nor_149_v() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let v = d
+        .try_request(r#"{"v":1,"cmd":"status","cmd":"shutdown"}"#)
+        .unwrap();
+    assert_eq!(code(&v), "bad-json", "{v}");
+    let v = d
+        .try_request(r#"{"v":1,"cmd":"ref","ref":"10V","ref":"149V"}"#)
+        .unwrap();
+    assert_eq!(code(&v), "bad-json", "{v}");
+    d.run_ticks(2_000);
+    let st = d.status();
+    assert!(
+        st["channels"][0]["u_v"].as_f64().unwrap().abs() < 1e-9,
+        "{st}"
+    );
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
+
+/// Issue 13, defect 7: 500 idle clients locked the operator out for 30 s (the idle
+/// timeout). With `max_clients` connected, a new client now closes the one idle longest.
+#[test]
+fn idle_clients_cannot_lock_the_operator_out() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        daemon: "max_clients = 8\n".into(),
+        ..Opts::default()
+    });
+    // Far more idle connections than max_clients (the harness's idle timeout is 2 s: stay
+    // well inside it).
+    let mut idle: Vec<UnixStream> = (0..100)
+        .map(|_| UnixStream::connect(&d.socket).unwrap())
+        .collect();
+    std::thread::sleep(crate::EVICT_WAIT);
+    // The operator gets an answer at once, on the first try, every time.
+    for _ in 0..5 {
+        let st = d.status();
+        assert_eq!(st["kind"], "status", "{st}");
+        let out = d.ok(&["status"]);
+        assert!(out.contains("selfsensed"), "{out}");
+    }
+    // The evicted clients were told why.
+    let mut told = 0;
+    for c in &mut idle {
+        c.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let mut line = String::new();
+        let _ = BufReader::new(c.try_clone().unwrap()).read_line(&mut line);
+        told += usize::from(line.contains("to make room for a new client"));
+    }
+    assert!(told >= 1, "no idle client was closed");
+    drop(idle);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
+
+/// Issue 13, defects 2 and 7: `record start /root/x` wrote wherever the daemon could, and
+/// `record start X` refused an existing X.csv but overwrote X.meta.json and X.timing.json.
+/// Recordings go under daemon.recording_dir only, named relative to it, and never replace a
+/// file of the set.
+#[test]
+fn record_start_stays_in_the_recording_dir_and_never_overwrites_a_file_of_the_set() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let dir = d.dir.path().to_owned();
+    let outside = tempfile::tempdir().unwrap();
+    for name in [
+        outside.path().join("x").to_str().unwrap().to_string(),
+        "../x".to_string(),
+        "a/../../x".to_string(),
+        "./x".to_string(),
+    ] {
+        let e = d.fails(&["record", "start", &name]);
+        assert!(
+            e.contains("recording name") && e.contains("not accepted"),
+            "{name}: {e}"
+        );
+    }
+    assert_eq!(std::fs::read_dir(outside.path()).unwrap().count(), 0);
+    // A subdirectory that is not there, or a link out of the directory: refused.
+    let e = d.fails(&["record", "start", "nope/x"]);
+    assert!(
+        e.contains("does not exist in the recording directory"),
+        "{e}"
+    );
+    std::os::unix::fs::symlink(outside.path(), dir.join("out")).unwrap();
+    let e = d.fails(&["record", "start", "out/x"]);
+    assert!(
+        e.contains("is not a directory of the recording directory"),
+        "{e}"
+    );
+    assert_eq!(std::fs::read_dir(outside.path()).unwrap().count(), 0);
+    // No file of the set is overwritten: each one alone blocks the name.
+    for ext in ["csv", "meta.json", "timing.json", "h5"] {
+        let taken = dir.join(format!("taken-{ext}.{ext}"));
+        std::fs::write(&taken, b"mine").unwrap();
+        let e = d.fails(&["record", "start", &format!("taken-{ext}")]);
+        assert!(e.contains("exists already"), "{ext}: {e}");
+        assert_eq!(std::fs::read(&taken).unwrap(), b"mine", "{ext} overwritten");
+        let others = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter(|e| {
+                let n = e
+                    .as_ref()
+                    .unwrap()
+                    .file_name()
+                    .to_string_lossy()
+                    .into_owned();
+                n.starts_with(&format!("taken-{ext}.")) && n != format!("taken-{ext}.{ext}")
+            })
+            .count();
+        assert_eq!(others, 0, "{ext}: files created beside the taken one");
+    }
+    // A relative name in a real subdirectory works, and the answer names the file.
+    std::fs::create_dir(dir.join("session")).unwrap();
+    let out = d.ok(&["record", "start", "session/run1"]);
+    assert!(
+        out.contains(&format!("{}/session/run1.csv", dir.display())),
+        "{out}"
+    );
+    d.run_ticks(1_000);
+    d.ok(&["record", "stop"]);
+    assert!(dir.join("session/run1.timing.json").exists());
+    // The same name again: refused, the first recording kept whole.
+    let e = d.fails(&["record", "start", "session/run1.csv"]);
+    assert!(e.contains("exists already"), "{e}");
+    let meta = selfsense_record::RecordingMeta::read(&dir.join("session/run1.meta.json")).unwrap();
+    assert!(meta.complete);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
+
+/// Issue 13, defects 1 and 2: `ref file /dev/zero` grew the daemon to 14 GB (the size check
+/// read metadata().len(), 0 for a device), a FIFO hung the client, and `ref file
+/// /etc/shadow` from a group member returned the file's first line in the error. The daemon
+/// now opens no path from a client: the CLI reads the table with the user's permissions
+/// (regular files only, bounded) and sends its points inline.
+#[test]
+fn ref_file_is_read_by_the_cli_and_sent_inline_the_daemon_opens_no_path() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let table = d.dir.path().join("volts.csv");
+    std::fs::write(&table, "# a ramp\nt [ms], U [V]\n0, 0\n100, 20\n").unwrap();
+    let out = d.ok(&["ref", "file", table.to_str().unwrap()]);
+    assert!(out.contains("reference set"), "{out}");
+    d.run_ticks(3_000);
+    let u = d.status()["channels"][0]["u_v"].as_f64().unwrap();
+    assert!((u - 20.0).abs() < 1e-6, "U {u} V after the table's end");
+    // The old wire form naming a path is refused without touching the path.
+    let secret = d.dir.path().join("secret.txt");
+    std::fs::write(&secret, "root:SECRET-CONTENT\n").unwrap();
+    let line = format!(
+        r#"{{"v":1,"cmd":"ref","ref":{{"waveform":"file","path":{:?}}}}}"#,
+        secret.to_str().unwrap()
+    );
+    let v = d.try_request(&line).unwrap();
+    assert_eq!(v["error"]["code"], "bad-value", "{v}");
+    let m = v["error"]["message"].as_str().unwrap();
+    assert!(m.contains("opens no file") && !m.contains("SECRET"), "{m}");
+    // A device, a FIFO and a directory are refused by the CLI at once.
+    let t0 = std::time::Instant::now();
+    let e = d.fails(&["ref", "file", "/dev/zero"]);
+    assert!(e.contains("a character device, not a regular file"), "{e}");
+    let fifo = d.dir.path().join("fifo.csv");
+    assert!(std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let e = d.fails(&["ref", "file", fifo.to_str().unwrap()]);
+    assert!(e.contains("a FIFO, not a regular file"), "{e}");
+    let e = d.fails(&["ref", "file", d.dir.path().to_str().unwrap()]);
+    assert!(e.contains("a directory"), "{e}");
+    assert!(
+        t0.elapsed() < Duration::from_secs(30),
+        "the refusals took {:?}",
+        t0.elapsed()
+    );
+    // Too many points: refused by the CLI, with the limit.
+    let mut long = String::from("t [s], U [V]\n");
+    for i in 0..=selfsense_proto::table::MAX_INLINE_TABLE_POINTS {
+        long.push_str(&format!("{i}, 1\n"));
+    }
+    let long_path = d.dir.path().join("long.csv");
+    std::fs::write(&long_path, long).unwrap();
+    let e = d.fails(&["ref", "file", long_path.to_str().unwrap()]);
+    assert!(e.contains("more than 20000 points"), "{e}");
+    // A table of the most points travels in one request line.
+    let mut most = String::from("t [s], U [V]\n");
+    for i in 0..selfsense_proto::table::MAX_INLINE_TABLE_POINTS {
+        most.push_str(&format!(
+            "{}, {}\n",
+            i as f64 * 1.234567e-3,
+            0.123456789 * (i % 7) as f64
+        ));
+    }
+    std::fs::write(&long_path, most).unwrap();
+    d.ok(&["ref", "file", long_path.to_str().unwrap()]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+}
+
+/// Issue 13, defect 3: SIGHUP, SIGQUIT, SIGUSR1, SIGUSR2, SIGALRM and SIGPIPE ended the
+/// daemon at once (exit 129 to 142) with U held, the socket left behind and the sidecar
+/// incomplete. Each now goes through the safe stop, as SIGTERM does: 0 V, the recording
+/// closed complete, the socket removed, exit 0. SIGTSTP (Ctrl-Z) is logged and ignored.
+#[test]
+fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
+    use nix::sys::signal::Signal;
+    let _machine = serial();
+    for (i, sig) in [
+        Signal::SIGHUP,
+        Signal::SIGQUIT,
+        Signal::SIGUSR1,
+        Signal::SIGUSR2,
+        Signal::SIGALRM,
+        Signal::SIGPIPE,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let mut d = Daemon::start(Opts::default());
+        let rec = d.dir.path().join("sig.csv");
+        d.ok(&["record", "start", &d.rec_name(&rec)]);
+        d.ok(&["ref", "25V"]);
+        d.run_ticks(4_000);
+        if i == 0 {
+            d.signal(Signal::SIGTSTP);
+            d.run_ticks(2_000);
+            assert!(d.log().contains("SIGTSTP ignored"), "{}", d.log());
+        }
+        let u = d.status()["channels"][0]["u_v"].as_f64().unwrap();
+        assert!((u - 25.0).abs() < 0.5, "{sig}: U {u} V before the signal");
+        d.signal(sig);
+        let st = d.wait_exit();
+        assert!(st.success(), "{sig}: exit {st}:\n{}", d.log());
+        assert!(
+            d.log()
+                .contains(&format!("{sig} received: ramping the outputs to 0 V")),
+            "{sig}: {}",
+            d.log()
+        );
+        assert!(!d.socket.exists(), "{sig}: the socket is left behind");
+        let meta =
+            selfsense_record::RecordingMeta::read(&d.dir.path().join("sig.meta.json")).unwrap();
+        assert!(meta.complete, "{sig}: the sidecar is incomplete");
+        let (frames, warnings) = read_recording(&rec);
+        assert!(warnings.is_empty(), "{sig}: {warnings:?}");
+        let last = frames.last().unwrap();
+        assert_eq!(last.mode, Mode::Off, "{sig}");
+        assert!(
+            last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
+            "{sig}: last U {} V",
+            last.u_v
+        );
+        assert!(
+            frames.iter().any(|f| f.events & events::RAMPING_DOWN != 0),
+            "{sig}: no ramp in the recording"
+        );
+    }
+}
+
 /// `kill -9` during a recording: the file is readable, and everything older than about a
 /// second is on disk. A restart on the same socket path then works (stale socket removed).
 #[test]
@@ -384,7 +732,7 @@ fn kill_9_keeps_the_recording_up_to_the_last_second() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("killed.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "30V"]);
     d.run_ticks(10_000);
     // Every tick up to `mark` was produced more than 1.5 s of loop time before the kill.
@@ -477,7 +825,7 @@ fn panic_in_the_rt_thread_goes_safe_and_exits_3() {
         ..Opts::default()
     });
     let rec = d.dir.path().join("panic.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "40V"]);
     d.run_ticks(4_000);
     let v = d

@@ -54,7 +54,7 @@ fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
     let rec = d.dir.path().join("simfault.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "16V"]);
     d.run_ticks(2_000);
     let out = d.ok(&["sim", "fault", "adc-read-error", "--ticks", "5"]);
@@ -224,18 +224,23 @@ fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
         .all(|f| f.events & events::UO_AT_RAIL == 0 && f.mode == Mode::Observe));
 }
 
+/// The overrun limit of the overrun-storm test.
+const LIMIT: u64 = 100;
+
 /// R15, G6: a compute delay beyond the 50 us period makes every tick overrun; after
-/// `overrun_limit` (20) in a row the loop faults and the outputs ramp to 0 V; without the
+/// `overrun_limit` (100 here) in a row the loop faults and the outputs ramp to 0 V; without the
 /// delay, `clear-fault` brings the channel to `off`.
 #[test]
 fn overrun_storm_faults_and_ramps_to_zero() {
     let _machine = serial();
+    // 100, not the default 20: a loaded test machine can produce 20 overruns in a row on its
+    // own (issue 13, defect 9), which would fault the loop before the injected storm.
     let mut d = debug_daemon(Opts {
-        overrun_limit: 20,
+        overrun_limit: LIMIT,
         ..Opts::default()
     });
     let rec = d.dir.path().join("storm.csv");
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.ok(&["ref", "20V"]);
     d.run_ticks(3_000);
     // Control, bumpless from 20 V: the controller holds the present estimate.
@@ -252,13 +257,22 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     let st = d.wait_status("the overrun fault", |s| state(s) == "fault");
     let reason = st["loop_state"]["reason"].as_str().unwrap_or("");
     assert!(
-        reason.contains("20 consecutive overruns (limit 20): outputs ramped to 0 V"),
+        reason.contains(&format!(
+            "{LIMIT} consecutive overruns (limit {LIMIT}): outputs ramped to 0 V"
+        )),
         "{st}"
     );
     assert_eq!(st["compute_delay_us"], 80, "{st}");
+    // Issue 13, defect 8: the overrun-storm fault wrote nothing to the log.
+    d.wait_status("the fault in the log", |_| {
+        d.log().contains(&format!(
+            "ERROR selfsensed: FAULT: {LIMIT} consecutive overruns (limit {LIMIT})"
+        ))
+    });
     let text = d.ok(&["status"]);
     assert!(
-        text.contains("FAULT: 20 consecutive overruns") && text.contains("DEBUG: compute delay"),
+        text.contains(&format!("FAULT: {LIMIT} consecutive overruns"))
+            && text.contains("DEBUG: compute delay"),
         "{text}"
     );
     // The ramp to 0 V goes on while every tick still overruns.
@@ -269,10 +283,13 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     });
     let t = &st["timing"];
     assert!(
-        t["overruns"].as_u64().unwrap() >= overruns_before + 20,
+        t["overruns"].as_u64().unwrap() >= overruns_before + LIMIT,
         "{t}"
     );
-    assert!(t["max_consecutive_overruns"].as_u64().unwrap() >= 20, "{t}");
+    assert!(
+        t["max_consecutive_overruns"].as_u64().unwrap() >= LIMIT,
+        "{t}"
+    );
     assert!(t["skipped_periods"].as_u64().unwrap() > 0, "{t}");
     // The delay ends; clear-fault leaves the channel off at 0 V.
     d.ok(&["debug", "delay", "0"]);
@@ -288,15 +305,15 @@ fn overrun_storm_faults_and_ramps_to_zero() {
         .iter()
         .position(|f| f.mode == Mode::Fault)
         .expect("no fault row");
-    // The fault row ends a run of exactly 20 rows flagged OVERRUN (itself included), the
+    // The fault row ends a run of exactly LIMIT rows flagged OVERRUN (itself included), the
     // earlier ones still in control.
     let run = frames[..=i_fault]
         .iter()
         .rev()
         .take_while(|f| f.events & events::OVERRUN != 0)
         .count();
-    assert_eq!(run, 20, "overrun rows ending at the fault row");
-    assert!(frames[i_fault - 19..i_fault]
+    assert_eq!(run as u64, LIMIT, "overrun rows ending at the fault row");
+    assert!(frames[i_fault + 1 - LIMIT as usize..i_fault]
         .iter()
         .all(|f| f.mode == Mode::Control));
     // In fault: U falls by one ramp step per row at most, monotonically, to 0 V. (A row's
@@ -335,21 +352,92 @@ fn overrun_storm_faults_and_ramps_to_zero() {
     assert!(last.u_v.abs() < 1e-9, "last U {} V", last.u_v);
 }
 
+/// Issue 13, defect 3: SIGSTOP for 2 s counted as one overrun with 40,000 skipped periods
+/// and no event. Now the gap is a stall: event `STALL` on the row that ends it, its duration
+/// in `status`, the log and the recording's `.timing.json`, and past `daemon.stall_limit_ms`
+/// (500 ms here) a fault that ramps the 25 V to 0 V, logged at error level.
+#[test]
+fn sigstop_for_2_s_is_a_stall_event_logged_recorded_and_a_fault_past_the_bound() {
+    use nix::sys::signal::Signal;
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        stall_limit_ms: 500.0,
+        ..Opts::default()
+    });
+    let rec = d.dir.path().join("stall.csv");
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    d.ok(&["ref", "25V"]);
+    d.run_ticks(4_000);
+    d.signal(Signal::SIGSTOP);
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    d.signal(Signal::SIGCONT);
+    let st = d.wait_status("the stall fault", |s| state(s) == "fault");
+    let reason = st["loop_state"]["reason"].as_str().unwrap_or("");
+    assert!(
+        reason.contains("the loop stalled for 2.") && reason.contains("stall_limit_ms = 500"),
+        "{st}"
+    );
+    let t = &st["timing"];
+    assert!(t["stalls"].as_u64().unwrap() >= 1, "{t}");
+    assert!(
+        t["longest_stall_ns"].as_u64().unwrap() >= 1_900_000_000,
+        "{t}"
+    );
+    let text = d.ok(&["status"]);
+    assert!(text.contains("STALLS: "), "{text}");
+    d.wait_status("0 V", |s| {
+        s["channels"][0]["u_v"]
+            .as_f64()
+            .is_some_and(|u| u.abs() < 1e-9)
+    });
+    // The main thread logs what it sees at its next poll (0.1 s).
+    d.wait_status("the stall and the fault in the log", |_| {
+        let log = d.log();
+        log.contains("WARN selfsensed: the loop stalled: no tick for 2.")
+            && log.contains("ERROR selfsensed: FAULT: the loop stalled for 2.")
+    });
+    let frames = stop_and_read(&mut d, &rec);
+    assert_ticks_accounted(&frames, 1);
+    // The row after the gap faults and carries STALL (a loaded machine may have shown short
+    // stalls before: those have no fault).
+    let i = frames
+        .iter()
+        .position(|f| f.mode == Mode::Fault)
+        .expect("no fault row");
+    assert!(
+        frames[i].events & events::STALL != 0,
+        "the fault row has no STALL"
+    );
+    assert!((frames[i - 1].u_v - 25.0).abs() < 0.5, "U before the stall");
+    let zero = frames[i..]
+        .iter()
+        .position(|f| f.u_v.abs() < 1e-9)
+        .expect("0 V after the stall");
+    assert!(zero <= 260, "25 V took {zero} rows to 0 V");
+    let timing: selfsense_proto::status::LoopTiming = serde_json::from_str(
+        &std::fs::read_to_string(d.dir.path().join("stall.timing.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(timing.stalls >= 1 && timing.longest_stall_ns >= 1_900_000_000);
+}
+
 /// R17, G7: the logger sleeps 200 ms after every batch with a 1024-frame ring (51 ms of
 /// ticks): the loop runs on without waiting, the ring overflows, and every lost frame is
 /// counted where it was lost (the `dropped` column), in the sidecar and in `status`.
 #[test]
 fn stalled_logger_drops_frames_and_counts_every_one() {
     let _machine = serial();
+    // No overrun limit: this test is not about overruns, and a loaded machine must not
+    // fault it (issue 13, defect 9: it failed in 2 of 4 full runs with 20 overruns in a row).
     let mut d = debug_daemon(Opts {
-        overrun_limit: 20,
+        overrun_limit: 0,
         ring_frames: 1024,
         ..Opts::default()
     });
     let rec = d.dir.path().join("stall.csv");
     d.ok(&["ref", "10V"]);
     d.run_ticks(2_000);
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     d.run_ticks(2_000);
     let dropped0 = d.status()["telemetry_dropped"].as_u64().unwrap();
     let out = d.ok(&["debug", "logger-stall", "200ms"]);
@@ -364,8 +452,10 @@ fn stalled_logger_drops_frames_and_counts_every_one() {
     let st = d.wait_status("the logger to catch up", |s| {
         s["logger_stall_ms"] == 0 && s["telemetry_dropped"].as_u64().unwrap() > dropped0
     });
+    // A loaded machine slows the loop (skipped periods), so the logger's 200 ms naps cover
+    // fewer ticks: the counts are bounded loosely, the accounting exactly (below).
     let dropped = st["telemetry_dropped"].as_u64().unwrap() - dropped0;
-    assert!(dropped > 10_000, "only {dropped} frames dropped");
+    assert!(dropped > 2_000, "only {dropped} frames dropped");
     d.run_ticks(2_000);
     let st = d.status();
     assert_eq!(state(&st), "active", "{st}");
@@ -381,10 +471,15 @@ fn stalled_logger_drops_frames_and_counts_every_one() {
     let gaps = frames.iter().filter(|f| f.dropped > 0).count();
     assert!(gaps >= 3, "{gaps} gaps");
     let ticks = frames.last().unwrap().tick - frames[0].tick + 1;
+    // During the stall (the 20 000 ticks from t0) thousands of frames did not get through;
+    // the ticks before and after it are all recorded, however long a loaded machine takes.
+    let stalled = frames
+        .iter()
+        .filter(|f| f.tick >= t0 && f.tick < t0 + 20_000)
+        .count();
     assert!(
-        (frames.len() as u64) < ticks / 2,
-        "{} rows for {ticks} ticks",
-        frames.len()
+        stalled < 18_000,
+        "{stalled} rows for the 20000 ticks of the stall"
     );
     // The loop never waited for the logger: no fault, the voltage held throughout.
     assert!(frames
@@ -412,7 +507,7 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     let rec = dir.join("full.csv");
     d.ok(&["ref", "12V"]);
     d.run_ticks(1_000);
-    d.ok(&["record", "start", rec.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
     let st = d.wait_status("the recording error", |s| s["recording_error"].is_string());
     let e = st["recording_error"].as_str().unwrap().to_string();
     assert!(
@@ -450,8 +545,16 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     for (i, l) in lines[..whole].iter().enumerate() {
         assert_eq!(l.split(',').count(), header, "line {} is cut: {l}", i + 1);
     }
+    // At most the cut line, and the reader's summary saying so: no other anomaly.
     let (frames, warnings) = read_recording(&rec);
-    assert!(warnings.len() <= 1, "{warnings:?}");
+    assert!(
+        warnings.len() <= 2
+            && warnings
+                .iter()
+                .all(|w| w.contains(selfsense_record::TRUNCATED_WARNING)
+                    || w.ends_with("ANOMALIES: 1 cut line(s) skipped")),
+        "{warnings:?}"
+    );
     assert_eq!(frames.len(), whole - 1);
     assert!(frames.len() > 500, "{} rows", frames.len());
     assert_ticks_accounted(&frames, 1);
@@ -461,6 +564,17 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     // else the start one stays; either way it does not claim a complete recording.
     let meta = selfsense_record::RecordingMeta::read(&dir.join("full.meta.json")).unwrap();
     assert!(!meta.complete, "{meta:?}");
+    // Issue 13, defect 7: a full disk left a 0-byte timing.json and a .meta.json.tmp.
+    // Nothing is left half-written: no temporary file, no empty file of the set.
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let entry = entry.unwrap();
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !name.starts_with("full.") {
+            continue;
+        }
+        assert!(!name.ends_with(".tmp"), "{name} left behind");
+        assert!(entry.metadata().unwrap().len() > 0, "{name} is empty");
+    }
     if meta.error.is_some() {
         assert_eq!(meta.frames, frames.len() as u64, "{meta:?}");
         assert!(meta.writer_dropped_frames > 0, "{meta:?}");
@@ -474,7 +588,7 @@ fn full_disk_case(d: &Daemon, dir: &Path, cause: &str, free: impl FnOnce()) {
     // Room again: a new recording starts (the error is cleared) and closes complete.
     free();
     let rec2 = dir.join("again.csv");
-    d.ok(&["record", "start", rec2.to_str().unwrap()]);
+    d.ok(&["record", "start", &d.rec_name(&rec2)]);
     let st = d.status();
     assert!(st["recording_error"].is_null(), "{st}");
     d.run_ticks(2_000);

@@ -13,7 +13,8 @@
 //!   is allowed.
 //! - [`response`], [`status`]: results, errors and the status payload.
 //! - [`reader`]: a line reader with a length limit ([`MAX_LINE_BYTES`]) for untrusted peers.
-//! - [`table`]: reference tables from a file, parsed off the RT thread.
+//! - [`table`]: reference tables (the file format the CLI reads, the inline table it sends).
+//! - [`strict`]: the JSON parser of every message: an object that repeats a key is refused.
 //!
 //! There is no request that changes a limit: the hard voltage limit is set by the config file
 //! alone.
@@ -33,6 +34,7 @@ pub mod reader;
 pub mod request;
 pub mod response;
 pub mod status;
+pub mod strict;
 pub mod table;
 pub mod units;
 
@@ -47,6 +49,8 @@ pub const DEFAULT_SOCKET: &str = "/run/selfsense/selfsensed.sock";
 /// The protocol version this crate speaks, sent as `"v"` in every message.
 pub const PROTOCOL_VERSION: u32 = 1;
 
-/// The longest line accepted from a peer, bytes (64 KiB). A longer line is answered with
-/// `line-too-long` and the connection is closed.
-pub const MAX_LINE_BYTES: usize = 64 * 1024;
+/// The longest line accepted from a peer, bytes (1 MiB: room for an inline reference table
+/// of [`table::MAX_INLINE_TABLE_POINTS`] points). A longer line is answered with
+/// `line-too-long` and the connection is closed. A daemon holds at most this (and its parse)
+/// per client: `max_clients` times it bounds what requests can make it allocate.
+pub const MAX_LINE_BYTES: usize = 1 << 20;

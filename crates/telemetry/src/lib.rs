@@ -153,6 +153,10 @@ pub mod events {
     /// against U in contact, y_hat farther from the model's free displacement than the
     /// maximum force explains, or |F_hat| past a plausible force); the channel faults.
     pub const RUNAWAY_GUARD: u32 = 1 << 16;
+    /// The loop stalled just before this tick: the gap since the previous tick's wake-up
+    /// exceeded the daemon's `stall_event_ms` (the thread was stopped, SIGSTOP, or starved
+    /// of CPU); the gap is in the loop's timing (`status`, the recording's `.timing.json`).
+    pub const STALL: u32 = 1 << 17;
 
     /// Every bit with its name, as recordings' sidecars carry them (`events` of
     /// `.meta.json`) for readers in other languages: one table, here.
@@ -174,6 +178,7 @@ pub mod events {
         ("uo_stuck", UO_STUCK),
         ("bridging_timeout", BRIDGING_TIMEOUT),
         ("runaway_guard", RUNAWAY_GUARD),
+        ("stall", STALL),
     ];
 }
 

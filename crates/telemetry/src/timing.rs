@@ -46,6 +46,23 @@ pub struct LoopTiming {
     pub consecutive_overruns: u64,
     /// The longest run of consecutive overruns seen.
     pub max_consecutive_overruns: u64,
+    /// A gap between two wake-ups of the loop longer than this is a stall, ns (0: not
+    /// counted).
+    #[serde(default)]
+    pub stall_threshold_ns: u64,
+    /// Stalls: gaps between two wake-ups longer than `stall_threshold_ns` (the thread was
+    /// stopped, SIGSTOP, or starved of CPU).
+    #[serde(default)]
+    pub stalls: u64,
+    /// The longest stall's gap, ns.
+    #[serde(default)]
+    pub longest_stall_ns: u64,
+    /// The last stall's gap, ns.
+    #[serde(default)]
+    pub last_stall_ns: u64,
+    /// The tick that ended the last stall.
+    #[serde(default)]
+    pub last_stall_tick: u64,
     /// Wake-up lateness: actual wake time minus deadline.
     pub wake_lateness: LatencySummary,
     /// Compute time of a tick: end of the tick minus wake time.
@@ -90,21 +107,35 @@ impl fmt::Display for LatencySummary {
 }
 
 impl fmt::Display for LoopTiming {
-    /// Three lines: counts, then the wake-up lateness and the compute time.
+    /// Three lines (four with stalls): counts, the stalls if any, then the wake-up lateness
+    /// and the compute time.
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         write!(
             f,
-            "loop: {} ticks, period {} us, {} overruns, {} periods skipped, {} in a row now (max {})\n  {:<17} {}\n  {:<17} {}",
+            "loop: {} ticks, period {} us, {} overruns, {} periods skipped, {} in a row now (max {})",
             self.ticks,
             self.period_ns as f64 / 1000.0,
             self.overruns,
             self.skipped_periods,
             self.consecutive_overruns,
             self.max_consecutive_overruns,
-            "wake-up lateness",
-            self.wake_lateness,
-            "tick compute",
-            self.compute
+        )?;
+        if self.stalls > 0 {
+            write!(
+                f,
+                "\nSTALLS: {} (no tick for more than {} ms), the longest {:.3} s, the last {:.3} s \
+                 up to tick {}",
+                self.stalls,
+                self.stall_threshold_ns as f64 * 1e-6,
+                self.longest_stall_ns as f64 * 1e-9,
+                self.last_stall_ns as f64 * 1e-9,
+                self.last_stall_tick
+            )?;
+        }
+        write!(
+            f,
+            "\n  {:<17} {}\n  {:<17} {}",
+            "wake-up lateness", self.wake_lateness, "tick compute", self.compute
         )
     }
 }
@@ -141,5 +172,19 @@ mod tests {
             "{text}"
         );
         assert_eq!(text.lines().count(), 3);
+        let stalled = LoopTiming {
+            stalls: 1,
+            stall_threshold_ns: 10_000_000,
+            longest_stall_ns: 2_000_000_000,
+            last_stall_ns: 2_000_000_000,
+            last_stall_tick: 9,
+            ..t
+        };
+        let text = stalled.to_string();
+        assert!(
+            text.contains("STALLS: 1 (no tick for more than 10 ms), the longest 2.000 s"),
+            "{text}"
+        );
+        assert_eq!(text.lines().count(), 4);
     }
 }
