@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import shutil
 from pathlib import Path
 
 import matplotlib
@@ -28,18 +29,22 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def run(client: selfsense.Client, steps: list[str], dwell_s: float, out: Path) -> Path:
-    """Runs the series in control while recording; returns the recording's CSV."""
+    """Runs the series in control while recording (in the daemon's recording directory,
+    under a time-stamped name: the daemon never overwrites a recording), copies the
+    recording and its sidecar to ``out``; returns the copy's CSV."""
     rate = client.status().sample_rate_hz
-    for old in ("csv", "meta.json", "timing.json"):  # the daemon never overwrites a recording
-        (out / f"step-series.{old}").unlink(missing_ok=True)
     client.mode("control")
-    with client.recording(out / "step-series.csv") as info:
+    with client.recording() as info:
         client.wait_ticks(int(0.05 * rate))  # a little of the start
         for target in steps:
             client.ref(selfsense.Step(target))
             client.wait_ticks(int(dwell_s * rate))  # loop time: a loaded machine waits longer
     client.mode("observe")
-    return Path(info.path)
+    src = Path(info.path)
+    csv = out / "step-series.csv"
+    shutil.copyfile(src, csv)
+    shutil.copyfile(src.with_name(src.stem + ".meta.json"), out / "step-series.meta.json")
+    return csv
 
 
 def plot(rec: selfsense.Recording, png: Path) -> None:

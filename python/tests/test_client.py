@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import selfsense
-from selfsense import DaemonError, Ramp, Sine, Step, load_recording, metres, volts
+from selfsense import DaemonError, Ramp, Sine, Step, Table, load_recording, metres, volts
 
 from .conftest import IDLE_TIMEOUT_S
 
@@ -123,13 +123,17 @@ def test_watch_delivers_frames_at_the_rate(client: selfsense.Client) -> None:
 
 def test_recording_then_load(client: selfsense.Client, daemon: selfsense.SimDaemon) -> None:
     path = daemon.dir / "steps.csv"
-    with client.recording(path) as info:
+    with client.recording("steps") as info:
         assert client.status().recording == info
         client.mode("control")
         client.contact_mode("free")
         client.ref(Step("3um"))
         client.wait_ticks(6_000)
     assert info.path == str(path) and info.format == "csv"
+    # A table travels inline and the loop follows it.
+    client.ref(Table("displacement", [0.0, 0.05, 0.1], [3e-6, 4e-6, 4e-6]))
+    client.wait_ticks(4_000)
+    assert client.status().channels[0].y_ref_m == pytest.approx(4e-6)
     assert client.status().recording is None
     rec = load_recording(info.path)
     df = rec.data
@@ -154,7 +158,7 @@ def test_hdf5_recording_loads_like_the_csv(
     pytest.importorskip("h5py")
     path = daemon.dir / "both.csv"
     try:
-        client.record_start(path, format="hdf5")
+        client.record_start("both", format="hdf5")
     except DaemonError as e:
         assert e.code == "not-permitted"
         pytest.skip(f"this selfsensed has no HDF5: {e.message[:60]}...")

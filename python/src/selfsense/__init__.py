@@ -22,7 +22,7 @@ Example::
     selfsense.load_recording(rec.path).data[["t_s", "y_ref_m", "y_hat_m"]]
 """
 
-from .client import DEFAULT_SOCKET, Client, DaemonError, Ramp, Sine, Step, Watch
+from .client import DEFAULT_SOCKET, Client, DaemonError, Ramp, Sine, Step, Table, Watch
 from .payloads import (
     CalibrationParameter,
     CalibrationState,
@@ -88,6 +88,7 @@ __all__ = [
     "RecordingInfo",
     "SimDaemon",
     "Sine",
+    "Table",
     "Status",
     "Step",
     "UnitError",

@@ -155,6 +155,26 @@ class Sine:
         )
 
 
+@dataclass(frozen=True)
+class Table:
+    """A reference table, interpolated linearly: ``times_s`` (from 0, increasing) and
+    ``values`` in SI units of ``signal`` (``"displacement"``, m, for control; ``"voltage"``, V,
+    for observe mode). Sent inline (at most 20 000 points): the daemon opens no file."""
+
+    signal: Literal["displacement", "voltage"]
+    times_s: list[float]
+    values: list[float]
+
+    def wire(self) -> dict[str, Any]:
+        """The ``ref`` object of the request."""
+        return {
+            "waveform": "table",
+            "signal": self.signal,
+            "t_s": [float(t) for t in self.times_s],
+            "values": [float(v) for v in self.values],
+        }
+
+
 def _opt(value: Value | None, field: str, dim: Dimension | None) -> str | None:
     return None if value is None else units.to_wire(value, field, dim)
 
@@ -309,25 +329,29 @@ class Client(Closing):
         ``off`` (0 V); bumpless. ``fault`` :class:`DaemonError` while faulted."""
         self.request("mode", mode=mode, channel=channel)
 
-    def ref(self, reference: Value | Step | Ramp | Sine, channel: int | None = None) -> None:
+    def ref(
+        self, reference: Value | Step | Ramp | Sine | Table, channel: int | None = None
+    ) -> None:
         """Set a reference: a level held from now on (``"5um"`` the control reference,
         ``"20V"`` the voltage of observe mode, or a :class:`~selfsense.units.Quantity`), or a
-        :class:`Step`, :class:`Ramp` or :class:`Sine`. Range-checked against the channel's
-        limits (``not-permitted``)."""
-        if isinstance(reference, (Step, Ramp, Sine)):
+        :class:`Step`, :class:`Ramp`, :class:`Sine` or :class:`Table`. Range-checked against
+        the channel's limits (``not-permitted``)."""
+        if isinstance(reference, (Step, Ramp, Sine, Table)):
             wire: str | dict[str, Any] = reference.wire()
         else:
             wire = units.to_wire(reference, "reference")
         self.request("ref", ref=wire, channel=channel)
 
     def record_start(
-        self, path: str | os.PathLike[str] | None = None, format: Literal["csv", "hdf5"] = "csv"
+        self, name: str | os.PathLike[str] | None = None, format: Literal["csv", "hdf5"] = "csv"
     ) -> RecordingInfo:
-        """Start recording to ``path`` (``x.csv``, ``x`` -> ``x.csv``, or a directory for a
-        time-stamped name; made absolute here), or to the daemon's ``recording_dir``.
-        ``hdf5`` writes ``x.h5`` beside the CSV (a daemon built with feature hdf5)."""
-        p = None if path is None else os.path.abspath(os.fspath(path))
-        return build(RecordingInfo, self.request("record-start", path=p, format=format))
+        """Start recording as ``name`` under the daemon's ``recording_dir`` (``run1`` or
+        ``session/run1``: relative, the daemon refuses absolute paths and ``..``; ``x`` and
+        ``x.csv`` both write ``x.csv``; ``None``: a time-stamped name). The answer's
+        ``path`` is where it goes. ``hdf5`` writes ``x.h5`` beside the CSV (a daemon built
+        with feature hdf5)."""
+        n = None if name is None else os.fspath(name)
+        return build(RecordingInfo, self.request("record-start", path=n, format=format))
 
     def record_stop(self) -> RecordingInfo:
         """Stop recording; the closed CSV (its sidecar is complete once this returns)."""
@@ -335,11 +359,12 @@ class Client(Closing):
 
     @contextlib.contextmanager
     def recording(
-        self, path: str | os.PathLike[str] | None = None, format: Literal["csv", "hdf5"] = "csv"
+        self, name: str | os.PathLike[str] | None = None, format: Literal["csv", "hdf5"] = "csv"
     ) -> Iterator[RecordingInfo]:
-        """``with c.recording("run.csv") as rec:`` records the block; stopped on the way out,
-        also after an exception. Yields the started recording's :class:`RecordingInfo`."""
-        info = self.record_start(path, format)
+        """``with c.recording("run1") as rec:`` records the block (see :meth:`record_start`);
+        stopped on the way out, also after an exception. Yields the started recording's
+        :class:`RecordingInfo`."""
+        info = self.record_start(name, format)
         try:
             yield info
         finally:
