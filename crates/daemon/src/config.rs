@@ -13,6 +13,8 @@
 //! stall_event_ms = 10.0                       # a gap between two ticks beyond this: event STALL
 //! stall_limit_ms = 100.0                      # ... beyond this: fault (0: never)
 //! recording_dir = "/var/lib/selfsense/recordings"
+//! calibration_state = "/var/lib/selfsense/calibration.toml"  # optional: keep what the
+//!                                             # self-calibration learnt across restarts
 //!
 //! [backend]
 //! kind = "sim"                                # or "comedi"
@@ -155,6 +157,11 @@ pub struct RawDaemon {
     /// Where `record start` without a path writes.
     #[serde(default = "default_recording_dir")]
     pub recording_dir: PathBuf,
+    /// Keep the free-motion self-calibration's corrections across restarts in this file
+    /// (written at each clean stop, read at start; absent: not kept). Relative to the
+    /// config file.
+    #[serde(default)]
+    pub calibration_state: Option<PathBuf>,
     /// Clients served at once; more are refused with an error.
     #[serde(default = "default_max_clients")]
     pub max_clients: usize,
@@ -193,6 +200,7 @@ impl Default for RawDaemon {
             stall_limit_ms: default_stall_limit_ms(),
             sample_rate_hz: None,
             recording_dir: default_recording_dir(),
+            calibration_state: None,
             max_clients: default_max_clients(),
             client_idle_timeout_s: default_idle(),
             leave_control: default_leave(),
@@ -302,6 +310,8 @@ pub struct DaemonPlan {
     pub stall_limit_ns: u64,
     /// Where pathless recordings go.
     pub recording_dir: PathBuf,
+    /// Where the self-calibration's corrections are kept across restarts (None: not kept).
+    pub calibration_state: Option<PathBuf>,
     /// Clients at once.
     pub max_clients: usize,
     /// Idle client timeout.
@@ -601,6 +611,13 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         stall_event_ns: (d.stall_event_ms * 1e6).round() as u64,
         stall_limit_ns: (d.stall_limit_ms * 1e6).round() as u64,
         recording_dir: d.recording_dir.clone(),
+        calibration_state: d.calibration_state.as_ref().map(|p| {
+            if p.is_absolute() {
+                p.clone()
+            } else {
+                path.parent().unwrap_or(Path::new(".")).join(p)
+            }
+        }),
         max_clients: d.max_clients,
         client_idle_timeout: Duration::from_secs_f64(d.client_idle_timeout_s),
         engine,

@@ -226,6 +226,11 @@ pub fn run(args: Args) -> ExitCode {
     if let Some(d) = &args.recording_dir {
         plan.recording_dir = d.clone();
     }
+    if let Some(p) = plan.calibration_state.clone() {
+        for line in calstate::restore(&p, &mut plan.channels) {
+            say(line);
+        }
+    }
     say(format!(
         "config {}: {} channel(s) at {} Hz, backend {}, start mode {}, socket {}",
         plan.path.display(),
@@ -607,6 +612,32 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
     }
     let final_timing = handle.timing();
     let exit = handle.stop();
+    // What the self-calibration learnt, kept for the next start after a clean stop only (a
+    // fault may come from a model the calibration learnt wrong).
+    if let (Some(p), Some((LoopExit::Stopped | LoopExit::StopRequested, task))) =
+        (&plan.calibration_state, &exit)
+    {
+        let e = task.engine();
+        if e.fault_reason().is_none() && !rt_shared.output_lost() {
+            let states: Vec<_> = (0..e.channels())
+                .map(|i| {
+                    e.observer(i)
+                        .and_then(|o| o.calibration())
+                        .map(|c| c.state())
+                })
+                .collect();
+            match calstate::save(p, &states) {
+                Ok(n) => say(format!(
+                    "calibration state of {n} channel(s) saved to {}",
+                    p.display()
+                )),
+                Err(e) => say(format!(
+                    "ERROR: cannot save the calibration state to {}: {e}",
+                    p.display()
+                )),
+            }
+        }
+    }
     ctx.stopping.store(true, Ordering::Release);
     let _ = logger_tx.send(LoggerMsg::Finish);
     drop(logger_tx);

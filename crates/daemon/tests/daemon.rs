@@ -976,3 +976,55 @@ fn calibration_learns_in_declared_free_motion_and_is_shown_disabled_reset_and_sa
     d.ok(&["shutdown"]);
     assert!(d.wait_exit().success());
 }
+
+/// `daemon.calibration_state`: what the self-calibration learnt is saved at a clean stop and
+/// restored at the next start (the corrections exactly; learning resumes from them).
+#[test]
+fn calibration_state_is_kept_across_a_restart_when_configured() {
+    let _machine = serial();
+    let keep = tempfile::tempdir().unwrap();
+    let state = keep.path().join("calibration.toml");
+    let opts = || Opts {
+        daemon: format!("calibration_state = {state:?}"),
+        ..Opts::default()
+    };
+    let values = |d: &Daemon| -> Vec<f64> {
+        let out = d.ok(&["calibration", "show", "--json"]);
+        let v: serde_json::Value = serde_json::from_str(&out).expect("json");
+        v["channels"][0]["parameters"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["value"].as_f64().unwrap())
+            .collect()
+    };
+    let mut d = Daemon::start(opts());
+    assert!(d.log().contains("none yet"), "{}", d.log());
+    d.ok(&["contact-mode", "free"]);
+    for v in ["20V", "5V", "15V"] {
+        d.ok(&["ref", v]);
+        d.run_ticks(4_000);
+    }
+    d.ok(&["calibration", "disable"]);
+    d.run_ticks(4_000);
+    let learnt = values(&d);
+    assert!(learnt.iter().any(|v| *v != 0.0), "{learnt:?}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+    assert!(
+        d.log().contains("calibration state of 1 channel(s) saved"),
+        "{}",
+        d.log()
+    );
+    let text = std::fs::read_to_string(&state).unwrap();
+    assert!(
+        text.contains("[[channel]]") && text.contains("leakage"),
+        "{text}"
+    );
+
+    let mut d = Daemon::start(opts());
+    assert!(d.log().contains("channel 0 restored ("), "{}", d.log());
+    assert_eq!(values(&d), learnt);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
