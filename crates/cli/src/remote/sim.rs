@@ -9,7 +9,7 @@ use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::Command;
 use serde_json::{json, Map, Value};
 
-use super::args::FaultArgs;
+use super::commands::FaultArgs;
 
 /// The `sim-fault` request of `sim fault ...`: the fault table in the config's form.
 pub fn fault_command(a: &FaultArgs) -> Result<Command> {
