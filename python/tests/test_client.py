@@ -48,6 +48,11 @@ def test_status_round_trip(client: selfsense.Client, capsys: pytest.CaptureFixtu
     assert median < 1.0  # sanity only: a second per status would be broken
 
 
+def test_version(client: selfsense.Client) -> None:
+    v = client.version()
+    assert v["protocol"] == 1 and v["backend"] == "sim" and v["daemon"].count(".") == 2
+
+
 def test_step_in_control_moves_y_hat_to_the_reference(client: selfsense.Client) -> None:
     client.mode("control")
     client.contact_mode("free")

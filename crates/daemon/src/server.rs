@@ -649,6 +649,11 @@ impl ServerCtx {
                 self.send(RtCommand::Engine(EngineCommand::ClearFault))?;
                 Ok(Payload::Ack)
             }
+            Command::Version => Ok(Payload::Version {
+                daemon: env!("CARGO_PKG_VERSION").to_string(),
+                protocol: selfsense_proto::PROTOCOL_VERSION,
+                backend: self.backend.to_string(),
+            }),
             Command::LatencyHistograms => {
                 let t = self.stats.snapshot();
                 Ok(Payload::LatencyHistograms(LatencyHistograms {

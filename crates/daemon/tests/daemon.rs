@@ -56,6 +56,14 @@ fn scenario_observe_control_steps_contact_record_shutdown() {
     d.run_ticks(4_000);
     d.ok(&["mode", "observe"]);
     d.run_ticks(4_000);
+    let version = d.ok(&["version"]);
+    assert!(
+        version.contains(&format!(
+            "selfsensed {} (protocol 1, backend sim)",
+            env!("CARGO_PKG_VERSION")
+        )),
+        "{version}"
+    );
     let status = d.ok(&["status"]);
     assert!(
         status.contains("observe") && status.contains("scenario.csv"),

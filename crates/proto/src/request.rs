@@ -72,6 +72,13 @@ pub static SPECS: &[CommandSpec] = &[
         decode: |_| Ok(Command::Status),
     },
     CommandSpec {
+        name: "version",
+        fields: &[],
+        extension: false,
+        help: "the daemon's version, the protocol version and the backend",
+        decode: |_| Ok(Command::Version),
+    },
+    CommandSpec {
         name: "mode",
         fields: &["mode", "channel"],
         extension: false,
@@ -698,6 +705,8 @@ pub struct Reference {
 pub enum Command {
     /// Report the status.
     Status,
+    /// Report the daemon's and the protocol's versions.
+    Version,
     /// Set the mode of a channel (all when `channel` is `None`).
     Mode {
         /// The new mode.
@@ -788,6 +797,7 @@ impl Command {
     pub fn name(&self) -> &'static str {
         match self {
             Command::Status => "status",
+            Command::Version => "version",
             Command::Mode { .. } => "mode",
             Command::Ref(_) => "ref",
             Command::RecordStart { .. } => "record-start",
@@ -942,6 +952,7 @@ impl Request {
         };
         match &self.command {
             Command::Status
+            | Command::Version
             | Command::RecordStop
             | Command::Shutdown
             | Command::ClearFault

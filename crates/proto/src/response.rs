@@ -38,6 +38,15 @@ pub enum Payload {
     LatencyHistograms(LatencyHistograms),
     /// Answer to `calibration show`.
     Calibration(CalibrationReport),
+    /// Answer to `version`.
+    Version {
+        /// The daemon's version (its package version).
+        daemon: String,
+        /// The protocol version it speaks.
+        protocol: u32,
+        /// Its backend (`sim`, `comedi`).
+        backend: String,
+    },
 }
 
 /// One line from the daemon.

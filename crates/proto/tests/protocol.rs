@@ -375,7 +375,7 @@ fn the_errors_a_user_meets_say_exactly_what_is_wrong() {
         (
             r#"{"v":1,"cmd":"stat"}"#,
             ErrorCode::UnknownCommand,
-            "unknown command 'stat': commands are status, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, shutdown",
+            "unknown command 'stat': commands are status, version, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, shutdown",
         ),
         (
             r#"{"v":2,"cmd":"status"}"#,
@@ -692,6 +692,7 @@ fn arb_command() -> impl Strategy<Value = Command> {
     let channel = proptest::option::of(any::<u8>());
     prop_oneof![
         Just(Command::Status),
+        Just(Command::Version),
         (
             prop_oneof![Just(Mode::Observe), Just(Mode::Control), Just(Mode::Off)],
             channel.clone()

@@ -374,6 +374,12 @@ class Client(Closing):
         """Discharge the charge amplifier's feedback capacitor (the observer bridges it)."""
         self.request("reset-charge-amp", channel=channel)
 
+    def version(self) -> dict[str, Any]:
+        """The daemon's version, the protocol version it speaks and its backend:
+        ``{"daemon": "0.1.0", "protocol": 1, "backend": "sim"}``."""
+        reply = self.request("version")
+        return {k: reply[k] for k in ("daemon", "protocol", "backend")}
+
     def limits(self, channel: int | None = None) -> Limits:
         """The channel's limits (channel 0 when ``None``), from its model file."""
         return build(Limits, self.request("limits", channel=channel))

@@ -212,6 +212,11 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
+    /// The versions of this CLI and of the daemon it talks to (and the protocol, the backend).
+    Version {
+        #[command(flatten)]
+        conn: Conn,
+    },
     /// The loop's latency statistics (wake-up lateness, compute time, overruns).
     Stats {
         /// Print the raw histograms instead (JSON: every non-empty bucket as [lowest ns,
@@ -338,6 +343,19 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             p @ Payload::Status(_) if json => println!("{}", serde_json::to_string_pretty(&p)?),
             Payload::Status(s) => print!("{}", status_text(&s)),
             other => return Err(unexpected("status", other)),
+        },
+        DaemonCmd::Version { conn } => match conn.request(Command::Version)? {
+            Payload::Version {
+                daemon,
+                protocol,
+                backend,
+            } => println!(
+                "selfsense {} (protocol {}), selfsensed {daemon} (protocol {protocol}, backend \
+                 {backend})",
+                env!("CARGO_PKG_VERSION"),
+                selfsense_proto::PROTOCOL_VERSION
+            ),
+            other => return Err(unexpected("version", other)),
         },
         DaemonCmd::Stats {
             histograms: true,
