@@ -192,24 +192,9 @@ fn run(cli: Cli) -> Result<()> {
     }
 }
 
-/// Every warning of the libraries (a cut line in a recording, an anomaly a reader found)
-/// goes to stderr: `warn` and above by default, `$SELFSENSE_LOG` (or `$RUST_LOG`) as an
-/// env-filter otherwise.
-fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("SELFSENSE_LOG")
-        .or_else(|_| tracing_subscriber::EnvFilter::try_from_default_env())
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .without_time()
-        .with_target(false)
-        .with_ansi(false)
-        .try_init();
-}
-
 fn main() -> ExitCode {
-    init_logging();
+    // Every warning of the libraries (a cut line, a reader's anomaly) reaches stderr.
+    selfsense_manual::init_logging("warn");
     let cli = match selfsense_manual::parse::<Cli>() {
         Ok(cli) => cli,
         Err(code) => return code,

@@ -149,21 +149,9 @@ pub struct Args {
     pub completions: Option<Shell>,
 }
 
-/// Installs the log subscriber: every `tracing` event of the daemon and its libraries
-/// (faults at `error`, stalls and recorder problems at `warn`) goes to stderr, the daemon's
-/// log (journald under systemd). `info` and above by default; `$SELFSENSE_LOG` (or
-/// `$RUST_LOG`) is an env-filter.
+/// Installs the daemon's log subscriber (`info` and up by default; `$SELFSENSE_LOG`).
 pub fn init_logging() {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("SELFSENSE_LOG")
-        .or_else(|_| tracing_subscriber::EnvFilter::try_from_default_env())
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .without_time()
-        .with_target(false)
-        .with_ansi(false)
-        .try_init();
+    selfsense_manual::init_logging("info");
 }
 
 fn say(msg: impl AsRef<str>) {

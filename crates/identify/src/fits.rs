@@ -284,18 +284,17 @@ fn demean(
     center(target);
 }
 
-/// The creep of a long-step record: `z = Gamma(U) + sum_j g_j / (tau_j s + 1) U`, with Gamma
-/// constant (one free level) on every interval where U is constant; the first `settle_s`
-/// after each change of U are left out (the charge amplifier's and H's own transients).
-pub(crate) fn fit_creep(
+/// The pieces of a record where U is constant: `key[k]` numbers the (reset segment, level)
+/// run of sample k, or is `usize::MAX` for the first `settle_s` after each change of U, out of
+/// a segment, or (with `need_y`) without a displacement sample. Returns the keys and the
+/// number of changes of U.
+pub(crate) fn constant_pieces(
     s: &Signals,
     c: &Charges,
-    terms: usize,
     settle_s: f64,
-) -> Result<CreepFit, IdentifyError> {
-    let ts = s.ts_s;
-    let settle = (settle_s / ts).ceil() as usize;
-    // Pieces: (segment, level) runs, after the settling time.
+    need_y: bool,
+) -> (Vec<usize>, usize) {
+    let settle = (settle_s / s.ts_s).ceil() as usize;
     let mut key = vec![usize::MAX; s.len()];
     let mut piece = 0;
     let mut since = 0usize;
@@ -311,10 +310,24 @@ pub(crate) fn fit_creep(
         if k > 0 && c.segment[k] != c.segment[k - 1] {
             piece += 1;
         }
-        if since >= settle && c.segment[k] != usize::MAX {
+        if since >= settle && c.segment[k] != usize::MAX && (!need_y || s.y_m[k].is_finite()) {
             *slot = piece;
         }
     }
+    (key, changes)
+}
+
+/// The creep of a long-step record: `z = Gamma(U) + sum_j g_j / (tau_j s + 1) U`, with Gamma
+/// constant (one free level) on every interval where U is constant; the first `settle_s`
+/// after each change of U are left out (the charge amplifier's and H's own transients).
+pub(crate) fn fit_creep(
+    s: &Signals,
+    c: &Charges,
+    terms: usize,
+    settle_s: f64,
+) -> Result<CreepFit, IdentifyError> {
+    let ts = s.ts_s;
+    let (key, changes) = constant_pieces(s, c, settle_s, false);
     if changes == 0 || changes > 20 {
         return Err(IdentifyError::Data {
             file: s.source.clone(),

@@ -50,28 +50,9 @@ pub(crate) fn fit_hold(
     }
     let ts = s.ts_s;
     let n = s.len();
-    let settle = (settle_s / ts).ceil() as usize;
     // Pieces: constant U within one reset segment, after the settling time, with a
     // displacement sample.
-    let mut key = vec![usize::MAX; n];
-    let mut piece = 0;
-    let mut since = 0usize;
-    let mut changes = 0;
-    for (k, slot) in key.iter_mut().enumerate() {
-        if k > 0 && s.u_v[k] != s.u_v[k - 1] {
-            since = 0;
-            piece += 1;
-            changes += 1;
-        } else {
-            since += 1;
-        }
-        if k > 0 && c.segment[k] != c.segment[k - 1] {
-            piece += 1;
-        }
-        if since >= settle && c.segment[k] != usize::MAX && s.y_m[k].is_finite() {
-            *slot = piece;
-        }
-    }
+    let (key, changes) = crate::fits::constant_pieces(s, c, settle_s, true);
     if changes == 0 || changes > 400 {
         return Err(data_err(format!(
             "column u_v: the hold record must be a few long voltage holds (found {changes} changes of U)"

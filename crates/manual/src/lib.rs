@@ -6,7 +6,8 @@
 //!
 //! The Debian package (`scripts/package.sh`) calls the binaries' hidden generators:
 //! `selfsense man DIR`, `selfsense completions SHELL`, `selfsensed --man DIR`,
-//! `selfsensed --completions SHELL`. No workspace dependencies.
+//! `selfsensed --completions SHELL`. Both binaries install their log subscriber with
+//! [`init_logging`]. No workspace dependencies; never on the RT thread.
 #![forbid(unsafe_code)]
 
 use std::io::{self, Write};
@@ -18,6 +19,23 @@ use clap_mangen::roff::{bold, roman, Roff};
 use clap_mangen::Man;
 
 pub use clap_complete::Shell;
+
+/// Installs the log subscriber of a binary: every `tracing` event of it and its libraries
+/// (faults at `error`, stalls, a reader's anomalies and recorder problems at `warn`) goes to
+/// stderr (the daemon's log: journald under systemd), from `default_level` up, or as
+/// `$SELFSENSE_LOG` (else `$RUST_LOG`) filters.
+pub fn init_logging(default_level: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_env("SELFSENSE_LOG")
+        .or_else(|_| tracing_subscriber::EnvFilter::try_from_default_env())
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .without_time()
+        .with_target(false)
+        .with_ansi(false)
+        .try_init();
+}
 
 /// Exit code of a usage error (unknown option, missing or malformed argument): sysexits'
 /// `EX_USAGE`, in both binaries, so that it never collides with the daemon's small codes
