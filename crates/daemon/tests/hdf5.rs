@@ -27,7 +27,10 @@ fn hdf5_recording_holds_the_rows_of_the_csv() {
 
     std::fs::write(dir.join("taken.h5"), b"not mine").unwrap();
     let err = d.fails(&["record", "start", "taken", "--format", "hdf5"]);
-    assert!(err.contains("cannot start the HDF5 recording"), "{err}");
+    assert!(
+        err.contains("taken.h5 exists already") && err.contains("never overwrites"),
+        "{err}"
+    );
     assert!(!dir.join("taken.csv").exists());
     assert_eq!(std::fs::read(dir.join("taken.h5")).unwrap(), b"not mine");
 
