@@ -25,6 +25,7 @@ fn frames() -> Vec<Frame> {
                 channel: 0,
                 mode: Mode::Control,
                 y_ref_m: 5e-6,
+                f_ref_n: f64::NAN,
                 u_v: 7.246_376_811_594_203 * y / 1e-6,
                 uo_v: -0.189_65 * 7.246_376_811_594_203 * y / 1e-6,
                 y_hat_m: y * (1.0 + 1e-4 * (k as f64).sin()),

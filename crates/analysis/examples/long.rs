@@ -35,6 +35,7 @@ fn main() {
             channel: 0,
             mode: Mode::Control,
             y_ref_m: r,
+            f_ref_n: f64::NAN,
             u_v: y * 7e6,
             uo_v: -y * 1.3e6,
             y_hat_m: y + 1e-8 * ((k % 97) as f64 / 97.0),

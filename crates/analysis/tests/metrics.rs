@@ -276,6 +276,7 @@ fn write_demo(dir: &std::path::Path, seconds: f64) -> std::path::PathBuf {
         for ch in 0..2u8 {
             rec.write_frame(&Frame {
                 y_ref_m: r,
+                f_ref_n: f64::NAN,
                 y_true_m: if ch == 0 { y } else { f64::NAN },
                 y_hat_m: y + noise,
                 y_hat_qs_m: 0.9 * y,

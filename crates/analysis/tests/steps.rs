@@ -26,6 +26,7 @@ fn recording(dir: &Path) -> PathBuf {
             t_s: t,
             mode: Mode::Control,
             y_ref_m: y_ref,
+            f_ref_n: f64::NAN,
             y_hat_m: y_ref,
             y_true_m: y_ref,
             f_true_n: force,

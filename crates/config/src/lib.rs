@@ -470,6 +470,46 @@ pub struct RawActuator {
     pub controller: RawController,
     /// `[limits]`.
     pub limits: RawLimits,
+    /// `[force_control]`, optional: the `force` mode's controller on F_hat.
+    pub force_control: Option<RawForceControl>,
+}
+
+/// `[force_control]`: the controller of the `force` mode, an integral action on
+/// `F_ref - F_hat` behind a second-order Butterworth low-pass, designed from the model's
+/// `d_p`, `s_p` and the range of object stiffness it must hold (docs/gripper.md):
+///
+/// `C(s) = K_i w_l^2 / (s (s^2 + sqrt(2) w_l s + w_l^2))`, V/N, with
+/// `K_i = 2 pi crossover_hz (1 + k_min s_p) / (k_min d_p)`,
+///
+/// so that with the softest object (`k_min`, the smallest static gain `k d_p / (1 + k
+/// s_p)` from U to F) the loop crosses over at `crossover_hz`, and faster with stiffer ones
+/// (at most `(1 + 1 / (k_min s_p))` times: the actuator's own compliance bounds the gain).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawForceControl {
+    /// The object stiffness the loop is designed and checked for, `[min, max]`, N/m.
+    pub stiffness_range_n_per_m: [f64; 2],
+    /// Crossover of the loop with the softest object, Hz.
+    pub crossover_hz: f64,
+    /// Corner of the low-pass against the resonance, Hz.
+    pub lowpass_hz: f64,
+    /// Largest |F_ref| a force reference may ask, mN (default and at most
+    /// `limits.force_limit_mn`).
+    pub f_ref_max_mn: Option<f64>,
+}
+
+/// The `force` mode's controller, validated: its transfer function (error in newtons,
+/// output in volts) and the design it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ForceControlPlan {
+    /// `C(s)`, V/N, realised like `[controller]` (split integrator with anti-windup).
+    pub controller: ControllerSpec,
+    /// The integral gain `K_i`, V/(N s).
+    pub ki_v_per_n_s: f64,
+    /// The stiffness range it was checked over, N/m.
+    pub stiffness_range_n_per_m: [f64; 2],
+    /// Largest |F_ref|, N.
+    pub f_ref_max_n: f64,
 }
 
 /// A validated actuator: what one channel of the loop runs. SI units throughout.
@@ -499,6 +539,9 @@ pub struct ActuatorPlan {
     pub max_bridging_s: Option<f64>,
     /// The runaway guard (None: off).
     pub runaway_guard: Option<RunawayGuardPlan>,
+    /// The `force` mode's controller (None: the model has no `[force_control]`, force
+    /// mode is refused).
+    pub force_control: Option<ForceControlPlan>,
 }
 
 /// The runaway guard of `[limits]` (see `selfsense_engine`'s guard): in control, fault when
@@ -1113,6 +1156,10 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
             })
         }
     };
+    let force_control = match &raw.force_control {
+        Some(f) => Some(force_control(&c, f, &observer, force_limit, ts_s)?),
+        None => None,
+    };
     Ok(ActuatorPlan {
         source: path.to_owned(),
         text,
@@ -1126,6 +1173,134 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
         uo_stuck,
         max_bridging_s,
         runaway_guard,
+        force_control,
+    })
+}
+
+/// Stiffnesses at which the force loop is checked: log-spaced over the range.
+const FORCE_CHECK_POINTS: usize = 16;
+
+/// `[force_control]` to its plan: the design rule, then the closed loop checked stable at
+/// [`FORCE_CHECK_POINTS`] stiffnesses over the range, for the plant `U -> F` of an object
+/// of stiffness k against the tip, both as the simulated plant has it (quasi-static contact:
+/// `k d_p D(s) / (1 + k s_p)`) and with the contact force acting back on the cantilever's
+/// resonant mode `M(s)` (`k d_p M(s) / (1 + k s_p M(s))`, the resonance moving up with k).
+fn force_control(
+    c: &Checker<'_>,
+    f: &RawForceControl,
+    observer: &ObserverParams,
+    force_limit: Option<ForceLimitPlan>,
+    ts_s: f64,
+) -> Result<ForceControlPlan, ConfigError> {
+    let [k_min, k_max] = f.stiffness_range_n_per_m;
+    let key = "force_control.stiffness_range_n_per_m";
+    c.positive(key, k_min)?;
+    c.positive(key, k_max)?;
+    if k_max < k_min {
+        return Err(c.invalid(
+            key,
+            format!("[{k_min}, {k_max}]: the maximum is below the minimum"),
+        ));
+    }
+    let fc = c.positive("force_control.crossover_hz", f.crossover_hz)?;
+    let fl = c.positive("force_control.lowpass_hz", f.lowpass_hz)?;
+    let nyquist = 0.5 / ts_s;
+    if fl >= 0.25 * nyquist {
+        return Err(c.invalid(
+            "force_control.lowpass_hz",
+            format!("{fl} Hz: keep it below a quarter of the Nyquist frequency ({nyquist} Hz)"),
+        ));
+    }
+    if fc * 4.0 > fl {
+        return Err(c.invalid(
+            "force_control.crossover_hz",
+            format!(
+                "{fc} Hz: keep the crossover at most a quarter of force_control.lowpass_hz ({fl} \
+                 Hz), or the low-pass eats the phase margin"
+            ),
+        ));
+    }
+    let Some(limit) = force_limit else {
+        return Err(c.invalid(
+            "force_control",
+            "needs limits.force_limit_mn (force control never asks more than the force limit)",
+        ));
+    };
+    let f_ref_max_n = match f.f_ref_max_mn {
+        Some(v) => c.positive("force_control.f_ref_max_mn", v)? * 1e-3,
+        None => limit.max_abs_n,
+    };
+    if f_ref_max_n > limit.max_abs_n {
+        return Err(c.invalid(
+            "force_control.f_ref_max_mn",
+            format!(
+                "{} mN is beyond limits.force_limit_mn ({} mN)",
+                f_ref_max_n * 1e3,
+                limit.max_abs_n * 1e3
+            ),
+        ));
+    }
+    let (d_p, s_p) = (observer.d_p_m_per_v, observer.s_p_m_per_n);
+    let wl = 2.0 * std::f64::consts::PI * fl;
+    let ki = 2.0 * std::f64::consts::PI * fc * (1.0 + k_min * s_p) / (k_min * d_p);
+    let controller = ControllerSpec::Hinf {
+        tf_v_per_m: selfsense_dsp::ContinuousTf {
+            gain: ki * wl * wl,
+            num: vec![],
+            den: vec![
+                vec![1.0, 0.0],
+                vec![1.0, std::f64::consts::SQRT_2 * wl, wl * wl],
+            ],
+        },
+        method: selfsense_dsp::Discretisation::Tustin,
+    };
+    selfsense_control::build_controller(&controller, ts_s)
+        .map_err(|e| c.invalid("force_control", e.to_string()))?;
+    let d = &observer.dynamics.tf;
+    // The cantilever's resonant mode w_r^2 / (s^2 + a s + b): D's second-order denominator
+    // factor with complex roots, the least damped if several. D's other factors are the
+    // electronics: fed back through the contact force they would not be physics.
+    let mode = d
+        .den
+        .iter()
+        .filter(|f| f.len() == 3 && f[0] == 1.0 && f[1] * f[1] < 4.0 * f[2])
+        .map(|f| [f[1], f[2]])
+        .min_by(|x, y| (x[0] / x[1].sqrt()).total_cmp(&(y[0] / y[1].sqrt())));
+    for i in 0..FORCE_CHECK_POINTS {
+        let k = k_min * (k_max / k_min).powf(i as f64 / (FORCE_CHECK_POINTS - 1) as f64);
+        let quasi_static = selfsense_dsp::ContinuousTf {
+            gain: d.gain * k * d_p / (1.0 + k * s_p),
+            ..d.clone()
+        };
+        let dynamic = mode.map(|[a, b]| selfsense_dsp::ContinuousTf {
+            gain: k * d_p * b,
+            num: vec![],
+            den: vec![vec![1.0, a, b * (1.0 + k * s_p)]],
+        });
+        let forms = [
+            Some((quasi_static, "quasi-static")),
+            dynamic.map(|p| (p, "dynamic")),
+        ];
+        for (plant, form) in forms.into_iter().flatten() {
+            let unstable = selfsense_control::unstable_closed_loop_poles(&controller, &plant, ts_s)
+                .map_err(|e| c.invalid("force_control", format!("closed-loop check: {e}")))?;
+            if let Some(p) = unstable.first() {
+                return Err(c.invalid(
+                    "force_control",
+                    format!(
+                        "the force loop with an object of {k:.0} N/m ({form} contact) is \
+                         unstable (pole {p}): lower crossover_hz or lowpass_hz, or narrow \
+                         stiffness_range_n_per_m"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(ForceControlPlan {
+        controller,
+        ki_v_per_n_s: ki,
+        stiffness_range_n_per_m: [k_min, k_max],
+        f_ref_max_n,
     })
 }
 
@@ -1137,6 +1312,51 @@ mod tests {
 
     fn p() -> &'static Path {
         Path::new("paper-actuator.toml")
+    }
+
+    /// The model without its `[force_control]` table.
+    fn without_force_control(text: &str) -> String {
+        let start = text.find("[force_control]").unwrap();
+        let end = start + text[start..].find("\n\n").unwrap();
+        format!("{}{}", &text[..start], &text[end..])
+    }
+
+    #[test]
+    fn force_control_is_designed_from_the_model_and_checked_over_the_stiffness_range() {
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        let f = plan.force_control.unwrap();
+        // K_i = 2 pi 10 Hz (1 + 200 N/m x 1.2858e-3 m/N) / (200 N/m x 0.690e-6 m/V).
+        let ki = 2.0 * std::f64::consts::PI * 10.0 * (1.0 + 200.0 * 1.2858e-3) / (200.0 * 0.690e-6);
+        assert!(
+            (f.ki_v_per_n_s - ki).abs() < 1e-9 * ki,
+            "{}",
+            f.ki_v_per_n_s
+        );
+        assert_eq!(f.f_ref_max_n, 4e-3);
+        // A loop fast enough to ring the resonance is refused, naming the stiffness.
+        let e = parse_actuator(
+            p(),
+            PAPER,
+            &[
+                "force_control.crossover_hz=400".into(),
+                "force_control.lowpass_hz=2000".into(),
+            ],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("unstable") && e.contains("N/m"), "{e}");
+        // The crossover must stay below the low-pass; references below the force limit.
+        let e = parse_actuator(p(), PAPER, &["force_control.crossover_hz=100".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("force_control.crossover_hz"), "{e}");
+        let e = parse_actuator(p(), PAPER, &["force_control.f_ref_max_mn=6".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("force_limit_mn"), "{e}");
+        // No [force_control]: no force mode.
+        let plan = parse_actuator(p(), &without_force_control(PAPER), &[]).unwrap();
+        assert!(plan.force_control.is_none());
     }
 
     #[test]
@@ -1316,7 +1536,8 @@ mod tests {
             ),
             (f.max_abs_n, 0.25, 1e-6, 1.5, 0.2)
         );
-        let no_limit = PAPER.replace("force_limit_mn = 5.0", "# no force limit");
+        let no_limit =
+            without_force_control(PAPER).replace("force_limit_mn = 5.0", "# no force limit");
         let none = no_limit.replace("runaway_guard = true", "# no guard");
         let plan = parse_actuator(p(), &none, &[]).unwrap();
         assert_eq!((plan.force_limit, plan.runaway_guard), (None, None));

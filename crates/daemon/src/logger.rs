@@ -250,6 +250,7 @@ fn watch_channel(f: &Frame) -> WatchChannel {
     WatchChannel {
         channel: f.channel,
         y_ref_m: (f.mode == Mode::Control && f.y_ref_m.is_finite()).then_some(f.y_ref_m),
+        f_ref_n: (f.mode == Mode::Force && f.f_ref_n.is_finite()).then_some(f.f_ref_n),
         y_hat_m: f.y_hat_m,
         f_hat_n: f.f_hat_n,
         u_v: f.u_v,

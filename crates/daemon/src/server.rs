@@ -337,6 +337,7 @@ impl ServerCtx {
                     },
                     contact_weight: f64::NAN,
                     y_ref_m: (f.mode == Mode::Control).then_some(f.y_ref_m),
+                    f_ref_n: (f.mode == Mode::Force && f.f_ref_n.is_finite()).then_some(f.f_ref_n),
                     y_hat_m: f.y_hat_m,
                     f_hat_n: f.f_hat_n,
                     u_v: f.u_v,

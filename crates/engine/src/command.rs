@@ -25,6 +25,14 @@ pub enum Command {
         /// The waveform, its time origin at the tick the command is applied.
         wave: Box<Waveform>,
     },
+    /// A new force reference (newtons) for force mode, starting now. Range-checked by the
+    /// sender ([`Waveform::check_force`]).
+    SetForceReference {
+        /// Channel.
+        channel: u8,
+        /// The waveform, its time origin at the tick the command is applied.
+        wave: Box<Waveform>,
+    },
     /// A new open-loop voltage (volts) for observe mode, starting now.
     SetVoltage {
         /// Channel.
@@ -87,8 +95,19 @@ impl<D: Daq> Engine<D> {
             Command::SetMode { channel, mode } => {
                 for i in self.each(channel) {
                     let c = &mut self.channels[i];
-                    if c.mode == Mode::Fault || c.mode == mode || mode == Mode::Fault {
+                    if c.mode == Mode::Fault
+                        || c.mode == mode
+                        || mode == Mode::Fault
+                        || (mode == Mode::Force && c.force.is_none())
+                    {
                         continue;
+                    }
+                    // Leaving a closed loop forgets its reference: the next entry holds.
+                    if c.mode == Mode::Control {
+                        c.ref_explicit = false;
+                    }
+                    if let (Mode::Force, Some(f)) = (c.mode, c.force.as_mut()) {
+                        f.explicit = false;
                     }
                     match mode {
                         Mode::Control => {
@@ -99,13 +118,22 @@ impl<D: Daq> Engine<D> {
                                 c.ref_hold = Some(c.last_y_hat_m);
                             }
                         }
+                        Mode::Force => {
+                            // The same for the force: from the present voltage, holding the
+                            // present F_hat.
+                            if let Some(f) = c.force.as_mut() {
+                                f.controller.bumpless_start(c.u_now_v);
+                                if !f.explicit {
+                                    f.hold = Some(c.last_f_hat_n);
+                                }
+                            }
+                        }
                         Mode::Observe => {
                             let hold = match (c.mode, leave) {
-                                (Mode::Control, LeaveControl::RampToZero) => 0.0,
+                                (Mode::Control | Mode::Force, LeaveControl::RampToZero) => 0.0,
                                 _ => c.u_now_v,
                             };
                             c.volt_hold = Some(hold);
-                            c.ref_explicit = false;
                         }
                         Mode::Off | Mode::Fault => {}
                     }
@@ -125,6 +153,19 @@ impl<D: Daq> Engine<D> {
                 c.ref_hold = None;
                 c.ref_explicit = true;
                 Some(core::mem::replace(&mut c.reference, wave))
+            }
+            Command::SetForceReference { channel, wave } => {
+                let Some(f) = self
+                    .channels
+                    .get_mut(channel as usize)
+                    .and_then(|c| c.force.as_mut())
+                else {
+                    return Some(wave);
+                };
+                f.origin_s = t;
+                f.hold = None;
+                f.explicit = true;
+                Some(core::mem::replace(&mut f.reference, wave))
             }
             Command::SetVoltage { channel, wave } => {
                 let c = match self.channels.get_mut(channel as usize) {
@@ -173,6 +214,9 @@ impl<D: Daq> Engine<D> {
                         c.mode_changed = true;
                         c.stage.resume();
                         c.controller.reset();
+                        if let Some(f) = c.force.as_mut() {
+                            f.controller.reset();
+                        }
                         if !c.observer.is_finite() {
                             // A non-finite state stays non-finite: start the observer
                             // afresh and re-baseline it on a charge-amplifier reset.
@@ -193,6 +237,12 @@ impl<D: Daq> Engine<D> {
             if c.mode != Mode::Fault {
                 c.mode = Mode::Fault;
                 c.mode_changed = true;
+            }
+            // A reference given before the fault is never followed after it: the next
+            // entry into a closed loop holds (bumpless).
+            c.ref_explicit = false;
+            if let Some(f) = c.force.as_mut() {
+                f.explicit = false;
             }
         }
     }

@@ -205,6 +205,21 @@ struct Channel {
     guard_restart: bool,
     /// 1 / alpha, m/C: the voltage model's free displacement from its charges.
     inv_alpha: f64,
+    /// The `force` mode's loop (None: the model has no `[force_control]`).
+    force: Option<ForceLoop>,
+    /// The last finite F_hat, N (entering force control holds it).
+    last_f_hat_n: f64,
+}
+
+/// The `force` mode of one channel: its controller on `F_ref - F_hat` and its reference.
+struct ForceLoop {
+    controller: Box<dyn Controller>,
+    reference: Box<Waveform>,
+    origin_s: f64,
+    /// Overrides `reference` (entering force control holds the present F_hat).
+    hold: Option<f64>,
+    /// A force reference was set since force control was last entered.
+    explicit: bool,
 }
 
 /// A duration in whole ticks (at least 1).
@@ -317,6 +332,22 @@ impl<D: Daq> Engine<D> {
                 }),
                 guard_restart: true,
                 inv_alpha: 1.0 / p.observer.alpha_c_per_m,
+                force: match &p.force_control {
+                    Some(f) => Some(ForceLoop {
+                        controller: build_controller(&f.controller, ts_s).map_err(|e| {
+                            EngineError::Control {
+                                channel: i,
+                                message: format!("force control: {e}"),
+                            }
+                        })?,
+                        reference: Box::new(Waveform::Constant(0.0)),
+                        origin_s: 0.0,
+                        hold: None,
+                        explicit: false,
+                    }),
+                    None => None,
+                },
+                last_f_hat_n: 0.0,
             });
         }
         Ok(Self {
@@ -383,6 +414,14 @@ impl<D: Daq> Engine<D> {
     /// The backend, for the simulator's scenario (moving the contact object, say).
     pub fn daq_mut(&mut self) -> &mut D {
         &mut self.daq
+    }
+
+    /// True when `channel` has a force controller (`[force_control]` in its model), so
+    /// that [`Mode::Force`] can be entered.
+    pub fn has_force_control(&self, channel: usize) -> bool {
+        self.channels
+            .get(channel)
+            .is_some_and(|c| c.force.is_some())
     }
 
     /// The mode of a channel.

@@ -68,11 +68,24 @@ impl<D: Daq> Engine<D> {
             }
             let mut ev = io_events;
             let mut y_ref = f64::NAN;
+            let mut f_ref = f64::NAN;
             let wanted = match c.mode {
-                Mode::Control => {
-                    y_ref = match c.ref_hold {
-                        Some(v) => v,
-                        None => c.reference.eval(t_s - c.ref_origin_s),
+                Mode::Control | Mode::Force => {
+                    let error = match (c.mode, c.force.as_mut()) {
+                        (Mode::Force, Some(fl)) => {
+                            f_ref = match fl.hold {
+                                Some(v) => v,
+                                None => fl.reference.eval(t_s - fl.origin_s),
+                            };
+                            f_ref - est.f_hat_n
+                        }
+                        _ => {
+                            y_ref = match c.ref_hold {
+                                Some(v) => v,
+                                None => c.reference.eval(t_s - c.ref_origin_s),
+                            };
+                            y_ref - est.y_hat_m
+                        }
                     };
                     let f = est.f_hat_n;
                     let limit = self.force_limit.filter(|(fl, _)| {
@@ -100,18 +113,20 @@ impl<D: Daq> Engine<D> {
                             });
                         }
                     }
+                    let controller = match (c.mode, c.force.as_mut()) {
+                        (Mode::Force, Some(fl)) => &mut fl.controller,
+                        _ => &mut c.controller,
+                    };
                     match limit {
                         Some((_, back_off_step_v)) => {
                             ev |= events::FORCE_LIMIT;
                             // Away from the force: a positive F_hat (the tip pressing along
                             // +y) is relieved by a lower voltage.
                             let v = c.stage.last_v() - back_off_step_v.copysign(f);
-                            c.controller.bumpless_start(v);
+                            controller.bumpless_start(v);
                             v
                         }
-                        None => c
-                            .controller
-                            .step(y_ref - est.y_hat_m, c.stage.last_v(), &c.limits),
+                        None => controller.step(error, c.stage.last_v(), &c.limits),
                     }
                 }
                 Mode::Observe => match c.volt_hold {
@@ -178,6 +193,7 @@ impl<D: Daq> Engine<D> {
                 channel: i as u8,
                 mode: c.mode,
                 y_ref_m: y_ref,
+                f_ref_n: f_ref,
                 u_v: c.u_held_v,
                 uo_v: uo,
                 y_true_m: truth.map_or(f64::NAN, |t| t.y_m),
@@ -186,6 +202,9 @@ impl<D: Daq> Engine<D> {
             });
             if est.y_hat_m.is_finite() {
                 c.last_y_hat_m = est.y_hat_m;
+            }
+            if est.f_hat_n.is_finite() {
+                c.last_f_hat_n = est.f_hat_n;
             }
             c.u_held_v = c.u_now_v;
             c.u_now_v = next;

@@ -74,6 +74,20 @@ pub enum WaveformError {
         /// The model's highest reference, m.
         max: f64,
     },
+    /// A force reference beyond the model's force range.
+    #[error(
+        "spans {:.3} to {:.3} mN, outside the model's force range {:.3} to {:.3} mN \
+         ([force_control] f_ref_max_mn, at most limits.force_limit_mn)",
+        lo * 1e3, hi * 1e3, -max * 1e3, max * 1e3
+    )]
+    ForceOutOfRange {
+        /// Lowest value of the waveform, N.
+        lo: f64,
+        /// Highest value, N.
+        hi: f64,
+        /// The model's largest |F_ref|, N.
+        max: f64,
+    },
     /// A voltage beyond the model's hard limit.
     #[error("reaches {peak:.3} V, beyond the model's limit +/-{limit} V (limits.u_max_v)")]
     VoltageOutOfRange {
@@ -203,6 +217,15 @@ impl Waveform {
                 min: min_m,
                 max: max_m,
             });
+        }
+        Ok(())
+    }
+
+    /// As a force reference (N): within `+/-max_n`, the model's force range.
+    pub fn check_force(&self, max_n: f64) -> Result<(), WaveformError> {
+        let (lo, hi) = self.bounds();
+        if lo < -max_n || hi > max_n {
+            return Err(WaveformError::ForceOutOfRange { lo, hi, max: max_n });
         }
         Ok(())
     }

@@ -18,7 +18,7 @@
 //! points = [[0.0, 0.0], [0.01, 20.0]]
 //! ```
 //!
-//! Waveforms (`[voltage_v]`, `[reference_um]`, `[contact].position_um`) are `kind = "steps"`
+//! Waveforms (`[voltage_v]`, `[reference_um]`, `[force_mn]`, `[contact].position_um`) are `kind = "steps"`
 //! or `"linear"` with `points = [[t_s, value], ...]`, `"sine"` with `amplitude`,
 //! `frequency_hz`, `offset`, `cycles`, or `"table"` with `file` (a CSV with columns `t_s` and
 //! `value`, piecewise linear). Values are in the unit the section's name says.
@@ -85,7 +85,7 @@ pub struct RawWaveform {
 pub struct RawModeChange {
     /// When, seconds.
     pub at_s: f64,
-    /// `off`, `observe` or `control`.
+    /// `off`, `observe`, `control` or `force`.
     pub mode: String,
     /// Also declare the contact state from then on: `auto`, `free` or `contact` (absent:
     /// unchanged). Free motion declared is when the self-calibration learns.
@@ -157,6 +157,8 @@ pub struct RawChannel {
     pub voltage_v: Option<RawWaveform>,
     /// Its displacement reference, um (default: the top level's).
     pub reference_um: Option<RawWaveform>,
+    /// Its force reference, mN (default: the top level's).
+    pub force_mn: Option<RawWaveform>,
     /// Its own object at the tip (default: the top level's; a finger of `[object]` has
     /// the object's faces instead).
     pub contact: Option<RawContact>,
@@ -188,6 +190,8 @@ pub struct RawExperiment {
     pub voltage_v: Option<RawWaveform>,
     /// Displacement reference in control mode, um.
     pub reference_um: Option<RawWaveform>,
+    /// Force reference in force mode, mN (needs `[force_control]` in the model).
+    pub force_mn: Option<RawWaveform>,
     /// Contact schedule.
     pub contact: Option<RawContact>,
     /// Plant truth overrides (`selfsense_plant::PlantParams`).
@@ -234,6 +238,7 @@ struct Drive {
     schedule: Vec<(u64, Mode, Option<ContactMode>)>,
     voltage: Option<Waveform>,
     reference: Option<Waveform>,
+    force: Option<Waveform>,
     contact: Option<(f64, Waveform)>,
 }
 
@@ -246,6 +251,7 @@ struct ChannelText<'a> {
     mode: &'a [RawModeChange],
     voltage: Option<&'a RawWaveform>,
     reference: Option<&'a RawWaveform>,
+    force: Option<&'a RawWaveform>,
     contact: Option<&'a RawContact>,
 }
 
@@ -406,6 +412,12 @@ impl Experiment {
                             wave: Box::new(r.clone()),
                         });
                     }
+                    if let Some(f) = &d.force {
+                        engine.apply(Command::SetForceReference {
+                            channel: ch as u8,
+                            wave: Box::new(f.clone()),
+                        });
+                    }
                 }
                 if let (Some((k_env, pos)), false) =
                     (contacts[ch].as_mut(), fingers.contains(&(ch as u8)))
@@ -473,6 +485,9 @@ fn channel_text<'a>(
         reference: c
             .and_then(|c| c.reference_um.as_ref())
             .or(raw.reference_um.as_ref()),
+        force: c
+            .and_then(|c| c.force_mn.as_ref())
+            .or(raw.force_mn.as_ref()),
         contact: c.and_then(|c| c.contact.as_ref()).or(raw.contact.as_ref()),
     }
 }
@@ -507,7 +522,16 @@ fn channel(
             Some(Mode::Fault) | None => {
                 return Err(invalid(
                     &format!("mode[{i}].mode"),
-                    format!("\"{}\": use \"off\", \"observe\" or \"control\"", m.mode),
+                    format!(
+                        "\"{}\": use \"off\", \"observe\", \"control\" or \"force\"",
+                        m.mode
+                    ),
+                ))
+            }
+            Some(Mode::Force) if plan.force_control.is_none() => {
+                return Err(invalid(
+                    &format!("mode[{i}].mode"),
+                    "\"force\" needs a [force_control] table in the actuator model".into(),
                 ))
             }
             Some(mode) => mode,
@@ -548,6 +572,21 @@ fn channel(
         }
         None => None,
     };
+    let force = match c.force {
+        Some(w) => {
+            let Some(fc) = &plan.force_control else {
+                return Err(invalid(
+                    "force_mn",
+                    "a force reference needs a [force_control] table in the actuator model".into(),
+                ));
+            };
+            let w = waveform(dir, w, 1e-3).map_err(|e| invalid("force_mn", e))?;
+            w.check_force(fc.f_ref_max_n)
+                .map_err(|e| invalid("force_mn", e.to_string()))?;
+            Some(w)
+        }
+        None => None,
+    };
     let contact = match c.contact {
         Some(ct) => {
             if !(ct.k_env_n_per_m.is_finite() && ct.k_env_n_per_m >= 0.0) {
@@ -568,6 +607,7 @@ fn channel(
             schedule,
             voltage,
             reference,
+            force,
             contact,
         },
     ))

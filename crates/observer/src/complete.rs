@@ -45,6 +45,8 @@ pub struct FrameIo {
     pub mode: selfsense_telemetry::Mode,
     /// Displacement reference, m (NaN outside control).
     pub y_ref_m: f64,
+    /// Force reference, N (NaN outside force control).
+    pub f_ref_n: f64,
     /// Voltage held over the interval that ended at the sample, V.
     pub u_v: f64,
     /// Charge-amplifier output, V.
@@ -83,6 +85,7 @@ impl Estimate {
             channel: io.channel,
             mode: io.mode,
             y_ref_m: io.y_ref_m,
+            f_ref_n: io.f_ref_n,
             u_v: io.u_v,
             uo_v: io.uo_v,
             y_hat_m: self.y_hat_m,

@@ -395,6 +395,8 @@ pub enum Mode {
     Control,
     /// Outputs at 0 V.
     Off,
+    /// Closed loop on the estimated force (references in newtons: `2mN`).
+    Force,
 }
 
 impl Mode {
@@ -404,6 +406,7 @@ impl Mode {
             "observe" => Some(Mode::Observe),
             "control" => Some(Mode::Control),
             "off" => Some(Mode::Off),
+            "force" => Some(Mode::Force),
             _ => None,
         }
     }
@@ -414,6 +417,7 @@ impl Mode {
         match m {
             selfsense_telemetry::Mode::Observe => Mode::Observe,
             selfsense_telemetry::Mode::Control => Mode::Control,
+            selfsense_telemetry::Mode::Force => Mode::Force,
             selfsense_telemetry::Mode::Off | selfsense_telemetry::Mode::Fault => Mode::Off,
         }
     }
@@ -424,6 +428,7 @@ impl Mode {
             Mode::Observe => "observe",
             Mode::Control => "control",
             Mode::Off => "off",
+            Mode::Force => "force",
         }
     }
 }
@@ -435,6 +440,7 @@ impl From<Mode> for selfsense_telemetry::Mode {
             Mode::Observe => selfsense_telemetry::Mode::Observe,
             Mode::Control => selfsense_telemetry::Mode::Control,
             Mode::Off => selfsense_telemetry::Mode::Off,
+            Mode::Force => selfsense_telemetry::Mode::Force,
         }
     }
 }

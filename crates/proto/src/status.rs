@@ -54,6 +54,9 @@ pub struct ChannelStatus {
     pub contact_weight: f64,
     /// Displacement reference, m; `None` when not in control mode.
     pub y_ref_m: Option<f64>,
+    /// Force reference, N; `None` when not in force mode.
+    #[serde(default)]
+    pub f_ref_n: Option<f64>,
     /// Estimated displacement, m.
     #[serde(with = "nan_as_null")]
     pub y_hat_m: f64,
@@ -220,6 +223,9 @@ pub struct WatchChannel {
     pub channel: u8,
     /// Displacement reference, m; `None` when not controlling.
     pub y_ref_m: Option<f64>,
+    /// Force reference, N; `None` when not in force mode.
+    #[serde(default)]
+    pub f_ref_n: Option<f64>,
     /// Estimated displacement, m.
     #[serde(with = "nan_as_null")]
     pub y_hat_m: f64,

@@ -445,6 +445,7 @@ fn sample_status() -> StatusReport {
             contact: ContactState::Contact,
             contact_weight: 0.25,
             y_ref_m: Some(5e-6),
+            f_ref_n: None,
             y_hat_m: 4.9e-6,
             f_hat_n: f64::NAN,
             u_v: 7.25,
@@ -540,6 +541,7 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
             channels: vec![WatchChannel {
                 channel: 0,
                 y_ref_m: None,
+                f_ref_n: Some(2e-3),
                 y_hat_m: 1e-6,
                 f_hat_n: 2e-4,
                 u_v: 1.0,

@@ -2,7 +2,7 @@
 //!
 //! `<name>.h5` holds one chunked, resizable 1-D dataset per telemetry column, named as in the
 //! CSV (`tick` u64, `t_s` f64, `channel` u8, `mode` u8 with the mode names in its attribute
-//! `names`, the eight float columns f64, `dropped` and `events` u32), and on the root group the
+//! `names`, the nine float columns f64, `dropped` and `events` u32), and on the root group the
 //! attributes of the CSV sidecar ([`crate::RecordingMeta`]): `format` (= [`FORMAT_HDF5`]),
 //! `columns`, `experiment`, `software_version`, `recorder_version`, `start_time_utc`,
 //! `sample_rate_hz`, `channels`, `config`; at close also `end_time_utc`, `complete` (0/1),
@@ -71,7 +71,7 @@ struct Columns {
     t_s: Vec<f64>,
     channel: Vec<u8>,
     mode: Vec<u8>,
-    floats: [Vec<f64>; 8],
+    floats: [Vec<f64>; 9],
     dropped: Vec<u32>,
     events: Vec<u32>,
 }
@@ -84,6 +84,7 @@ impl Columns {
         self.mode.push(f.mode as u8);
         for (v, x) in self.floats.iter_mut().zip([
             f.y_ref_m,
+            f.f_ref_n,
             f.u_v,
             f.uo_v,
             f.y_hat_m,
@@ -225,7 +226,7 @@ impl Hdf5Recorder {
             let ds = match i {
                 0 => b.empty::<u64>().chunk(CHUNK_ROWS).shape(shape).create(*c),
                 2 | 3 => b.empty::<u8>().chunk(CHUNK_ROWS).shape(shape).create(*c),
-                12 | 13 => b.empty::<u32>().chunk(CHUNK_ROWS).shape(shape).create(*c),
+                13 | 14 => b.empty::<u32>().chunk(CHUNK_ROWS).shape(shape).create(*c),
                 _ => b.empty::<f64>().chunk(CHUNK_ROWS).shape(shape).create(*c),
             }
             .map_err(wrap("create dataset"))?;
@@ -330,8 +331,8 @@ impl Hdf5Recorder {
                 1 => ds.write_slice(b.t_s.as_slice(), sel.clone()),
                 2 => ds.write_slice(b.channel.as_slice(), sel.clone()),
                 3 => ds.write_slice(b.mode.as_slice(), sel.clone()),
-                12 => ds.write_slice(b.dropped.as_slice(), sel.clone()),
-                13 => ds.write_slice(b.events.as_slice(), sel.clone()),
+                13 => ds.write_slice(b.dropped.as_slice(), sel.clone()),
+                14 => ds.write_slice(b.events.as_slice(), sel.clone()),
                 k => ds.write_slice(b.floats[k - 4].as_slice(), sel.clone()),
             }
             .map_err(|source| h5_err(ds, &format!("append to {}", COLUMNS[i]), source))?;

@@ -7,7 +7,7 @@
 //!
 //! # Recording format
 //! `<name>.csv`: header line = the telemetry `COLUMNS`
-//! (`tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events`),
+//! (`tick,t_s,channel,mode,y_ref_m,f_ref_n,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events`),
 //! then one `\n`-terminated row per frame (per tick and channel), SI units. Integers in decimal,
 //! `mode` by name, floats in the shortest form that reads back bit-exactly (`5.123e-6`),
 //! non-finite as `nan`/`inf`/`-inf`. `<name>.meta.json`: [`RecordingMeta`], written at the

@@ -9,7 +9,7 @@ use std::fs::File;
 use std::io::{self, BufRead, BufReader, Read};
 use std::path::Path;
 
-use selfsense_telemetry::{events, Frame, Mode, COLUMNS};
+use selfsense_telemetry::{events, Frame, Mode, COLUMNS, COLUMNS_V1};
 
 use crate::format::parse_f64;
 
@@ -96,7 +96,7 @@ impl Anomalies {
 /// The recording columns that may hold NaN (no reference outside control, no truth on the
 /// bench). Every other float column must be finite, except [`ESTIMATE_COLUMNS`] on a row
 /// whose `events` has [`events::NON_FINITE`] (the observer diverged: that row records it).
-pub const NAN_COLUMNS: [&str; 3] = ["y_ref_m", "y_true_m", "f_true_n"];
+pub const NAN_COLUMNS: [&str; 4] = ["y_ref_m", "f_ref_n", "y_true_m", "f_true_n"];
 
 /// The observer's outputs, non-finite only on rows flagged [`events::NON_FINITE`].
 pub const ESTIMATE_COLUMNS: [&str; 3] = ["y_hat_m", "f_hat_n", "y_hat_qs_m"];
@@ -462,7 +462,8 @@ fn missing_hint(wanted: &str, header: &[String]) -> String {
     String::new()
 }
 
-/// Streams the [`Frame`]s of a recording (header exactly the telemetry [`COLUMNS`]).
+/// Streams the [`Frame`]s of a recording (header exactly the telemetry [`COLUMNS`], or the
+/// [`COLUMNS_V1`] of recordings made before force control, read with `f_ref_n` NaN).
 ///
 /// Checks every cell: integers in range, a known mode, floats that parse, finite except in
 /// [`NAN_COLUMNS`] (and [`ESTIMATE_COLUMNS`] on `NON_FINITE` rows), non-decreasing `tick` and
@@ -489,6 +490,8 @@ pub struct RecordingReader<R> {
     anomalies: Anomalies,
     detailed: [u64; 4],
     ended: bool,
+    /// The file's layout: [`COLUMNS`], or [`COLUMNS_V1`] (no `f_ref_n`).
+    v1: bool,
 }
 
 impl RecordingReader<BufReader<File>> {
@@ -510,7 +513,11 @@ impl<R: BufRead> RecordingReader<R> {
     pub fn from_reader(r: R, name: &str) -> Result<Self, ReadError> {
         let mut lines = Lines::new(r, name.to_owned());
         let h = lines.header()?;
+        let v1 = h.iter().map(String::as_str).eq(COLUMNS_V1);
         for i in 0..COLUMNS.len().max(h.len()) {
+            if v1 {
+                break;
+            }
             let found = h.get(i).map(String::as_str).unwrap_or("");
             let expected = COLUMNS.get(i).copied().unwrap_or("");
             if found == expected {
@@ -540,6 +547,7 @@ impl<R: BufRead> RecordingReader<R> {
             anomalies: Anomalies::default(),
             detailed: [0; 4],
             ended: false,
+            v1,
         })
     }
 
@@ -591,6 +599,7 @@ impl<R: BufRead> RecordingReader<R> {
             ("y_hat_qs_m", f.y_hat_qs_m, MAX_PHYSICAL_M, "m"),
             ("y_true_m", f.y_true_m, MAX_PHYSICAL_M, "m"),
             ("f_hat_n", f.f_hat_n, MAX_PHYSICAL_N, "N"),
+            ("f_ref_n", f.f_ref_n, MAX_PHYSICAL_N, "N"),
             ("f_true_n", f.f_true_n, MAX_PHYSICAL_N, "N"),
         ]
         .into_iter()
@@ -681,37 +690,43 @@ impl<R: BufRead> RecordingReader<R> {
             return Ok(None);
         }
         let l = &self.lines;
-        l.field_count(COLUMNS.len())?;
-        let tick = l.uint(0, COLUMNS[0], u64::MAX)?;
-        let t_s = l.float(1, COLUMNS[1], false)?;
-        let channel = l.uint(2, COLUMNS[2], u64::from(u8::MAX))? as u8;
+        let layout: &[&str] = if self.v1 { &COLUMNS_V1 } else { &COLUMNS };
+        let n = layout.len();
+        l.field_count(n)?;
+        let tick = l.uint(0, layout[0], u64::MAX)?;
+        let t_s = l.float(1, layout[1], false)?;
+        let channel = l.uint(2, layout[2], u64::from(u8::MAX))? as u8;
         let mode_text = l.cell(3);
         if mode_text.is_empty() {
-            return Err(l.empty(COLUMNS[3]));
+            return Err(l.empty(layout[3]));
         }
         let mode = Mode::parse(mode_text).ok_or_else(|| {
             l.unparsable(
-                COLUMNS[3],
+                layout[3],
                 mode_text,
-                "a mode (off, observe, control, fault)",
+                "a mode (off, observe, control, fault, force)",
             )
         })?;
-        let dropped = l.uint(12, COLUMNS[12], u64::from(u32::MAX))? as u32;
-        let events = l.uint(13, COLUMNS[13], u64::from(u32::MAX))? as u32;
+        let dropped = l.uint(n - 2, layout[n - 2], u64::from(u32::MAX))? as u32;
+        let events = l.uint(n - 1, layout[n - 1], u64::from(u32::MAX))? as u32;
         let fault_row = events & events::NON_FINITE != 0;
-        let mut v = [0.0; 8];
+        // The float columns by name, in COLUMNS order; a v1 file has no f_ref_n.
+        let mut v = [f64::NAN; 9];
         for (k, x) in v.iter_mut().enumerate() {
             let col = COLUMNS[4 + k];
+            let Some(at) = layout.iter().position(|c| *c == col) else {
+                continue;
+            };
             let allow =
                 NAN_COLUMNS.contains(&col) || (fault_row && ESTIMATE_COLUMNS.contains(&col));
-            *x = l.float(4 + k, col, allow)?;
+            *x = l.float(at, col, allow)?;
         }
         if let Some((pt, ps)) = self.prev {
             if tick < pt {
-                return Err(l.non_monotonic(COLUMNS[0], pt as f64, tick as f64, ""));
+                return Err(l.non_monotonic(layout[0], pt as f64, tick as f64, ""));
             }
             if t_s < ps {
-                return Err(l.non_monotonic(COLUMNS[1], ps, t_s, ""));
+                return Err(l.non_monotonic(layout[1], ps, t_s, ""));
             }
         }
         self.prev = Some((tick, t_s));
@@ -721,13 +736,14 @@ impl<R: BufRead> RecordingReader<R> {
             channel,
             mode,
             y_ref_m: v[0],
-            u_v: v[1],
-            uo_v: v[2],
-            y_hat_m: v[3],
-            f_hat_n: v[4],
-            y_hat_qs_m: v[5],
-            y_true_m: v[6],
-            f_true_n: v[7],
+            f_ref_n: v[1],
+            u_v: v[2],
+            uo_v: v[3],
+            y_hat_m: v[4],
+            f_hat_n: v[5],
+            y_hat_qs_m: v[6],
+            y_true_m: v[7],
+            f_true_n: v[8],
             dropped,
             events,
         };

@@ -546,6 +546,7 @@ pub(crate) fn format_frame(out: &mut Vec<u8>, f: &Frame) {
     out.extend_from_slice(f.mode.as_str().as_bytes());
     for x in [
         f.y_ref_m,
+        f.f_ref_n,
         f.u_v,
         f.uo_v,
         f.y_hat_m,

@@ -18,6 +18,7 @@ fn frames(n: u64) -> Vec<Frame> {
             } else {
                 1e-6 / (k as f64 + 1.0)
             },
+            f_ref_n: if k % 4 == 0 { f64::NAN } else { 2e-3 },
             u_v: (k as f64).sin() * 100.0,
             uo_v: f64::MIN_POSITIVE * k as f64,
             y_hat_m: -0.0,

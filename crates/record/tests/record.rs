@@ -39,7 +39,7 @@ fn frames() -> Vec<Frame> {
         1.2858e-3,
         123_456_789.123_456_78,
     ];
-    let modes = [Mode::Off, Mode::Observe, Mode::Control, Mode::Fault];
+    let modes = Mode::ALL;
     let mut v = Vec::new();
     for i in 0..200u64 {
         let x = |k: usize| extremes[(i as usize + k) % extremes.len()];
@@ -47,8 +47,9 @@ fn frames() -> Vec<Frame> {
             tick: i / 2,
             t_s: (i / 2) as f64 * 5e-5,
             channel: (i % 2) as u8,
-            mode: modes[(i % 4) as usize],
+            mode: modes[(i % 5) as usize],
             y_ref_m: if i % 3 == 0 { f64::NAN } else { x(1) },
+            f_ref_n: if i % 4 == 0 { f64::NAN } else { x(9) },
             u_v: x(2),
             uo_v: x(3),
             y_hat_m: x(4),
@@ -181,7 +182,7 @@ fn floats_are_written_compactly() {
     let text = fs::read_to_string(done.csv_path).unwrap();
     assert_eq!(
         text.lines().nth(1).unwrap(),
-        "7,0.00035,0,off,nan,-12.5,0.0,5.123e-6,0.0,0.0,nan,nan,0,0"
+        "7,0.00035,0,off,nan,nan,-12.5,0.0,5.123e-6,0.0,0.0,nan,nan,0,0"
     );
 }
 
@@ -367,8 +368,8 @@ fn the_reader_reports_cut_lines_gaps_duplicates_unknown_channels_and_non_physica
 }
 
 const HEADER: &str =
-    "tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events";
-const ROW: &str = "0,0.0,0,observe,nan,1.0,-0.2,1e-6,0.0,1e-6,nan,nan,0,0";
+    "tick,t_s,channel,mode,y_ref_m,f_ref_n,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events";
+const ROW: &str = "0,0.0,0,observe,nan,nan,1.0,-0.2,1e-6,0.0,1e-6,nan,nan,0,0";
 
 fn reader_error(text: &str) -> ReadError {
     match RecordingReader::from_reader(text.as_bytes(), "rec.csv") {
@@ -403,7 +404,7 @@ fn every_recording_error_says_where() {
         ),
         (
             format!("{HEADER},extra\n"),
-            "line 1: header column 15 is 'extra', expected ''",
+            "line 1: header column 16 is 'extra', expected ''",
         ),
         (
             format!("{HEADER},tick\n"),
@@ -411,7 +412,7 @@ fn every_recording_error_says_where() {
         ),
         (
             row2("observe,", "observe,,"),
-            "line 3: 15 cells, the header has 14",
+            "line 3: 16 cells, the header has 15",
         ),
         (row2(",1.0,", ",,"), "line 3, column 'u_v': empty cell"),
         (
@@ -452,7 +453,20 @@ fn every_recording_error_says_where() {
         let msg = reader_error(&text).to_string();
         assert!(msg.contains(want), "got {msg:?}, want {want:?}");
     }
-    // NaN is allowed in the three NaN columns (the row above has nan in all of them).
+    // A recording made before force control (no f_ref_n) still reads, its force
+    // reference NaN; the same row in it.
+    let v1 = format!(
+        "{}\n{}\n",
+        HEADER.replace(",f_ref_n", ""),
+        ROW.replacen(",nan,nan,", ",nan,", 1)
+    );
+    let frames: Vec<_> = RecordingReader::from_reader(v1.as_bytes(), "v1.csv")
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_eq!(frames.len(), 1);
+    assert!(frames[0].f_ref_n.is_nan() && frames[0].u_v == 1.0 && frames[0].uo_v == -0.2);
+    // NaN is allowed in the NaN columns (the row above has nan in all of them).
     let ok = format!("{HEADER}\n{ROW}\n");
     let r = RecordingReader::from_reader(ok.as_bytes(), "ok.csv").unwrap();
     assert_eq!(r.count(), 1);

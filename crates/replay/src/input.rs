@@ -42,6 +42,7 @@ pub(crate) struct RawSample {
     pub u_v: f64,
     pub uo_v: f64,
     pub y_ref_m: f64,
+    pub f_ref_n: f64,
     pub y_ext_m: f64,
     pub f_ext_n: f64,
     /// The observer's `resetting` input.
@@ -291,6 +292,7 @@ impl Source {
                         u_v: f.u_v,
                         uo_v: f.uo_v,
                         y_ref_m: f.y_ref_m,
+                        f_ref_n: f.f_ref_n,
                         y_ext_m: f.y_true_m,
                         f_ext_n: f.f_true_n,
                         resetting: f.events & RESETTING_EVENTS != 0,
@@ -349,6 +351,7 @@ impl Source {
                         u_v: get(Role::U).unwrap_or(nan),
                         uo_v: get(Role::Uo).unwrap_or(nan),
                         y_ref_m: get(Role::YRef).unwrap_or(nan),
+                        f_ref_n: nan,
                         y_ext_m: get(Role::YExt).unwrap_or(nan),
                         f_ext_n: get(Role::FExt).unwrap_or(nan),
                         resetting: get(Role::Reset).is_some_and(|r| r != 0.0),

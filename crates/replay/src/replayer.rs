@@ -21,6 +21,8 @@ pub struct TickInput {
     pub mode: Mode,
     /// Displacement reference, m (NaN if none).
     pub y_ref_m: f64,
+    /// Force reference, N (NaN if none).
+    pub f_ref_n: f64,
     /// Voltage held on the piezo over the interval that ended at this sample, V.
     pub u_v: f64,
     /// Charge-amplifier output sampled at this tick, V.
@@ -46,7 +48,7 @@ pub struct TickInput {
 /// p.contact.mode = ContactMode::Free;
 /// let mut r = Replayer::new(&p)?;
 /// let input = TickInput {
-///     tick: 0, t_s: 0.0, channel: 0, mode: Mode::Observe, y_ref_m: f64::NAN,
+///     tick: 0, t_s: 0.0, channel: 0, mode: Mode::Observe, y_ref_m: f64::NAN, f_ref_n: f64::NAN,
 ///     u_v: 0.0, uo_v: 0.0, y_ext_m: f64::NAN, f_ext_n: f64::NAN, resetting: false, events: 0,
 /// };
 /// let f = r.step(&input);
@@ -89,6 +91,7 @@ impl Replayer {
             channel: i.channel,
             mode: i.mode,
             y_ref_m: i.y_ref_m,
+            f_ref_n: i.f_ref_n,
             u_v: i.u_v,
             uo_v: i.uo_v,
             y_true_m: i.y_ext_m,

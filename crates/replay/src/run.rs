@@ -258,6 +258,7 @@ pub fn replay_frames(
                 channel: opts.channel,
                 mode: s.mode,
                 y_ref_m: s.y_ref_m,
+                f_ref_n: s.f_ref_n,
                 u_v: s.u_v,
                 uo_v: s.uo_v,
                 y_ext_m: s.y_ext_m,

@@ -46,11 +46,19 @@ pub enum Mode {
     Control = 2,
     /// Fault: output ramped to 0 V and held until cleared.
     Fault = 3,
+    /// Force control on F_hat (the reference in newtons, `f_ref_n`).
+    Force = 4,
 }
 
 impl Mode {
     /// Every mode, by code (`Mode::ALL[m as usize] == m`).
-    pub const ALL: [Mode; 4] = [Mode::Off, Mode::Observe, Mode::Control, Mode::Fault];
+    pub const ALL: [Mode; 5] = [
+        Mode::Off,
+        Mode::Observe,
+        Mode::Control,
+        Mode::Fault,
+        Mode::Force,
+    ];
 
     /// The name used in recordings and on the CLI.
     pub const fn as_str(self) -> &'static str {
@@ -59,6 +67,7 @@ impl Mode {
             Mode::Observe => "observe",
             Mode::Control => "control",
             Mode::Fault => "fault",
+            Mode::Force => "force",
         }
     }
 
@@ -69,6 +78,7 @@ impl Mode {
             "observe" => Some(Mode::Observe),
             "control" => Some(Mode::Control),
             "fault" => Some(Mode::Fault),
+            "force" => Some(Mode::Force),
             _ => None,
         }
     }
@@ -195,6 +205,8 @@ pub struct Frame {
     pub mode: Mode,
     /// Displacement reference, metres (NaN outside control).
     pub y_ref_m: f64,
+    /// Force reference, newtons (NaN outside force control).
+    pub f_ref_n: f64,
     /// Voltage held on the piezo over the interval that ended at this tick's sample: the
     /// observer's input on this row. Volts.
     pub u_v: f64,
@@ -227,6 +239,7 @@ impl Frame {
         channel: 0,
         mode: Mode::Off,
         y_ref_m: f64::NAN,
+        f_ref_n: f64::NAN,
         u_v: 0.0,
         uo_v: 0.0,
         y_hat_m: 0.0,
@@ -239,13 +252,33 @@ impl Frame {
     };
 }
 
-/// The recording's columns, in order (CSV header).
-pub const COLUMNS: [&str; 14] = [
+/// The recording's columns before force control (`f_ref_n`) was added: recordings with
+/// this header are still read, their force reference NaN.
+pub const COLUMNS_V1: [&str; 14] = [
     "tick",
     "t_s",
     "channel",
     "mode",
     "y_ref_m",
+    "u_v",
+    "uo_v",
+    "y_hat_m",
+    "f_hat_n",
+    "y_hat_qs_m",
+    "y_true_m",
+    "f_true_n",
+    "dropped",
+    "events",
+];
+
+/// The recording's columns, in order (CSV header).
+pub const COLUMNS: [&str; 15] = [
+    "tick",
+    "t_s",
+    "channel",
+    "mode",
+    "y_ref_m",
+    "f_ref_n",
     "u_v",
     "uo_v",
     "y_hat_m",
@@ -285,7 +318,7 @@ mod tests {
 
     #[test]
     fn modes_round_trip_by_name() {
-        for m in [Mode::Off, Mode::Observe, Mode::Control, Mode::Fault] {
+        for m in Mode::ALL {
             assert_eq!(Mode::parse(m.as_str()), Some(m));
         }
         assert_eq!(Mode::parse("Control"), None);
