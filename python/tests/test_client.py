@@ -191,6 +191,33 @@ def test_sim_contact_is_detected(client: selfsense.Client) -> None:
     client.wait_status(lambda s: s.channels[0].contact == "free")
 
 
+def test_force_mode_holds_a_force_and_refuses_a_reference_of_another_mode(
+    client: selfsense.Client,
+) -> None:
+    client.mode("observe")
+    client.sim_contact("3um", stiffness_n_per_m=1000)
+    client.ref("5V")
+    client.wait_ticks(2_000)
+    with pytest.raises(DaemonError) as e:
+        client.ref("8um")  # a displacement needs control mode: refused, not kept
+    assert e.value.code == "bad-state" and "selfsense mode control" in e.value.message
+    assert client.limits().f_ref_max_n == pytest.approx(4e-3)
+    client.mode("force")
+    client.ref(Ramp("2mN", rate="10mN/s"))
+    st = client.wait_status(
+        lambda s: s.channels[0].f_ref_n == 2e-3 and abs(s.channels[0].f_hat_n - 2e-3) < 0.1e-3,
+        timeout=30,
+    )
+    assert st.channels[0].mode == "force"
+    assert st.channels[0].f_ref_n == pytest.approx(2e-3)
+    assert st.channels[0].y_ref_m is None
+    client.mode("control")  # bumpless: holds the position the force left
+    st = client.wait_ticks(2_000)
+    assert st.channels[0].mode == "control" and st.channels[0].f_ref_n is None
+    assert abs(st.channels[0].f_hat_n - 2e-3) < 0.3e-3
+    client.sim_contact(None)
+
+
 def test_extensions(client: selfsense.Client) -> None:
     limits = client.limits()
     assert limits.u_max_v > 0 and limits.y_ref_min_m < 0 < limits.y_ref_max_m

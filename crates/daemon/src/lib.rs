@@ -339,6 +339,7 @@ fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
                 y_ref_min_m: p.y_ref_min_m,
                 y_ref_max_m: p.y_ref_max_m,
                 ramp_down_v_per_s: p.output.ramp_down_v_per_s,
+                f_ref_max_n: p.force_control.as_ref().map(|f| f.f_ref_max_n),
             },
         })
         .collect()
@@ -454,6 +455,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         control: handle.control().clone(),
         grant: report.grant(),
         limits: limits_of(plan),
+        asked_modes: Mutex::new(vec![None; plan.channels.len()]),
         sample_rate_hz: plan.sample_rate_hz(),
         backend: plan.backend.kind(),
         recording_dir: plan.recording_dir.clone(),

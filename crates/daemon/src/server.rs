@@ -82,6 +82,9 @@ pub struct ServerCtx {
     pub grant: RealtimeGrant,
     /// Per-channel limits.
     pub limits: Vec<ChannelLimits>,
+    /// Per channel, the mode this server last asked the loop for and the loop's heartbeat
+    /// (tick count) when it did ([`ServerCtx::mode_of`]).
+    pub asked_modes: Mutex<Vec<Option<(Mode, u64)>>>,
     /// Loop rate, Hz.
     pub sample_rate_hz: f64,
     /// `sim` or `comedi`.
@@ -393,8 +396,64 @@ impl ServerCtx {
             }
             (Some(f), Signal::Displacement) if f.y_hat_m.is_finite() => f.y_hat_m,
             (Some(f), Signal::Voltage) if f.u_v.is_finite() => f.u_v,
+            (Some(f), Signal::Force) if f.mode == Mode::Force && f.f_ref_n.is_finite() => f.f_ref_n,
+            (Some(f), Signal::Force) if f.f_hat_n.is_finite() => f.f_hat_n,
             _ => 0.0,
         }
+    }
+
+    /// The mode `channel` is in, as far as this server knows: the mode it last asked for
+    /// until the loop's published frames show a tick after that request, then the
+    /// frames' (which also show a fault).
+    fn mode_of(&self, ch: usize) -> Mode {
+        let latest = self.logger.latest();
+        let frame = latest.frames.get(ch).copied().flatten();
+        let asked = self
+            .asked_modes
+            .lock()
+            .map_or(None, |m| m.get(ch).copied().flatten());
+        match (asked, frame) {
+            (Some((mode, heartbeat)), Some(f)) if f.tick <= heartbeat => mode,
+            (Some((mode, _)), None) => mode,
+            (_, Some(f)) => f.mode,
+            (None, None) => Mode::Off,
+        }
+    }
+
+    /// A reference applies to the mode that uses it, now: a displacement to control, a force
+    /// to force control, a voltage to observation. Anything else is refused with what to do
+    /// (it is not kept for later: entering a closed loop is bumpless, holding the present
+    /// estimate, and a reference kept from before would make it jump).
+    fn check_mode(&self, ch: usize, signal: Signal) -> Result<(), ErrorBody> {
+        let mode = self.mode_of(ch);
+        let (wanted, what, example) = match signal {
+            Signal::Displacement => (Mode::Control, "a displacement reference", "5um"),
+            Signal::Force => (Mode::Force, "a force reference", "2mN"),
+            Signal::Voltage => (Mode::Observe, "a voltage", "20V"),
+        };
+        if mode == wanted {
+            return Ok(());
+        }
+        let how = if mode == Mode::Fault {
+            "clear the fault first (`selfsense clear-fault`), then ".to_string()
+        } else {
+            String::new()
+        };
+        Err(err(
+            ErrorCode::BadState,
+            format!(
+                "channel {ch} is in {} mode: {what} needs {} mode; {how}`selfsense mode {}` \
+                 (bumpless: it holds the present {}), then `selfsense ref {example}`",
+                mode.as_str(),
+                wanted.as_str(),
+                wanted.as_str(),
+                match wanted {
+                    Mode::Control => "position",
+                    Mode::Force => "force",
+                    _ => "voltage",
+                }
+            ),
+        ))
     }
 
     fn check_range(&self, ch: usize, signal: Signal, w: &EngineWave) -> Result<(), ErrorBody> {
@@ -402,7 +461,18 @@ impl ServerCtx {
         let checked = match signal {
             Signal::Displacement => w.check_reference(l.y_ref_min_m, l.y_ref_max_m),
             Signal::Voltage => w.check_voltage(l.u_max_v),
-            Signal::Force => Ok(()),
+            Signal::Force => match l.f_ref_max_n {
+                Some(max) => w.check_force(max),
+                None => {
+                    return Err(err(
+                        ErrorCode::NotPermitted,
+                        format!(
+                            "channel {ch}: its model has no [force_control]: force references \
+                             need one (docs/gripper.md)"
+                        ),
+                    ))
+                }
+            },
         };
         checked.map_err(|e| {
             let what = match signal {
@@ -459,14 +529,8 @@ impl ServerCtx {
                 (t.signal, EngineWave::Linear(Table::new(pts).map_err(bad)?))
             }
         };
-        if signal == Signal::Force {
-            return Err(err(
-                ErrorCode::NotPermitted,
-                "force references are not supported: the loop controls the displacement \
-                 (give a displacement such as 5um, or a voltage such as 20V for observe mode)",
-            ));
-        }
         self.check_range(ch, signal, &wave)?;
+        self.check_mode(ch, signal)?;
         Ok((signal, wave))
     }
 
@@ -484,7 +548,8 @@ impl ServerCtx {
             let channel = ch as u8;
             self.send(RtCommand::Engine(match signal {
                 Signal::Voltage => EngineCommand::SetVoltage { channel, wave },
-                _ => EngineCommand::SetReference { channel, wave },
+                Signal::Force => EngineCommand::SetForceReference { channel, wave },
+                Signal::Displacement => EngineCommand::SetReference { channel, wave },
             }))?;
         }
         Ok(Payload::Ack)
@@ -564,7 +629,7 @@ impl ServerCtx {
             Command::Mode { mode, channel } => {
                 let range = self.check_channel(*channel)?;
                 let latest = self.logger.latest();
-                for ch in range {
+                for ch in range.clone() {
                     if latest.frames[ch].is_some_and(|f| f.mode == Mode::Fault) {
                         return Err(err(
                             ErrorCode::Fault,
@@ -576,10 +641,33 @@ impl ServerCtx {
                         ));
                     }
                 }
+                let wanted: Mode = (*mode).into();
+                if wanted == Mode::Force {
+                    if let Some(ch) = range
+                        .clone()
+                        .find(|c| self.limits[*c].limits.f_ref_max_n.is_none())
+                    {
+                        return Err(err(
+                            ErrorCode::NotPermitted,
+                            format!(
+                                "channel {ch}: its model has no [force_control]: force mode \
+                                 needs one (docs/gripper.md)"
+                            ),
+                        ));
+                    }
+                }
                 self.send(RtCommand::Engine(EngineCommand::SetMode {
                     channel: *channel,
-                    mode: (*mode).into(),
+                    mode: wanted,
                 }))?;
+                let heartbeat = self.control.heartbeat();
+                if let Ok(mut asked) = self.asked_modes.lock() {
+                    for ch in range {
+                        if let Some(a) = asked.get_mut(ch) {
+                            *a = Some((wanted, heartbeat));
+                        }
+                    }
+                }
                 Ok(Payload::Ack)
             }
             Command::Ref(r) => self.reference(r),

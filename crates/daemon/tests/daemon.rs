@@ -1036,3 +1036,83 @@ fn calibration_state_is_kept_across_a_restart_when_configured() {
     d.ok(&["shutdown"]);
     assert!(d.wait_exit().success());
 }
+
+/// Force control through the CLI: a reference is refused in a mode that cannot use it (with
+/// what to do), `mode force` holds the present force bumplessly, `ref 2mN` presses the object
+/// with 2 mN of true force, back to control without a jump of U. Read from the recording.
+#[test]
+fn force_mode_holds_a_force_and_references_belong_to_their_mode() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let rec = d.dir.path().join("force.csv");
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    d.ok(&["sim", "contact", "3um", "--stiffness", "1000"]);
+    d.ok(&["ref", "5V"]);
+    d.run_ticks(4_000);
+    // Not in control or force mode: refused, nothing kept for later.
+    let e = d.fails(&["ref", "8um"]);
+    assert!(
+        e.contains("observe mode") && e.contains("selfsense mode control"),
+        "{e}"
+    );
+    let e = d.fails(&["ref", "2mN"]);
+    assert!(e.contains("selfsense mode force"), "{e}");
+    let t_force = d.ticks();
+    d.ok(&["mode", "force"]);
+    // A voltage is for observe mode; a force past the model's range is refused.
+    let e = d.fails(&["ref", "20V"]);
+    assert!(
+        e.contains("force mode") && e.contains("selfsense mode observe"),
+        "{e}"
+    );
+    let e = d.fails(&["ref", "9mN"]);
+    assert!(e.contains("force range"), "{e}");
+    d.run_ticks(2_000);
+    let t_ref = d.ticks();
+    d.ok(&["ref", "2mN"]);
+    d.run_ticks(8_000);
+    let t_control = d.ticks();
+    d.ok(&["mode", "control"]);
+    d.run_ticks(2_000);
+    d.ok(&["record", "stop"]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+    let (frames, _) = read_recording(&rec);
+    let ch0: Vec<&Frame> = frames.iter().filter(|f| f.channel == 0).collect();
+    let max_step = |from: u64, to: u64| {
+        ch0.windows(2)
+            .filter(|w| w[0].tick >= from && w[1].tick < to)
+            .map(|w| (w[1].u_v - w[0].u_v).abs())
+            .fold(0.0, f64::max)
+    };
+    // Entering force control and leaving it for control: U moves by less than 0.05 V per
+    // tick around each switch (the loops' own motion; a jump would be volts).
+    assert!(
+        max_step(t_force, t_force + 1_000) < 0.05,
+        "{}",
+        max_step(t_force, t_force + 1_000)
+    );
+    assert!(
+        max_step(t_control, t_control + 1_500) < 0.05,
+        "{}",
+        max_step(t_control, t_control + 1_500)
+    );
+    // The last 4000 ticks (0.2 s) in force mode: the reference recorded, the true force
+    // within 3 % of 2 mN (the object is a 1000 N/m spring 3 um from the tip).
+    let held: Vec<&&Frame> = ch0
+        .iter()
+        .filter(|f| f.mode == Mode::Force && f.tick > t_ref + 4_000)
+        .collect();
+    assert!(held.len() > 2_000, "{}", held.len());
+    assert!(held.iter().all(|f| f.f_ref_n == 2e-3 && f.y_ref_m.is_nan()));
+    let mean = held.iter().map(|f| f.f_true_n).sum::<f64>() / held.len() as f64;
+    assert!((mean - 2e-3).abs() < 0.03 * 2e-3, "true force {mean} N");
+    // Control after force: it holds the position force control left.
+    let ctl: Vec<&&Frame> = ch0.iter().filter(|f| f.mode == Mode::Control).collect();
+    assert!(
+        !ctl.is_empty()
+            && ctl
+                .iter()
+                .all(|f| f.y_ref_m.is_finite() && f.f_ref_n.is_nan())
+    );
+}

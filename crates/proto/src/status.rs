@@ -178,6 +178,9 @@ pub struct Limits {
     pub y_ref_max_m: f64,
     /// Ramp-down rate on stop or fault, V/s.
     pub ramp_down_v_per_s: f64,
+    /// Largest |F_ref| of the force mode, N (`None`: the model has no force control).
+    #[serde(default)]
+    pub f_ref_max_n: Option<f64>,
 }
 
 /// The answer to `calibration show`: the free-motion self-calibration of each channel.

@@ -324,18 +324,24 @@ class Client(Closing):
         status.raw.update(result)
         return status
 
-    def mode(self, mode: Literal["observe", "control", "off"], channel: int | None = None) -> None:
-        """Switch to ``observe`` (open-loop voltage), ``control`` (closed loop on y_hat) or
-        ``off`` (0 V); bumpless. ``fault`` :class:`DaemonError` while faulted."""
+    def mode(
+        self, mode: Literal["observe", "control", "force", "off"], channel: int | None = None
+    ) -> None:
+        """Switch to ``observe`` (open-loop voltage), ``control`` (closed loop on y_hat),
+        ``force`` (closed loop on F_hat; the model needs ``[force_control]``) or ``off``
+        (0 V); bumpless: a closed loop holds the present estimate until :meth:`ref`.
+        ``fault`` :class:`DaemonError` while faulted."""
         self.request("mode", mode=mode, channel=channel)
 
     def ref(
         self, reference: Value | Step | Ramp | Sine | Table, channel: int | None = None
     ) -> None:
-        """Set a reference: a level held from now on (``"5um"`` the control reference,
-        ``"20V"`` the voltage of observe mode, or a :class:`~selfsense.units.Quantity`), or a
-        :class:`Step`, :class:`Ramp`, :class:`Sine` or :class:`Table`. Range-checked against
-        the channel's limits (``not-permitted``)."""
+        """Set the present mode's reference: a level held from now on (``"5um"`` in control,
+        ``"2mN"`` in force mode, ``"20V"`` in observe, or a
+        :class:`~selfsense.units.Quantity`), or a :class:`Step`, :class:`Ramp`,
+        :class:`Sine` or :class:`Table`. Range-checked against the channel's limits
+        (``not-permitted``); a reference for another mode than the channel's is refused
+        (``bad-state``), never kept for later."""
         if isinstance(reference, (Step, Ramp, Sine, Table)):
             wire: str | dict[str, Any] = reference.wire()
         else:

@@ -54,7 +54,7 @@ class ChannelStatus:
 
     channel: int
     mode: str
-    """``observe``, ``control`` or ``off`` (a faulted channel reports ``off``)."""
+    """``observe``, ``control``, ``force`` or ``off`` (a faulted channel reports ``off``)."""
     contact: str
     """The observer's contact state: ``free`` or ``contact``."""
     contact_weight: float
@@ -70,6 +70,8 @@ class ChannelStatus:
     """Charge-amplifier output, V."""
     fault: str | None
     """Why the channel is in fault, if it is."""
+    f_ref_n: float | None = None
+    """Force reference, N; ``None`` when not in force mode."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,6 +183,8 @@ class Limits:
     y_ref_min_m: float
     y_ref_max_m: float
     ramp_down_v_per_s: float
+    f_ref_max_n: float | None = None
+    """Largest |F_ref| of the force mode, N; ``None`` without force control."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,6 +231,8 @@ class WatchChannel:
     uo_v: float
     contact: str
     """``free`` or ``contact``."""
+    f_ref_n: float | None = None
+    """Force reference, N; ``None`` when not in force mode."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -226,10 +226,10 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
-    /// Switch mode (bumpless): observe, control or off.
+    /// Switch mode (bumpless): observe, control (on y_hat), force (on F_hat) or off.
     Mode {
-        /// observe | control | off
-        #[arg(value_parser = ["observe", "control", "off"])]
+        /// observe | control | force | off
+        #[arg(value_parser = ["observe", "control", "force", "off"])]
         mode: String,
         /// Channel (default: all).
         #[arg(long)]
@@ -237,9 +237,10 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
-    /// Set the reference: `ref 5um`, `ref 20V`, `ref step 10um --at 100ms`,
-    /// `ref ramp 10um --rate 5um/s`, `ref sine --amplitude 2um --frequency 5Hz`,
-    /// `ref file traj.csv`.
+    /// Set the reference of the present mode: a displacement in control (`ref 5um`), a
+    /// force in force mode (`ref 2mN`), a voltage in observe (`ref 20V`); `ref step 10um
+    /// --at 100ms`, `ref ramp 3mN --rate 1mN/s`, `ref sine --amplitude 2um --frequency 5Hz`,
+    /// `ref file traj.csv`. A reference for another mode is refused, never kept for later.
     Ref(RefArgs),
     /// Record to CSV (plus HDF5 with `--format hdf5`): `record start [PATH]`, `record stop`.
     #[command(subcommand)]

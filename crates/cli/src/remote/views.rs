@@ -21,7 +21,10 @@ pub fn limits_text(l: &Limits) -> String {
         l.y_ref_min_m * 1e6,
         l.y_ref_max_m * 1e6,
         l.ramp_down_v_per_s
-    )
+    ) + &match l.f_ref_max_n {
+        Some(f) => format!("force range        +/-{} mN (force mode)\n", f * 1e3),
+        None => "force mode         none (the model has no [force_control])\n".into(),
+    }
 }
 
 /// The answer to `status`.
