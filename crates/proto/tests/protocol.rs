@@ -521,6 +521,7 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
                 y_ref_min_m: -60e-6,
                 y_ref_max_m: 60e-6,
                 ramp_down_v_per_s: 2000.0,
+                f_ref_max_n: Some(4e-3),
             }),
         ),
         ServerMessage::ok(Some(3), Payload::Watching { rate_hz: 20.0 }),
