@@ -496,6 +496,27 @@ pub struct RawForceControl {
     /// Largest |F_ref| a force reference may ask, mN (default and at most
     /// `limits.force_limit_mn`).
     pub f_ref_max_mn: Option<f64>,
+    /// Grasp: the low-passed F_hat that counts as a touch, mN (default 0.1).
+    #[serde(default = "default_grasp_touch_mn")]
+    pub grasp_touch_mn: f64,
+    /// Grasp: a finger stops (no object) after this travel, um (default 40).
+    #[serde(default = "default_grasp_max_travel_um")]
+    pub grasp_max_travel_um: f64,
+    /// Grasp: held once F_hat stays within 5 % of the force this long, ms (default 50).
+    #[serde(default = "default_grasp_settle_ms")]
+    pub grasp_settle_ms: f64,
+}
+
+fn default_grasp_touch_mn() -> f64 {
+    0.1
+}
+
+fn default_grasp_max_travel_um() -> f64 {
+    40.0
+}
+
+fn default_grasp_settle_ms() -> f64 {
+    50.0
 }
 
 /// The `force` mode's controller, validated: its transfer function (error in newtons,
@@ -510,6 +531,12 @@ pub struct ForceControlPlan {
     pub stiffness_range_n_per_m: [f64; 2],
     /// Largest |F_ref|, N.
     pub f_ref_max_n: f64,
+    /// Grasp defaults: the touch threshold, N.
+    pub grasp_touch_n: f64,
+    /// Grasp defaults: the maximum travel, m.
+    pub grasp_max_travel_m: f64,
+    /// Grasp defaults: how long the force must be steady to count as held, s.
+    pub grasp_settle_s: f64,
 }
 
 /// A validated actuator: what one channel of the loop runs. SI units throughout.
@@ -1296,11 +1323,23 @@ fn force_control(
             }
         }
     }
+    let grasp_touch_n = c.positive("force_control.grasp_touch_mn", f.grasp_touch_mn)? * 1e-3;
+    if grasp_touch_n >= f_ref_max_n {
+        return Err(c.invalid(
+            "force_control.grasp_touch_mn",
+            "must be below the largest force reference (f_ref_max_mn)",
+        ));
+    }
     Ok(ForceControlPlan {
         controller,
         ki_v_per_n_s: ki,
         stiffness_range_n_per_m: [k_min, k_max],
         f_ref_max_n,
+        grasp_touch_n,
+        grasp_max_travel_m: c
+            .positive("force_control.grasp_max_travel_um", f.grasp_max_travel_um)?
+            * 1e-6,
+        grasp_settle_s: c.positive("force_control.grasp_settle_ms", f.grasp_settle_ms)? * 1e-3,
     })
 }
 
@@ -1325,8 +1364,8 @@ mod tests {
     fn force_control_is_designed_from_the_model_and_checked_over_the_stiffness_range() {
         let plan = parse_actuator(p(), PAPER, &[]).unwrap();
         let f = plan.force_control.unwrap();
-        // K_i = 2 pi 10 Hz (1 + 200 N/m x 1.2858e-3 m/N) / (200 N/m x 0.690e-6 m/V).
-        let ki = 2.0 * std::f64::consts::PI * 10.0 * (1.0 + 200.0 * 1.2858e-3) / (200.0 * 0.690e-6);
+        // K_i = 2 pi 14 Hz (1 + 200 N/m x 1.2858e-3 m/N) / (200 N/m x 0.690e-6 m/V).
+        let ki = 2.0 * std::f64::consts::PI * 14.0 * (1.0 + 200.0 * 1.2858e-3) / (200.0 * 0.690e-6);
         assert!(
             (f.ki_v_per_n_s - ki).abs() < 1e-9 * ki,
             "{}",
@@ -1346,7 +1385,7 @@ mod tests {
         .to_string();
         assert!(e.contains("unstable") && e.contains("N/m"), "{e}");
         // The crossover must stay below the low-pass; references below the force limit.
-        let e = parse_actuator(p(), PAPER, &["force_control.crossover_hz=100".into()])
+        let e = parse_actuator(p(), PAPER, &["force_control.crossover_hz=150".into()])
             .unwrap_err()
             .to_string();
         assert!(e.contains("force_control.crossover_hz"), "{e}");

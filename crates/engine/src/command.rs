@@ -6,7 +6,7 @@ use selfsense_hal::Daq;
 use selfsense_observer::ContactMode;
 use selfsense_telemetry::Mode;
 
-use crate::{Engine, FaultReason, Garbage, LeaveControl, Waveform};
+use crate::{Channel, Engine, FaultReason, Garbage, GraspSpec, LeaveControl, Waveform};
 
 /// A command to the loop, prepared off the real-time thread. `channel: None` means all.
 #[derive(Debug)]
@@ -60,6 +60,15 @@ pub enum Command {
         /// What to do.
         action: CalibrationControl,
     },
+    /// Grasp: the fingers close in displacement control, each switches to force control at
+    /// its touch, and together they hold the force (see the grasp module's table). Fingers
+    /// without a force loop are left out. Range-checked by the sender.
+    Grasp(GraspSpec),
+    /// Open the fingers of a grasp back to where they started.
+    Release {
+        /// The fingers: bit i for channel i.
+        fingers: u32,
+    },
     /// Enter the fault state: every output ramps to 0 V and stays there.
     Fault,
     /// Leave the fault state (to off).
@@ -75,6 +84,60 @@ pub enum CalibrationControl {
     Disable,
     /// Corrections to 0, uncertainty to the prior.
     Reset,
+}
+
+impl Channel {
+    /// Switches this channel's mode, bumplessly (RT-safe: yes): entering control presets
+    /// the controller to the present voltage and, without a new reference, holds the
+    /// present estimate; entering force control does the same with the present F_hat;
+    /// leaving a closed loop forgets its reference and holds the voltage (or ramps it to 0 V,
+    /// by `leave`). A fault is left only by [`Command::ClearFault`]; force mode needs a force
+    /// loop.
+    pub(crate) fn switch_mode(&mut self, mode: Mode, leave: LeaveControl) {
+        let c = self;
+        if c.mode == Mode::Fault
+            || c.mode == mode
+            || mode == Mode::Fault
+            || (mode == Mode::Force && c.force.is_none())
+        {
+            return;
+        }
+        // Leaving a closed loop forgets its reference: the next entry holds.
+        if c.mode == Mode::Control {
+            c.ref_explicit = false;
+        }
+        if let (Mode::Force, Some(f)) = (c.mode, c.force.as_mut()) {
+            f.explicit = false;
+        }
+        match mode {
+            Mode::Control => {
+                c.controller.bumpless_start(c.u_now_v);
+                if !c.ref_explicit {
+                    c.ref_hold = Some(c.last_y_hat_m);
+                }
+            }
+            Mode::Force => {
+                if let Some(f) = c.force.as_mut() {
+                    f.controller.bumpless_start(c.u_now_v);
+                    if !f.explicit {
+                        f.hold = Some(c.last_f_hat_n);
+                    }
+                }
+            }
+            Mode::Observe => {
+                let hold = match (c.mode, leave) {
+                    (Mode::Control | Mode::Force, LeaveControl::RampToZero) => 0.0,
+                    _ => c.u_now_v,
+                };
+                c.volt_hold = Some(hold);
+            }
+            Mode::Off | Mode::Fault => {}
+        }
+        c.force_limited = false;
+        c.guard_restart = true;
+        c.mode = mode;
+        c.mode_changed = true;
+    }
 }
 
 impl<D: Daq> Engine<D> {
@@ -95,52 +158,8 @@ impl<D: Daq> Engine<D> {
             Command::SetMode { channel, mode } => {
                 for i in self.each(channel) {
                     let c = &mut self.channels[i];
-                    if c.mode == Mode::Fault
-                        || c.mode == mode
-                        || mode == Mode::Fault
-                        || (mode == Mode::Force && c.force.is_none())
-                    {
-                        continue;
-                    }
-                    // Leaving a closed loop forgets its reference: the next entry holds.
-                    if c.mode == Mode::Control {
-                        c.ref_explicit = false;
-                    }
-                    if let (Mode::Force, Some(f)) = (c.mode, c.force.as_mut()) {
-                        f.explicit = false;
-                    }
-                    match mode {
-                        Mode::Control => {
-                            // Bumpless: the controller continues from the present voltage, the
-                            // reference holds the present estimate unless one is set later.
-                            c.controller.bumpless_start(c.u_now_v);
-                            if !c.ref_explicit {
-                                c.ref_hold = Some(c.last_y_hat_m);
-                            }
-                        }
-                        Mode::Force => {
-                            // The same for the force: from the present voltage, holding the
-                            // present F_hat.
-                            if let Some(f) = c.force.as_mut() {
-                                f.controller.bumpless_start(c.u_now_v);
-                                if !f.explicit {
-                                    f.hold = Some(c.last_f_hat_n);
-                                }
-                            }
-                        }
-                        Mode::Observe => {
-                            let hold = match (c.mode, leave) {
-                                (Mode::Control | Mode::Force, LeaveControl::RampToZero) => 0.0,
-                                _ => c.u_now_v,
-                            };
-                            c.volt_hold = Some(hold);
-                        }
-                        Mode::Off | Mode::Fault => {}
-                    }
-                    c.force_limited = false;
-                    c.guard_restart = true;
-                    c.mode = mode;
-                    c.mode_changed = true;
+                    c.grasp.cancel();
+                    c.switch_mode(mode, leave);
                 }
                 None
             }
@@ -149,22 +168,23 @@ impl<D: Daq> Engine<D> {
                     Some(c) => c,
                     None => return Some(wave),
                 };
+                c.grasp.cancel();
                 c.ref_origin_s = t;
                 c.ref_hold = None;
                 c.ref_explicit = true;
                 Some(core::mem::replace(&mut c.reference, wave))
             }
             Command::SetForceReference { channel, wave } => {
-                let Some(f) = self
-                    .channels
-                    .get_mut(channel as usize)
-                    .and_then(|c| c.force.as_mut())
-                else {
+                let Some(c) = self.channels.get_mut(channel as usize) else {
+                    return Some(wave);
+                };
+                let Some(f) = c.force.as_mut() else {
                     return Some(wave);
                 };
                 f.origin_s = t;
                 f.hold = None;
                 f.explicit = true;
+                c.grasp.cancel();
                 Some(core::mem::replace(&mut f.reference, wave))
             }
             Command::SetVoltage { channel, wave } => {
@@ -197,6 +217,31 @@ impl<D: Daq> Engine<D> {
                             CalibrationControl::Disable => cal.set_enabled(false),
                             CalibrationControl::Reset => cal.reset(),
                         }
+                    }
+                }
+                None
+            }
+            Command::Grasp(spec) => {
+                let ts = self.ts_s;
+                let mut fingers = 0;
+                for (i, c) in self.channels.iter_mut().enumerate() {
+                    if spec.fingers & (1 << i) != 0 && c.force.is_some() && c.mode != Mode::Fault {
+                        fingers |= 1 << i;
+                    }
+                }
+                for (i, c) in self.channels.iter_mut().enumerate() {
+                    if fingers & (1 << i) != 0 {
+                        let from = (c.last_y_hat_m, c.u_now_v, c.mode);
+                        let d_p = c.d_p_m_per_v;
+                        c.grasp.start(GraspSpec { fingers, ..spec }, from, d_p, ts);
+                    }
+                }
+                None
+            }
+            Command::Release { fingers } => {
+                for (i, c) in self.channels.iter_mut().enumerate() {
+                    if fingers & (1 << i) != 0 {
+                        c.grasp.release();
                     }
                 }
                 None
@@ -239,8 +284,9 @@ impl<D: Daq> Engine<D> {
                 c.mode_changed = true;
             }
             // A reference given before the fault is never followed after it: the next
-            // entry into a closed loop holds (bumpless).
+            // entry into a closed loop holds (bumpless); a grasp stops.
             c.ref_explicit = false;
+            c.grasp.cancel();
             if let Some(f) = c.force.as_mut() {
                 f.explicit = false;
             }

@@ -34,6 +34,7 @@
 
 mod command;
 mod fault;
+mod grasp;
 mod guard;
 mod tick;
 mod waveform;
@@ -41,6 +42,7 @@ mod waveform;
 pub use command::{CalibrationControl, Command};
 pub use fault::FaultReason;
 use fault::StuckCheck;
+pub use grasp::{GraspPhase, GraspSpec};
 pub use guard::{GuardParams, RunawayCause, RunawayGuard};
 pub use waveform::{Table, Waveform, WaveformError};
 
@@ -167,7 +169,7 @@ impl Default for EngineOptions {
 /// A waveform the engine no longer uses, to be dropped off the real-time thread.
 pub type Garbage = Box<Waveform>;
 
-struct Channel {
+pub(crate) struct Channel {
     observer: CompleteObserver,
     controller: Box<dyn Controller>,
     stage: OutputStage,
@@ -209,6 +211,10 @@ struct Channel {
     force: Option<ForceLoop>,
     /// The last finite F_hat, N (entering force control holds it).
     last_f_hat_n: f64,
+    /// The grasp sequencer of this finger.
+    grasp: grasp::Grasp,
+    /// d_p of the model, m/V (the release's voltage rate from its speed).
+    d_p_m_per_v: f64,
 }
 
 /// The `force` mode of one channel: its controller on `F_ref - F_hat` and its reference.
@@ -348,6 +354,8 @@ impl<D: Daq> Engine<D> {
                     None => None,
                 },
                 last_f_hat_n: 0.0,
+                grasp: grasp::Grasp::default(),
+                d_p_m_per_v: p.observer.d_p_m_per_v,
             });
         }
         Ok(Self {
@@ -422,6 +430,13 @@ impl<D: Daq> Engine<D> {
         self.channels
             .get(channel)
             .is_some_and(|c| c.force.is_some())
+    }
+
+    /// Where `channel` is in a grasp.
+    pub fn grasp_phase(&self, channel: usize) -> GraspPhase {
+        self.channels
+            .get(channel)
+            .map_or(GraspPhase::Idle, |c| c.grasp.phase)
     }
 
     /// The mode of a channel.

@@ -50,6 +50,16 @@ impl<D: Daq> Engine<D> {
         }
         let mut relays = 0_u8;
         let mut any_fault: Option<FaultReason> = None;
+        // The grasp groups as of the last tick: who has touched, who found nothing.
+        let (mut touched, mut no_object) = (0_u32, 0_u32);
+        for (i, c) in self.channels.iter().enumerate() {
+            if c.grasp.touched() {
+                touched |= 1 << i;
+            }
+            if matches!(c.grasp.phase, crate::GraspPhase::NoObject { .. }) {
+                no_object |= 1 << i;
+            }
+        }
         for (i, c) in self.channels.iter_mut().enumerate() {
             let uo = self.inputs.uo_volts[i];
             let resetting = c.reset_ticks_left > 0;
@@ -66,7 +76,17 @@ impl<D: Daq> Engine<D> {
             if auto_reset {
                 c.reset_ticks_left = self.reset_ticks;
             }
-            let mut ev = io_events;
+            let group = c.grasp.group();
+            if group & no_object != 0 {
+                // Another finger found no object: this one opens too.
+                c.grasp.release();
+            }
+            c.grasp_step(
+                est.f_hat_n,
+                est.y_hat_m,
+                group != 0 && group & touched == group,
+            );
+            let mut ev = io_events | c.grasp.phase.events();
             let mut y_ref = f64::NAN;
             let mut f_ref = f64::NAN;
             let wanted = match c.mode {

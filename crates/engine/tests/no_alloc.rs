@@ -5,10 +5,10 @@
 //! global allocator in its own test binary.
 
 use selfsense_config::load_actuator;
-use selfsense_engine::{Command, Engine, EngineOptions, Table, Waveform};
+use selfsense_engine::{Command, Engine, EngineOptions, GraspSpec, Table, Waveform};
 use selfsense_observer::ContactMode;
-use selfsense_plant::{PlantParams, SimulatedPlant};
-use selfsense_telemetry::Mode;
+use selfsense_plant::{ObjectParams, PlantParams, SimulatedPlant};
+use selfsense_telemetry::{events, Mode};
 use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
 use std::alloc::System;
 use std::path::Path;
@@ -113,9 +113,98 @@ fn one_hundred_thousand_engine_ticks_allocate_nothing() {
     assert!(cal.state().updates > 1000, "{}", cal.state().updates);
 }
 
+/// Two fingers and an object between them: a whole grasp (approach, touch, force control,
+/// hold, release) and a force reference, 60 000 ticks, inside the counting region.
+fn a_two_finger_grasp_allocates_nothing() {
+    let cfg = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../config/paper-actuator.toml"
+    ));
+    let plan = load_actuator(cfg, &[]).unwrap();
+    let mut plant = SimulatedPlant::new(
+        1.0 / plan.ts_s,
+        &[PlantParams::default(), PlantParams::default()],
+    )
+    .unwrap();
+    plant
+        .set_object(Some(ObjectParams {
+            fingers: [0, 1],
+            gap_m: 30e-6,
+            width_m: 20e-6,
+            center_m: 1e-6,
+            stiffness_n_per_m: 1000.0,
+            stiffening_m: Some(5e-6),
+            substrate_friction_n: 1e-4,
+            lift_at_s: Some(1.0),
+            weight_n: 1e-4,
+            grip_friction: 0.5,
+        }))
+        .unwrap();
+    let fc = plan.force_control.clone().unwrap();
+    let mut engine = Engine::new(plant, &[plan.clone(), plan], EngineOptions::default()).unwrap();
+    let mut force = Some(Box::new(Waveform::Constant(2.5e-3)));
+    let mut garbage = Vec::with_capacity(4);
+    let mut phases = 0_u32;
+    let region = Region::new(GLOBAL);
+    for k in 0..60_000_u32 {
+        match k {
+            0 => {
+                engine.apply(Command::SetMode {
+                    channel: None,
+                    mode: Mode::Observe,
+                });
+                engine.apply(Command::Grasp(GraspSpec {
+                    fingers: 0b11,
+                    force_n: 2e-3,
+                    speed_m_per_s: 20e-6,
+                    max_travel_m: fc.grasp_max_travel_m,
+                    touch_n: fc.grasp_touch_n,
+                    settle_s: fc.grasp_settle_s,
+                }));
+            }
+            30_000 => {
+                engine.apply(Command::Release { fingers: 0b11 });
+            }
+            50_000 => {
+                engine.apply(Command::SetMode {
+                    channel: Some(0),
+                    mode: Mode::Force,
+                });
+                if let Some(g) = engine.apply(Command::SetForceReference {
+                    channel: 0,
+                    wave: force.take().unwrap(),
+                }) {
+                    garbage.push(g);
+                }
+            }
+            _ => {}
+        }
+        for f in engine.tick() {
+            phases |= f.events;
+        }
+    }
+    let stats = region.change();
+    drop(garbage);
+    assert_eq!(
+        (stats.allocations, stats.reallocations, stats.deallocations),
+        (0, 0, 0),
+        "{stats:?}"
+    );
+    // The grasp really ran through its phases.
+    for bit in [
+        events::GRASP_APPROACH,
+        events::GRASP_HELD,
+        events::GRASP_RELEASING,
+    ] {
+        assert!(phases & bit != 0, "phase {bit:#x} never seen");
+    }
+    assert_eq!(engine.mode(0), Mode::Force);
+}
+
 /// Own test binary without the test runner (`harness = false`): no runner thread allocates
 /// while the counter is armed (a loaded machine once showed 4 such allocations).
 fn main() {
     one_hundred_thousand_engine_ticks_allocate_nothing();
+    a_two_finger_grasp_allocates_nothing();
     println!("no_alloc: ok");
 }

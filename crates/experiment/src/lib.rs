@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 
 use selfsense_config::{load_actuator, ActuatorPlan, ConfigError, FileError};
 use selfsense_engine::{
-    Command, Engine, EngineError, EngineOptions, Table, Waveform, WaveformError,
+    Command, Engine, EngineError, EngineOptions, GraspSpec, Table, Waveform, WaveformError,
 };
 use selfsense_observer::ContactMode;
 use selfsense_plant::{Contact, ObjectParams, PlantParams, SimulatedPlant};
@@ -90,6 +90,35 @@ pub struct RawModeChange {
     /// Also declare the contact state from then on: `auto`, `free` or `contact` (absent:
     /// unchanged). Free motion declared is when the self-calibration learns.
     pub contact: Option<String>,
+}
+
+/// A grasp in the schedule (`[[grasp]]`): the fingers close, touch, and hold the force;
+/// what it leaves out comes from the model's `[force_control]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawGrasp {
+    /// When, s.
+    pub at_s: f64,
+    /// The force, mN.
+    pub force_mn: f64,
+    /// Approach and release speed, um/s.
+    pub speed_um_per_s: f64,
+    /// The fingers (default: the `[object]`'s, else channel 0).
+    pub fingers: Option<Vec<u8>>,
+    /// Maximum travel, um (default `grasp_max_travel_um`).
+    pub max_travel_um: Option<f64>,
+    /// Touch threshold, mN (default `grasp_touch_mn`).
+    pub touch_mn: Option<f64>,
+}
+
+/// A release in the schedule (`[[release]]`): the fingers open back to where they started.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRelease {
+    /// When, s.
+    pub at_s: f64,
+    /// The fingers (default: every channel).
+    pub fingers: Option<Vec<u8>>,
 }
 
 /// The object at the tip.
@@ -203,6 +232,12 @@ pub struct RawExperiment {
     /// An object between two fingers (`selfsense_plant::ObjectParams`, SI units).
     #[serde(default)]
     pub object: Option<ObjectParams>,
+    /// Grasps.
+    #[serde(default)]
+    pub grasp: Vec<RawGrasp>,
+    /// Releases.
+    #[serde(default)]
+    pub release: Vec<RawRelease>,
     /// Metrics.
     #[serde(default)]
     pub metrics: RawMetrics,
@@ -227,6 +262,8 @@ pub struct Experiment {
     pub object: Option<ObjectParams>,
     /// Each channel's schedule and waveforms.
     drives: Vec<Drive>,
+    /// Grasps and releases, by tick.
+    actions: Vec<(u64, Action)>,
     /// Ticks to run.
     pub ticks: u64,
 }
@@ -330,6 +367,7 @@ impl Experiment {
                 "its sample rate differs from channel 0's: one loop runs every channel".into(),
             ));
         }
+        let actions = actions(path, &raw, &channels, ts)?;
         let mut channels = channels.into_iter();
         let (plan, plant, first) = channels.next().expect("at least one channel");
         let mut others = Vec::new();
@@ -348,6 +386,7 @@ impl Experiment {
             plant,
             others,
             drives,
+            actions,
         })
     }
 
@@ -386,7 +425,15 @@ impl Experiment {
             self.drives.iter().map(|d| d.contact.clone()).collect();
         let mut peak_u = 0.0_f64;
         let start = std::time::Instant::now();
+        let mut next_action = 0;
         for k in 0..self.ticks {
+            while next_action < self.actions.len() && self.actions[next_action].0 <= k {
+                engine.apply(match self.actions[next_action].1 {
+                    Action::Grasp(s) => Command::Grasp(s),
+                    Action::Release(fingers) => Command::Release { fingers },
+                });
+                next_action += 1;
+            }
             for (ch, d) in self.drives.iter().enumerate() {
                 let channel = Some(ch as u8);
                 while next_mode[ch] < d.schedule.len() && d.schedule[next_mode[ch]].0 <= k {
@@ -459,6 +506,114 @@ pub struct RunStats {
     pub wall_s: f64,
     /// Peak |U|, V.
     pub peak_u_v: f64,
+}
+
+/// A scheduled grasp or release.
+#[derive(Debug, Clone, Copy)]
+enum Action {
+    Grasp(GraspSpec),
+    Release(u32),
+}
+
+/// The fingers of a list as a mask, checked against the channels.
+fn finger_mask(
+    invalid: &dyn Fn(&str, String) -> ExperimentError,
+    key: &str,
+    list: &[u8],
+    channels: usize,
+) -> Result<u32, ExperimentError> {
+    let mut mask = 0;
+    for f in list {
+        if usize::from(*f) >= channels {
+            return Err(invalid(
+                key,
+                format!("finger {f}: the experiment has {channels} channel(s)"),
+            ));
+        }
+        mask |= 1 << f;
+    }
+    if mask == 0 {
+        return Err(invalid(key, "no finger".into()));
+    }
+    Ok(mask)
+}
+
+/// `[[grasp]]` and `[[release]]` as engine commands by tick, checked against the channels'
+/// models (a grasp needs `[force_control]`, its force within the model's range).
+fn actions(
+    path: &Path,
+    raw: &RawExperiment,
+    channels: &[(ActuatorPlan, PlantParams, Drive)],
+    ts: f64,
+) -> Result<Vec<(u64, Action)>, ExperimentError> {
+    let invalid = |key: &str, message: String| -> ExperimentError {
+        FileError::invalid(path, key, message).into()
+    };
+    let default_fingers: Vec<u8> = raw.object.map_or(vec![0], |o| o.fingers.to_vec());
+    let at = |key: &str, t: f64| -> Result<u64, ExperimentError> {
+        if t.is_finite() && t >= 0.0 {
+            Ok((t / ts).round() as u64)
+        } else {
+            Err(invalid(key, format!("{t} must be >= 0")))
+        }
+    };
+    let mut out = Vec::new();
+    for (i, g) in raw.grasp.iter().enumerate() {
+        let key = |k: &str| format!("grasp[{i}].{k}");
+        let list = g.fingers.clone().unwrap_or_else(|| default_fingers.clone());
+        let fingers = finger_mask(&invalid, &key("fingers"), &list, channels.len())?;
+        let first = list[0] as usize;
+        let Some(fc) = channels[first].0.force_control.as_ref() else {
+            return Err(invalid(
+                &key("fingers"),
+                format!("channel {first}'s model has no [force_control]: a grasp needs one"),
+            ));
+        };
+        let force_n = g.force_mn * 1e-3;
+        if !(force_n.is_finite() && force_n > 0.0 && force_n <= fc.f_ref_max_n) {
+            return Err(invalid(
+                &key("force_mn"),
+                format!(
+                    "{} mN: use a force above 0 and at most the model's {} mN",
+                    g.force_mn,
+                    fc.f_ref_max_n * 1e3
+                ),
+            ));
+        }
+        let positive = |k: &str, v: f64| -> Result<f64, ExperimentError> {
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(invalid(&key(k), format!("{v} must be positive")))
+            }
+        };
+        let spec = GraspSpec {
+            fingers,
+            force_n,
+            speed_m_per_s: positive("speed_um_per_s", g.speed_um_per_s)? * 1e-6,
+            max_travel_m: match g.max_travel_um {
+                Some(v) => positive("max_travel_um", v)? * 1e-6,
+                None => fc.grasp_max_travel_m,
+            },
+            touch_n: match g.touch_mn {
+                Some(v) => positive("touch_mn", v)? * 1e-3,
+                None => fc.grasp_touch_n,
+            },
+            settle_s: fc.grasp_settle_s,
+        };
+        out.push((at(&key("at_s"), g.at_s)?, Action::Grasp(spec)));
+    }
+    for (i, r) in raw.release.iter().enumerate() {
+        let key = |k: &str| format!("release[{i}].{k}");
+        let list: Vec<u8> = r
+            .fingers
+            .clone()
+            .unwrap_or_else(|| (0..channels.len() as u8).collect());
+        let fingers = finger_mask(&invalid, &key("fingers"), &list, channels.len())?;
+        out.push((at(&key("at_s"), r.at_s)?, Action::Release(fingers)));
+    }
+    out.sort_by_key(|(t, _)| *t);
+    Ok(out)
 }
 
 /// Channel `i` as the file gives it: `c`'s keys, else the top level's.

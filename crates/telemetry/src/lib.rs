@@ -167,6 +167,21 @@ pub mod events {
     /// exceeded the daemon's `stall_event_ms` (the thread was stopped, SIGSTOP, or starved
     /// of CPU); the gap is in the loop's timing (`status`, the recording's `.timing.json`).
     pub const STALL: u32 = 1 << 17;
+    /// Grasp: the finger closes in displacement control, looking for the touch.
+    pub const GRASP_APPROACH: u32 = 1 << 18;
+    /// Grasp: the finger touched; it holds the touch force until every finger has.
+    pub const GRASP_TOUCHED: u32 = 1 << 19;
+    /// Grasp: the force reference goes to the grasp force.
+    pub const GRASP_SQUEEZE: u32 = 1 << 20;
+    /// Grasp: the grasp force is held, steady.
+    pub const GRASP_HELD: u32 = 1 << 21;
+    /// Grasp: the force was lost while held (the object slipped or dropped) or the finger
+    /// went past its travel; it holds its position.
+    pub const GRASP_SLIPPED: u32 = 1 << 22;
+    /// Grasp: the finger reached its maximum travel without a touch.
+    pub const GRASP_NO_OBJECT: u32 = 1 << 23;
+    /// Grasp: the finger opens back to where the grasp started.
+    pub const GRASP_RELEASING: u32 = 1 << 24;
 
     /// Every bit with its name, as recordings' sidecars carry them (`events` of
     /// `.meta.json`) for readers in other languages: one table, here.
@@ -189,6 +204,13 @@ pub mod events {
         ("bridging_timeout", BRIDGING_TIMEOUT),
         ("runaway_guard", RUNAWAY_GUARD),
         ("stall", STALL),
+        ("grasp_approach", GRASP_APPROACH),
+        ("grasp_touched", GRASP_TOUCHED),
+        ("grasp_squeeze", GRASP_SQUEEZE),
+        ("grasp_held", GRASP_HELD),
+        ("grasp_slipped", GRASP_SLIPPED),
+        ("grasp_no_object", GRASP_NO_OBJECT),
+        ("grasp_releasing", GRASP_RELEASING),
     ];
 }
 

@@ -1,0 +1,333 @@
+//! The grasp sequencer: fingers that close on an object in displacement control, each
+//! detecting its touch, then hold a force on F_hat together; the release opens them back to
+//! where they started. It runs inside the tick (RT-safe: fixed-size state, no allocation),
+//! so `simulate` and the daemon run the same sequence tick for tick.
+//!
+//! Per finger ([`GraspPhase`], carried in each frame's event bits, `events::GRASP_*`):
+//!
+//! | phase | mode | what the finger does | leaves when |
+//! |---|---|---|---|
+//! | approach | control | its reference ramps from where it was at `speed` | the low-passed F_hat passes `touch` (to touched), or the reference reaches `max_travel` (to no-object) |
+//! | touched | force | holds the touch force, waiting | every finger of the grasp has touched (to squeeze) |
+//! | squeeze | force | the force reference goes to `force` | the low-passed F_hat stays within 5 % of it for `settle` (to held) |
+//! | held | force | holds the force | F_hat below half the force for 5 ms, or y_hat past `max_travel` (to slipped) |
+//! | slipped | control | holds the position where it noticed | a release |
+//! | no-object | observe | the voltage back to where it was at the start, at the voltage rate of `speed` (`speed / d_p`), then its mode before the grasp | (latched until the next grasp or release) |
+//! | releasing | observe | the same | arrived: the mode it had before the grasp |
+//!
+//! A mode change or a reference from the user cancels the sequence of that finger; a fault
+//! cancels every finger's.
+
+use selfsense_telemetry::{events, Mode};
+
+use crate::{Channel, LeaveControl};
+
+/// Where one finger is in a grasp.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum GraspPhase {
+    /// No grasp.
+    #[default]
+    Idle,
+    /// Closing in displacement control.
+    Approach,
+    /// Touched the object; holding the touch force until the other fingers touch.
+    Touched,
+    /// Going to the grasp force.
+    Squeeze,
+    /// Holding the grasp force, steady.
+    Held,
+    /// The force was lost while held (the object slipped or dropped), or the finger went past
+    /// its travel: holding its position.
+    Slipped,
+    /// Reached its travel without a touch: going back to the start (`returning`) or back.
+    NoObject {
+        /// Still on the way back.
+        returning: bool,
+    },
+    /// Opening back to the start.
+    Releasing,
+}
+
+impl GraspPhase {
+    /// The phase's event bits (`events::GRASP_*`).
+    pub fn events(self) -> u32 {
+        match self {
+            GraspPhase::Idle => 0,
+            GraspPhase::Approach => events::GRASP_APPROACH,
+            GraspPhase::Touched => events::GRASP_TOUCHED,
+            GraspPhase::Squeeze => events::GRASP_SQUEEZE,
+            GraspPhase::Held => events::GRASP_HELD,
+            GraspPhase::Slipped => events::GRASP_SLIPPED,
+            GraspPhase::NoObject { returning: true } => {
+                events::GRASP_NO_OBJECT | events::GRASP_RELEASING
+            }
+            GraspPhase::NoObject { returning: false } => events::GRASP_NO_OBJECT,
+            GraspPhase::Releasing => events::GRASP_RELEASING,
+        }
+    }
+
+    /// The phase of a frame's event bits (the inverse of [`GraspPhase::events`]).
+    pub fn from_events(ev: u32) -> GraspPhase {
+        let has = |b: u32| ev & b != 0;
+        if has(events::GRASP_NO_OBJECT) {
+            GraspPhase::NoObject {
+                returning: has(events::GRASP_RELEASING),
+            }
+        } else if has(events::GRASP_RELEASING) {
+            GraspPhase::Releasing
+        } else if has(events::GRASP_SLIPPED) {
+            GraspPhase::Slipped
+        } else if has(events::GRASP_HELD) {
+            GraspPhase::Held
+        } else if has(events::GRASP_SQUEEZE) {
+            GraspPhase::Squeeze
+        } else if has(events::GRASP_TOUCHED) {
+            GraspPhase::Touched
+        } else if has(events::GRASP_APPROACH) {
+            GraspPhase::Approach
+        } else {
+            GraspPhase::Idle
+        }
+    }
+
+    /// Its name (status, the CLI): `approach`, `touched`, `squeeze`, `held`, `slipped`,
+    /// `no-object`, `releasing`, or `idle`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            GraspPhase::Idle => "idle",
+            GraspPhase::Approach => "approach",
+            GraspPhase::Touched => "touched",
+            GraspPhase::Squeeze => "squeeze",
+            GraspPhase::Held => "held",
+            GraspPhase::Slipped => "slipped",
+            GraspPhase::NoObject { returning: true } => "no-object (returning)",
+            GraspPhase::NoObject { returning: false } => "no-object",
+            GraspPhase::Releasing => "releasing",
+        }
+    }
+}
+
+/// What a grasp asks of its fingers, SI units (checked by the sender).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspSpec {
+    /// The fingers: bit i for channel i.
+    pub fingers: u32,
+    /// The force to hold, N (positive: closing).
+    pub force_n: f64,
+    /// Approach and release speed, m/s (positive).
+    pub speed_m_per_s: f64,
+    /// A finger stops (no object) after this travel from where it started, m.
+    pub max_travel_m: f64,
+    /// The low-passed F_hat that counts as a touch, N.
+    pub touch_n: f64,
+    /// Held once F_hat stays within 5 % of the force this long, s.
+    pub settle_s: f64,
+}
+
+/// The corner of the low-pass on F_hat the sequencer decides on, Hz.
+const FORCE_LP_HZ: f64 = 100.0;
+/// Held: within this fraction of the force.
+const HELD_BAND: f64 = 0.05;
+/// Slipped: below this fraction of the force, for [`SLIP_S`].
+const SLIP_FRACTION: f64 = 0.5;
+/// How long the force must stay low to count as a slip, s.
+const SLIP_S: f64 = 5e-3;
+
+/// One finger's sequencer state (fixed size, `Copy`).
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Grasp {
+    pub(crate) phase: GraspPhase,
+    spec: Option<GraspSpec>,
+    /// y_hat, the voltage and the mode when the grasp started (the release goes back there).
+    start_y_m: f64,
+    start_u_v: f64,
+    start_mode: Option<Mode>,
+    /// The moving voltage of the release, V, and its step per tick.
+    volt_v: f64,
+    step_v: f64,
+    /// The moving reference (approach, release), m.
+    target_m: f64,
+    /// Low-passed F_hat, N, and its coefficient per tick.
+    f_lp_n: f64,
+    lp_a: f64,
+    /// Ticks the held or slip condition has lasted.
+    count: u32,
+    step_m: f64,
+    settle_ticks: u32,
+    slip_ticks: u32,
+}
+
+impl Grasp {
+    /// Stops the sequence where it is (the user took over, or a fault).
+    pub(crate) fn cancel(&mut self) {
+        self.phase = GraspPhase::Idle;
+        self.spec = None;
+    }
+
+    /// Starts a grasp of this finger from where it is (RT-safe: yes).
+    pub(crate) fn start(
+        &mut self,
+        spec: GraspSpec,
+        (y_hat_m, u_v, mode): (f64, f64, Mode),
+        d_p_m_per_v: f64,
+        ts_s: f64,
+    ) {
+        *self = Grasp {
+            phase: GraspPhase::Approach,
+            spec: Some(spec),
+            start_y_m: y_hat_m,
+            start_u_v: u_v,
+            start_mode: Some(mode),
+            volt_v: u_v,
+            step_v: (spec.speed_m_per_s / d_p_m_per_v).abs() * ts_s,
+            target_m: y_hat_m,
+            f_lp_n: 0.0,
+            lp_a: 1.0 - (-2.0 * core::f64::consts::PI * FORCE_LP_HZ * ts_s).exp(),
+            count: 0,
+            step_m: spec.speed_m_per_s * ts_s,
+            settle_ticks: (spec.settle_s / ts_s).round().max(1.0) as u32,
+            slip_ticks: (SLIP_S / ts_s).round().max(1.0) as u32,
+        };
+    }
+
+    /// Opens back to the start (RT-safe: yes); a finger not grasping stays as it is, one
+    /// back from a grasp that found no object forgets it.
+    pub(crate) fn release(&mut self) {
+        match self.phase {
+            GraspPhase::NoObject { returning: false } => self.cancel(),
+            GraspPhase::NoObject { returning: true } | GraspPhase::Idle => {}
+            _ if self.spec.is_some() => self.phase = GraspPhase::Releasing,
+            _ => {}
+        }
+    }
+
+    /// The fingers of this finger's grasp (0: none).
+    pub(crate) fn group(&self) -> u32 {
+        self.spec.map_or(0, |s| s.fingers)
+    }
+
+    /// Has touched the object (and not let go).
+    pub(crate) fn touched(&self) -> bool {
+        matches!(
+            self.phase,
+            GraspPhase::Touched | GraspPhase::Squeeze | GraspPhase::Held
+        )
+    }
+
+    /// Moves `target_m` one step towards `to`; true on arrival.
+    fn walk(&mut self, to: f64) -> bool {
+        let d = to - self.target_m;
+        if d.abs() <= self.step_m {
+            self.target_m = to;
+            true
+        } else {
+            self.target_m += self.step_m.copysign(d);
+            false
+        }
+    }
+}
+
+impl Channel {
+    /// One tick of this finger's grasp, before the mode's command: switches its mode and
+    /// sets its references' holds. `all_touched`: every finger of the grasp has touched
+    /// (computed by the engine over the group). RT-safe: yes.
+    pub(crate) fn grasp_step(&mut self, f_hat_n: f64, y_hat_m: f64, all_touched: bool) {
+        let Some(spec) = self.grasp.spec else {
+            return;
+        };
+        if self.mode == Mode::Fault {
+            self.grasp.cancel();
+            return;
+        }
+        let g = &mut self.grasp;
+        if f_hat_n.is_finite() {
+            g.f_lp_n += g.lp_a * (f_hat_n - g.f_lp_n);
+        }
+        let limit = g.start_y_m + spec.max_travel_m;
+        match g.phase {
+            GraspPhase::Idle => {}
+            GraspPhase::Approach => {
+                if g.f_lp_n > spec.touch_n {
+                    g.phase = GraspPhase::Touched;
+                    self.switch_mode(Mode::Force, LeaveControl::Hold);
+                    if let Some(f) = self.force.as_mut() {
+                        f.hold = Some(spec.touch_n);
+                    }
+                } else {
+                    if self.mode != Mode::Control {
+                        self.switch_mode(Mode::Control, LeaveControl::Hold);
+                    }
+                    let arrived = self.grasp.walk(limit);
+                    self.ref_hold = Some(self.grasp.target_m);
+                    if arrived {
+                        self.grasp.phase = GraspPhase::NoObject { returning: true };
+                    }
+                }
+            }
+            GraspPhase::Touched => {
+                if all_touched {
+                    g.phase = GraspPhase::Squeeze;
+                    g.count = 0;
+                    if let Some(f) = self.force.as_mut() {
+                        f.hold = Some(spec.force_n);
+                    }
+                }
+            }
+            GraspPhase::Squeeze | GraspPhase::Held => {
+                let held = g.phase == GraspPhase::Held;
+                if y_hat_m > limit {
+                    g.phase = GraspPhase::Slipped;
+                } else if held {
+                    g.count = if g.f_lp_n < SLIP_FRACTION * spec.force_n {
+                        g.count + 1
+                    } else {
+                        0
+                    };
+                    if g.count >= g.slip_ticks {
+                        g.phase = GraspPhase::Slipped;
+                    }
+                } else {
+                    g.count = if (g.f_lp_n - spec.force_n).abs() < HELD_BAND * spec.force_n {
+                        g.count + 1
+                    } else {
+                        0
+                    };
+                    if g.count >= g.settle_ticks {
+                        g.phase = GraspPhase::Held;
+                        g.count = 0;
+                    }
+                }
+                if self.grasp.phase == GraspPhase::Slipped {
+                    self.switch_mode(Mode::Control, LeaveControl::Hold);
+                }
+            }
+            GraspPhase::Slipped | GraspPhase::NoObject { returning: false } => {}
+            GraspPhase::Releasing | GraspPhase::NoObject { returning: true } => {
+                if self.mode != Mode::Observe {
+                    // Open loop from the present voltage back to the one it started at.
+                    self.switch_mode(Mode::Observe, LeaveControl::Hold);
+                    self.grasp.volt_v = self.u_now_v;
+                }
+                let g = &mut self.grasp;
+                let d = g.start_u_v - g.volt_v;
+                let arrived = d.abs() <= g.step_v;
+                g.volt_v = if arrived {
+                    g.start_u_v
+                } else {
+                    g.volt_v + g.step_v.copysign(d)
+                };
+                self.volt_hold = Some(g.volt_v);
+                if arrived {
+                    let back = self.grasp.start_mode.unwrap_or(Mode::Observe);
+                    self.switch_mode(back, LeaveControl::Hold);
+                    if self.grasp.phase == GraspPhase::Releasing {
+                        self.grasp.cancel();
+                    } else {
+                        self.grasp.phase = GraspPhase::NoObject { returning: false };
+                        self.grasp.spec = None;
+                    }
+                }
+            }
+        }
+    }
+}
