@@ -221,6 +221,10 @@ pub struct RawSim {
     /// `selfsense_plant::PlantParams` overrides, applied to every channel.
     #[serde(default)]
     pub plant: Option<toml::Table>,
+    /// An object between two fingers (`selfsense_plant::ObjectParams`, SI units), the
+    /// microgripper's: `[backend.sim.object]`.
+    #[serde(default)]
+    pub object: Option<selfsense_plant::ObjectParams>,
     /// An injected compute delay in every tick from the start, us (0 to 10000; tests of the
     /// overrun fault: a delay beyond the period overruns every tick). Default 0.
     #[serde(default)]
@@ -322,6 +326,8 @@ pub struct DaemonPlan {
     pub debug_commands: bool,
     /// `[backend.sim] compute_delay_us`: spin this long in every tick, us (0: no delay).
     pub compute_delay_us: u32,
+    /// `[backend.sim.object]`: the object between two fingers of the simulated plant.
+    pub sim_object: Option<selfsense_plant::ObjectParams>,
     /// The backend.
     pub backend: BackendPlan,
     /// One validated actuator plan per channel.
@@ -520,6 +526,7 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         channels.push(plan);
     }
     let mut compute_delay_us = 0;
+    let mut sim_object = None;
     let backend = match raw.backend.kind.as_str() {
         "sim" => {
             if raw.backend.comedi.is_some() {
@@ -550,6 +557,11 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
             }
             base.validate()
                 .map_err(|e| invalid("backend.sim.plant", e.to_string()))?;
+            if let Some(o) = &sim.object {
+                o.validate("backend.sim.object", channels.len())
+                    .map_err(|e| invalid("backend.sim.object", e.to_string()))?;
+            }
+            sim_object = sim.object;
             BackendPlan::Sim(vec![base; channels.len()])
         }
         "comedi" => {
@@ -623,6 +635,7 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         engine,
         debug_commands: d.debug_commands,
         compute_delay_us,
+        sim_object,
         backend,
         channels,
     })

@@ -260,7 +260,9 @@ pub fn run(args: Args) -> ExitCode {
         .fold(0.0, f64::max);
     match plan.backend.clone() {
         BackendPlan::Sim(params) => {
-            match selfsense_plant::SimulatedPlant::new(plan.sample_rate_hz(), &params) {
+            let plant = selfsense_plant::SimulatedPlant::new(plan.sample_rate_hz(), &params)
+                .and_then(|mut p| p.set_object(plan.sim_object).map(|()| p));
+            match plant {
                 Ok(p) => run_with(p, &plan, sigs, RtPolicy::BestEffort),
                 Err(e) => {
                     say(format!("backend.sim: {e}"));
@@ -341,6 +343,10 @@ fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
                 ramp_down_v_per_s: p.output.ramp_down_v_per_s,
                 f_ref_max_n: p.force_control.as_ref().map(|f| f.f_ref_max_n),
             },
+            grasp: p
+                .force_control
+                .as_ref()
+                .map(|f| (f.grasp_touch_n, f.grasp_max_travel_m, f.grasp_settle_s)),
         })
         .collect()
 }

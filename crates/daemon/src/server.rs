@@ -25,10 +25,11 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use selfsense_engine::{
-    CalibrationControl, Command as EngineCommand, Table, Waveform as EngineWave,
+    CalibrationControl, Command as EngineCommand, GraspPhase, GraspSpec, Table,
+    Waveform as EngineWave,
 };
 use selfsense_proto::request::{
-    CalibrationAction, Command, CommandSpec, FaultOrigin, Mode as ProtoMode, RampPace,
+    CalibrationAction, Command, CommandSpec, FaultOrigin, Grasp, Mode as ProtoMode, RampPace,
     RecordFormat, Reference, Request, Signal, Waveform,
 };
 use selfsense_proto::status::{
@@ -55,6 +56,9 @@ pub const DEFAULT_K_ENV_N_PER_M: f64 = 2000.0;
 pub struct ChannelLimits {
     /// As `limits` reports them.
     pub limits: Limits,
+    /// The grasp's defaults from the model's `[force_control]`: touch (N), maximum travel
+    /// (m), settle time (s); None without force control.
+    pub grasp: Option<(f64, f64, f64)>,
 }
 
 /// What the main thread hears from the server.
@@ -346,6 +350,10 @@ impl ServerCtx {
                     u_v: f.u_v,
                     uo_v: f.uo_v,
                     fault: (f.mode == Mode::Fault).then(|| reason.clone()),
+                    grasp: match GraspPhase::from_events(f.events) {
+                        GraspPhase::Idle => None,
+                        p => Some(p.as_str().to_string()),
+                    },
                 }
             })
             .collect();
@@ -400,6 +408,92 @@ impl ServerCtx {
             (Some(f), Signal::Force) if f.f_hat_n.is_finite() => f.f_hat_n,
             _ => 0.0,
         }
+    }
+
+    /// The fingers of a grasp or a release as a mask (None: every channel), each checked.
+    fn finger_mask(&self, fingers: Option<&[u8]>) -> Result<u32, ErrorBody> {
+        let all: Vec<u8> = (0..self.channels() as u8).collect();
+        let mut mask = 0;
+        for &f in fingers.unwrap_or(&all) {
+            if usize::from(f) >= self.channels() {
+                return Err(err(
+                    ErrorCode::BadValue,
+                    format!(
+                        "finger {f} does not exist: this daemon has {} channel(s)",
+                        self.channels()
+                    ),
+                ));
+            }
+            mask |= 1 << f;
+        }
+        Ok(mask)
+    }
+
+    /// `grasp`: checked against each finger's model (force control, the force range, the
+    /// touch below the force), then one engine command for all fingers.
+    fn grasp(&self, g: &Grasp) -> Result<Payload, ErrorBody> {
+        let fingers = self.finger_mask(g.fingers.as_deref())?;
+        let mut spec = None;
+        for ch in (0..self.channels()).filter(|c| fingers & (1 << c) != 0) {
+            let l = &self.limits[ch];
+            let (Some(max), Some((touch, travel, settle))) = (l.limits.f_ref_max_n, l.grasp) else {
+                return Err(err(
+                    ErrorCode::NotPermitted,
+                    format!(
+                        "finger {ch}: its model has no [force_control]: a grasp needs one \
+                         (docs/gripper.md)"
+                    ),
+                ));
+            };
+            if g.force_n > max {
+                return Err(err(
+                    ErrorCode::NotPermitted,
+                    format!(
+                        "finger {ch}: {} mN is beyond the model's force range (+/-{} mN)",
+                        g.force_n * 1e3,
+                        max * 1e3
+                    ),
+                ));
+            }
+            let touch_n = g.touch_n.unwrap_or(touch);
+            if touch_n >= g.force_n {
+                return Err(err(
+                    ErrorCode::BadValue,
+                    format!(
+                        "the touch threshold ({} mN) must be below the force ({} mN)",
+                        touch_n * 1e3,
+                        g.force_n * 1e3
+                    ),
+                ));
+            }
+            if self.mode_of(ch) == Mode::Fault {
+                return Err(err(
+                    ErrorCode::Fault,
+                    format!("finger {ch} is in fault: clear it first (`selfsense clear-fault`)"),
+                ));
+            }
+            let max_travel_m = g.max_travel_m.unwrap_or(travel);
+            if max_travel_m > l.limits.y_ref_max_m - l.limits.y_ref_min_m {
+                return Err(err(
+                    ErrorCode::NotPermitted,
+                    format!(
+                        "finger {ch}: a travel of {} um is beyond the model's reference range",
+                        max_travel_m * 1e6
+                    ),
+                ));
+            }
+            spec.get_or_insert(GraspSpec {
+                fingers,
+                force_n: g.force_n,
+                speed_m_per_s: g.speed_m_per_s,
+                max_travel_m,
+                touch_n,
+                settle_s: settle,
+            });
+        }
+        let spec = spec.ok_or_else(|| err(ErrorCode::BadValue, "no finger to grasp with"))?;
+        self.send(RtCommand::Engine(EngineCommand::Grasp(spec)))?;
+        Ok(Payload::Ack)
     }
 
     /// The mode `channel` is in, as far as this server knows: the mode it last asked for
@@ -706,6 +800,12 @@ impl ServerCtx {
                 })?;
                 *watch = Some(rx);
                 Ok(Payload::Watching { rate_hz: *rate_hz })
+            }
+            Command::Grasp(g) => self.grasp(g),
+            Command::Release { fingers } => {
+                let mask = self.finger_mask(fingers.as_deref())?;
+                self.send(RtCommand::Engine(EngineCommand::Release { fingers: mask }))?;
+                Ok(Payload::Ack)
             }
             Command::Shutdown => {
                 let tx = match self.events.lock() {

@@ -1116,3 +1116,72 @@ fn force_mode_holds_a_force_and_references_belong_to_their_mode() {
                 .all(|f| f.y_ref_m.is_finite() && f.f_ref_n.is_nan())
     );
 }
+
+/// The microgripper through the CLI: two fingers of the simulated backend and the object of
+/// `[backend.sim.object]` between them. `selfsense grasp` returns "grasped" once both hold
+/// 2 mN; the recording's truth shows the object pressed by equal forces within 3 % of 2 mN;
+/// `selfsense release` opens both back to 0 V; a grasp with too short a travel says "no
+/// object" (exit 1) and leaves the fingers where they started.
+#[test]
+fn grasp_and_release_through_the_cli_on_the_two_finger_sim() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        channels: 2,
+        sim: "[backend.sim.object]\nfingers = [0, 1]\ngap_m = 30e-6\nwidth_m = 20e-6\n\
+              stiffness_n_per_m = 1000.0\nsubstrate_friction_n = 1e-4\n"
+            .into(),
+        ..Opts::default()
+    });
+    let rec = d.dir.path().join("grasp.csv");
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    d.run_ticks(2_000);
+    let out = d.ok(&[
+        "grasp",
+        "--force",
+        "2mN",
+        "--speed",
+        "20um/s",
+        "--fingers",
+        "0,1",
+    ]);
+    assert!(
+        out.contains("grasped: finger 0") && out.contains("finger 1"),
+        "{out}"
+    );
+    let t_held = d.ticks();
+    d.run_ticks(6_000);
+    let status = d.ok(&["status"]);
+    assert!(status.contains("force"), "{status}");
+    let out = d.ok(&["release"]);
+    assert!(out.contains("released"), "{out}");
+    let t_open = d.ticks();
+    let out = d.fails(&["grasp", "--force", "2mN", "--max-travel", "2um"]);
+    assert!(out.contains("no object"), "{out}");
+    d.ok(&["record", "stop"]);
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+    let (frames, _) = read_recording(&rec);
+    let held = |ch: u8| -> f64 {
+        let w = window(&frames, ch, t_held + 2_000, t_held + 6_000);
+        assert!(
+            w.iter().all(|f| f.mode == Mode::Force),
+            "finger {ch} left force mode"
+        );
+        w.iter().map(|f| f.f_true_n).sum::<f64>() / w.len() as f64
+    };
+    let (f0, f1) = (held(0), held(1));
+    assert!(
+        (f0 - 2e-3).abs() < 0.03 * 2e-3 && (f1 - 2e-3).abs() < 0.03 * 2e-3,
+        "{f0} {f1}"
+    );
+    assert!((f0 - f1).abs() < 0.03 * f0, "{f0} {f1}");
+    // Opened: back at the voltage the grasp started from (0 V), no force.
+    for ch in 0..2 {
+        let f = window(&frames, ch, t_open, t_open + 100);
+        assert!(
+            f.iter().all(|f| f.u_v.abs() < 1e-9 && f.f_true_n == 0.0),
+            "{:?}",
+            f.first()
+        );
+    }
+}

@@ -231,7 +231,7 @@ impl<D: Daq> Engine<D> {
                 }
                 for (i, c) in self.channels.iter_mut().enumerate() {
                     if fingers & (1 << i) != 0 {
-                        let from = (c.last_y_hat_m, c.u_now_v, c.mode);
+                        let from = (c.last_y_hat_m, c.last_f_hat_n, c.u_now_v, c.mode);
                         let d_p = c.d_p_m_per_v;
                         c.grasp.start(GraspSpec { fingers, ..spec }, from, d_p, ts);
                     }

@@ -7,7 +7,7 @@
 //!
 //! | phase | mode | what the finger does | leaves when |
 //! |---|---|---|---|
-//! | approach | control | its reference ramps from where it was at `speed` | the low-passed F_hat passes `touch` (to touched), or the reference reaches `max_travel` (to no-object) |
+//! | approach | control | its reference ramps from where it was at `speed` | the low-passed F_hat rises by `touch` above its mean over the first 10 ms (the tare; to touched), or the reference reaches `max_travel` (to no-object) |
 //! | touched | force | holds the touch force, waiting | every finger of the grasp has touched (to squeeze) |
 //! | squeeze | force | the force reference goes to `force` | the low-passed F_hat stays within 5 % of it for `settle` (to held) |
 //! | held | force | holds the force | F_hat below half the force for 5 ms, or y_hat past `max_travel` (to slipped) |
@@ -132,6 +132,8 @@ const HELD_BAND: f64 = 0.05;
 const SLIP_FRACTION: f64 = 0.5;
 /// How long the force must stay low to count as a slip, s.
 const SLIP_S: f64 = 5e-3;
+/// The tare at the start of the approach (F_hat's mean over it is the zero of the touch), s.
+const TARE_S: f64 = 10e-3;
 
 /// One finger's sequencer state (fixed size, `Copy`).
 #[derive(Debug, Clone, Copy, Default)]
@@ -147,8 +149,14 @@ pub(crate) struct Grasp {
     step_v: f64,
     /// The moving reference (approach, release), m.
     target_m: f64,
-    /// Low-passed F_hat, N, and its coefficient per tick.
+    /// Low-passed F_hat, N, its value at the start (the touch is a rise from there: a
+    /// free-motion bias of F_hat is tared away), and the low-pass coefficient per tick.
     f_lp_n: f64,
+    f_base_n: f64,
+    /// The tare: F_hat averaged over the first [`TARE_S`] of the approach.
+    tare_sum_n: f64,
+    tare_ticks: u32,
+    tare_len: u32,
     lp_a: f64,
     /// Ticks the held or slip condition has lasted.
     count: u32,
@@ -168,7 +176,7 @@ impl Grasp {
     pub(crate) fn start(
         &mut self,
         spec: GraspSpec,
-        (y_hat_m, u_v, mode): (f64, f64, Mode),
+        (y_hat_m, f_hat_n, u_v, mode): (f64, f64, f64, Mode),
         d_p_m_per_v: f64,
         ts_s: f64,
     ) {
@@ -181,7 +189,11 @@ impl Grasp {
             volt_v: u_v,
             step_v: (spec.speed_m_per_s / d_p_m_per_v).abs() * ts_s,
             target_m: y_hat_m,
-            f_lp_n: 0.0,
+            f_lp_n: f_hat_n,
+            f_base_n: f_hat_n,
+            tare_sum_n: 0.0,
+            tare_ticks: 0,
+            tare_len: (TARE_S / ts_s).round().max(1.0) as u32,
             lp_a: 1.0 - (-2.0 * core::f64::consts::PI * FORCE_LP_HZ * ts_s).exp(),
             count: 0,
             step_m: spec.speed_m_per_s * ts_s,
@@ -247,7 +259,13 @@ impl Channel {
         match g.phase {
             GraspPhase::Idle => {}
             GraspPhase::Approach => {
-                if g.f_lp_n > spec.touch_n {
+                let taring = g.tare_ticks < g.tare_len;
+                if taring && f_hat_n.is_finite() {
+                    g.tare_sum_n += f_hat_n;
+                    g.tare_ticks += 1;
+                    g.f_base_n = g.tare_sum_n / f64::from(g.tare_ticks);
+                }
+                if !taring && g.f_lp_n - g.f_base_n > spec.touch_n {
                     g.phase = GraspPhase::Touched;
                     self.switch_mode(Mode::Force, LeaveControl::Hold);
                     if let Some(f) = self.force.as_mut() {

@@ -181,6 +181,42 @@ pub static SPECS: &[CommandSpec] = &[
         },
     },
     CommandSpec {
+        name: "grasp",
+        fields: &["force", "speed", "fingers", "max_travel", "touch"],
+        extension: false,
+        help: "`force`: \"2mN\"; `speed`: \"20um/s\"; `fingers`? [0, 1] (default: every \
+               channel); `max_travel`? \"30um\", `touch`? \"0.1mN\" (defaults: the model's \
+               [force_control]): the fingers close, touch and hold the force",
+        decode: |f| {
+            let force = f.quantity_value(f.req("force")?, "force", &[Dimension::Force])?;
+            let speed = f.quantity_value(f.req("speed")?, "speed", &[Dimension::LengthRate])?;
+            let opt = |name: &str, d: Dimension| match f.opt(name) {
+                None => Ok(None),
+                Some(v) => f.quantity_value(v, name, &[d]).map(|q| Some(q.value)),
+            };
+            let grasp = Grasp {
+                force_n: force.value,
+                speed_m_per_s: speed.value,
+                fingers: f.fingers()?,
+                max_travel_m: opt("max_travel", Dimension::Length)?,
+                touch_n: opt("touch", Dimension::Force)?,
+            };
+            grasp.check().map_err(|m| f.bad_value(m))?;
+            Ok(Command::Grasp(grasp))
+        },
+    },
+    CommandSpec {
+        name: "release",
+        fields: &["fingers"],
+        extension: false,
+        help: "`fingers`? [0, 1] (default: every channel): open a grasp back to where it started",
+        decode: |f| {
+            Ok(Command::Release {
+                fingers: f.fingers()?,
+            })
+        },
+    },
+    CommandSpec {
         name: "shutdown",
         fields: &[],
         extension: false,
@@ -384,6 +420,50 @@ pub const MAX_WATCH_HZ: f64 = 50.0;
 pub const MIN_WATCH_HZ: f64 = 1.0;
 /// The longest path accepted in a request, bytes.
 pub const MAX_PATH_BYTES: usize = 4096;
+
+/// A `grasp` request, SI units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Grasp {
+    /// The force each finger holds, N.
+    pub force_n: f64,
+    /// Approach and release speed, m/s.
+    pub speed_m_per_s: f64,
+    /// The fingers (None: every channel).
+    pub fingers: Option<Vec<u8>>,
+    /// Maximum travel, m (None: the model's).
+    pub max_travel_m: Option<f64>,
+    /// Touch threshold, N (None: the model's).
+    pub touch_n: Option<f64>,
+}
+
+impl Grasp {
+    /// The values' own checks (the daemon adds the model's ranges): positive and finite.
+    pub fn check(&self) -> Result<(), String> {
+        let pos = |name: &str, v: f64, unit: &str| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} must be positive, got {v} {unit}"))
+            }
+        };
+        pos("force", self.force_n, "N")?;
+        pos("speed", self.speed_m_per_s, "m/s")?;
+        if self.speed_m_per_s > 1e-3 {
+            return Err(format!(
+                "speed {} um/s: at most 1000 um/s (a finger closing faster cannot stop at \
+                 its touch)",
+                self.speed_m_per_s * 1e6
+            ));
+        }
+        if let Some(t) = self.max_travel_m {
+            pos("max_travel", t, "m")?;
+        }
+        if let Some(t) = self.touch_n {
+            pos("touch", t, "N")?;
+        }
+        Ok(())
+    }
+}
 
 /// What a channel does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -748,6 +828,13 @@ pub enum Command {
     },
     /// Ramp the outputs down and stop the daemon.
     Shutdown,
+    /// Grasp an object with the fingers and hold a force.
+    Grasp(Grasp),
+    /// Open a grasp back to where it started.
+    Release {
+        /// The fingers (None: every channel).
+        fingers: Option<Vec<u8>>,
+    },
     /// Extension: put an object at the simulated tip, or remove it.
     SimContact {
         /// The object's surface, m; `None` removes the object.
@@ -812,6 +899,8 @@ impl Command {
             Command::Limits { .. } => "limits",
             Command::Watch { .. } => "watch",
             Command::Shutdown => "shutdown",
+            Command::Grasp(_) => "grasp",
+            Command::Release { .. } => "release",
             Command::SimContact { .. } => "sim-contact",
             Command::SimFault { .. } => "sim-fault",
             Command::ContactMode { .. } => "contact-mode",
@@ -965,6 +1054,24 @@ impl Request {
             | Command::LatencyHistograms
             | Command::DebugPanic => {}
             Command::Limits { channel: c } => channel(&mut m, c),
+            Command::Grasp(g) => {
+                m.insert("force".into(), q(g.force_n, Dimension::Force));
+                m.insert("speed".into(), q(g.speed_m_per_s, Dimension::LengthRate));
+                if let Some(f) = &g.fingers {
+                    m.insert("fingers".into(), Value::from(f.clone()));
+                }
+                if let Some(t) = g.max_travel_m {
+                    m.insert("max_travel".into(), q(t, Dimension::Length));
+                }
+                if let Some(t) = g.touch_n {
+                    m.insert("touch".into(), q(t, Dimension::Force));
+                }
+            }
+            Command::Release { fingers } => {
+                if let Some(f) = fingers {
+                    m.insert("fingers".into(), Value::from(f.clone()));
+                }
+            }
             Command::SimContact {
                 position_m,
                 k_env_n_per_m,
@@ -1267,6 +1374,27 @@ impl<'a> Fields<'a> {
                 clip(&v.to_string())
             ))),
         }
+    }
+
+    /// The optional `fingers` list: distinct channels, at least one.
+    fn fingers(&self) -> Result<Option<Vec<u8>>, DecodeError> {
+        let Some(v) = self.opt("fingers") else {
+            return Ok(None);
+        };
+        let bad = || self.bad_type("fingers", "a list of channels such as [0, 1]", v);
+        let list = v.as_array().ok_or_else(bad)?;
+        if list.is_empty() || list.len() > 32 {
+            return Err(self.bad_value("fingers: give 1 to 32 channels".into()));
+        }
+        let mut out: Vec<u8> = Vec::with_capacity(list.len());
+        for x in list {
+            let c = x.as_u64().filter(|c| *c < 32).ok_or_else(bad)? as u8;
+            if out.contains(&c) {
+                return Err(self.bad_value(format!("fingers: channel {c} twice")));
+            }
+            out.push(c);
+        }
+        Ok(Some(out))
     }
 
     fn channel(&self) -> Result<Option<u8>, DecodeError> {

@@ -71,6 +71,10 @@ pub struct ChannelStatus {
     pub uo_v: f64,
     /// Why this channel is in fault (output ramped to 0 V and held), if it is.
     pub fault: Option<String>,
+    /// Where this finger is in a grasp (`approach`, `touched`, `squeeze`, `held`,
+    /// `slipped`, `no-object`, `no-object (returning)`, `releasing`); `None`: no grasp.
+    #[serde(default)]
+    pub grasp: Option<String>,
 }
 
 /// The loop's latency histograms, the answer to `latency-histograms`: every non-empty bucket

@@ -451,6 +451,7 @@ fn sample_status() -> StatusReport {
             u_v: 7.25,
             uo_v: -1.375,
             fault: Some("U_o at the rail for 10 ms".into()),
+            grasp: Some("held".into()),
         }],
         timing: Some(LoopTiming {
             period_ns: 50_000,

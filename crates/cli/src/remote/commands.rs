@@ -242,6 +242,12 @@ pub enum DaemonCmd {
     /// --at 100ms`, `ref ramp 3mN --rate 1mN/s`, `ref sine --amplitude 2um --frequency 5Hz`,
     /// `ref file traj.csv`. A reference for another mode is refused, never kept for later.
     Ref(RefArgs),
+    /// Grasp an object with the fingers and hold a force: `grasp --force 2mN --speed
+    /// 20um/s`. Each finger closes in displacement control, switches to force control at its
+    /// touch, and the command returns once all hold the force (exit 1: no object, slipped).
+    Grasp(super::grasp::GraspArgs),
+    /// Open a grasp: the fingers go back to where it started.
+    Release(super::grasp::ReleaseArgs),
     /// Record to CSV (plus HDF5 with `--format hdf5`): `record start [PATH]`, `record stop`.
     #[command(subcommand)]
     Record(RecordCmd),
@@ -518,6 +524,8 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             conn.request(Command::DebugLoggerStall { stall_ms: ms })?;
             print_ack(&format!("logger stall {ms} ms per batch"));
         }
+        DaemonCmd::Grasp(a) => super::grasp::grasp(a)?,
+        DaemonCmd::Release(a) => super::grasp::release(a)?,
         DaemonCmd::Shutdown { conn } => {
             conn.request(Command::Shutdown)?;
             print_ack("shutting down (outputs ramp to 0 V)");

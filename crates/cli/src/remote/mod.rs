@@ -11,6 +11,7 @@
 
 pub mod commands;
 pub mod conn;
+pub mod grasp;
 pub mod sim;
 pub mod views;
 
