@@ -5,7 +5,7 @@ use proptest::prelude::*;
 use selfsense_proto::error::ErrorCode;
 use selfsense_proto::reader::{Incoming, ReadError, RequestReader};
 use selfsense_proto::request::{
-    CalibrationAction, Command, CommandSpec, ContactMode, FaultOrigin, Mode, RampPace,
+    CalibrationAction, Command, CommandSpec, ContactMode, FaultOrigin, Grasp, Mode, RampPace,
     RecordFormat, Reference, Request, Signal, Waveform,
 };
 use selfsense_proto::response::{Payload, ServerMessage};
@@ -375,7 +375,7 @@ fn the_errors_a_user_meets_say_exactly_what_is_wrong() {
         (
             r#"{"v":1,"cmd":"stat"}"#,
             ErrorCode::UnknownCommand,
-            "unknown command 'stat': commands are status, version, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, shutdown",
+            "unknown command 'stat': commands are status, version, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, grasp, release, shutdown",
         ),
         (
             r#"{"v":2,"cmd":"status"}"#,
@@ -698,7 +698,12 @@ fn arb_command() -> impl Strategy<Value = Command> {
         Just(Command::Status),
         Just(Command::Version),
         (
-            prop_oneof![Just(Mode::Observe), Just(Mode::Control), Just(Mode::Off)],
+            prop_oneof![
+                Just(Mode::Observe),
+                Just(Mode::Control),
+                Just(Mode::Off),
+                Just(Mode::Force)
+            ],
             channel.clone()
         )
             .prop_map(|(mode, channel)| Command::Mode { mode, channel }),
@@ -716,6 +721,27 @@ fn arb_command() -> impl Strategy<Value = Command> {
         proptest::option::of(0u8..8).prop_map(|channel| Command::Limits { channel }),
         prop_oneof![Just(0.0), 1.0..=50.0f64].prop_map(|rate_hz| Command::Watch { rate_hz }),
         Just(Command::Shutdown),
+        (
+            1e-6..1e-2f64,
+            1e-7..1e-3f64,
+            proptest::option::of(proptest::collection::btree_set(0u8..32, 1..4)),
+            proptest::option::of(1e-7..1e-4f64),
+            proptest::option::of(1e-6..1e-3f64),
+        )
+            .prop_map(|(force_n, speed_m_per_s, fingers, max_travel_m, touch_n)| {
+                Command::Grasp(Grasp {
+                    force_n,
+                    speed_m_per_s,
+                    fingers: fingers.map(|f| f.into_iter().collect()),
+                    max_travel_m,
+                    touch_n,
+                })
+            }),
+        proptest::option::of(proptest::collection::btree_set(0u8..32, 1..4)).prop_map(|f| {
+            Command::Release {
+                fingers: f.map(|f| f.into_iter().collect()),
+            }
+        }),
         (
             proptest::option::of(-1e-4..1e-4f64),
             proptest::option::of(0.0..1e6f64),
