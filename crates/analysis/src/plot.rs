@@ -2,7 +2,7 @@
 //! plots in one streaming pass with memory bounded by the image width.
 //!
 //! For each channel: `ch<N>_displacement.png` (y_ref, y_true, y_hat, y_hat_qs in µm),
-//! `ch<N>_force.png` (F_true, F_hat in mN), `ch<N>_voltage.png` (U in V), against time in
+//! `ch<N>_force.png` (F_ref, F_true, F_hat in mN), `ch<N>_voltage.png` (U in V), against time in
 //! seconds. Series that are NaN throughout (no truth on the bench, no reference outside
 //! control) are left out. The title is the sidecar's experiment name (or the file name).
 //!
@@ -205,8 +205,8 @@ impl Series {
     }
 }
 
-const SERIES: [&str; 7] = [
-    "y_ref", "y_true", "y_hat", "y_hat_qs", "F_true", "F_hat", "U",
+const SERIES: [&str; 8] = [
+    "y_ref", "y_true", "y_hat", "y_hat_qs", "F_true", "F_hat", "U", "F_ref",
 ];
 
 /// Min/max decimation in one pass of unknown length: the buckets cover `[t0, t0 + span)`;
@@ -265,6 +265,7 @@ impl Decimator {
             f.f_true_n,
             f.f_hat_n,
             f.u_v,
+            f.f_ref_n,
         ]
         .into_iter()
         .enumerate()
@@ -324,7 +325,7 @@ pub fn plot_recording_with(
     for (ch, s) in &dec.channels {
         let panels: [(&str, &str, f64, &[usize]); 3] = [
             ("displacement", "displacement [µm]", 1e6, &[0, 1, 2, 3]),
-            ("force", "force [mN]", 1e3, &[4, 5]),
+            ("force", "force [mN]", 1e3, &[7, 4, 5]),
             ("voltage", "voltage U [V]", 1.0, &[6]),
         ];
         for (file, ylabel, scale, which) in panels {
@@ -355,7 +356,7 @@ pub fn plot_recording_with(
 
 fn colour(name: &str) -> RGBColor {
     match name {
-        "y_ref" | "U" => RGBColor(0, 0, 0),
+        "y_ref" | "F_ref" | "U" => RGBColor(0, 0, 0),
         "y_true" | "F_true" => RGBColor(120, 170, 230),
         "y_hat" | "F_hat" => RGBColor(214, 39, 40),
         _ => RGBColor(44, 160, 44),
@@ -408,7 +409,7 @@ fn draw(
         // Truth and reference wide underneath, estimates narrow on top: overlaps stay visible.
         let w = match *name {
             "y_true" | "F_true" => 4,
-            "y_ref" => 3,
+            "y_ref" | "F_ref" => 3,
             _ => 2,
         };
         // Separate segments, not one wide polyline: plotters joins wide polylines with miters,

@@ -121,6 +121,15 @@ pub struct RawRelease {
     pub fingers: Option<Vec<u8>>,
 }
 
+/// A charge-amplifier reset in the schedule (`[[reset]]`), as `selfsense reset-charge-amp`
+/// does (the automatic ones need no entry).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawReset {
+    /// When, s.
+    pub at_s: f64,
+}
+
 /// The object at the tip.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -238,6 +247,9 @@ pub struct RawExperiment {
     /// Releases.
     #[serde(default)]
     pub release: Vec<RawRelease>,
+    /// Charge-amplifier resets of every channel.
+    #[serde(default)]
+    pub reset: Vec<RawReset>,
     /// Metrics.
     #[serde(default)]
     pub metrics: RawMetrics,
@@ -431,6 +443,7 @@ impl Experiment {
                 engine.apply(match self.actions[next_action].1 {
                     Action::Grasp(s) => Command::Grasp(s),
                     Action::Release(fingers) => Command::Release { fingers },
+                    Action::Reset => Command::ResetChargeAmp { channel: None },
                 });
                 next_action += 1;
             }
@@ -513,6 +526,7 @@ pub struct RunStats {
 enum Action {
     Grasp(GraspSpec),
     Release(u32),
+    Reset,
 }
 
 /// The fingers of a list as a mask, checked against the channels.
@@ -538,7 +552,7 @@ fn finger_mask(
     Ok(mask)
 }
 
-/// `[[grasp]]` and `[[release]]` as engine commands by tick, checked against the channels'
+/// `[[grasp]]`, `[[release]]` and `[[reset]]` as engine commands by tick, checked against the channels'
 /// models (a grasp needs `[force_control]`, its force within the model's range).
 fn actions(
     path: &Path,
@@ -611,6 +625,9 @@ fn actions(
             .unwrap_or_else(|| (0..channels.len() as u8).collect());
         let fingers = finger_mask(&invalid, &key("fingers"), &list, channels.len())?;
         out.push((at(&key("at_s"), r.at_s)?, Action::Release(fingers)));
+    }
+    for (i, r) in raw.reset.iter().enumerate() {
+        out.push((at(&format!("reset[{i}].at_s"), r.at_s)?, Action::Reset));
     }
     out.sort_by_key(|(t, _)| *t);
     Ok(out)
