@@ -15,6 +15,7 @@
 //! recording_dir = "/var/lib/selfsense/recordings"
 //! calibration_state = "/var/lib/selfsense/calibration.toml"  # optional: keep what the
 //!                                             # self-calibration learnt across restarts
+//! log_level = "info"                          # $SELFSENSE_LOG / $RUST_LOG win over it
 //!
 //! [backend]
 //! kind = "sim"                                # or "comedi"
@@ -182,6 +183,10 @@ pub struct RawDaemon {
     /// `debug-logger-stall`: tests of the fault paths only).
     #[serde(default)]
     pub debug_commands: bool,
+    /// The log's level filter (`info`, `warn`, `debug,selfsense_record=trace`, ...);
+    /// `$SELFSENSE_LOG` or `$RUST_LOG` wins over it. Default: info.
+    #[serde(default)]
+    pub log_level: Option<String>,
 }
 
 impl Default for RawDaemon {
@@ -207,6 +212,7 @@ impl Default for RawDaemon {
             auto_reset_fraction: default_auto_reset(),
             reset_duration_ms: default_reset_ms(),
             debug_commands: false,
+            log_level: None,
         }
     }
 }
@@ -320,6 +326,8 @@ pub struct DaemonPlan {
     pub engine: EngineOptions,
     /// `debug-panic`, `debug-delay`, `debug-logger-stall` accepted.
     pub debug_commands: bool,
+    /// `daemon.log_level`, checked to parse (None: the default, info).
+    pub log_level: Option<String>,
     /// `[backend.sim] compute_delay_us`: spin this long in every tick, us (0: no delay).
     pub compute_delay_us: u32,
     /// The backend.
@@ -384,6 +392,11 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
             "daemon.max_clients",
             format!("{}: use 1 to 1024", d.max_clients),
         ));
+    }
+    if let Some(level) = &d.log_level {
+        if let Err(e) = selfsense_manual::parse_filter(level) {
+            return Err(invalid("daemon.log_level", e));
+        }
     }
     if !(d.client_idle_timeout_s.is_finite()
         && d.client_idle_timeout_s >= 0.1
@@ -622,6 +635,7 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
         client_idle_timeout: Duration::from_secs_f64(d.client_idle_timeout_s),
         engine,
         debug_commands: d.debug_commands,
+        log_level: d.log_level.clone(),
         compute_delay_us,
         backend,
         channels,

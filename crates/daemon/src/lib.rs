@@ -141,6 +141,11 @@ pub struct Args {
     /// exit: systemd's ExecStopPost after a crash that did not unwind. No-op for `sim`.
     #[arg(long)]
     pub safe_outputs: bool,
+    /// Where the log goes: `auto` is journald (with priorities) when stderr is the journal's
+    /// stream, as under systemd, and stderr otherwise. The level: `$SELFSENSE_LOG` (else
+    /// `$RUST_LOG`), else `daemon.log_level`, else info.
+    #[arg(long, value_enum, default_value_t = selfsense_manual::LogTarget::Auto)]
+    pub log: selfsense_manual::LogTarget,
     /// Write the man page selfsensed.1 into DIR and exit (packaging).
     #[arg(long, value_name = "DIR", hide = true, exclusive = true)]
     pub man: Option<PathBuf>,
@@ -149,13 +154,34 @@ pub struct Args {
     pub completions: Option<Shell>,
 }
 
-/// Installs the daemon's log subscriber (`info` and up by default; `$SELFSENSE_LOG`).
-pub fn init_logging() {
-    selfsense_manual::init_logging("info");
+/// The target of the daemon's own log events: shown as `LEVEL selfsensed: ...` on stderr;
+/// in the journal the identifier is `selfsensed` and the message has no prefix.
+pub const LOG_TARGET: &str = "selfsensed";
+
+/// Installs the daemon's log subscriber ([`selfsense_manual::init_daemon_logging`]): journald
+/// under systemd (or `--log journald`), else stderr; `info` and up unless `$SELFSENSE_LOG`,
+/// `$RUST_LOG` or `daemon.log_level` says otherwise.
+pub fn init_logging(target: selfsense_manual::LogTarget) -> selfsense_manual::Logging {
+    selfsense_manual::init_daemon_logging(target, LOG_TARGET, "info")
 }
 
+/// How often the main thread reads what the loop publishes (its end, stalls, faults) and
+/// logs what changed.
+const SUPERVISE_PERIOD: Duration = Duration::from_millis(100);
+
+/// What the daemon says at info level (the journal's priority 5).
 fn say(msg: impl AsRef<str>) {
-    eprintln!("selfsensed: {}", msg.as_ref());
+    tracing::info!(target: LOG_TARGET, "{}", msg.as_ref());
+}
+
+/// A warning: the daemon goes on, but not as configured or asked (priority 4).
+fn warn(msg: impl AsRef<str>) {
+    tracing::warn!(target: LOG_TARGET, "{}", msg.as_ref());
+}
+
+/// An error: a fault, lost outputs, what stops the daemon or a part of it (priority 3).
+fn error(msg: impl AsRef<str>) {
+    tracing::error!(target: LOG_TARGET, "{}", msg.as_ref());
 }
 
 /// What `status` shows of the simulated plant's fault tables at start: `{"source":"config"}`
@@ -176,8 +202,9 @@ fn initial_sim_faults(plan: &config::DaemonPlan) -> Vec<serde_json::Value> {
     }
 }
 
-/// The daemon's main: returns the exit code.
-pub fn run(args: Args) -> ExitCode {
+/// The daemon's main: returns the exit code. `logging` is what [`init_logging`] installed
+/// (the config's `daemon.log_level` is applied to it).
+pub fn run(args: Args, logging: &selfsense_manual::Logging) -> ExitCode {
     if let Some(shell) = args.completions {
         selfsense_manual::completions::<Args>(shell, &mut std::io::stdout());
         return ExitCode::from(EXIT_OK);
@@ -191,23 +218,30 @@ pub fn run(args: Args) -> ExitCode {
                 ExitCode::from(EXIT_OK)
             }
             Err(e) => {
-                say(format!("writing the man page into {}: {e}", dir.display()));
+                error(format!("writing the man page into {}: {e}", dir.display()));
                 ExitCode::from(EXIT_ERROR)
             }
         };
     }
     // clap requires --config unless --man or --completions is given.
     let Some(config_path) = &args.config else {
-        say("--config FILE is required");
+        error("--config FILE is required");
         return ExitCode::from(EXIT_USAGE);
     };
     let mut plan = match config::load(config_path) {
         Ok(p) => p,
         Err(e) => {
-            say(format!("config: {e}"));
+            error(format!("config: {e}"));
             return ExitCode::from(EXIT_CONFIG);
         }
     };
+    if let Some(level) = &plan.log_level {
+        // Checked at load: the directives parse.
+        if let Err(e) = logging.set_config_filter(level) {
+            error(format!("config: daemon.log_level: {e}"));
+            return ExitCode::from(EXIT_CONFIG);
+        }
+    }
     if let Some(s) = &args.socket {
         plan.socket = s.clone();
     }
@@ -237,7 +271,7 @@ pub fn run(args: Args) -> ExitCode {
                     ExitCode::from(EXIT_OK)
                 }
                 Err(e) => {
-                    say(format!("cannot write the safe outputs: {e}"));
+                    error(format!("cannot write the safe outputs: {e}"));
                     ExitCode::from(EXIT_ERROR)
                 }
             },
@@ -250,7 +284,7 @@ pub fn run(args: Args) -> ExitCode {
     // Signals go to the signal thread alone: block them before any thread exists.
     let sigs = handled_signals();
     if let Err(e) = sigs.thread_block() {
-        say(format!("cannot block the stop signals: {e}"));
+        error(format!("cannot block the stop signals: {e}"));
         return ExitCode::from(EXIT_ERROR);
     }
     let u_max = plan
@@ -263,7 +297,7 @@ pub fn run(args: Args) -> ExitCode {
             match selfsense_plant::SimulatedPlant::new(plan.sample_rate_hz(), &params) {
                 Ok(p) => run_with(p, &plan, sigs, RtPolicy::BestEffort),
                 Err(e) => {
-                    say(format!("backend.sim: {e}"));
+                    error(format!("backend.sim: {e}"));
                     ExitCode::from(EXIT_CONFIG)
                 }
             }
@@ -278,7 +312,7 @@ pub fn run(args: Args) -> ExitCode {
                 run_with(d, &plan, sigs, policy)
             }
             Err(e) => {
-                say(format!("backend.comedi: {e}"));
+                error(format!("backend.comedi: {e}"));
                 ExitCode::from(EXIT_CONFIG)
             }
         },
@@ -349,7 +383,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
     let mut engine = match Engine::new(daq, &plan.channels, plan.engine) {
         Ok(e) => e,
         Err(e) => {
-            say(format!("engine: {e}"));
+            error(format!("engine: {e}"));
             return ExitCode::from(EXIT_CONFIG);
         }
     };
@@ -384,16 +418,16 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         Ok(h) => h,
         Err(SpawnError::NotRealtime { report }) => {
             for r in report.non_rt_reasons() {
-                say(format!("not real-time: {r}"));
+                error(format!("not real-time: {r}"));
             }
-            say(
+            error(
                 "refusing to drive hardware without real-time: run it as the systemd service \
                  (LimitRTPRIO, LimitMEMLOCK) on a PREEMPT_RT kernel, or pass --allow-non-rt",
             );
             return ExitCode::from(EXIT_NOT_RT);
         }
         Err(e) => {
-            say(format!("cannot start the loop: {e}"));
+            error(format!("cannot start the loop: {e}"));
             return ExitCode::from(EXIT_ERROR);
         }
     };
@@ -404,9 +438,9 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         say("real-time: SCHED_FIFO, memory locked, PREEMPT_RT: all granted");
     } else {
         for r in &reasons {
-            say(format!("NOT REAL-TIME: {r}"));
+            warn(format!("NOT REAL-TIME: {r}"));
         }
-        say(match plan.backend {
+        warn(match plan.backend {
             BackendPlan::Sim(_) => "running anyway: the simulated plant needs no real time",
             BackendPlan::Comedi(_) => "running anyway on hardware: --allow-non-rt was given",
         });
@@ -427,19 +461,19 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
     {
         Ok(j) => j,
         Err(e) => {
-            say(format!("cannot start the logger: {e}"));
+            error(format!("cannot start the logger: {e}"));
             let _ = handle.stop();
             return ExitCode::from(EXIT_ERROR);
         }
     };
-    let (events_tx, events_rx) = mpsc::channel::<MainEvent>();
+    let (events_tx, events_rx) = crossbeam_channel::unbounded::<MainEvent>();
     let listener = match server::bind(
         &plan.socket,
         plan.socket_group.as_ref().map(|(n, g)| (n.as_str(), *g)),
     ) {
         Ok(l) => l,
         Err(e) => {
-            say(format!("socket: {e:#}"));
+            error(format!("socket: {e:#}"));
             let _ = handle.stop();
             let _ = logger_tx.send(LoggerMsg::Finish);
             let _ = logger_join.join();
@@ -468,7 +502,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         },
         overrun_limit: plan.overrun_limit,
         stall_limit_ns: plan.stall_limit_ns,
-        events: Mutex::new(events_tx.clone()),
+        events: Mutex::new(events_tx),
         clients: AtomicUsize::new(0),
         registry: Mutex::new(Vec::new()),
         max_clients: plan.max_clients,
@@ -483,32 +517,31 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
             .name("selfsense-accept".into())
             .spawn(move || server::accept_loop(c, listener))
         {
-            say(format!("cannot start the socket thread: {e}"));
+            error(format!("cannot start the socket thread: {e}"));
         }
     }
-    let signal_got = Arc::new(AtomicUsize::new(0));
-    {
-        let tx = events_tx.clone();
-        let got = signal_got.clone();
-        let _ = std::thread::Builder::new()
-            .name("selfsense-signal".into())
-            .spawn(move || loop {
-                match sigs.wait() {
-                    Ok(sig) if IGNORED_SIGNALS.contains(&sig) => say(format!(
-                        "{sig} ignored: the loop cannot be suspended from a terminal (stop the \
-                         daemon with `selfsense shutdown` or SIGTERM)"
-                    )),
-                    Ok(sig) => {
-                        got.store(sig as usize, Ordering::Release);
-                        let _ = tx.send(MainEvent::Shutdown);
+    // The main loop waits on channels alone: the server's events, the signals, and two
+    // timers (the supervision of the loop's shared state, the watchdog). The RT thread sends
+    // on none of them: it publishes atomics, which the supervision tick reads.
+    let (signal_tx, signal_rx) = crossbeam_channel::unbounded::<Signal>();
+    let _ = std::thread::Builder::new()
+        .name("selfsense-signal".into())
+        .spawn(move || loop {
+            match sigs.wait() {
+                Ok(sig) if IGNORED_SIGNALS.contains(&sig) => warn(format!(
+                    "{sig} ignored: the loop cannot be suspended from a terminal (stop the \
+                     daemon with `selfsense shutdown` or SIGTERM)"
+                )),
+                Ok(sig) => {
+                    if signal_tx.send(sig).is_err() {
+                        return;
                     }
-                    Err(_) => {}
                 }
-            });
-    }
-    drop(events_tx);
-    notify::notify(&format!(
-        "READY=1\nSTATUS=running: {} channel(s), backend {}, {}",
+                Err(_) => {}
+            }
+        });
+    let status = format!(
+        "running: {} channel(s), backend {}, {}",
         plan.channels.len(),
         plan.backend.kind(),
         if reasons.is_empty() {
@@ -516,70 +549,82 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         } else {
             "NOT real-time"
         }
-    ));
+    );
+    if let Some(addr) = notify::unsupported_socket() {
+        warn(format!(
+            "NOTIFY_SOCKET={addr}: an abstract address, which cannot be notified (systemd's \
+             is a path): no READY=1, no watchdog pings"
+        ));
+    }
+    notify::notify(&[
+        notify::NotifyState::Ready,
+        notify::NotifyState::Status(&status),
+    ]);
     say(format!(
         "ready: listening on {}, loop started in {} mode",
         plan.socket.display(),
         plan.start_mode.as_str()
     ));
     let wd = notify::watchdog_interval();
-    let poll = wd
-        .map(|w| (w / 4).min(Duration::from_millis(100)))
-        .unwrap_or(Duration::from_millis(100));
+    let supervise = crossbeam_channel::tick(SUPERVISE_PERIOD);
+    let watchdog = wd.map_or_else(crossbeam_channel::never, |w| crossbeam_channel::tick(w / 4));
+    let mut signals = signal_rx;
     let mut last_beat = handle.control().heartbeat();
     let mut stalls_seen = 0;
     let mut fault_seen = FaultCause::None;
     let mut why = String::from("shutdown requested");
     loop {
-        match events_rx.recv_timeout(poll) {
-            Ok(MainEvent::Shutdown) => {
-                let n = signal_got.load(Ordering::Acquire);
-                if n != 0 {
-                    why = format!(
-                        "{} received",
-                        Signal::try_from(n as i32).map_or("a signal", Signal::as_str)
-                    );
+        crossbeam_channel::select! {
+            // The server's sender lives as long as `ctx`: this never disconnects.
+            recv(events_rx) -> _ => break,
+            recv(signals) -> sig => match sig {
+                Ok(sig) => {
+                    why = format!("{sig} received");
+                    break;
                 }
-                break;
-            }
-            Err(mpsc::RecvTimeoutError::Timeout) => {}
-            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+                // The signal thread is gone (it never returns but by a failed send).
+                Err(_) => signals = crossbeam_channel::never(),
+            },
+            recv(supervise) -> _ => {
+                if handle.is_finished() {
+                    why = "the loop ended".into();
+                    break;
+                }
+                let stalls = handle.stats().stalls();
+                if stalls.count != stalls_seen {
+                    stalls_seen = stalls.count;
+                    warn(format!(
+                        "the loop stalled: no tick for {:.3} s, up to tick {} (the thread was \
+                         stopped or starved of CPU; {} stall(s) so far, the longest {:.3} s)",
+                        stalls.last_ns as f64 * 1e-9,
+                        stalls.last_tick,
+                        stalls.count,
+                        stalls.longest_ns as f64 * 1e-9
+                    ));
+                }
+                let cause = rt_shared.fault_cause();
+                if cause != fault_seen {
+                    fault_seen = cause;
+                    if cause != FaultCause::None {
+                        error(format!("FAULT: {}", ctx.fault_reason()));
+                    }
+                }
+            },
+            recv(watchdog) -> _ => {
+                let beat = handle.control().heartbeat();
+                if beat != last_beat {
+                    notify::notify(&[notify::NotifyState::Watchdog]);
+                }
+                last_beat = beat;
+            },
         }
-        if handle.is_finished() {
-            why = "the loop ended".into();
-            break;
-        }
-        let stalls = handle.stats().stalls();
-        if stalls.count != stalls_seen {
-            stalls_seen = stalls.count;
-            tracing::warn!(
-                "selfsensed: the loop stalled: no tick for {:.3} s, up to tick {} (the thread \
-                 was stopped or starved of CPU; {} stall(s) so far, the longest {:.3} s)",
-                stalls.last_ns as f64 * 1e-9,
-                stalls.last_tick,
-                stalls.count,
-                stalls.longest_ns as f64 * 1e-9
-            );
-        }
-        let cause = rt_shared.fault_cause();
-        if cause != fault_seen {
-            fault_seen = cause;
-            if cause != FaultCause::None {
-                tracing::error!("selfsensed: FAULT: {}", ctx.fault_reason());
-            }
-        }
-        let beat = handle.control().heartbeat();
-        if wd.is_some() && beat != last_beat {
-            notify::notify("WATCHDOG=1");
-        }
-        last_beat = beat;
     }
     if rt_shared.output_lost() {
-        say("the loop ended: the outputs are lost (DAC write errors)");
+        error("the loop ended: the outputs are lost (DAC write errors)");
     } else {
         say(format!("{why}: ramping the outputs to 0 V and stopping"));
     }
-    notify::notify("STOPPING=1");
+    notify::notify(&[notify::NotifyState::Stopping]);
     if !handle.is_finished() {
         if let Ok(mut tx) = ctx.commands.lock() {
             let _ = tx.send(RtCommand::Shutdown);
@@ -593,11 +638,16 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
             .fold(0.0, f64::max);
         let deadline = Instant::now()
             + Duration::from_secs_f64(ramp_s.min(selfsense_config::MAX_STOP_S) + 2.0);
-        while !handle.is_finished() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(5));
+        let deadline = crossbeam_channel::at(deadline);
+        let check = crossbeam_channel::tick(Duration::from_millis(5));
+        while !handle.is_finished() {
+            crossbeam_channel::select! {
+                recv(check) -> _ => {},
+                recv(deadline) -> _ => break,
+            }
         }
         if !handle.is_finished() {
-            say("the ramp did not finish in time: stopping the loop (safe state)");
+            error("the ramp did not finish in time: stopping the loop (safe state)");
         }
     }
     let final_timing = handle.timing();
@@ -621,8 +671,8 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
                     "calibration state of {n} channel(s) saved to {}",
                     p.display()
                 )),
-                Err(e) => say(format!(
-                    "ERROR: cannot save the calibration state to {}: {e}",
+                Err(e) => error(format!(
+                    "cannot save the calibration state to {}: {e}",
                     p.display()
                 )),
             }
@@ -632,7 +682,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
     let _ = logger_tx.send(LoggerMsg::Finish);
     drop(logger_tx);
     if logger_join.join().is_err() {
-        say("the logger thread panicked: the recording may be incomplete");
+        error("the logger thread panicked: the recording may be incomplete");
     }
     let _ = std::fs::remove_file(&plan.socket);
     say(final_timing.to_string());
@@ -642,8 +692,8 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
             let held: Vec<String> = (0..e.channels())
                 .map(|i| format!("channel {i} {:.3} V", e.confirmed_voltage(i)))
                 .collect();
-            say(format!(
-                "ERROR: output lost: more than {} failed exchanges in a row did not write the \
+            error(format!(
+                "output lost: more than {} failed exchanges in a row did not write the \
                  outputs (DAC write errors, or reads that stop the transaction before its \
                  writes); the DAC keeps the last code it took ({}), so the piezo may still be under voltage. The \
                  backend's safe state (0 V) was tried once and {}. Rely on the hardware \
@@ -679,7 +729,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
             },
             _,
         )) => {
-            say(format!(
+            error(format!(
                 "the RT thread panicked: {message}; outputs {}",
                 if safe_state_panicked {
                     "MAY NOT BE SAFE (safe_state panicked too)"
@@ -690,13 +740,13 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
             EXIT_PANIC
         }
         Some((LoopExit::ClockFailed(e), _)) => {
-            say(format!(
+            error(format!(
                 "the loop's clock failed: {e}; outputs in their safe state"
             ));
             EXIT_ERROR
         }
         None => {
-            say("the RT thread died outside its panic guard");
+            error("the RT thread died outside its panic guard");
             EXIT_PANIC
         }
     };

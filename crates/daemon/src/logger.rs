@@ -187,7 +187,7 @@ impl Recording {
                 // The writer logs its I/O errors itself (error level).
                 let msg = format!("recording stopped: {e}");
                 if !matches!(e, selfsense_record::RecordError::Io { .. }) {
-                    tracing::error!("selfsensed: {msg}");
+                    tracing::error!(target: crate::LOG_TARGET, "{msg}");
                 }
                 shared.with_recorder(|s| s.error = Some(msg));
             }
@@ -225,7 +225,7 @@ impl Recording {
 fn hdf5_error(e: &selfsense_record::Hdf5Error, shared: &LoggerShared) {
     if !matches!(e, selfsense_record::Hdf5Error::Stopped) {
         let msg = format!("HDF5 recording stopped (the CSV continues): {e}");
-        eprintln!("selfsensed: {msg}");
+        tracing::error!(target: crate::LOG_TARGET, "{msg}");
         shared.with_recorder(|s| s.error = Some(msg));
     }
 }
@@ -365,7 +365,7 @@ impl Logger {
             let h5_path = h.rec.path().to_owned();
             if let Err(e) = h.rec.finish() {
                 let msg = format!("closing the HDF5 file {}: {e}", h5_path.display());
-                eprintln!("selfsensed: {msg}");
+                tracing::error!(target: crate::LOG_TARGET, "{msg}");
                 self.shared.with_recorder(|s| s.error = Some(msg));
             }
         }
@@ -382,7 +382,7 @@ impl Logger {
                 if let Err(e) =
                     selfsense_record::write_file_atomic(&tpath, (text + "\n").as_bytes())
                 {
-                    eprintln!("selfsensed: {}: {e}", tpath.display());
+                    tracing::error!(target: crate::LOG_TARGET, "{}: {e}", tpath.display());
                 }
             }
         }

@@ -4,9 +4,11 @@
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    selfsense_daemon::init_logging();
     match selfsense_manual::parse::<selfsense_daemon::Args>() {
-        Ok(args) => selfsense_daemon::run(args),
+        Ok(args) => {
+            let logging = selfsense_daemon::init_logging(args.log);
+            selfsense_daemon::run(args, &logging)
+        }
         Err(code) => code,
     }
 }

@@ -1,58 +1,56 @@
-//! systemd notification (`sd_notify`): one datagram to `$NOTIFY_SOCKET`, no library.
+//! systemd notification (`sd_notify(3)`) through the `sd-notify` crate.
 //!
-//! `READY=1` once the loop runs, `WATCHDOG=1` from the supervisor only while the RT loop's
+//! `READY=1` once the loop runs, `WATCHDOG=1` from the main thread only while the RT loop's
 //! heartbeat advances, `STOPPING=1` on shutdown, `STATUS=...` for `systemctl status`.
+//! `$NOTIFY_SOCKET` must be a path, as systemd's own (`/run/systemd/notify`) is: the crate
+//! does not take abstract addresses (`@name`, which some container managers give), and the
+//! daemon says so at start ([`unsupported_socket`]) rather than notify nobody in silence.
 
-use std::os::unix::net::UnixDatagram;
 use std::time::Duration;
 
-/// Sends `state` to systemd if the daemon runs under it; false otherwise (or on error).
-pub fn notify(state: &str) -> bool {
-    let Some(path) = std::env::var_os("NOTIFY_SOCKET") else {
-        return false;
-    };
-    let Ok(sock) = UnixDatagram::unbound() else {
-        return false;
-    };
-    let bytes = path.as_encoded_bytes();
-    if let Some(name) = bytes.strip_prefix(b"@") {
-        use std::os::linux::net::SocketAddrExt;
-        match std::os::unix::net::SocketAddr::from_abstract_name(name) {
-            Ok(addr) => sock.send_to_addr(state.as_bytes(), &addr).is_ok(),
-            Err(_) => false,
-        }
-    } else {
-        sock.send_to(state.as_bytes(), &path).is_ok()
-    }
+pub use sd_notify::NotifyState;
+
+/// Sends `states` to systemd if the daemon runs under it; false otherwise (or on error).
+pub fn notify(states: &[NotifyState]) -> bool {
+    std::env::var_os("NOTIFY_SOCKET").is_some() && sd_notify::notify(states).is_ok()
 }
 
-/// The watchdog interval systemd asked for (`WatchdogSec=`), if it is meant for this process.
+/// The watchdog interval systemd asked for (`WatchdogSec=`), if it is meant for this process
+/// (`$WATCHDOG_PID` is this process or unset, as `sd_watchdog_enabled(3)` reads it).
 pub fn watchdog_interval() -> Option<Duration> {
-    let usec: u64 = std::env::var("WATCHDOG_USEC").ok()?.parse().ok()?;
-    if let Ok(pid) = std::env::var("WATCHDOG_PID") {
-        if pid.parse::<u32>().ok()? != std::process::id() {
-            return None;
-        }
-    }
-    (usec > 0).then(|| Duration::from_micros(usec))
+    sd_notify::watchdog_enabled().filter(|d| !d.is_zero())
+}
+
+/// `$NOTIFY_SOCKET` when it is an abstract address, which cannot be notified.
+pub fn unsupported_socket() -> Option<String> {
+    let v = std::env::var_os("NOTIFY_SOCKET")?;
+    let v = v.to_string_lossy();
+    v.starts_with('@').then(|| v.into_owned())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::os::unix::net::UnixDatagram;
 
     #[test]
-    fn ready_reaches_a_notify_socket() {
+    fn ready_and_status_reach_a_notify_socket() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("notify");
         let rx = UnixDatagram::bind(&path).unwrap();
         // Environment variables are process-wide: this is the only test that sets it.
         std::env::set_var("NOTIFY_SOCKET", &path);
-        assert!(notify("READY=1"));
+        assert!(notify(&[
+            NotifyState::Ready,
+            NotifyState::Status("running")
+        ]));
+        assert_eq!(unsupported_socket(), None);
+        std::env::set_var("NOTIFY_SOCKET", "@selfsense-test");
+        assert_eq!(unsupported_socket().as_deref(), Some("@selfsense-test"));
         std::env::remove_var("NOTIFY_SOCKET");
         let mut buf = [0u8; 64];
         let n = rx.recv(&mut buf).unwrap();
-        assert_eq!(&buf[..n], b"READY=1");
-        assert!(!notify("READY=1"));
+        assert_eq!(&buf[..n], b"READY=1\nSTATUS=running\n");
+        assert!(!notify(&[NotifyState::Ready]));
     }
 }

@@ -98,7 +98,7 @@ pub struct ServerCtx {
     /// Stall limit, ns (for the fault message).
     pub stall_limit_ns: u64,
     /// To the main thread.
-    pub events: Mutex<mpsc::Sender<MainEvent>>,
+    pub events: Mutex<crossbeam_channel::Sender<MainEvent>>,
     /// Clients connected now.
     pub clients: AtomicUsize,
     /// The connected clients, for [`ServerCtx::evict_oldest_idle`].

@@ -40,8 +40,9 @@ fn persistent_dac_write_errors_exit_5_naming_the_interlock() {
     let log = d.log();
     assert_eq!(st.code(), Some(5), "{log}");
     assert!(
-        log.contains("ERROR: output lost: more than 10 failed exchanges in a row did not write")
-            && log.contains("the DAC keeps the last code it took (channel 0 20.000 V)")
+        log.contains(
+            "ERROR selfsensed: output lost: more than 10 failed exchanges in a row did not write"
+        ) && log.contains("the DAC keeps the last code it took (channel 0 20.000 V)")
             && log.contains("safe state (0 V) was tried once and failed too")
             && log.contains("disable the HV amplifier (its enable line)"),
         "{log}"

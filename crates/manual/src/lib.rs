@@ -6,8 +6,10 @@
 //!
 //! The Debian package (`scripts/package.sh`) calls the binaries' hidden generators:
 //! `selfsense man DIR`, `selfsense completions SHELL`, `selfsensed --man DIR`,
-//! `selfsensed --completions SHELL`. Both binaries install their log subscriber with
-//! [`init_logging`]. No workspace dependencies; never on the RT thread.
+//! `selfsensed --completions SHELL`. The CLI installs its log subscriber with
+//! [`init_logging`] (stderr), the daemon with [`init_daemon_logging`] (journald under
+//! systemd, with priorities; stderr otherwise). No workspace dependencies; never on the RT
+//! thread.
 #![forbid(unsafe_code)]
 
 use std::io::{self, Write};
@@ -17,17 +19,16 @@ use std::process::ExitCode;
 use clap::{CommandFactory, Parser};
 use clap_mangen::roff::{bold, roman, Roff};
 use clap_mangen::Man;
+use tracing_subscriber::{reload, EnvFilter, Registry};
 
 pub use clap_complete::Shell;
 
-/// Installs the log subscriber of a binary: every `tracing` event of it and its libraries
-/// (faults at `error`, stalls, a reader's anomalies and recorder problems at `warn`) goes to
-/// stderr (the daemon's log: journald under systemd), from `default_level` up, or as
-/// `$SELFSENSE_LOG` (else `$RUST_LOG`) filters.
+/// Installs the log subscriber of a command-line tool: every `tracing` event of it and its
+/// libraries (a reader's anomalies and recorder problems at `warn`) goes to stderr as
+/// `LEVEL message`, from `default_level` up, or as `$SELFSENSE_LOG` (else `$RUST_LOG`)
+/// filters. The daemon uses [`init_daemon_logging`].
 pub fn init_logging(default_level: &str) {
-    let filter = tracing_subscriber::EnvFilter::try_from_env("SELFSENSE_LOG")
-        .or_else(|_| tracing_subscriber::EnvFilter::try_from_default_env())
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
+    let (filter, _) = env_filter(default_level);
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -35,6 +36,190 @@ pub fn init_logging(default_level: &str) {
         .with_target(false)
         .with_ansi(false)
         .try_init();
+}
+
+/// The environment variables that set the log filter, the first set one winning.
+pub const LOG_ENV: [&str; 2] = ["SELFSENSE_LOG", "RUST_LOG"];
+
+/// Where the daemon's log goes (`selfsensed --log`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum LogTarget {
+    /// journald when stderr is the journal's stream (systemd sets `$JOURNAL_STREAM` to the
+    /// device and inode of that stream; a child whose stderr was redirected elsewhere does not
+    /// match), stderr otherwise.
+    #[default]
+    Auto,
+    /// The journal's native protocol, one datagram per event with its `PRIORITY` (error 3,
+    /// warning 4, info 5, debug 6, trace 7); stderr if the journal's socket cannot be reached.
+    Journald,
+    /// stderr, one line per event: `LEVEL target: message`.
+    Stderr,
+}
+
+/// What [`init_daemon_logging`] set up: where the log goes and who chose the level filter.
+#[derive(Debug)]
+pub struct Logging {
+    handle: Option<reload::Handle<EnvFilter, Registry>>,
+    env: Option<&'static str>,
+    journald: bool,
+}
+
+impl Logging {
+    /// Events go to journald (else to stderr).
+    pub fn journald(&self) -> bool {
+        self.journald
+    }
+
+    /// The environment variable that set the level filter, if one did.
+    pub fn filter_from_env(&self) -> Option<&'static str> {
+        self.env
+    }
+
+    /// Sets the level filter from a config (`daemon.log_level`) unless the environment set
+    /// one, which wins. Returns whether it applied; `Err` says why the directives are bad.
+    pub fn set_config_filter(&self, directives: &str) -> Result<bool, String> {
+        let filter = parse_filter(directives)?;
+        if self.env.is_some() {
+            return Ok(false);
+        }
+        match &self.handle {
+            Some(h) => h
+                .reload(filter)
+                .map(|()| true)
+                .map_err(|e| format!("the log filter could not be changed: {e}")),
+            None => Ok(false),
+        }
+    }
+}
+
+/// Checks a level filter as `$SELFSENSE_LOG` and `daemon.log_level` take it: `info`, `warn`,
+/// `debug,selfsense_record=trace`, ... (tracing-subscriber's `EnvFilter` directives).
+pub fn parse_filter(directives: &str) -> Result<EnvFilter, String> {
+    // EnvFilter takes a bare word as a target at every level: `wran` would silence every
+    // other target. A bare word must be a level here.
+    const LEVELS: [&str; 6] = ["off", "error", "warn", "info", "debug", "trace"];
+    for d in directives
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+    {
+        if !d.contains('=')
+            && !d.contains('[')
+            && !LEVELS.contains(&d.to_ascii_lowercase().as_str())
+        {
+            return Err(format!(
+                "'{directives}': '{d}' is not a level (off, error, warn, info, debug, trace; or \
+                 TARGET=LEVEL)"
+            ));
+        }
+    }
+    EnvFilter::builder()
+        .with_regex(false)
+        .parse(directives)
+        .map_err(|e| {
+            format!("'{directives}': {e} (write a level such as info or warn, or directives such as info,selfsense_record=debug)")
+        })
+}
+
+/// The filter of the environment ([`LOG_ENV`]), else `default_level`; with the variable that
+/// set it, and an error text when a set variable was refused.
+fn env_filter(default_level: &str) -> (EnvFilter, Result<Option<&'static str>, String>) {
+    for var in LOG_ENV {
+        if let Ok(v) = std::env::var(var) {
+            if v.trim().is_empty() {
+                continue;
+            }
+            return match parse_filter(&v) {
+                Ok(f) => (f, Ok(Some(var))),
+                Err(e) => (
+                    EnvFilter::new(default_level),
+                    Err(format!("${var}: {e}; logging from {default_level} up")),
+                ),
+            };
+        }
+    }
+    (EnvFilter::new(default_level), Ok(None))
+}
+
+/// Whether stderr is the journal's stream: `$JOURNAL_STREAM` is `DEVICE:INODE` and stderr's
+/// file has that device and inode (systemd's documented test).
+pub fn stderr_is_journal() -> bool {
+    use std::os::fd::AsFd;
+    use std::os::unix::fs::MetadataExt;
+    let Some(v) = std::env::var_os("JOURNAL_STREAM") else {
+        return false;
+    };
+    let Some((dev, ino)) = v.to_str().and_then(|s| s.split_once(':')) else {
+        return false;
+    };
+    let (Ok(dev), Ok(ino)) = (dev.parse::<u64>(), ino.parse::<u64>()) else {
+        return false;
+    };
+    let Ok(fd) = io::stderr().as_fd().try_clone_to_owned() else {
+        return false;
+    };
+    match std::fs::File::from(fd).metadata() {
+        Ok(m) => m.dev() == dev && m.ino() == ino,
+        Err(_) => false,
+    }
+}
+
+/// Installs the daemon's log subscriber: to journald with priorities ([`LogTarget`]), else to
+/// stderr as `LEVEL target: message` (the daemon's own events have the target `identifier`),
+/// from `default_level` up, or as [`LOG_ENV`] filters; [`Logging::set_config_filter`] then
+/// applies the config's level unless the environment set one. Problems (a refused
+/// `$SELFSENSE_LOG`, an unreachable journal) are logged once it is installed. Not for the RT
+/// thread: it hands its events to the other threads, which log them.
+pub fn init_daemon_logging(target: LogTarget, identifier: &str, default_level: &str) -> Logging {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let (filter, env) = env_filter(default_level);
+    let (filter, handle) = reload::Layer::new(filter);
+    let want_journal = match target {
+        LogTarget::Auto => stderr_is_journal(),
+        LogTarget::Journald => true,
+        LogTarget::Stderr => false,
+    };
+    let (journal, journal_error) = if want_journal {
+        match tracing_journald::layer() {
+            Ok(l) => (Some(l.with_syslog_identifier(identifier.to_owned())), None),
+            Err(e) => (None, Some(e)),
+        }
+    } else {
+        (None, None)
+    };
+    let stderr = journal.is_none().then(|| {
+        tracing_subscriber::fmt::layer()
+            .with_writer(io::stderr)
+            .without_time()
+            .with_target(true)
+            .with_ansi(false)
+    });
+    let journald = journal.is_some();
+    let installed = tracing_subscriber::registry()
+        .with(filter)
+        .with(journal)
+        .with(stderr)
+        .try_init()
+        .is_ok();
+    if let Some(e) = journal_error {
+        tracing::warn!(
+            target: "selfsense_manual",
+            "the journal cannot be reached ({e}): logging to stderr"
+        );
+    }
+    let env = match env {
+        Ok(v) => v,
+        Err(e) => {
+            tracing::warn!(target: "selfsense_manual", "{e}");
+            None
+        }
+    };
+    Logging {
+        handle: installed.then_some(handle),
+        env,
+        journald,
+    }
 }
 
 /// Exit code of a usage error (unknown option, missing or malformed argument): sysexits'

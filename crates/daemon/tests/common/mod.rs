@@ -98,6 +98,9 @@ pub struct Opts {
     pub shell_prefix: Option<String>,
     /// Extra tables after `[backend.sim]` (a `[backend.sim.plant.faults]` table).
     pub sim: String,
+    /// Set `$JOURNAL_STREAM` to the device and inode of the daemon's stderr (its log file),
+    /// as systemd does for a service whose stderr is the journal.
+    pub journal_stream: bool,
 }
 
 impl Default for Opts {
@@ -111,6 +114,7 @@ impl Default for Opts {
             ring_frames: 262_144,
             shell_prefix: None,
             sim: String::new(),
+            journal_stream: false,
         }
     }
 }
@@ -137,6 +141,12 @@ impl Daemon {
         let cfg = dir.path().join("selfsensed.toml");
         std::fs::write(&cfg, text).expect("writing the config");
         let log = std::fs::File::create(dir.path().join("selfsensed.log")).expect("log");
+        let mut env = opts.env.clone();
+        if opts.journal_stream {
+            use std::os::unix::fs::MetadataExt;
+            let m = log.metadata().expect("the log's metadata");
+            env.push(("JOURNAL_STREAM".into(), format!("{}:{}", m.dev(), m.ino())));
+        }
         let mut cmd = match &opts.shell_prefix {
             None => Command::new(selfsensed()),
             Some(prefix) => {
@@ -149,7 +159,7 @@ impl Daemon {
             }
         };
         let child = cmd
-            .envs(opts.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+            .envs(env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .arg("--config")
             .arg(&cfg)
             .stdin(Stdio::null())
