@@ -107,13 +107,17 @@ fn ensure_font() -> Result<(), PlotError> {
     .map_err(|tried| PlotError::NoFont { tried })
 }
 
-/// Min and max of the samples that fell in one time bucket, with their times.
+/// Min and max of the samples that fell in one time bucket, with their times, and whether
+/// samples without a value (NaN: y_ref in observe mode, a truth column a bench does not
+/// have) came before or after the bucket's values: the line breaks there.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Bucket {
     min: f64,
     t_min: f64,
     max: f64,
     t_max: f64,
+    gap_before: bool,
+    gap_after: bool,
 }
 
 impl Bucket {
@@ -122,6 +126,8 @@ impl Bucket {
         t_min: f64::NAN,
         max: f64::NEG_INFINITY,
         t_max: f64::NAN,
+        gap_before: false,
+        gap_after: false,
     };
 
     fn is_empty(&self) -> bool {
@@ -130,8 +136,15 @@ impl Bucket {
 
     fn push(&mut self, t: f64, y: f64) {
         if !y.is_finite() {
+            if self.is_empty() {
+                self.gap_before = true;
+            } else {
+                self.gap_after = true;
+            }
             return;
         }
+        // A gap inside one bucket is narrower than a pixel column: not drawn.
+        self.gap_after = false;
         if y < self.min {
             self.min = y;
             self.t_min = t;
@@ -144,6 +157,16 @@ impl Bucket {
 
     fn merge(a: Bucket, b: Bucket) -> Bucket {
         let mut m = a;
+        // A gap inside the merged bucket (between a's values and b's) is narrower than one
+        // bucket, and so than a pixel column: only the gaps at its ends are kept.
+        match (a.is_empty(), b.is_empty()) {
+            (true, _) => {
+                m.gap_before = a.gap_before || b.gap_before;
+                m.gap_after = b.gap_after;
+            }
+            (false, true) => m.gap_after = a.gap_after || b.gap_before,
+            (false, false) => m.gap_after = b.gap_after,
+        }
         if b.min < m.min {
             m.min = b.min;
             m.t_min = b.t_min;
@@ -187,10 +210,17 @@ impl Series {
     }
 
     /// The extremes of every bucket in time order, scaled: a line through them shows every
-    /// peak of the full-rate signal.
+    /// peak of the full-rate signal. A point of NaN marks a gap, where the line stops.
     fn points(&self, scale: f64) -> Vec<(f64, f64)> {
+        const GAP: (f64, f64) = (f64::NAN, f64::NAN);
         let mut v = Vec::with_capacity(2 * self.buckets.len());
-        for b in self.buckets.iter().filter(|b| !b.is_empty()) {
+        for b in &self.buckets {
+            if b.gap_before {
+                v.push(GAP);
+            }
+            if b.is_empty() {
+                continue;
+            }
             let (a, c) = if b.t_min <= b.t_max {
                 ((b.t_min, b.min), (b.t_max, b.max))
             } else {
@@ -199,6 +229,9 @@ impl Series {
             v.push((a.0, a.1 * scale));
             if c != a {
                 v.push((c.0, c.1 * scale));
+            }
+            if b.gap_after {
+                v.push(GAP);
             }
         }
         v
@@ -416,6 +449,7 @@ fn draw(
         chart
             .draw_series(
                 pts.windows(2)
+                    .filter(|s| s[0].0.is_finite() && s[1].0.is_finite())
                     .map(|s| PathElement::new(vec![s[0], s[1]], c.stroke_width(w))),
             )
             .map_err(|x| e(&x))?
@@ -472,6 +506,41 @@ mod tests {
         );
         assert!(!s.is_empty());
         assert!(Series::new("x", 3).is_empty());
+    }
+
+    /// Issue 14: y_ref has no value in observe mode; the line stopped at the switch to
+    /// observe and started again at the return to control instead of joining the two with a
+    /// ramp that never happened.
+    #[test]
+    fn issue14_no_line_across_samples_without_a_value() {
+        let mut d = Decimator::new(8, 0.008);
+        for k in 0..8000u64 {
+            let t = k as f64 * 1e-3;
+            // Control at 1 um for 2 s, observe (no reference) for 4 s, control at 5 um.
+            let y_ref = match k {
+                0..2000 => 1e-6,
+                2000..6000 => f64::NAN,
+                _ => 5e-6,
+            };
+            d.push(&Frame {
+                tick: k,
+                t_s: t,
+                y_ref_m: y_ref,
+                ..Frame::EMPTY
+            });
+        }
+        let p = d.channels[0].1[0].points(1e6);
+        let gaps: Vec<usize> = (0..p.len()).filter(|&i| p[i].0.is_nan()).collect();
+        assert!(!gaps.is_empty(), "{p:?}");
+        // Every segment between gaps holds one level only: none joins 1 um to 5 um.
+        for seg in p.split(|q| q.0.is_nan()) {
+            let levels: Vec<f64> = seg.iter().map(|q| q.1).collect();
+            assert!(
+                levels.iter().all(|&y| (y - 1.0).abs() < 1e-9)
+                    || levels.iter().all(|&y| (y - 5.0).abs() < 1e-9),
+                "a segment joins the two levels: {seg:?}"
+            );
+        }
     }
 
     #[test]
