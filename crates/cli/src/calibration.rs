@@ -17,7 +17,8 @@ pub struct CalibrationArgs {
     #[command(subcommand)]
     action: Action,
     /// Channel (default: all).
-    #[arg(long, global = true)]
+    #[arg(long, global = true, allow_negative_numbers = true,
+          value_parser = crate::remote::commands::channel_arg())]
     channel: Option<u8>,
     #[command(flatten)]
     conn: Conn,

@@ -106,7 +106,7 @@ enum Cmd {
     /// step it contains (overshoot, 2 % settling, static error) and the estimation errors of
     /// each mode segment, as tables.
     Metrics {
-        /// The recording (.csv).
+        /// A directory holding recording.csv, or a recording .csv file.
         recording: PathBuf,
         /// Also write the summary as JSON here.
         #[arg(long)]
@@ -136,6 +136,33 @@ enum Cmd {
     },
 }
 
+/// The recording a command is given: DIR/recording.csv for a directory, else the file.
+fn recording_csv(path: &std::path::Path) -> PathBuf {
+    if path.is_dir() {
+        path.join("recording.csv")
+    } else {
+        path.to_owned()
+    }
+}
+
+/// An error and its causes, each once: `a: b: c`. A cause whose text a message already
+/// carries (an error that prints its source, then the same source in the chain) is not
+/// repeated.
+fn error_text(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let s = cause.to_string();
+        if s.is_empty() || out.ends_with(&s) || out.contains(&format!("{s}: ")) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&s);
+    }
+    out
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Cmd::Simulate {
@@ -149,11 +176,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Cmd::Plot { recording, out } => {
-            let csv = if recording.is_dir() {
-                recording.join("recording.csv")
-            } else {
-                recording.clone()
-            };
+            let csv = recording_csv(&recording);
             let dir = out.unwrap_or_else(|| {
                 csv.parent()
                     .map(|p| p.to_path_buf())
@@ -168,12 +191,22 @@ fn run(cli: Cli) -> Result<()> {
         Cmd::Synth(a) => synth::run(&a),
         Cmd::Replay(a) => replay::run(&a),
         Cmd::Campaign(c) => campaign::run(c),
-        Cmd::Metrics { recording, json } => report::metrics(&recording, json.as_deref()),
+        Cmd::Metrics { recording, json } => {
+            report::metrics(&recording_csv(&recording), json.as_deref())
+        }
         Cmd::Probe { device } => match selfsense_comedi::probe(&device) {
             Ok(report) => {
                 print!("{report}");
                 Ok(())
             }
+            // The backend's own message names the daemon's feature.
+            Err(selfsense_comedi::OpenError::Unsupported) => anyhow::bail!(
+                "probe {}: this selfsense was built without Comedi support: rebuild it with \
+                 the cargo feature `comedi` of selfsense-cli (`cargo build --release -p \
+                 selfsense-cli --features comedi`; needs libcomedi-dev); the Debian \
+                 package's selfsense has it",
+                device.display()
+            ),
             Err(e) => anyhow::bail!("probe {}: {e}", device.display()),
         },
         Cmd::Daemon(c) => remote::run(c),
@@ -202,7 +235,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_text(&e));
             ExitCode::FAILURE
         }
     }

@@ -56,3 +56,44 @@ pub fn write_into_model(model: &Path, fragment: &str) -> Result<Vec<String>> {
     selfsense_config::edit::write_atomically(model, &new)?;
     Ok(tables)
 }
+
+/// Refuses a daemon config (`selfsensed --config`: it has `[daemon]`, `[backend]` or
+/// `[[channel]]`) where an actuator model is expected (`flag`), naming the model files it
+/// lists. Anything else, unreadable or not, is left to the model's loader to judge.
+pub fn refuse_daemon_config(path: &Path, flag: &str) -> Result<()> {
+    let Ok(text) =
+        selfsense_config::read_regular_file(path, selfsense_config::MAX_CONFIG_FILE_BYTES)
+    else {
+        return Ok(());
+    };
+    let Ok(t) = text.parse::<toml::Table>() else {
+        return Ok(());
+    };
+    if !["daemon", "backend", "channel"]
+        .iter()
+        .any(|k| t.contains_key(*k))
+    {
+        return Ok(());
+    }
+    let dir = path.parent().unwrap_or(Path::new(""));
+    let models: Vec<String> = t
+        .get("channel")
+        .and_then(toml::Value::as_array)
+        .map(|chs| {
+            chs.iter()
+                .filter_map(|c| c.get("model").and_then(toml::Value::as_str))
+                .map(|m| dir.join(m).display().to_string())
+                .collect()
+        })
+        .unwrap_or_default();
+    let hint = match models.as_slice() {
+        [] => String::new(),
+        [one] => format!(": the model it names is {one}"),
+        many => format!(": the models it names are {}", many.join(", ")),
+    };
+    bail!(
+        "{}: this is a daemon config (selfsensed --config); {flag} takes an actuator model \
+         (such as config/paper-actuator.toml){hint}",
+        path.display()
+    )
+}

@@ -147,6 +147,7 @@ impl ReplayArgs {
 
 /// Runs `selfsense replay`: prints the summary table and the paths written.
 pub fn run(args: &ReplayArgs) -> Result<()> {
+    crate::paths::refuse_daemon_config(&args.config, "--config")?;
     let opts = args.options()?;
     let bar = (!args.no_progress && std::io::stderr().is_terminal()).then(|| {
         let b = indicatif::ProgressBar::new(0);

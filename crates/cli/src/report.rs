@@ -53,9 +53,46 @@ pub fn summary_of(path: &Path) -> Result<String> {
         v.as_object_mut(),
         RecordingMeta::read(&selfsense_record::meta_path_for(&csv)),
     ) {
-        obj.insert("experiment".into(), meta.experiment.into());
+        obj.insert("experiment".into(), meta.experiment.clone().into());
+        // A daemon recording ran in real time: its wall time is from its start to its end,
+        // as the sidecar has them (none for a recording cut off before its end was written).
+        let wall = meta
+            .end_time_utc
+            .as_deref()
+            .and_then(|end| Some(utc_seconds(end)? - utc_seconds(&meta.start_time_utc)?))
+            .filter(|w| w.is_finite() && *w >= 0.0);
+        obj.insert(
+            "wall_time_s".into(),
+            wall.map_or(Value::Null, |w| serde_json::json!(w)),
+        );
     }
     Ok(summary_table(&v))
+}
+
+/// Seconds since 1970 of an RFC 3339 UTC time as the recorder writes it
+/// (`2026-12-17T04:40:00.123Z`; fractional seconds optional).
+pub fn utc_seconds(s: &str) -> Option<f64> {
+    let s = s.strip_suffix('Z')?;
+    let (date, time) = s.split_once('T')?;
+    let mut d = date.splitn(3, '-').map(|x| x.parse::<i64>().ok());
+    let (y, m, day) = (d.next()??, d.next()??, d.next()??);
+    let mut t = time.splitn(3, ':');
+    let (hh, mm) = (
+        t.next()?.parse::<i64>().ok()?,
+        t.next()?.parse::<i64>().ok()?,
+    );
+    let ss: f64 = t.next()?.parse().ok()?;
+    if !(1..=12).contains(&m) || !(1..=31).contains(&day) {
+        return None;
+    }
+    // Days from 1970-01-01 of a proleptic Gregorian date (H. Hinnant's days_from_civil).
+    let y = if m <= 2 { y - 1 } else { y };
+    let era = y.div_euclid(400);
+    let yoe = y - era * 400;
+    let doy = (153 * (m + if m > 2 { -3 } else { 9 }) + 2) / 5 + day - 1;
+    let doe = yoe * 365 + yoe / 4 - yoe / 100 + doy;
+    let days = era * 146_097 + doe - 719_468;
+    Some((days * 86_400 + hh * 3600 + mm * 60) as f64 + ss)
 }
 
 fn num(v: &Value, key: &str) -> Option<f64> {

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
-use selfsense_synth::{synthesize, tf, SynthOptions, SynthProblem, Tf};
+use selfsense_synth::{synthesize, tf, SynthError, SynthOptions, SynthProblem, Tf};
 
 /// Arguments of `selfsense synth`.
 #[derive(Debug, clap::Args)]
@@ -62,6 +62,7 @@ fn parse_weight(text: &str, what: &str) -> Result<Tf> {
 /// Runs the synthesis and prints the report; writes the TOML section if asked.
 pub fn run(a: &SynthArgs) -> Result<()> {
     let config = crate::paths::model_or_default(a.config.as_deref())?;
+    crate::paths::refuse_daemon_config(&config, "--config")?;
     let plan = selfsense_config::load_actuator(&config, &[])?;
     let d = &plan.observer.dynamics.tf;
     let plant = tf(
@@ -84,7 +85,27 @@ pub fn run(a: &SynthArgs) -> Result<()> {
         sample_rate_hz: 1.0 / plan.ts_s,
         ..SynthOptions::default()
     };
-    let syn = synthesize(&problem, &opts).context("H-infinity synthesis")?;
+    let syn = match synthesize(&problem, &opts) {
+        Ok(s) => s,
+        Err(e @ SynthError::GammaInfeasible { .. }) => {
+            // Say where the feasible gammas start: the optimum, from the bisection.
+            let free = SynthOptions {
+                fixed_gamma: None,
+                ..opts.clone()
+            };
+            return Err(match synthesize(&problem, &free) {
+                Ok(s) => anyhow::anyhow!(
+                    "H-infinity synthesis: {e}; the optimum for these weights is gamma = {:.6}: \
+                     give --gamma above it, or leave --gamma out (then {:.6}, the optimum plus \
+                     the --backoff margin)",
+                    s.gamma_opt,
+                    s.gamma
+                ),
+                Err(_) => anyhow::Error::new(e).context("H-infinity synthesis"),
+            });
+        }
+        Err(e) => return Err(anyhow::Error::new(e).context("H-infinity synthesis")),
+    };
     println!("{syn}");
     let toml = syn.to_toml();
     if let Some(p) = &a.out {

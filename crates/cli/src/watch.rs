@@ -7,7 +7,9 @@ use std::collections::VecDeque;
 use std::io::Write;
 use std::path::Path;
 
-use anyhow::Result;
+use std::io::IsTerminal;
+
+use anyhow::{bail, Result};
 use selfsense_proto::status::{ContactState, WatchFrame};
 use selfsense_proto::ServerMessage;
 
@@ -70,6 +72,15 @@ fn range(q: &VecDeque<f64>, scale: f64) -> String {
     }
 }
 
+/// The frame rates the daemon streams: 1 to 50 per second (0 would stop the stream and
+/// leave `watch` waiting for ever).
+pub fn check_rate(rate_hz: f64) -> Result<()> {
+    if !(rate_hz.is_finite() && (1.0..=50.0).contains(&rate_hz)) {
+        bail!("--rate {rate_hz}: use 1 to 50 frames per second");
+    }
+    Ok(())
+}
+
 /// One line per frame: `t_s ch y_hat_um f_hat_mN u_v contact` for each channel.
 pub fn plain_line(f: &WatchFrame) -> String {
     let mut s = format!("t={:.4}s tick={}", f.t_s, f.tick);
@@ -94,6 +105,9 @@ pub fn plain_line(f: &WatchFrame) -> String {
 
 /// Streams frames from the daemon at `rate_hz` until `count` frames (or forever).
 pub fn run(socket: &Path, rate_hz: f64, count: Option<u64>, plain: bool) -> Result<()> {
+    check_rate(rate_hz)?;
+    // Escape codes only on a terminal: piped or redirected, one plain line per frame.
+    let plain = plain || !std::io::stdout().is_terminal();
     let mut client = crate::remote::conn::subscribe(socket, rate_hz)?;
     let mut hist: Vec<History> = Vec::new();
     let mut n = 0u64;

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, Context, Result};
 use clap::{Args, Subcommand};
 use selfsense_proto::request::{ContactMode, Mode, RecordFormat, Reference, Waveform};
+use selfsense_proto::status::LoopState;
 use selfsense_proto::table::{WaveformTable, MAX_INLINE_TABLE_POINTS, MAX_TABLE_FILE_BYTES};
 use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::{Command, DecodeError, Payload};
@@ -16,11 +17,17 @@ use super::conn::Conn;
 use super::sim::{duration_in, fault_command};
 use super::views::{limits_text, status_text};
 
+/// A `--channel` value: 0 to 7 (the daemon's at most 8 channels). A negative number is
+/// taken as a value (`--channel -1` is refused as out of range, not as an unknown option).
+pub fn channel_arg() -> clap::builder::RangedI64ValueParser<u8> {
+    clap::value_parser!(u8).range(0..8)
+}
+
 /// Options shared by the `ref` forms.
 #[derive(Debug, Clone, Args)]
 pub struct RefCommon {
     /// Channel (default: all).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
     pub channel: Option<u8>,
     #[command(flatten)]
     pub conn: Conn,
@@ -31,7 +38,8 @@ pub struct RefCommon {
 pub enum RefWave {
     /// Step to TO after --at (default now).
     Step {
-        /// The level after the step, with its unit (10um, 20V).
+        /// The level after the step, with its unit (10um, 20V; -5um needs no `--`).
+        #[arg(allow_hyphen_values = true)]
         to: String,
         /// Delay before the step (100ms).
         #[arg(long)]
@@ -41,7 +49,8 @@ pub enum RefWave {
     },
     /// Ramp from the present value to TO, at --rate or over --duration.
     Ramp {
-        /// The final level (10um, 50V).
+        /// The final level (10um, 50V, -5um).
+        #[arg(allow_hyphen_values = true)]
         to: String,
         /// Rate (5um/s, 100V/s).
         #[arg(long, conflicts_with = "duration")]
@@ -60,8 +69,8 @@ pub enum RefWave {
         /// Frequency (5Hz).
         #[arg(long)]
         frequency: String,
-        /// Offset (5um).
-        #[arg(long)]
+        /// Offset (5um, -5um).
+        #[arg(long, allow_hyphen_values = true)]
         offset: Option<String>,
         /// Number of periods.
         #[arg(long)]
@@ -84,8 +93,8 @@ pub enum RefWave {
 #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct RefArgs {
     /// Hold this value from now on: a displacement for control (5um) or a voltage for
-    /// observe mode (20V).
-    #[arg(required = true)]
+    /// observe mode (20V); a negative one needs no `--` (-5um).
+    #[arg(required = true, allow_hyphen_values = true)]
     pub value: Option<String>,
     #[command(flatten)]
     pub common: RefCommon,
@@ -123,13 +132,15 @@ pub enum RecordCmd {
 pub enum SimCmd {
     /// Put an object at the tip at POSITION (8um), or remove it (`off`).
     Contact {
-        /// The surface position with its unit, or `off`.
+        /// The surface position with its unit (8um, -3um), or `off`.
+        #[arg(allow_hyphen_values = true)]
         position: String,
-        /// The object's stiffness, N/m.
-        #[arg(long, default_value_t = 2000.0)]
-        stiffness: f64,
+        /// The object's stiffness with its unit (2000N/m, 2N/mm, 2mN/um; a bare number is
+        /// N/m).
+        #[arg(long, default_value = "2000N/m")]
+        stiffness: String,
         /// Channel (default: all).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
         channel: Option<u8>,
         #[command(flatten)]
         conn: Conn,
@@ -173,7 +184,7 @@ pub struct FaultArgs {
     #[arg(long)]
     pub rms: Option<String>,
     /// Channel (default: all).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
     pub channel: Option<u8>,
     #[command(flatten)]
     pub conn: Conn,
@@ -232,7 +243,7 @@ pub enum DaemonCmd {
         #[arg(value_parser = ["observe", "control", "force", "off"])]
         mode: String,
         /// Channel (default: all).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
         channel: Option<u8>,
         #[command(flatten)]
         conn: Conn,
@@ -248,7 +259,7 @@ pub enum DaemonCmd {
     /// Discharge the charge amplifier's feedback capacitor.
     ResetChargeAmp {
         /// Channel (default: all).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
         channel: Option<u8>,
         #[command(flatten)]
         conn: Conn,
@@ -256,7 +267,7 @@ pub enum DaemonCmd {
     /// The configured limits of a channel (read only; they come from its model file).
     Limits {
         /// The channel (default 0).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
         channel: Option<u8>,
         #[command(flatten)]
         conn: Conn,
@@ -264,12 +275,13 @@ pub enum DaemonCmd {
     /// A live view of y_hat, F_hat and U.
     Watch {
         /// Frames per second, 1 to 50.
-        #[arg(long, default_value_t = 20.0)]
+        #[arg(long, default_value_t = 20.0, allow_negative_numbers = true)]
         rate: f64,
         /// Stop after this many frames.
         #[arg(long)]
         count: Option<u64>,
-        /// One line per frame instead of the terminal view.
+        /// One line per frame instead of the terminal view (also when stdout is not a
+        /// terminal).
         #[arg(long)]
         plain: bool,
         #[command(flatten)]
@@ -281,12 +293,13 @@ pub enum DaemonCmd {
         #[arg(value_parser = ["auto", "free", "contact"])]
         mode: String,
         /// Channel (default: all).
-        #[arg(long)]
+        #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
         channel: Option<u8>,
         #[command(flatten)]
         conn: Conn,
     },
-    /// Leave the fault state (channels go to off).
+    /// Leave the fault state (channels go to off); with no fault, nothing changes and it
+    /// says so.
     ClearFault {
         #[command(flatten)]
         conn: Conn,
@@ -467,8 +480,17 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
         }
         DaemonCmd::Calibration(a) => crate::calibration::run(a)?,
         DaemonCmd::ClearFault { conn } => {
-            conn.request(Command::ClearFault)?;
-            print_ack("fault cleared (channels off)");
+            let mut c = super::conn::Client::connect(&conn.path())?;
+            match c.request(Command::Status)? {
+                Payload::Status(s) if !matches!(s.loop_state, LoopState::Fault { .. }) => {
+                    println!("ok: there was no fault to clear; nothing changed");
+                }
+                Payload::Status(_) => {
+                    c.request(Command::ClearFault)?;
+                    print_ack("fault cleared (channels off)");
+                }
+                other => return Err(unexpected("status", other)),
+            }
         }
         DaemonCmd::Sim(SimCmd::Contact {
             position,
@@ -484,15 +506,16 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
                         .map_err(|e| anyhow!("bad-value: {e}"))?,
                 )
             };
+            let k = super::sim::stiffness_n_per_m(&stiffness)?;
             conn.request(Command::SimContact {
                 position_m,
-                k_env_n_per_m: Some(stiffness),
+                k_env_n_per_m: Some(k),
                 channel,
             })?;
             if position_m.is_none() {
                 print_ack("object removed");
             } else {
-                print_ack(&format!("object at {position}, {stiffness} N/m"));
+                print_ack(&format!("object at {position}, {k} N/m"));
             }
         }
         DaemonCmd::Sim(SimCmd::Fault(a)) => {

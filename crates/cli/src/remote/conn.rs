@@ -38,6 +38,10 @@ impl Conn {
 /// smaller): a peer that never ends its line cannot grow the CLI without bound.
 pub const MAX_ANSWER_BYTES: usize = 16 << 20;
 
+/// The longest path a Unix socket address holds on Linux (`sun_path` is 108 bytes with its
+/// terminating NUL).
+pub const MAX_SOCKET_PATH_BYTES: usize = 107;
+
 /// The user the installed daemon runs as (the unit's `User=`), unless
 /// `$SELFSENSE_DAEMON_USER` names another.
 pub const DAEMON_USER: &str = "selfsense";
@@ -87,6 +91,15 @@ pub struct Client {
 impl Client {
     /// Connects to `path`.
     pub fn connect(path: &Path) -> Result<Self> {
+        let len = path.as_os_str().len();
+        if len > MAX_SOCKET_PATH_BYTES {
+            bail!(
+                "the socket path {} is {len} bytes long: a Unix socket's path holds at most \
+                 {MAX_SOCKET_PATH_BYTES} bytes (sun_path); give a shorter --socket or \
+                 $SELFSENSE_SOCKET (a relative path counts from the working directory)",
+                path.display()
+            );
+        }
         let stream = UnixStream::connect(path).map_err(|e| {
             anyhow!(
                 "cannot connect to {}: {e} (is selfsensed running? `systemctl status \

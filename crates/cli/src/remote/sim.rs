@@ -11,6 +11,35 @@ use serde_json::{json, Map, Value};
 
 use super::commands::FaultArgs;
 
+/// `sim contact --stiffness`: a number with a unit of N/m, N/mm, N/um, mN/um or mN/mm (a bare
+/// number is N/m, as before units were taken), in N/m.
+pub fn stiffness_n_per_m(text: &str) -> Result<f64> {
+    let t = text.trim();
+    let split = t
+        .find(|c: char| !(c.is_ascii_digit() || matches!(c, '.' | '-' | '+' | 'e' | 'E')))
+        .unwrap_or(t.len());
+    let (num, unit) = t.split_at(split);
+    let unit = unit.trim();
+    let scale = match unit {
+        "" | "N/m" => 1.0,
+        "N/mm" | "mN/um" | "mN/µm" => 1e3,
+        "N/um" | "N/µm" => 1e6,
+        "mN/mm" => 1.0,
+        "kN/m" => 1e3,
+        _ => bail!(
+            "--stiffness '{text}': unknown unit '{unit}': write e.g. 2000N/m (also N/mm, N/um, mN/um)"
+        ),
+    };
+    let v: f64 = num
+        .parse()
+        .map_err(|_| anyhow!("--stiffness '{text}': not a number with a unit, e.g. 2000N/m"))?;
+    let k = v * scale;
+    if !(k.is_finite() && k > 0.0) {
+        bail!("--stiffness '{text}': must be positive, e.g. 2000N/m");
+    }
+    Ok(k)
+}
+
 /// The `sim-fault` request of `sim fault ...`: the fault table in the config's form.
 pub fn fault_command(a: &FaultArgs) -> Result<Command> {
     let kind = a.kind.as_str();
@@ -65,6 +94,12 @@ pub fn fault_command(a: &FaultArgs) -> Result<Command> {
                 .rms
                 .as_deref()
                 .ok_or_else(|| anyhow!("sim fault noise-burst needs --rms, e.g. --rms 50mV"))?;
+            if rms.trim().parse::<f64>().is_ok() {
+                bail!(
+                    "--rms '{rms}' has no unit: write e.g. {}mV (the added noise, rms)",
+                    rms.trim()
+                );
+            }
             let rms_v =
                 parse_expect("--rms", rms, Dimension::Voltage).map_err(|e| anyhow!("{e}"))?;
             Some(json!({ "noise_burst": { "window": window, "rms_v": rms_v } }))

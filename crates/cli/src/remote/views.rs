@@ -11,18 +11,42 @@ fn num(v: f64, scale: f64, prec: usize) -> String {
     }
 }
 
+/// `v` rounded to 9 significant digits and printed without trailing zeros: the limits are
+/// written in the model file in engineering units and come back in SI, so `-60 um` is
+/// `-5.9999999999999995e-5 m`; it prints as -60.
+pub fn tidy(v: f64) -> String {
+    if !v.is_finite() || v == 0.0 {
+        return if v == 0.0 { "0".into() } else { format!("{v}") };
+    }
+    let digits = 9 - 1 - v.abs().log10().floor() as i32;
+    let p = 10f64.powi(digits);
+    let r = (v * p).round() / p;
+    // The division may leave ...0000001 again: print the shortest of a 9-digit form.
+    let s = format!("{:.*}", digits.max(0) as usize, r);
+    let s = if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    };
+    if s == "-0" {
+        "0".into()
+    } else {
+        s
+    }
+}
+
 /// The answer to `limits`.
 pub fn limits_text(l: &Limits) -> String {
     format!(
         "|U| at most        {} V\nslew at most       {} V/s\nreference range    {} to {} um\n\
          ramp down          {} V/s\n(read only: the hard limits are set in the model file alone)\n",
-        l.u_max_v,
-        l.slew_v_per_s,
-        l.y_ref_min_m * 1e6,
-        l.y_ref_max_m * 1e6,
-        l.ramp_down_v_per_s
+        tidy(l.u_max_v),
+        tidy(l.slew_v_per_s),
+        tidy(l.y_ref_min_m * 1e6),
+        tidy(l.y_ref_max_m * 1e6),
+        tidy(l.ramp_down_v_per_s)
     ) + &match l.f_ref_max_n {
-        Some(f) => format!("force range        +/-{} mN (force mode)\n", f * 1e3),
+        Some(f) => format!("force range        +/-{} mN (force mode)\n", tidy(f * 1e3)),
         None => "force mode         none (the model has no [force_control])\n".into(),
     }
 }

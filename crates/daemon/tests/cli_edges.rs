@@ -1,0 +1,122 @@
+//! Issue 14's rough edges of the CLI that need a daemon: the real `selfsense` against the
+//! real `selfsensed` on the simulated plant. (The others: `crates/cli/tests/edges.rs`.)
+
+mod common;
+
+use common::{serial, Daemon, Opts};
+
+/// `ref -5um` needed `--`: now the daemon gets -5 um.
+#[test]
+fn issue14_a_negative_reference_reaches_the_daemon() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    d.ok(&["mode", "control"]);
+    let out = d.ok(&["ref", "-5um"]);
+    assert!(out.contains("reference set"), "{out}");
+    d.wait_status("y_ref -5 um", |s| {
+        s["channels"][0]["y_ref_m"]
+            .as_f64()
+            .is_some_and(|y| (y + 5e-6).abs() < 1e-12)
+    });
+    d.ok(&["ref", "step", "-2um"]);
+    d.wait_status("y_ref -2 um", |s| {
+        s["channels"][0]["y_ref_m"]
+            .as_f64()
+            .is_some_and(|y| (y + 2e-6).abs() < 1e-12)
+    });
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
+
+/// `limits` printed -59.99999999999999 um (the model's -60 um through SI and back).
+#[test]
+fn issue14_limits_are_printed_rounded() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let out = d.ok(&["limits"]);
+    assert!(out.contains("reference range    -60 to 60 um\n"), "{out}");
+    assert!(!out.contains("9999") && !out.contains("0001"), "{out}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
+
+/// `clear-fault` with no fault said "fault cleared (channels off)" and nothing changed: now
+/// it says there was none; with a fault it clears it as before.
+#[test]
+fn issue14_clear_fault_without_a_fault_says_so() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        daemon: "debug_commands = true\n".into(),
+        overrun_limit: 5,
+        ..Opts::default()
+    });
+    let out = d.ok(&["clear-fault"]);
+    assert!(
+        out.contains("there was no fault to clear; nothing changed"),
+        "{out}"
+    );
+    assert_eq!(d.status()["channels"][0]["mode"], "observe");
+    d.ok(&["debug", "delay", "80us"]);
+    d.wait_status("the overrun fault", |s| s["loop_state"]["state"] == "fault");
+    d.ok(&["debug", "delay", "0"]);
+    let out = d.ok(&["clear-fault"]);
+    assert!(out.contains("fault cleared (channels off)"), "{out}");
+    d.wait_status("off", |s| s["channels"][0]["mode"] == "off");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
+
+/// `sim contact 8um --stiffness 2000N/m` refused the unit; it takes it (and N/mm).
+#[test]
+fn issue14_sim_contact_stiffness_with_its_unit() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let out = d.ok(&["sim", "contact", "8um", "--stiffness", "2000N/m"]);
+    assert!(out.contains("object at 8um, 2000 N/m"), "{out}");
+    let out = d.ok(&["sim", "contact", "8um", "--stiffness", "1.5N/mm"]);
+    assert!(out.contains("object at 8um, 1500 N/m"), "{out}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
+
+/// `watch` wrote escape codes when piped: with stdout not a terminal it prints plain lines.
+#[test]
+fn issue14_watch_piped_prints_plain_lines() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let out = d.ok(&["watch", "--count", "3", "--rate", "50"]);
+    assert!(!out.contains('\x1b'), "{out:?}");
+    let lines: Vec<&str> = out.lines().collect();
+    assert_eq!(lines.len(), 3, "{out}");
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.starts_with("t=") && l.contains("ch0 y_hat=")),
+        "{out}"
+    );
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
+
+/// `summary` of a daemon recording printed "wall time 0.00 s": now the time from its start
+/// to its end.
+#[test]
+fn issue14_summary_of_a_daemon_recording_has_a_wall_time() {
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    let rec = d.dir.path().join("wall.csv");
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    d.run_ticks(4_000);
+    d.ok(&["record", "stop"]);
+    let out = d.ok(&["summary", &rec.display().to_string()]);
+    let wall: f64 = out
+        .split("wall time ")
+        .nth(1)
+        .and_then(|s| s.split(' ').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no wall time: {out}"));
+    // 4000 ticks at 20 kHz are 0.2 s of loop time: the wall time is at least that.
+    assert!(wall >= 0.19, "{out}");
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
