@@ -12,10 +12,11 @@
 #   dpkg-dev binutils lintian    building and checking the Debian package (scripts/package.sh)
 #   adduser systemd man-db       installing it and checking the installed unit and man pages
 #                                (scripts/package-test.sh)
+#   tmux                         a real terminal for the test of `selfsense watch`
 set -euo pipefail
 pkgs=(pkg-config libcomedi-dev libcomedi0 libhdf5-dev qemu-system-x86 busybox-static cpio kmod xz-utils rt-tests stress-ng fonts-dejavu-core
   python3-pytest python3-numpy python3-pandas python3-matplotlib python3-h5py
-  dpkg-dev binutils lintian adduser systemd man-db)
+  dpkg-dev binutils lintian adduser systemd man-db tmux)
 missing=()
 for p in "${pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -1,76 +1,30 @@
-//! `selfsense watch`: the live view. The daemon streams decimated frames (1 to 50 Hz); this
-//! draws, per channel, the present y_hat, F_hat and U and a small chart of each over the last
-//! few seconds, with plain ANSI escapes (no terminal library). `--plain` prints one line per
-//! frame instead, for scripts.
+//! `selfsense watch`: the live view. The daemon streams decimated frames (1 to 50 Hz). On a
+//! terminal this draws with ratatui on the alternate screen, sized to the terminal (a resize
+//! redraws): per channel the present y_hat, F_hat and U, each with a chart of its recent
+//! history as wide as the terminal leaves, and its range when there is room; `q`, Esc or
+//! Ctrl-C quits and gives the terminal back as it was. When stdout is not a terminal (piped,
+//! redirected) or with `--plain`, one plain line per frame, for scripts.
 
 use std::collections::VecDeque;
-use std::io::Write;
+use std::io::{IsTerminal, Write};
 use std::path::Path;
+use std::sync::mpsc;
+use std::time::Duration;
 
-use std::io::IsTerminal;
-
-use anyhow::{bail, Result};
+use anyhow::{anyhow, bail, Context, Result};
+use ratatui::buffer::Buffer;
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
+use ratatui::crossterm::terminal::{self, EnterAlternateScreen, LeaveAlternateScreen};
+use ratatui::crossterm::ExecutableCommand;
+use ratatui::layout::{Constraint, Layout, Rect};
+use ratatui::style::{Modifier, Style};
+use ratatui::text::Line;
+use ratatui::widgets::{Paragraph, Sparkline, Widget};
 use selfsense_proto::status::{ContactState, WatchFrame};
 use selfsense_proto::ServerMessage;
 
-const HISTORY: usize = 60;
-const BARS: [char; 8] = ['▁', '▂', '▃', '▄', '▅', '▆', '▇', '█'];
-
-/// A one-line chart of `values` scaled to their own range, with the range printed.
-pub fn sparkline(values: &VecDeque<f64>) -> String {
-    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
-    if finite.is_empty() {
-        return String::new();
-    }
-    let lo = finite.iter().copied().fold(f64::INFINITY, f64::min);
-    let hi = finite.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let span = hi - lo;
-    values
-        .iter()
-        .map(|v| {
-            if !v.is_finite() {
-                ' '
-            } else if span <= 0.0 {
-                BARS[3]
-            } else {
-                let i = ((v - lo) / span * 7.0).round() as usize;
-                BARS[i.min(7)]
-            }
-        })
-        .collect()
-}
-
-#[derive(Default)]
-struct History {
-    y: VecDeque<f64>,
-    f: VecDeque<f64>,
-    u: VecDeque<f64>,
-}
-
-fn push(q: &mut VecDeque<f64>, v: f64) {
-    if q.len() == HISTORY {
-        q.pop_front();
-    }
-    q.push_back(v);
-}
-
-fn range(q: &VecDeque<f64>, scale: f64) -> String {
-    let lo = q
-        .iter()
-        .copied()
-        .filter(|v| v.is_finite())
-        .fold(f64::INFINITY, f64::min);
-    let hi = q
-        .iter()
-        .copied()
-        .filter(|v| v.is_finite())
-        .fold(f64::NEG_INFINITY, f64::max);
-    if lo.is_finite() {
-        format!("[{:.3} .. {:.3}]", lo * scale, hi * scale)
-    } else {
-        String::new()
-    }
-}
+/// Samples kept per signal: more than any terminal is wide.
+const HISTORY: usize = 1024;
 
 /// The frame rates the daemon streams: 1 to 50 per second (0 would stop the stream and
 /// leave `watch` waiting for ever).
@@ -103,87 +57,388 @@ pub fn plain_line(f: &WatchFrame) -> String {
     s
 }
 
-/// Streams frames from the daemon at `rate_hz` until `count` frames (or forever).
+/// Streams frames from the daemon at `rate_hz` until `count` frames (or until quit).
 pub fn run(socket: &Path, rate_hz: f64, count: Option<u64>, plain: bool) -> Result<()> {
     check_rate(rate_hz)?;
     // Escape codes only on a terminal: piped or redirected, one plain line per frame.
     let plain = plain || !std::io::stdout().is_terminal();
     let mut client = crate::remote::conn::subscribe(socket, rate_hz)?;
-    let mut hist: Vec<History> = Vec::new();
+    if plain {
+        let mut n = 0u64;
+        let mut out = std::io::stdout().lock();
+        while count.is_none_or(|c| n < c) {
+            if let ServerMessage::Frame(f) = client.next_message()? {
+                n += 1;
+                writeln!(out, "{}", plain_line(&f))?;
+                out.flush()?;
+            }
+        }
+        return Ok(());
+    }
+    // The frames are read on their own thread; this one draws and reads the keyboard.
+    let (tx, rx) = mpsc::channel::<Result<WatchFrame>>();
+    std::thread::Builder::new()
+        .name("watch-frames".into())
+        .spawn(move || loop {
+            let sent = match client.next_message() {
+                Ok(ServerMessage::Frame(f)) => tx.send(Ok(f)),
+                Ok(_) => Ok(()),
+                Err(e) => {
+                    let _ = tx.send(Err(e));
+                    return;
+                }
+            };
+            if sent.is_err() {
+                return;
+            }
+        })
+        .context("starting the frame reader")?;
+    let mut screen = Screen::enter()?;
+    let mut view = View::new(rate_hz);
     let mut n = 0u64;
-    let mut dropped = 0u64;
-    let out = std::io::stdout();
-    if !plain {
-        print!("\x1b[2J");
-    }
+    let mut redraw = true;
     while count.is_none_or(|c| n < c) {
-        let ServerMessage::Frame(f) = client.next_message()? else {
-            continue;
-        };
-        n += 1;
-        dropped += f.dropped;
-        if plain {
-            println!("{}", plain_line(&f));
-            continue;
+        if event::poll(Duration::from_millis(20)).context("reading the terminal")? {
+            match event::read().context("reading the terminal")? {
+                Event::Key(k) if k.kind == KeyEventKind::Press => {
+                    let ctrl_c =
+                        k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL);
+                    if ctrl_c || matches!(k.code, KeyCode::Char('q') | KeyCode::Esc) {
+                        break;
+                    }
+                }
+                Event::Resize(..) => redraw = true,
+                _ => {}
+            }
         }
-        if hist.len() < f.channels.len() {
-            hist.resize_with(f.channels.len(), History::default);
+        loop {
+            match rx.try_recv() {
+                Ok(Ok(f)) => {
+                    view.push(&f);
+                    n += 1;
+                    redraw = true;
+                }
+                Ok(Err(e)) => return Err(e),
+                Err(mpsc::TryRecvError::Empty) => break,
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    return Err(anyhow!("the daemon's frame stream ended"))
+                }
+            }
         }
-        let mut s = String::from("\x1b[H");
-        s.push_str(&format!(
-            "selfsense watch: t = {:>9.3} s  tick {:>10}  {} Hz  dropped {}\x1b[K\n\x1b[K\n",
-            f.t_s, f.tick, rate_hz, dropped
-        ));
-        for (c, h) in f.channels.iter().zip(hist.iter_mut()) {
-            push(&mut h.y, c.y_hat_m);
-            push(&mut h.f, c.f_hat_n);
-            push(&mut h.u, c.u_v);
-            s.push_str(&format!(
-                "channel {}  {}  y_ref {}\x1b[K\n",
-                c.channel,
-                match c.contact {
-                    ContactState::Contact => "IN CONTACT",
-                    ContactState::Free => "free      ",
-                },
-                c.y_ref_m
-                    .map_or("-".to_string(), |v| format!("{:.3} um", v * 1e6))
-            ));
-            s.push_str(&format!(
-                "  y_hat {:>10.3} um  {} {}\x1b[K\n",
-                c.y_hat_m * 1e6,
-                sparkline(&h.y),
-                range(&h.y, 1e6)
-            ));
-            s.push_str(&format!(
-                "  F_hat {:>10.3} mN  {} {}\x1b[K\n",
-                c.f_hat_n * 1e3,
-                sparkline(&h.f),
-                range(&h.f, 1e3)
-            ));
-            s.push_str(&format!(
-                "  U     {:>10.2} V   {} {}\x1b[K\n\x1b[K\n",
-                c.u_v,
-                sparkline(&h.u),
-                range(&h.u, 1.0)
-            ));
+        if redraw {
+            screen
+                .term
+                .draw(|fr| view.render(fr.area(), fr.buffer_mut()))
+                .context("drawing")?;
+            redraw = false;
         }
-        s.push_str("Ctrl-C to quit\x1b[K\n");
-        let mut o = out.lock();
-        o.write_all(s.as_bytes())?;
-        o.flush()?;
     }
+    screen.leave();
     Ok(())
+}
+
+/// The terminal in raw mode on its alternate screen; given back as it was when dropped
+/// (on every return path, an error's included).
+struct Screen {
+    term: ratatui::Terminal<ratatui::backend::CrosstermBackend<std::io::Stdout>>,
+    active: bool,
+}
+
+impl Screen {
+    fn enter() -> Result<Screen> {
+        terminal::enable_raw_mode().context("the terminal's raw mode")?;
+        let mut out = std::io::stdout();
+        if let Err(e) = out.execute(EnterAlternateScreen) {
+            let _ = terminal::disable_raw_mode();
+            return Err(e).context("the terminal's alternate screen");
+        }
+        let mut s = Screen {
+            term: ratatui::Terminal::new(ratatui::backend::CrosstermBackend::new(out))
+                .context("the terminal")?,
+            active: true,
+        };
+        s.term.clear().context("clearing the terminal")?;
+        Ok(s)
+    }
+
+    fn leave(&mut self) {
+        if std::mem::replace(&mut self.active, false) {
+            let _ = terminal::disable_raw_mode();
+            let _ = self.term.backend_mut().execute(LeaveAlternateScreen);
+            let _ = self.term.show_cursor();
+        }
+    }
+}
+
+impl Drop for Screen {
+    fn drop(&mut self) {
+        self.leave();
+    }
+}
+
+/// The recent history of one signal.
+#[derive(Debug, Default)]
+struct Trace(VecDeque<f64>);
+
+impl Trace {
+    fn push(&mut self, v: f64) {
+        if self.0.len() == HISTORY {
+            self.0.pop_front();
+        }
+        self.0.push_back(v);
+    }
+
+    fn last(&self) -> f64 {
+        self.0.back().copied().unwrap_or(f64::NAN)
+    }
+
+    /// Min and max of the finite values of the last `n`.
+    fn range(&self, n: usize) -> Option<(f64, f64)> {
+        let (lo, hi) = self
+            .0
+            .iter()
+            .rev()
+            .take(n)
+            .filter(|v| v.is_finite())
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
+                (a.min(v), b.max(v))
+            });
+        (lo <= hi).then_some((lo, hi))
+    }
+
+    /// The last `n` values as bar heights 1 to 100 over their own range (0: no value).
+    fn bars(&self, n: usize) -> Vec<u64> {
+        let Some((lo, hi)) = self.range(n) else {
+            return vec![0; n.min(self.0.len())];
+        };
+        let skip = self.0.len().saturating_sub(n);
+        self.0
+            .iter()
+            .skip(skip)
+            .map(|&v| {
+                if !v.is_finite() {
+                    0
+                } else if hi > lo {
+                    1 + ((v - lo) / (hi - lo) * 99.0).round() as u64
+                } else {
+                    50
+                }
+            })
+            .collect()
+    }
+}
+
+/// One channel's view.
+#[derive(Debug, Default)]
+struct ChannelView {
+    channel: u8,
+    contact: bool,
+    y_ref_m: Option<f64>,
+    y: Trace,
+    f: Trace,
+    u: Trace,
+}
+
+/// What the terminal shows: the latest frame's time and every channel's history.
+#[derive(Debug)]
+struct View {
+    rate_hz: f64,
+    t_s: f64,
+    tick: u64,
+    dropped: u64,
+    channels: Vec<ChannelView>,
+}
+
+impl View {
+    fn new(rate_hz: f64) -> View {
+        View {
+            rate_hz,
+            t_s: f64::NAN,
+            tick: 0,
+            dropped: 0,
+            channels: Vec::new(),
+        }
+    }
+
+    fn push(&mut self, f: &WatchFrame) {
+        self.t_s = f.t_s;
+        self.tick = f.tick;
+        self.dropped += f.dropped;
+        for c in &f.channels {
+            let i = match self.channels.iter().position(|v| v.channel == c.channel) {
+                Some(i) => i,
+                None => {
+                    self.channels.push(ChannelView {
+                        channel: c.channel,
+                        ..ChannelView::default()
+                    });
+                    self.channels.len() - 1
+                }
+            };
+            let v = &mut self.channels[i];
+            v.contact = c.contact == ContactState::Contact;
+            v.y_ref_m = c.y_ref_m;
+            v.y.push(c.y_hat_m);
+            v.f.push(c.f_hat_n);
+            v.u.push(c.u_v);
+        }
+    }
+
+    /// Draws into `area` of `buf`: whatever its size, nothing is drawn outside it.
+    fn render(&self, area: Rect, buf: &mut Buffer) {
+        let mut rows = vec![Constraint::Length(1), Constraint::Length(1)];
+        rows.extend(self.channels.iter().map(|_| Constraint::Length(5)));
+        rows.push(Constraint::Length(1));
+        rows.push(Constraint::Min(0));
+        let parts = Layout::vertical(rows).split(area);
+        Paragraph::new(format!(
+            "selfsense watch  t {:.3} s  tick {}  {} Hz  dropped {}",
+            self.t_s, self.tick, self.rate_hz, self.dropped
+        ))
+        .style(Style::new().add_modifier(Modifier::BOLD))
+        .render(parts[0], buf);
+        for (c, part) in self.channels.iter().zip(&parts[2..]) {
+            render_channel(c, *part, buf);
+        }
+        let footer = parts[parts.len() - 2];
+        Paragraph::new("q, Esc or Ctrl-C: quit").render(footer, buf);
+    }
+}
+
+fn render_channel(c: &ChannelView, area: Rect, buf: &mut Buffer) {
+    let rows = Layout::vertical([Constraint::Length(1); 4]).split(area);
+    let title = format!(
+        "channel {}  {}  y_ref {}",
+        c.channel,
+        if c.contact { "IN CONTACT" } else { "free" },
+        c.y_ref_m
+            .map_or("-".to_string(), |v| format!("{:.3} um", v * 1e6))
+    );
+    let title_style = if c.contact {
+        Style::new().add_modifier(Modifier::BOLD | Modifier::REVERSED)
+    } else {
+        Style::new().add_modifier(Modifier::BOLD)
+    };
+    Paragraph::new(Line::styled(title, title_style)).render(rows[0], buf);
+    for (row, (name, trace, scale, unit, prec)) in rows[1..].iter().zip([
+        ("y_hat", &c.y, 1e6, "um", 3usize),
+        ("F_hat", &c.f, 1e3, "mN", 3),
+        ("U", &c.u, 1.0, "V", 2),
+    ]) {
+        let label = format!(" {name:<5} {:>9.*} {unit:<2} ", prec, trace.last() * scale);
+        let label_w = (label.chars().count() as u16).min(row.width);
+        // The range beside the chart only where the chart keeps 20 columns.
+        let range_w = if row.width >= label_w + 20 + 26 {
+            26
+        } else {
+            0
+        };
+        let [l, chart, r] = Layout::horizontal([
+            Constraint::Length(label_w),
+            Constraint::Min(0),
+            Constraint::Length(range_w),
+        ])
+        .areas(*row);
+        Paragraph::new(label).render(l, buf);
+        let bars = trace.bars(chart.width as usize);
+        Sparkline::default().data(&bars).max(100).render(chart, buf);
+        if range_w > 0 {
+            if let Some((lo, hi)) = trace.range(chart.width as usize) {
+                Paragraph::new(format!(
+                    " [{:.*} .. {:.*}]",
+                    prec,
+                    lo * scale,
+                    prec,
+                    hi * scale
+                ))
+                .render(r, buf);
+            }
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use selfsense_proto::status::WatchChannel;
+
+    fn frame(k: u64) -> WatchFrame {
+        WatchFrame {
+            tick: k * 1000,
+            t_s: k as f64 * 0.05,
+            channels: (0..2)
+                .map(|ch| WatchChannel {
+                    channel: ch,
+                    y_ref_m: (ch == 0).then_some(5e-6),
+                    y_hat_m: 1e-6 * k as f64,
+                    f_hat_n: 1e-4,
+                    u_v: 0.5 * k as f64,
+                    uo_v: 0.0,
+                    contact: if ch == 1 {
+                        ContactState::Contact
+                    } else {
+                        ContactState::Free
+                    },
+                })
+                .collect(),
+            dropped: 0,
+        }
+    }
+
+    fn text(buf: &Buffer) -> Vec<String> {
+        let a = buf.area;
+        (0..a.height)
+            .map(|y| (0..a.width).map(|x| buf[(x, y)].symbol()).collect())
+            .collect()
+    }
+
+    /// Issue 14: `watch` overflowed a 40-column terminal. Drawn into 40 columns, every line
+    /// fits (the buffer is the terminal) and still shows each value with its unit.
+    #[test]
+    fn issue14_the_view_fits_a_40_column_terminal() {
+        let mut v = View::new(20.0);
+        for k in 0..100 {
+            v.push(&frame(k));
+        }
+        let area = Rect::new(0, 0, 40, 16);
+        let mut buf = Buffer::empty(area);
+        v.render(area, &mut buf);
+        let lines = text(&buf);
+        let all = lines.join("\n");
+        assert!(all.contains("channel 0  free  y_ref 5.000 um"), "{all}");
+        assert!(all.contains("channel 1  IN CONTACT"), "{all}");
+        assert!(all.contains("y_hat    99.000 um"), "{all}");
+        assert!(all.contains("U         49.50 V"), "{all}");
+        // No range column at 40 columns; a chart of what is left.
+        assert!(!all.contains(".. "), "{all}");
+        assert!(lines[3].contains('█'), "{all}");
+    }
+
+    /// A wide terminal gets the range of what the chart shows.
+    #[test]
+    fn a_wide_terminal_shows_the_ranges() {
+        let mut v = View::new(20.0);
+        for k in 0..10 {
+            v.push(&frame(k));
+        }
+        let area = Rect::new(0, 0, 120, 16);
+        let mut buf = Buffer::empty(area);
+        v.render(area, &mut buf);
+        let all = text(&buf).join("\n");
+        assert!(all.contains("[0.000 .. 9.000]"), "{all}");
+        assert!(all.contains("[0.00 .. 4.50]"), "{all}");
+    }
 
     #[test]
-    fn sparkline_spans_the_bars() {
-        let q: VecDeque<f64> = [0.0, 1.0, 2.0, 7.0, f64::NAN].into_iter().collect();
-        assert_eq!(sparkline(&q), "▁▂▃█ ");
-        let flat: VecDeque<f64> = [5.0, 5.0].into_iter().collect();
-        assert_eq!(sparkline(&flat), "▄▄");
+    fn bars_span_their_range_and_leave_gaps_empty() {
+        let mut t = Trace::default();
+        for v in [0.0, 1.0, f64::NAN, 2.0] {
+            t.push(v);
+        }
+        assert_eq!(t.bars(10), [1, 51, 0, 100]);
+        assert_eq!(t.bars(2), [0, 50]);
+        let mut flat = Trace::default();
+        flat.push(5.0);
+        assert_eq!(flat.bars(3), [50]);
     }
 }

@@ -120,3 +120,74 @@ fn issue14_summary_of_a_daemon_recording_has_a_wall_time() {
     d.ok(&["shutdown"]);
     assert!(d.wait_exit().success());
 }
+
+/// `watch` on a terminal: tmux gives the real binary a real 40 x 16 terminal. The view (on
+/// the alternate screen) fits it, showing each value with its unit; `q` quits, exit 0, and
+/// the terminal's own screen is back. Skipped where tmux is not installed.
+#[test]
+fn issue14_watch_on_a_40_column_terminal_fits_and_quits_on_q() {
+    use std::process::Command;
+    use std::time::{Duration, Instant};
+    if Command::new("tmux").arg("-V").output().is_err() {
+        eprintln!("skipped: no tmux here");
+        return;
+    }
+    let _machine = serial();
+    let mut d = Daemon::start(Opts::default());
+    // A tmux server of this test's own.
+    let server = format!("selfsense-test-{}", std::process::id());
+    let tmux = |args: &[&str]| {
+        Command::new("tmux")
+            .arg("-L")
+            .arg(&server)
+            .args(args)
+            .output()
+            .expect("running tmux")
+    };
+    let done = d.dir.path().join("watch.exit");
+    let cmd = format!(
+        "SELFSENSE_SOCKET='{}' '{}' watch --rate 20; echo $? > '{}'; sleep 600",
+        d.socket.display(),
+        common::selfsense().display(),
+        done.display()
+    );
+    let o = tmux(&["new-session", "-d", "-x", "40", "-y", "16", &cmd]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let screen = || String::from_utf8_lossy(&tmux(&["capture-pane", "-p"]).stdout).into_owned();
+    let wait = |what: &str, pred: &dyn Fn() -> bool| {
+        let t0 = Instant::now();
+        while !pred() {
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "{what} within 60 s:\n{}",
+                screen()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    wait("the view", &|| {
+        let s = screen();
+        s.contains("channel 0  free") && s.contains(" V ") && s.contains("quit")
+    });
+    let s = screen();
+    for (line, unit) in [("y_hat", " um "), ("F_hat", " mN "), ("U  ", " V ")] {
+        assert!(
+            s.lines()
+                .any(|l| l.trim_start().starts_with(line) && l.contains(unit)),
+            "{line}:\n{s}"
+        );
+    }
+    assert!(s.lines().all(|l| l.chars().count() <= 40), "{s}");
+    tmux(&["send-keys", "q"]);
+    wait("the exit", &|| done.exists());
+    let code = std::fs::read_to_string(&done).unwrap();
+    let after = screen();
+    tmux(&["kill-server"]);
+    assert_eq!(code.trim(), "0");
+    assert!(
+        !after.contains("channel 0"),
+        "the alternate screen was not left:\n{after}"
+    );
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success());
+}
