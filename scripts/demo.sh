@@ -52,7 +52,7 @@ s ref step 2um
 sleep 0.5
 s ref step 10um
 sleep 0.5
-s sim contact 8um --stiffness 2000      # an object at 8 um: the tip at 10 um presses it
+s sim contact 8um --stiffness 2000N/m  # an object at 8 um: the tip at 10 um presses it
 sleep 0.3
 s watch --plain --rate 20 --count 6     # y_hat, F_hat and U, live
 s sim contact off

@@ -360,29 +360,29 @@ fn render_channel(c: &ChannelView, area: Rect, buf: &mut Buffer) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use selfsense_proto::status::WatchChannel;
 
+    /// A frame as the daemon sends it (built from its JSON, as the CLI reads it).
     fn frame(k: u64) -> WatchFrame {
-        WatchFrame {
-            tick: k * 1000,
-            t_s: k as f64 * 0.05,
-            channels: (0..2)
-                .map(|ch| WatchChannel {
-                    channel: ch,
-                    y_ref_m: (ch == 0).then_some(5e-6),
-                    y_hat_m: 1e-6 * k as f64,
-                    f_hat_n: 1e-4,
-                    u_v: 0.5 * k as f64,
-                    uo_v: 0.0,
-                    contact: if ch == 1 {
-                        ContactState::Contact
-                    } else {
-                        ContactState::Free
-                    },
+        let channels: Vec<serde_json::Value> = (0..2)
+            .map(|ch| {
+                serde_json::json!({
+                    "channel": ch,
+                    "y_ref_m": if ch == 0 { Some(5e-6) } else { None },
+                    "y_hat_m": 1e-6 * k as f64,
+                    "f_hat_n": 1e-4,
+                    "u_v": 0.5 * k as f64,
+                    "uo_v": 0.0,
+                    "contact": if ch == 1 { "contact" } else { "free" },
                 })
-                .collect(),
-            dropped: 0,
-        }
+            })
+            .collect();
+        serde_json::from_value(serde_json::json!({
+            "tick": k * 1000,
+            "t_s": k as f64 * 0.05,
+            "channels": channels,
+            "dropped": 0,
+        }))
+        .expect("a watch frame")
     }
 
     fn text(buf: &Buffer) -> Vec<String> {
