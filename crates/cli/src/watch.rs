@@ -234,6 +234,7 @@ struct ChannelView {
     channel: u8,
     contact: bool,
     y_ref_m: Option<f64>,
+    f_ref_n: Option<f64>,
     y: Trace,
     f: Trace,
     u: Trace,
@@ -278,6 +279,7 @@ impl View {
             let v = &mut self.channels[i];
             v.contact = c.contact == ContactState::Contact;
             v.y_ref_m = c.y_ref_m;
+            v.f_ref_n = c.f_ref_n;
             v.y.push(c.y_hat_m);
             v.f.push(c.f_hat_n);
             v.u.push(c.u_v);
@@ -307,12 +309,17 @@ impl View {
 
 fn render_channel(c: &ChannelView, area: Rect, buf: &mut Buffer) {
     let rows = Layout::vertical([Constraint::Length(1); 4]).split(area);
+    // The reference of the channel's closed loop: a displacement in control, a force in
+    // force mode, none in observe.
+    let reference = match (c.y_ref_m, c.f_ref_n) {
+        (Some(y), _) => format!("y_ref {:.3} um", y * 1e6),
+        (None, Some(f)) => format!("F_ref {:.3} mN", f * 1e3),
+        (None, None) => "y_ref -".to_string(),
+    };
     let title = format!(
-        "channel {}  {}  y_ref {}",
+        "channel {}  {}  {reference}",
         c.channel,
         if c.contact { "IN CONTACT" } else { "free" },
-        c.y_ref_m
-            .map_or("-".to_string(), |v| format!("{:.3} um", v * 1e6))
     );
     let title_style = if c.contact {
         Style::new().add_modifier(Modifier::BOLD | Modifier::REVERSED)
@@ -368,6 +375,7 @@ mod tests {
                 serde_json::json!({
                     "channel": ch,
                     "y_ref_m": if ch == 0 { Some(5e-6) } else { None },
+                    "f_ref_n": if ch == 1 { Some(2e-3) } else { None },
                     "y_hat_m": 1e-6 * k as f64,
                     "f_hat_n": 1e-4,
                     "u_v": 0.5 * k as f64,
@@ -406,7 +414,10 @@ mod tests {
         let lines = text(&buf);
         let all = lines.join("\n");
         assert!(all.contains("channel 0  free  y_ref 5.000 um"), "{all}");
-        assert!(all.contains("channel 1  IN CONTACT"), "{all}");
+        assert!(
+            all.contains("channel 1  IN CONTACT  F_ref 2.000 mN"),
+            "{all}"
+        );
         assert!(all.contains("y_hat    99.000 um"), "{all}");
         assert!(all.contains("U         49.50 V"), "{all}");
         // No range column at 40 columns; a chart of what is left.
