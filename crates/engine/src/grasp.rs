@@ -10,7 +10,7 @@
 //! | approach | control | its reference ramps from where it was at `speed` | the low-passed F_hat rises by `touch` above its mean over the first 10 ms (the tare; to touched), or the reference reaches `max_travel` (to no-object) |
 //! | touched | force | holds the touch force, waiting | every finger of the grasp has touched (to squeeze) |
 //! | squeeze | force | the force reference goes to `force` | the low-passed F_hat stays within 5 % of it for `settle` (to held) |
-//! | held | force | holds the force | F_hat below half the force for 5 ms, or y_hat past `max_travel` (to slipped) |
+//! | held | force | holds the force, less [`CENTRING_N_PER_M`] times how far it went on since held (the object stays centred) | F_hat below half the force for 5 ms, or y_hat past `max_travel` (to slipped) |
 //! | slipped | control | holds the position where it noticed | a release |
 //! | no-object | observe | the voltage back to where it was at the start, at the voltage rate of `speed` (`speed / d_p`), then its mode before the grasp | (latched until the next grasp or release) |
 //! | releasing | observe | the same | arrived: the mode it had before the grasp |
@@ -132,6 +132,15 @@ const HELD_BAND: f64 = 0.05;
 const SLIP_FRACTION: f64 = 0.5;
 /// How long the force must stay low to count as a slip, s.
 const SLIP_S: f64 = 5e-3;
+/// Held: the centring stiffness, N/m. Two fingers in force control on a free (lifted)
+/// object leave its position undetermined: any difference of the two F_hat's errors moves it
+/// until a finger runs out of travel. Each finger's force reference is lowered by this times
+/// how far the finger went on since the grasp was held, so that a drift of the object by x
+/// meets a restoring net force of 2 x [`CENTRING_N_PER_M`] while the grip (the sum) stays.
+/// A difference b of the two estimates' errors then moves it by b / (2 x 50 N/m): 1 um for
+/// 0.1 mN.
+pub const CENTRING_N_PER_M: f64 = 50.0;
+
 /// The tare at the start of the approach (F_hat's mean over it is the zero of the touch), s.
 const TARE_S: f64 = 10e-3;
 
@@ -160,6 +169,8 @@ pub(crate) struct Grasp {
     lp_a: f64,
     /// Ticks the held or slip condition has lasted.
     count: u32,
+    /// y_hat when the grasp was held, m (the centring's zero).
+    held_y_m: f64,
     step_m: f64,
     settle_ticks: u32,
     slip_ticks: u32,
@@ -196,6 +207,7 @@ impl Grasp {
             tare_len: (TARE_S / ts_s).round().max(1.0) as u32,
             lp_a: 1.0 - (-2.0 * core::f64::consts::PI * FORCE_LP_HZ * ts_s).exp(),
             count: 0,
+            held_y_m: f64::NAN,
             step_m: spec.speed_m_per_s * ts_s,
             settle_ticks: (spec.settle_s / ts_s).round().max(1.0) as u32,
             slip_ticks: (SLIP_S / ts_s).round().max(1.0) as u32,
@@ -242,8 +254,15 @@ impl Grasp {
 impl Channel {
     /// One tick of this finger's grasp, before the mode's command: switches its mode and
     /// sets its references' holds. `all_touched`: every finger of the grasp has touched
-    /// (computed by the engine over the group). RT-safe: yes.
-    pub(crate) fn grasp_step(&mut self, f_hat_n: f64, y_hat_m: f64, all_touched: bool) {
+    /// (computed by the engine over the group); `bridging`: the observer bridges this
+    /// sample (a charge-amplifier reset), so no decision is taken on it. RT-safe: yes.
+    pub(crate) fn grasp_step(
+        &mut self,
+        f_hat_n: f64,
+        y_hat_m: f64,
+        all_touched: bool,
+        bridging: bool,
+    ) {
         let Some(spec) = self.grasp.spec else {
             return;
         };
@@ -252,7 +271,7 @@ impl Channel {
             return;
         }
         let g = &mut self.grasp;
-        if f_hat_n.is_finite() {
+        if f_hat_n.is_finite() && !bridging {
             g.f_lp_n += g.lp_a * (f_hat_n - g.f_lp_n);
         }
         let limit = g.start_y_m + spec.max_travel_m;
@@ -265,7 +284,7 @@ impl Channel {
                     g.tare_ticks += 1;
                     g.f_base_n = g.tare_sum_n / f64::from(g.tare_ticks);
                 }
-                if !taring && g.f_lp_n - g.f_base_n > spec.touch_n {
+                if !taring && !bridging && g.f_lp_n - g.f_base_n > spec.touch_n {
                     g.phase = GraspPhase::Touched;
                     self.switch_mode(Mode::Force, LeaveControl::Hold);
                     if let Some(f) = self.force.as_mut() {
@@ -291,6 +310,7 @@ impl Channel {
                     }
                 }
             }
+            GraspPhase::Squeeze | GraspPhase::Held if bridging => {}
             GraspPhase::Squeeze | GraspPhase::Held => {
                 let held = g.phase == GraspPhase::Held;
                 if y_hat_m > limit {
@@ -313,10 +333,16 @@ impl Channel {
                     if g.count >= g.settle_ticks {
                         g.phase = GraspPhase::Held;
                         g.count = 0;
+                        g.held_y_m = y_hat_m;
                     }
                 }
                 if self.grasp.phase == GraspPhase::Slipped {
                     self.switch_mode(Mode::Control, LeaveControl::Hold);
+                } else if self.grasp.phase == GraspPhase::Held && y_hat_m.is_finite() {
+                    let centring = CENTRING_N_PER_M * (y_hat_m - self.grasp.held_y_m);
+                    if let Some(f) = self.force.as_mut() {
+                        f.hold = Some(spec.force_n - centring);
+                    }
                 }
             }
             GraspPhase::Slipped | GraspPhase::NoObject { returning: false } => {}

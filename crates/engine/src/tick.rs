@@ -85,6 +85,7 @@ impl<D: Daq> Engine<D> {
                 est.f_hat_n,
                 est.y_hat_m,
                 group != 0 && group & touched == group,
+                est.bridging,
             );
             let mut ev = io_events | c.grasp.phase.events();
             let mut y_ref = f64::NAN;
@@ -143,6 +144,13 @@ impl<D: Daq> Engine<D> {
                             // Away from the force: a positive F_hat (the tip pressing along
                             // +y) is relieved by a lower voltage.
                             let v = c.stage.last_v() - back_off_step_v.copysign(f);
+                            controller.bumpless_start(v);
+                            v
+                        }
+                        // The force loop holds its voltage while the observer bridges a
+                        // reset: F_hat is then a prediction, not a measurement.
+                        None if c.mode == Mode::Force && est.bridging => {
+                            let v = c.stage.last_v();
                             controller.bumpless_start(v);
                             v
                         }

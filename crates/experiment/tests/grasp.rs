@@ -186,3 +186,49 @@ fn an_object_too_heavy_for_the_grip_is_reported_as_slipped() {
             .all(|x| x.mode == Mode::Control && (x.u_v - u).abs() < 1.0));
     }
 }
+
+/// The pick of experiments/pick-3mn.toml, shortened to 12 s with a reset every 3 s: the
+/// object is lifted at 2 s and held by the grip alone; the centring keeps it where it was
+/// grasped (two force loops alone let it wander until a finger runs out of travel: 23 um in
+/// 120 s, measured before the centring); the resets do not end the hold. The 300 s file is
+/// measured in docs/gripper.md.
+#[test]
+fn a_lifted_object_stays_held_and_centred_through_resets() {
+    let text = std::fs::read_to_string(repo("experiments/pick-3mn.toml"))
+        .unwrap()
+        .replace("duration_s = 306.0", "duration_s = 12.0");
+    let cut = text.find("[[reset]]").unwrap();
+    let tail = &text[text.find("[[metrics.window]]").unwrap()..];
+    let mut text = text[..cut].to_string();
+    for t in [3.0, 6.0, 9.0] {
+        text.push_str(&format!("[[reset]]\nat_s = {t}\n\n"));
+    }
+    text.push_str(&tail.replace("t_end_s = 300.0", "t_end_s = 11.0"));
+    let exp = Experiment::parse(&repo("experiments/pick-3mn.toml"), &text).unwrap();
+    let mut frames: [Vec<Frame>; 2] = [Vec::new(), Vec::new()];
+    let (mut held_lifted, mut dropped, mut max_offset) = (0_u64, false, 0.0_f64);
+    let mut centre0 = None;
+    exp.run_inspect(&mut |f, e| {
+        frames[f.channel as usize].push(*f);
+        if let Some(o) = e.daq().object_truth() {
+            dropped |= o.dropped;
+            if o.held && f.channel == 0 {
+                held_lifted += 1;
+                let c0 = *centre0.get_or_insert(o.center_m);
+                max_offset = max_offset.max((o.center_m - c0).abs());
+            }
+        }
+        Ok(())
+    })
+    .unwrap();
+    assert!(!dropped);
+    assert!(held_lifted > 150_000, "{held_lifted} ticks held in the air");
+    for f in &frames {
+        let hold: Vec<&Frame> = f.iter().filter(|x| x.t_s > 1.0 && x.t_s < 11.0).collect();
+        assert!(hold.iter().all(|x| phase(x) == GraspPhase::Held), "the hold ended");
+        let mean = hold.iter().map(|x| x.f_true_n).sum::<f64>() / hold.len() as f64;
+        eprintln!("true force {:.4} mN, object moved {:.3} um", mean * 1e3, max_offset * 1e6);
+        assert!((mean - 3e-3).abs() < 0.05 * 3e-3, "{mean}");
+    }
+    assert!(max_offset < 3e-6, "the object wandered {max_offset} m");
+}
