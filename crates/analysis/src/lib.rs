@@ -1,6 +1,6 @@
 //! What selfsense computes from a recording, offline: the per-experiment metrics of
 //! `summary.json` ([`metrics`]: step responses and estimation errors, one streaming pass), the
-//! steps and segments found in a daemon recording ([`steps`]), the summary as text tables
+//! steps and segments found in a daemon recording ([`steps`]), what a grasp did ([`grasp`]), the summary as text tables
 //! ([`text`]) and PNG plots ([`plot`]).
 //!
 //! Never on the RT thread, and not linked by the daemon (the plotting libraries stay out of
@@ -8,6 +8,7 @@
 //! `selfsense-telemetry` (the frame); the CLI, the experiment runner and the replay use it.
 #![forbid(unsafe_code)]
 
+pub mod grasp;
 pub mod metrics;
 pub mod plot;
 pub mod steps;
@@ -19,4 +20,4 @@ pub use metrics::{
 };
 pub use plot::{plot_recording, plot_recording_with, PlotError, PlotOptions};
 pub use steps::spec_from_recording;
-pub use text::summary_text;
+pub use text::{grasp_text, summary_text};

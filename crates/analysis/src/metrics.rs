@@ -210,6 +210,11 @@ pub struct Summary {
     pub anomalies: selfsense_record::Anomalies,
     /// The reader's warnings, one per anomaly up to a limit.
     pub warnings: Vec<String>,
+    /// What the first grasp did, per finger (empty: no grasp in the recording).
+    pub grasp: Vec<crate::grasp::FingerGrasp>,
+    /// The largest difference of the fingers' held forces, % of the grasp force (NaN:
+    /// fewer than two fingers held).
+    pub grasp_force_difference_pct: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -329,6 +334,7 @@ pub struct Metrics {
     dropped: u64,
     first: Option<(u64, f64)>,
     last: (u64, f64),
+    grasp: crate::grasp::GraspAcc,
 }
 
 impl Metrics {
@@ -348,11 +354,13 @@ impl Metrics {
             dropped: 0,
             first: None,
             last: (0, 0.0),
+            grasp: crate::grasp::GraspAcc::default(),
         })
     }
 
     /// Accounts one frame (frames in time order).
     pub fn push(&mut self, f: &Frame) {
+        self.grasp.push(f);
         self.frames += 1;
         self.dropped += u64::from(f.dropped);
         if self.first.is_none() {
@@ -403,6 +411,7 @@ impl Metrics {
 
     /// The summary; `wall_time_s` is the run's wall-clock time, measured by the caller.
     pub fn finish(self, wall_time_s: f64) -> Summary {
+        let grasp = self.grasp.finish();
         let (ticks, duration_s) = match self.first {
             Some((t0, s0)) => ((self.last.0 - t0).saturating_add(1), self.last.1 - s0),
             None => (0, 0.0),
@@ -449,6 +458,8 @@ impl Metrics {
             channels,
             anomalies: selfsense_record::Anomalies::default(),
             warnings: Vec::new(),
+            grasp_force_difference_pct: crate::grasp::force_difference_pct(&grasp),
+            grasp,
         }
     }
 }

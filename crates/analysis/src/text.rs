@@ -23,6 +23,7 @@ pub fn summary_text(s: &Summary) -> String {
     if s.anomalies.total() > 0 {
         out.push_str(&format!("ANOMALIES: {}\n", s.anomalies.describe()));
     }
+    out.push_str(&grasp_text(&s.grasp, s.grasp_force_difference_pct));
     for c in &s.channels {
         out.push_str(&format!(
             "\nchannel {}: {} frames, peak |U| {:.2} V\n",
@@ -60,6 +61,49 @@ pub fn summary_text(s: &Summary) -> String {
                     opt(w.f_error_n.rms, 1e3, 4)
                 ));
             }
+        }
+    }
+    out
+}
+
+/// The grasp table of a summary (empty without a grasp): per finger the force, the touch,
+/// the overshoot, the settling, the held force and its error, the outcome; then the
+/// difference of the fingers' forces.
+pub fn grasp_text(grasp: &[crate::grasp::FingerGrasp], difference_pct: f64) -> String {
+    let mut out = String::new();
+    let s_grasp = grasp;
+    if !s_grasp.is_empty() {
+        out.push_str(&format!(
+            "\ngrasp: {:<8} {:>9} {:>9} {:>11} {:>13} {:>12} {:>10}  outcome\n",
+            "finger", "force mN", "touch s", "overshoot %", "settled [ms]", "held mN", "error %"
+        ));
+        for g in s_grasp {
+            let outcome = if g.no_object {
+                "no object"
+            } else if g.slipped {
+                "SLIPPED"
+            } else if g.held_s.is_finite() {
+                "held"
+            } else {
+                "not held"
+            };
+            out.push_str(&format!(
+                "       {:<8} {:>9} {:>9} {:>11} {:>13} {:>12} {:>10}  {outcome} ({:.1} s)\n",
+                g.channel,
+                num(g.force_n, 1e3, 3),
+                num(g.touch_s, 1.0, 3),
+                num(g.overshoot_pct, 1.0, 2),
+                num(g.settle_ms, 1.0, 1),
+                num(g.held_force_n, 1e3, 4),
+                num(g.steady_error_pct, 1.0, 2),
+                g.held_for_s
+            ));
+        }
+        if difference_pct.is_finite() {
+            out.push_str(&format!(
+                "       the fingers' held forces differ by {:.2} % of the force\n",
+                difference_pct
+            ));
         }
     }
     out

@@ -225,9 +225,16 @@ fn a_lifted_object_stays_held_and_centred_through_resets() {
     assert!(held_lifted > 150_000, "{held_lifted} ticks held in the air");
     for f in &frames {
         let hold: Vec<&Frame> = f.iter().filter(|x| x.t_s > 1.0 && x.t_s < 11.0).collect();
-        assert!(hold.iter().all(|x| phase(x) == GraspPhase::Held), "the hold ended");
+        assert!(
+            hold.iter().all(|x| phase(x) == GraspPhase::Held),
+            "the hold ended"
+        );
         let mean = hold.iter().map(|x| x.f_true_n).sum::<f64>() / hold.len() as f64;
-        eprintln!("true force {:.4} mN, object moved {:.3} um", mean * 1e3, max_offset * 1e6);
+        eprintln!(
+            "true force {:.4} mN, object moved {:.3} um",
+            mean * 1e3,
+            max_offset * 1e6
+        );
         assert!((mean - 3e-3).abs() < 0.05 * 3e-3, "{mean}");
     }
     assert!(max_offset < 3e-6, "the object wandered {max_offset} m");
