@@ -122,7 +122,11 @@ pub struct SelfCalibration {
     theta: [f64; MAX_PARAMS],
     lo: [f64; MAX_PARAMS],
     hi: [f64; MAX_PARAMS],
-    p: [[f64; MAX_PARAMS]; MAX_PARAMS],
+    /// The covariance as `P = U D U'`: `u` unit upper triangular (the entries above the
+    /// diagonal; the diagonal and below are never read), `d` its diagonal factor, every
+    /// entry > 0 (Bierman's U-D form: `P` is symmetric positive definite by construction).
+    u: [[f64; MAX_PARAMS]; MAX_PARAMS],
+    d: [f64; MAX_PARAMS],
     p0: [f64; MAX_PARAMS],
     /// The random walk's variance per block.
     q: [f64; MAX_PARAMS],
@@ -269,7 +273,8 @@ impl SelfCalibration {
             theta: [0.0; MAX_PARAMS],
             lo,
             hi,
-            p: [[0.0; MAX_PARAMS]; MAX_PARAMS],
+            u: [[0.0; MAX_PARAMS]; MAX_PARAMS],
+            d: [0.0; MAX_PARAMS],
             p0,
             q,
             phi: [0.0; MAX_PARAMS],
@@ -299,10 +304,65 @@ impl SelfCalibration {
     }
 
     fn reset_covariance(&mut self) {
-        self.p = [[0.0; MAX_PARAMS]; MAX_PARAMS];
-        for i in 0..self.n {
-            self.p[i][i] = self.p0[i];
+        self.u = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        self.d = [0.0; MAX_PARAMS];
+        self.d[..self.n].copy_from_slice(&self.p0[..self.n]);
+    }
+
+    /// `P_ii = d_i + sum_{k > i} u_ik^2 d_k`.
+    #[inline]
+    fn variance(&self, i: usize) -> f64 {
+        let mut v = self.d[i];
+        for k in i + 1..self.n {
+            v += self.u[i][k] * self.u[i][k] * self.d[k];
         }
+        v
+    }
+
+    /// `P += c e_i e_i'` on the factors (Agee-Turner's rank-one update with `c > 0`, the
+    /// vector a unit vector: the columns above `i` are untouched). O(i^2), every `d_j`
+    /// only grows.
+    fn add_variance(&mut self, i: usize, c: f64) {
+        if !(c > 0.0) {
+            return;
+        }
+        let mut a = [0.0; MAX_PARAMS];
+        a[i] = 1.0;
+        let mut c = c;
+        for j in (1..=i).rev() {
+            let s = a[j];
+            let dj = self.d[j] + c * s * s;
+            let b = c / dj;
+            let beta = s * b;
+            c = b * self.d[j];
+            self.d[j] = dj;
+            for k in 0..j {
+                a[k] -= s * self.u[k][j];
+                self.u[k][j] += beta * a[k];
+            }
+        }
+        self.d[0] += c * a[0] * a[0];
+    }
+
+    /// The covariance, reassembled (`U D U'`, first `n` rows and columns), O(n^3).
+    #[cfg(test)]
+    fn covariance(&self) -> [[f64; MAX_PARAMS]; MAX_PARAMS] {
+        let n = self.n;
+        let mut p = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        for i in 0..n {
+            for j in i..n {
+                // k >= j: u_ik u_jk d_k with u_kk = 1.
+                let mut v = 0.0;
+                for k in j..n {
+                    let uik = if k == i { 1.0 } else { self.u[i][k] };
+                    let ujk = if k == j { 1.0 } else { self.u[j][k] };
+                    v += uik * ujk * self.d[k];
+                }
+                p[i][j] = v;
+                p[j][i] = v;
+            }
+        }
+        p
     }
 
     /// This tick's regressors and correction, from the plays of `gamma` (already stepped
@@ -366,55 +426,81 @@ impl SelfCalibration {
     /// One step of a Kalman filter on the parameters (random walk of variance `q` per
     /// block, the recursive least squares with forgetting in its bounded form), with the
     /// innovation clipped to 3 standard deviations (an unmodelled event, a contact not yet
-    /// detected, moves the parameters by a bounded step), then the projection. O(n^2).
+    /// detected, moves the parameters by a bounded step), then the projection.
+    ///
+    /// The covariance is carried as `P = U D U'` (Bierman): the measurement update
+    /// `P - P x x' P / s` is computed on the factors, every `d_j` multiplied by a ratio in
+    /// (0, 1], so `P` stays symmetric positive definite whatever the conditioning; the
+    /// conventional form loses that over ~10^5 updates with little process noise
+    /// (`docs/self-calibration.md`). O(n^2) for the measurement, O(n^3 / 6) for the random
+    /// walk (one rank-one update per parameter), fixed-size arrays.
     fn update(&mut self, x: &[f64; MAX_PARAMS], y: f64) {
         let n = self.n;
         // The random walk, and the covariance kept within the prior: a direction that is
         // not excited grows back to the prior, never past it (no burst when it is excited
-        // again). Scaling row and column i by the same factor keeps P positive definite.
+        // again). Scaling row and column i of P by f_i is U_ik -> f_i U_ik / f_k,
+        // d_k -> f_k^2 d_k: still a U-D factorisation of a positive definite matrix.
         for i in 0..n {
-            self.p[i][i] += self.q[i];
+            self.add_variance(i, self.q[i]);
         }
+        let mut f = [1.0; MAX_PARAMS];
+        let mut scaled = false;
         for i in 0..n {
-            let pii = self.p[i][i];
+            let pii = self.variance(i);
             if pii > self.p0[i] {
-                let f = (self.p0[i] / pii).sqrt();
-                for j in 0..n {
-                    self.p[i][j] *= f;
-                    self.p[j][i] *= f;
+                f[i] = (self.p0[i] / pii).sqrt();
+                scaled = true;
+            }
+        }
+        if scaled {
+            for k in 0..n {
+                for i in 0..k {
+                    self.u[i][k] *= f[i] / f[k];
                 }
+                self.d[k] *= f[k] * f[k];
             }
         }
-        let mut px = [0.0; MAX_PARAMS];
-        for i in 0..n {
-            let mut a = 0.0;
-            for j in 0..n {
-                a += self.p[i][j] * x[j];
+        // Bierman's measurement update, unit measurement noise (x and y are in units of
+        // the residual's deviation): g = U' x, v = D g; alpha runs to s = 1 + x' P x,
+        // `k` ends as P x (the prior's), the gain is k / s.
+        let mut g = [0.0; MAX_PARAMS];
+        for j in 0..n {
+            let mut a = x[j];
+            for i in 0..j {
+                a += self.u[i][j] * x[i];
             }
-            px[i] = a;
+            g[j] = a;
         }
-        // Unit measurement noise: x and y are in units of the residual's deviation.
-        let mut denom = 1.0;
         let mut pred = 0.0;
         for i in 0..n {
-            denom += x[i] * px[i];
             pred += self.theta[i] * x[i];
         }
-        if !(denom.is_finite() && denom > 0.0) {
-            return;
-        }
-        let limit = 3.0 * denom.sqrt();
-        let e = (y - pred).clamp(-limit, limit);
-        let inv = 1.0 / denom;
-        for i in 0..n {
-            self.theta[i] = (self.theta[i] + px[i] * inv * e).clamp(self.lo[i], self.hi[i]);
-        }
-        for i in 0..n {
-            for j in i..n {
-                let v = self.p[i][j] - px[i] * px[j] * inv;
-                self.p[i][j] = v;
-                self.p[j][i] = v;
+        let mut k = [0.0; MAX_PARAMS];
+        let mut alpha = 1.0;
+        for j in 0..n {
+            let v = self.d[j] * g[j];
+            let prev = alpha;
+            alpha += v * g[j];
+            if !(alpha.is_finite() && alpha > 0.0) {
+                // Unreachable with finite inputs (alpha only grows); the factors of the
+                // columns before j are already updated, so restart from the prior.
+                self.reset_covariance();
+                return;
             }
+            let lambda = -g[j] / prev;
+            self.d[j] *= prev / alpha;
+            for i in 0..j {
+                let uij = self.u[i][j];
+                self.u[i][j] = uij + lambda * k[i];
+                k[i] += v * uij;
+            }
+            k[j] = v;
+        }
+        let limit = 3.0 * alpha.sqrt();
+        let e = (y - pred).clamp(-limit, limit);
+        let inv = 1.0 / alpha;
+        for i in 0..n {
+            self.theta[i] = (self.theta[i] + k[i] * inv * e).clamp(self.lo[i], self.hi[i]);
         }
         self.updates += 1;
     }
@@ -466,7 +552,7 @@ impl SelfCalibration {
     pub fn state(&self) -> CalibrationState {
         let mut sd = [0.0; MAX_PARAMS];
         for (i, s) in sd.iter_mut().enumerate().take(self.n) {
-            *s = self.p[i][i].max(0.0).sqrt();
+            *s = self.variance(i).max(0.0).sqrt();
         }
         CalibrationState {
             enabled: self.enabled,
@@ -577,5 +663,168 @@ mod tests {
         assert_eq!(cal.state().theta, s.theta);
         cal.reset();
         assert!(cal.state().theta.iter().all(|t| *t == 0.0));
+    }
+
+    /// Cholesky of the first `n` rows and columns: true when `p` is positive definite.
+    fn cholesky_succeeds(p: &[[f64; MAX_PARAMS]; MAX_PARAMS], n: usize) -> bool {
+        let mut l = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        for i in 0..n {
+            for j in 0..=i {
+                let mut s = p[i][j];
+                for k in 0..j {
+                    s -= l[i][k] * l[j][k];
+                }
+                if i == j {
+                    if !(s > 0.0) {
+                        return false;
+                    }
+                    l[i][i] = s.sqrt();
+                } else {
+                    l[i][j] = s / l[j][j];
+                }
+            }
+        }
+        true
+    }
+
+    /// The U-D form gives the conventional Kalman filter's parameters and covariance, as
+    /// computed with the full matrix by `tests/reference/calibration_kf.py` (plain float64
+    /// Python, the equations of docs/self-calibration.md): 200 updates of a well-conditioned
+    /// case with the random walk (q = 2 % of the prior per update) and the cap at the prior
+    /// acting (the leakage's regressor is 0 for the first 100 updates).
+    #[test]
+    fn the_ud_update_equals_the_conventional_kalman_filter() {
+        // Output of `python3 crates/observer/tests/reference/calibration_kf.py`
+        // (200 updates, 0 innovations clipped).
+        const THETA: [f64; 5] = [
+            0.019519911474799062,
+            -0.10418805120347105,
+            0.03852440305123975,
+            -0.015723080282802997,
+            0.2539463081795443,
+        ];
+        const P: [[f64; 5]; 5] = [
+            [
+                0.00990678051058176,
+                -0.0003578613162827196,
+                0.00014768506347898207,
+                -7.16606678830042e-05,
+                0.0007589332962149581,
+            ],
+            [
+                -0.0003578613162827196,
+                0.0312966760525266,
+                -0.0012314854846154607,
+                0.0006412135603277382,
+                -0.0055672247299697235,
+            ],
+            [
+                0.00014768506347898207,
+                -0.0012314854846154607,
+                0.008807934970527828,
+                -0.0007316149414738774,
+                -0.00015345328276343095,
+            ],
+            [
+                -7.16606678830042e-05,
+                0.0006412135603277382,
+                -0.0007316149414738774,
+                0.007158451869161307,
+                0.004355338925355979,
+            ],
+            [
+                0.0007589332962149581,
+                -0.0055672247299697235,
+                -0.00015345328276343095,
+                0.004355338925355979,
+                0.042446527557475494,
+            ],
+        ];
+        // 2 plays, 2 lags, the leakage: prior half-ranges 0.1, 0.3, 0.12, 0.12, 0.75;
+        // 1 ms blocks and 0.05 s of memory.
+        let p = CalibrationParams {
+            lags_s: vec![2.0, 8.0],
+            memory_s: 0.05,
+            ..CalibrationParams::defaults(true)
+        };
+        let mut cal = SelfCalibration::new(&p, 2, 1.7e-8, 50e-6).unwrap();
+        assert_eq!(cal.n, 5);
+        let truth = [0.03, -0.1, 0.05, -0.02, 0.3];
+        for k in 0..200 {
+            let mut x = [0.0; MAX_PARAMS];
+            for (i, xi) in x.iter_mut().enumerate().take(5) {
+                let fi = i as f64;
+                *xi = (0.7 * (k + 1) as f64 * (fi + 1.0) + 0.3 * fi).sin() * (1.0 + fi);
+            }
+            if k < 100 {
+                x[4] = 0.0;
+            }
+            let y =
+                (0..5).map(|i| truth[i] * x[i]).sum::<f64>() + 0.5 * (1.3 * k as f64 + 0.1).sin();
+            cal.update(&x, y);
+        }
+        let got = cal.covariance();
+        for i in 0..5 {
+            assert!(
+                (cal.theta[i] - THETA[i]).abs() < 1e-9,
+                "theta[{i}] = {} want {}",
+                cal.theta[i],
+                THETA[i]
+            );
+            for j in 0..5 {
+                assert!(
+                    (got[i][j] - P[i][j]).abs() < 1e-9 * P[i][i].max(P[j][j]),
+                    "P[{i}][{j}] = {} want {}",
+                    got[i][j],
+                    P[i][j]
+                );
+            }
+        }
+    }
+
+    /// A million updates of nearly collinear regressors (x = A [1, 1 + e sin, 1 + e cos],
+    /// A = 1e8, e = 1e-8: an information matrix of condition ~1e16) with hardly any process
+    /// noise (10^15 s of memory): the factors keep every d_j > 0, the covariance they make is
+    /// positive definite, and the parameters converge to the truth. Measured with the
+    /// conventional update `P - P x x' P / s` (the code this replaced) on the same inputs:
+    /// P is not positive definite (Cholesky fails) from the first check at update 100 to the
+    /// last, a diagonal entry negative after 999,883 of the 10^6 updates, and the parameters
+    /// end at their bounds (-0.1, 0.12, -0.5 for a truth of 0.05, -0.03, 0.2).
+    #[test]
+    fn the_covariance_stays_positive_definite_over_a_million_ill_conditioned_updates() {
+        let p = CalibrationParams {
+            lags_s: vec![1.0],
+            memory_s: 1e15,
+            ..CalibrationParams::defaults(true)
+        };
+        let mut cal = SelfCalibration::new(&p, 1, 1.7e-8, 50e-6).unwrap();
+        let n = cal.n;
+        assert_eq!(n, 3);
+        let truth = [0.05, -0.03, 0.2];
+        let (a, e) = (1e8, 1e-8);
+        for k in 0..1_000_000 {
+            let kf = k as f64;
+            let mut x = [0.0; MAX_PARAMS];
+            x[0] = a;
+            x[1] = a * (1.0 + e * (0.1 * kf).sin());
+            x[2] = a * (1.0 + e * (0.37 * kf).cos());
+            let y = (0..n).map(|i| truth[i] * x[i]).sum::<f64>() + 0.5 * (1.7 * kf).sin();
+            cal.update(&x, y);
+            if k % 1000 == 999 {
+                assert!(
+                    cal.d[..n].iter().all(|d| *d > 0.0),
+                    "update {k}: d = {:?}",
+                    &cal.d[..n]
+                );
+                assert!(cholesky_succeeds(&cal.covariance(), n), "update {k}");
+            }
+        }
+        for i in 0..n {
+            assert!(
+                (cal.theta[i] - truth[i]).abs() < 1e-3,
+                "theta[{i}] = {}",
+                cal.theta[i]
+            );
+        }
     }
 }
