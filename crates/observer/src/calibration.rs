@@ -500,9 +500,74 @@ impl SelfCalibration {
         let e = (y - pred).clamp(-limit, limit);
         let inv = 1.0 / alpha;
         for i in 0..n {
-            self.theta[i] = (self.theta[i] + k[i] * inv * e).clamp(self.lo[i], self.hi[i]);
+            self.theta[i] += k[i] * inv * e;
         }
+        self.project();
         self.updates += 1;
+    }
+
+    /// Into the bounds, the way the filter's own uncertainty says: a parameter past its
+    /// bound is set to it and every other parameter moves by its regression on that one,
+    /// `theta -= P e_i (theta_i - b_i) / P_ii` (the conditional mean given `theta_i = b_i`,
+    /// the estimate projection of a constrained Kalman filter). Clamping alone left the
+    /// correlated parameters where the unbounded update had put them, so that the
+    /// prediction jumped away from the measurement and the next updates pushed further
+    /// along the poorly determined direction (measured: F_hat from 0 to -8 mN in 1 s of
+    /// declared free motion, see docs/self-calibration.md). The covariance is kept. At
+    /// most n projections of O(n^2), then a final clamp (the bounds hold whatever the
+    /// arithmetic did).
+    fn project(&mut self) {
+        let n = self.n;
+        for _ in 0..n {
+            // The parameter farthest past its bound, in its prior's deviations.
+            let mut worst = None;
+            let mut worst_z = 0.0;
+            for i in 0..n {
+                let over = if self.theta[i] > self.hi[i] {
+                    self.theta[i] - self.hi[i]
+                } else if self.theta[i] < self.lo[i] {
+                    self.theta[i] - self.lo[i]
+                } else {
+                    continue;
+                };
+                let z = over.abs() / self.p0[i].sqrt();
+                if z > worst_z {
+                    worst_z = z;
+                    worst = Some((i, over));
+                }
+            }
+            let Some((i, over)) = worst else {
+                break;
+            };
+            // P e_i = U D U' e_i: w = U' e_i (row i of U from the diagonal on), v = D w.
+            let mut v = [0.0; MAX_PARAMS];
+            v[i] = self.d[i];
+            for kk in i + 1..n {
+                v[kk] = self.u[i][kk] * self.d[kk];
+            }
+            let mut col = [0.0; MAX_PARAMS];
+            for j in 0..n {
+                let mut a = v[j];
+                for kk in j.max(i) + 1..n {
+                    a += self.u[j][kk] * v[kk];
+                }
+                if j < i {
+                    a += self.u[j][i] * v[i];
+                }
+                col[j] = a;
+            }
+            let pii = col[i];
+            if !(pii > 0.0) {
+                break;
+            }
+            for j in 0..n {
+                self.theta[j] -= col[j] * over / pii;
+            }
+            self.theta[i] = if over > 0.0 { self.hi[i] } else { self.lo[i] };
+        }
+        for i in 0..n {
+            self.theta[i] = self.theta[i].clamp(self.lo[i], self.hi[i]);
+        }
     }
 
     /// When it learns.
@@ -687,6 +752,40 @@ mod tests {
         true
     }
 
+    /// The projection into the bounds moves the correlated parameter by its regression on
+    /// the one past its bound (closed form for two parameters: theta_1 -= P_01 / P_00
+    /// (theta_0 - b_0)), and a parameter not correlated stays.
+    #[test]
+    fn the_projection_moves_the_correlated_parameters_by_their_regression() {
+        let p = CalibrationParams {
+            lags_s: vec![],
+            ..CalibrationParams::defaults(true)
+        };
+        let mut cal = SelfCalibration::new(&p, 1, 1.7e-8, 50e-6).unwrap();
+        assert_eq!(cal.n, 2);
+        // P = U D U' with u_01 = -0.4, d = [0.002, 0.05]: P_00 = 0.002 + 0.16 * 0.05 = 0.01,
+        // P_01 = -0.02.
+        cal.u[0][1] = -0.4;
+        cal.d[0] = 0.002;
+        cal.d[1] = 0.05;
+        cal.theta[0] = 0.15;
+        cal.theta[1] = 0.2;
+        cal.project();
+        assert_eq!(cal.theta[0], 0.1);
+        let want = 0.2 - (-0.02 / 0.01) * (0.15 - 0.1);
+        assert!(
+            (cal.theta[1] - want).abs() < 1e-15,
+            "{} want {want}",
+            cal.theta[1]
+        );
+        // Uncorrelated: the other parameter stays.
+        cal.u[0][1] = 0.0;
+        cal.theta[0] = -0.3;
+        cal.theta[1] = 0.2;
+        cal.project();
+        assert_eq!((cal.theta[0], cal.theta[1]), (-0.1, 0.2));
+    }
+
     /// The U-D form gives the conventional Kalman filter's parameters and covariance, as
     /// computed with the full matrix by `tests/reference/calibration_kf.py` (plain float64
     /// Python, the equations of docs/self-calibration.md): 200 updates of a well-conditioned
@@ -695,7 +794,7 @@ mod tests {
     #[test]
     fn the_ud_update_equals_the_conventional_kalman_filter() {
         // Output of `python3 crates/observer/tests/reference/calibration_kf.py`
-        // (200 updates, 0 innovations clipped).
+        // (200 updates, 0 innovations clipped, 0 past a bound).
         const THETA: [f64; 5] = [
             0.019519911474799062,
             -0.10418805120347105,

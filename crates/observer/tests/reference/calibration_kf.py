@@ -8,7 +8,8 @@ equations of docs/self-calibration.md with the covariance as a full matrix:
     P <- P + Q                      random walk, Q = diag(p0 * block_s / memory_s)
     P_ij <- f_i f_j P_ij            f_i = sqrt(p0_i / P_ii) where P_ii > p0_i (cap at the prior)
     s = 1 + x' P x,  e = clip(y - theta' x, +/-3 sqrt(s))
-    theta <- clip_bounds(theta + P x e / s)
+    theta <- theta + P x e / s      (no parameter reaches a bound in this case: the
+                                    projection into the bounds is tested apart)
     P <- P - P x x' P / s
 
 Run: python3 crates/observer/tests/reference/calibration_kf.py (prints the Rust constants).
@@ -42,6 +43,7 @@ def main():
     theta = [0.0] * N
     p = [[P0[i] if i == j else 0.0 for j in range(N)] for i in range(N)]
     clipped = 0
+    bounded = 0
     for k in range(UPDATES):
         x = regressors(k)
         y = measurement(x, k)
@@ -56,9 +58,12 @@ def main():
         if abs(e) > limit:
             clipped += 1
         e = max(-limit, min(limit, e))
-        theta = [max(LO[i], min(HI[i], theta[i] + px[i] * e / s)) for i in range(N)]
+        theta = [theta[i] + px[i] * e / s for i in range(N)]
+        if any(not LO[i] <= theta[i] <= HI[i] for i in range(N)):
+            bounded += 1
+        theta = [max(LO[i], min(HI[i], theta[i])) for i in range(N)]
         p = [[p[i][j] - px[i] * px[j] / s for j in range(N)] for i in range(N)]
-    print(f"// {UPDATES} updates, {clipped} innovations clipped")
+    print(f"// {UPDATES} updates, {clipped} innovations clipped, {bounded} past a bound")
     print("const THETA: [f64; 5] = [" + ", ".join(repr(t) for t in theta) + "];")
     print("const P: [[f64; 5]; 5] = [")
     for row in p:
