@@ -90,18 +90,18 @@ pub enum LearnWhen {
 }
 
 impl CalibrationParams {
-    /// The shipped defaults: lags at 0.5, 2, 8 and 30 s, plays +/-30 % (linear +/-10 %),
-    /// lags +/-12 % of alpha d_p each, leakage -50..+100 %, 600 s memory, 0.2 nC, 1 ms
-    /// blocks at 20 kHz, learning in declared free motion.
+    /// The shipped defaults: lags at 0.3, 1, 3, 8, 20 and 60 s, plays +/-30 % (linear
+    /// +/-10 %), lags +/-12 % of alpha d_p each, leakage -50..+100 %, 10^6 s memory,
+    /// 0.2 nC, 1 ms blocks at 20 kHz, learning in declared free motion.
     pub fn defaults(enabled: bool) -> Self {
         Self {
             enabled,
-            lags_s: vec![0.5, 2.0, 8.0, 30.0],
+            lags_s: vec![0.3, 1.0, 3.0, 8.0, 20.0, 60.0],
             play_bound: 0.3,
             linear_bound: 0.1,
             lag_bound: 0.12,
             leakage_bounds: (-0.5, 1.0),
-            memory_s: 600.0,
+            memory_s: 1e6,
             residual_sd_c: 0.2e-9,
             block_ticks: 20,
             leakage_prior: 1.0,
@@ -713,12 +713,13 @@ mod tests {
         let s = cal.state();
         // A residual 5000 standard deviations off: every step clipped, every parameter
         // within its bounds, the linear play and the lags pushed to theirs.
-        let bounds = [0.1, 0.12, 0.12, 0.12, 0.12];
+        assert_eq!((s.n, s.n_lags), (8, 6));
+        let bounds = [0.1, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12];
         for (i, b) in bounds.iter().enumerate() {
             assert!(s.theta[i].abs() <= *b, "theta[{i}] = {}", s.theta[i]);
         }
-        assert!((-0.5..=1.0).contains(&s.theta[5]), "{}", s.theta[5]);
-        assert!(s.theta[..5].iter().zip(&bounds).any(|(t, b)| t.abs() == *b));
+        assert!((-0.5..=1.0).contains(&s.theta[7]), "{}", s.theta[7]);
+        assert!(s.theta[..7].iter().zip(&bounds).any(|(t, b)| t.abs() == *b));
         let before = s.updates;
         for _ in 0..1000 {
             cal.regress(&gamma, 10.0, 1e-9);
