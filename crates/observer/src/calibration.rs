@@ -41,6 +41,9 @@ use crate::ObserverError;
 pub const MAX_PARAMS: usize = 24;
 /// The most creep lags.
 pub const MAX_LAGS: usize = 6;
+/// The most parameters projected along the filter's correlations per update (each O(n^2));
+/// any other parameter past its bound is clamped. Bounds the update's work.
+pub const PROJECTIONS_PER_UPDATE: usize = 3;
 
 /// What the calibration adapts, and how fast; SI and fractions.
 #[derive(Debug, Clone, PartialEq)]
@@ -130,6 +133,8 @@ pub struct SelfCalibration {
     p0: [f64; MAX_PARAMS],
     /// The random walk's variance per block.
     q: [f64; MAX_PARAMS],
+    /// The parameter whose random walk the next update applies.
+    walk_next: usize,
     phi: [f64; MAX_PARAMS],
     acc_phi: [f64; MAX_PARAMS],
     acc_r: f64,
@@ -277,6 +282,7 @@ impl SelfCalibration {
             d: [0.0; MAX_PARAMS],
             p0,
             q,
+            walk_next: 0,
             phi: [0.0; MAX_PARAMS],
             acc_phi: [0.0; MAX_PARAMS],
             acc_r: 0.0,
@@ -323,7 +329,7 @@ impl SelfCalibration {
     /// vector a unit vector: the columns above `i` are untouched). O(i^2), every `d_j`
     /// only grows.
     fn add_variance(&mut self, i: usize, c: f64) {
-        if !(c > 0.0) {
+        if c.is_nan() || c <= 0.0 {
             return;
         }
         let mut a = [0.0; MAX_PARAMS];
@@ -431,34 +437,33 @@ impl SelfCalibration {
     /// The covariance is carried as `P = U D U'` (Bierman): the measurement update
     /// `P - P x x' P / s` is computed on the factors, every `d_j` multiplied by a ratio in
     /// (0, 1], so `P` stays symmetric positive definite whatever the conditioning; the
-    /// conventional form loses that over ~10^5 updates with little process noise
-    /// (`docs/self-calibration.md`). O(n^2) for the measurement, O(n^3 / 6) for the random
-    /// walk (one rank-one update per parameter), fixed-size arrays.
+    /// conventional form loses that on ill-conditioned regressors (`docs/self-calibration.md`).
+    /// O(n^2) per block: the measurement, one parameter's random walk (a rank-one update),
+    /// the projection when a bound is passed (O(n^2) per parameter past it); fixed-size
+    /// arrays.
     fn update(&mut self, x: &[f64; MAX_PARAMS], y: f64) {
         let n = self.n;
-        // The random walk, and the covariance kept within the prior: a direction that is
-        // not excited grows back to the prior, never past it (no burst when it is excited
-        // again). Scaling row and column i of P by f_i is U_ik -> f_i U_ik / f_k,
-        // d_k -> f_k^2 d_k: still a U-D factorisation of a positive definite matrix.
-        for i in 0..n {
-            self.add_variance(i, self.q[i]);
-        }
-        let mut f = [1.0; MAX_PARAMS];
-        let mut scaled = false;
-        for i in 0..n {
-            let pii = self.variance(i);
-            if pii > self.p0[i] {
-                f[i] = (self.p0[i] / pii).sqrt();
-                scaled = true;
+        // The random walk, one parameter per block in turn with n blocks' worth of its
+        // variance (the same noise per n blocks as every parameter every block, at O(i^2)
+        // per block instead of O(n^3)), and the covariance kept within the prior: a
+        // direction that is not excited grows back to the prior, never past it (no burst
+        // when it is excited again). Only P_ii grew, so only parameter i can pass its cap;
+        // scaling row and column i of P by f is U_ik -> f U_ik (k > i), U_ki -> U_ki / f
+        // (k < i), d_i -> f^2 d_i: still a U-D factorisation of a positive definite matrix.
+        let i = self.walk_next;
+        self.walk_next = if i + 1 >= n { 0 } else { i + 1 };
+        self.add_variance(i, self.q[i] * n as f64);
+        let pii = self.variance(i);
+        if pii > self.p0[i] {
+            let f = (self.p0[i] / pii).sqrt();
+            let inv_f = 1.0 / f;
+            for kk in i + 1..n {
+                self.u[i][kk] *= f;
             }
-        }
-        if scaled {
-            for k in 0..n {
-                for i in 0..k {
-                    self.u[i][k] *= f[i] / f[k];
-                }
-                self.d[k] *= f[k] * f[k];
+            for kk in 0..i {
+                self.u[kk][i] *= inv_f;
             }
+            self.d[i] *= f * f;
         }
         // Bierman's measurement update, unit measurement noise (x and y are in units of
         // the residual's deviation): g = U' x, v = D g; alpha runs to s = 1 + x' P x,
@@ -514,11 +519,11 @@ impl SelfCalibration {
     /// prediction jumped away from the measurement and the next updates pushed further
     /// along the poorly determined direction (measured: F_hat from 0 to -8 mN in 1 s of
     /// declared free motion, see docs/self-calibration.md). The covariance is kept. At
-    /// most n projections of O(n^2), then a final clamp (the bounds hold whatever the
-    /// arithmetic did).
+    /// most [`PROJECTIONS_PER_UPDATE`] projections of O(n^2), the worst first, then a clamp
+    /// (the bounds hold whatever the arithmetic did).
     fn project(&mut self) {
         let n = self.n;
-        for _ in 0..n {
+        for _ in 0..PROJECTIONS_PER_UPDATE {
             // The parameter farthest past its bound, in its prior's deviations.
             let mut worst = None;
             let mut worst_z = 0.0;
@@ -557,7 +562,7 @@ impl SelfCalibration {
                 col[j] = a;
             }
             let pii = col[i];
-            if !(pii > 0.0) {
+            if pii.is_nan() || pii <= 0.0 {
                 break;
             }
             for j in 0..n {
@@ -585,6 +590,7 @@ impl SelfCalibration {
     pub fn reset(&mut self) {
         self.theta = [0.0; MAX_PARAMS];
         self.reset_covariance();
+        self.walk_next = 0;
         self.acc_n = 0;
         self.acc_r = 0.0;
         self.updates = 0;
@@ -741,7 +747,7 @@ mod tests {
                     s -= l[i][k] * l[j][k];
                 }
                 if i == j {
-                    if !(s > 0.0) {
+                    if s.is_nan() || s <= 0.0 {
                         return false;
                     }
                     l[i][i] = s.sqrt();
@@ -790,54 +796,55 @@ mod tests {
     /// The U-D form gives the conventional Kalman filter's parameters and covariance, as
     /// computed with the full matrix by `tests/reference/calibration_kf.py` (plain float64
     /// Python, the equations of docs/self-calibration.md): 200 updates of a well-conditioned
-    /// case with the random walk (q = 2 % of the prior per update) and the cap at the prior
-    /// acting (the leakage's regressor is 0 for the first 100 updates).
+    /// case with the random walk (q = 2 % of the prior per update, applied to one parameter
+    /// per update in turn) and the cap at the prior acting (the leakage's regressor is 0 for
+    /// the first 100 updates).
     #[test]
     fn the_ud_update_equals_the_conventional_kalman_filter() {
         // Output of `python3 crates/observer/tests/reference/calibration_kf.py`
         // (200 updates, 0 innovations clipped, 0 past a bound).
         const THETA: [f64; 5] = [
-            0.019519911474799062,
-            -0.10418805120347105,
-            0.03852440305123975,
-            -0.015723080282802997,
-            0.2539463081795443,
+            0.01729163966555647,
+            -0.10256582985941573,
+            0.03840252866268715,
+            -0.014273856029787117,
+            0.23802528576821183,
         ];
         const P: [[f64; 5]; 5] = [
             [
-                0.00990678051058176,
-                -0.0003578613162827196,
-                0.00014768506347898207,
-                -7.16606678830042e-05,
-                0.0007589332962149581,
+                0.009726096903400781,
+                -0.00034485185692760095,
+                9.773979856750651e-05,
+                -2.577930567486793e-05,
+                0.0010083879249960764,
             ],
             [
-                -0.0003578613162827196,
-                0.0312966760525266,
-                -0.0012314854846154607,
-                0.0006412135603277382,
-                -0.0055672247299697235,
+                -0.00034485185692760095,
+                0.028467606107213425,
+                -0.0010705410332172115,
+                0.0006566379317940027,
+                -0.004244252543365022,
             ],
             [
-                0.00014768506347898207,
-                -0.0012314854846154607,
-                0.008807934970527828,
-                -0.0007316149414738774,
-                -0.00015345328276343095,
+                9.773979856750651e-05,
+                -0.0010705410332172115,
+                0.008746369475284094,
+                -0.0008926490680073363,
+                -0.00027195746098913984,
             ],
             [
-                -7.16606678830042e-05,
-                0.0006412135603277382,
-                -0.0007316149414738774,
-                0.007158451869161307,
-                0.004355338925355979,
+                -2.577930567486793e-05,
+                0.0006566379317940027,
+                -0.0008926490680073363,
+                0.0074114388963268975,
+                0.004658565153916579,
             ],
             [
-                0.0007589332962149581,
-                -0.0055672247299697235,
-                -0.00015345328276343095,
-                0.004355338925355979,
-                0.042446527557475494,
+                0.0010083879249960764,
+                -0.004244252543365022,
+                -0.00027195746098913984,
+                0.004658565153916579,
+                0.04928233978018782,
             ],
         ];
         // 2 plays, 2 lags, the leakage: prior half-ranges 0.1, 0.3, 0.12, 0.12, 0.75;

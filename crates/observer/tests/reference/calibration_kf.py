@@ -5,8 +5,9 @@ An independent reference for the U-D (Bierman) form in crates/observer/src/calib
 (test `the_ud_update_equals_the_conventional_kalman_filter`): the same case, written from the
 equations of docs/self-calibration.md with the covariance as a full matrix:
 
-    P <- P + Q                      random walk, Q = diag(p0 * block_s / memory_s)
-    P_ij <- f_i f_j P_ij            f_i = sqrt(p0_i / P_ii) where P_ii > p0_i (cap at the prior)
+    P_ww <- P_ww + N q_w            random walk, q = p0 * block_s / memory_s, one parameter
+                                    per update in turn (w = k mod N)
+    P_wj, P_jw <- f P_wj, f P_jw    f = sqrt(p0_w / P_ww) if P_ww > p0_w (cap at the prior)
     s = 1 + x' P x,  e = clip(y - theta' x, +/-3 sqrt(s))
     theta <- theta + P x e / s      (no parameter reaches a bound in this case: the
                                     projection into the bounds is tested apart)
@@ -47,9 +48,11 @@ def main():
     for k in range(UPDATES):
         x = regressors(k)
         y = measurement(x, k)
-        for i in range(N):
-            p[i][i] += Q[i]
-        f = [math.sqrt(P0[i] / p[i][i]) if p[i][i] > P0[i] else 1.0 for i in range(N)]
+        w = k % N
+        p[w][w] += N * Q[w]
+        f = [1.0] * N
+        if p[w][w] > P0[w]:
+            f[w] = math.sqrt(P0[w] / p[w][w])
         p = [[p[i][j] * f[i] * f[j] for j in range(N)] for i in range(N)]
         px = [sum(p[i][j] * x[j] for j in range(N)) for i in range(N)]
         s = 1.0 + sum(x[i] * px[i] for i in range(N))
