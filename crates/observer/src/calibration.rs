@@ -2,8 +2,8 @@
 //!
 //! In free motion F = 0, so the force channel's residual `r = q - Gamma(U) - Q_cr(U) - L`
 //! (= `beta F_s`) is the free-charge model's error, measured every tick with no sensor. It
-//! is regressed, by recursive least squares with exponential forgetting, on corrections
-//! the model's own structure offers:
+//! is regressed, by a Kalman filter on the parameters (recursive least squares with a
+//! random-walk forgetting), on corrections the model's own structure offers:
 //!
 //! - each Prandtl-Ishlinskii play, relative: `theta_i w_i p_i(U)` (the hysteresis weights);
 //! - first-order lags of U at fixed time constants, `theta_j alpha d_p lag_j(U)` (creep and
@@ -18,8 +18,13 @@
 //! - Learning only while the caller says the tip is free (no contact detected or
 //!   declared, the contact weight 0, no bridging): the regressors are averaged over blocks
 //!   of `block_ticks`, and a block with one gated tick is dropped. One RLS update per block.
-//! - Every parameter is projected into its bounds after each update, so the corrected model
-//!   stays within a stated distance of the file's and the observer stays stable (the
+//! - The covariance is carried as U-D factors (`P = U D U'`, Bierman's measurement update,
+//!   Agee-Turner rank-one updates for the random walk): symmetric positive definite by
+//!   construction, whatever the conditioning of the regressors.
+//! - Every parameter is projected into its bounds after each update (along the filter's
+//!   correlations, at most [`PROJECTIONS_PER_UPDATE`] times, then clamped), so the
+//!   corrected model stays within a stated distance of the file's and the observer stays
+//!   stable (the
 //!   corrections are static maps and stable lags of U: they add to the charge model, they
 //!   do not enter a feedback path).
 //! - Covariance windup is bounded: the forgetting is a random walk of the parameters
