@@ -24,9 +24,8 @@
 //! - Every parameter is projected into its bounds after each update (along the filter's
 //!   correlations, at most [`PROJECTIONS_PER_UPDATE`] times, then clamped), so the
 //!   corrected model stays within a stated distance of the file's and the observer stays
-//!   stable (the
-//!   corrections are static maps and stable lags of U: they add to the charge model, they
-//!   do not enter a feedback path).
+//!   stable (the corrections are static maps and stable lags of U: they add to the charge
+//!   model, they do not enter a feedback path).
 //! - Covariance windup is bounded: the forgetting is a random walk of the parameters
 //!   (a Kalman filter), and each variance is kept at or below its prior, so a direction
 //!   left unexcited for long cannot make the gain burst when it is excited again; the
