@@ -198,14 +198,14 @@ fn settle_ms(trace: &[(f64, f64)], level: f64, t0: f64) -> f64 {
     }
 }
 
-/// The largest difference of two fingers' mean held forces, % of the grasp force (NaN with
+/// The largest difference of two fingers' mean held forces, % of the grasp force (None with
 /// fewer than two fingers held).
-pub fn force_difference_pct(g: &[FingerGrasp]) -> f64 {
+pub fn force_difference_pct(g: &[FingerGrasp]) -> Option<f64> {
     let held: Vec<&FingerGrasp> = g.iter().filter(|f| f.held_force_n.is_finite()).collect();
     if held.len() < 2 {
-        return f64::NAN;
+        return None;
     }
     let lo = held.iter().map(|f| f.held_force_n).fold(f64::MAX, f64::min);
     let hi = held.iter().map(|f| f.held_force_n).fold(f64::MIN, f64::max);
-    (hi - lo) / held[0].force_n * 100.0
+    Some((hi - lo) / held[0].force_n * 100.0)
 }

@@ -212,9 +212,9 @@ pub struct Summary {
     pub warnings: Vec<String>,
     /// What the first grasp did, per finger (empty: no grasp in the recording).
     pub grasp: Vec<crate::grasp::FingerGrasp>,
-    /// The largest difference of the fingers' held forces, % of the grasp force (NaN:
+    /// The largest difference of the fingers' held forces, % of the grasp force (None:
     /// fewer than two fingers held).
-    pub grasp_force_difference_pct: f64,
+    pub grasp_force_difference_pct: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy)]

@@ -69,7 +69,7 @@ pub fn summary_text(s: &Summary) -> String {
 /// The grasp table of a summary (empty without a grasp): per finger the force, the touch,
 /// the overshoot, the settling, the held force and its error, the outcome; then the
 /// difference of the fingers' forces.
-pub fn grasp_text(grasp: &[crate::grasp::FingerGrasp], difference_pct: f64) -> String {
+pub fn grasp_text(grasp: &[crate::grasp::FingerGrasp], difference_pct: Option<f64>) -> String {
     let mut out = String::new();
     let s_grasp = grasp;
     if !s_grasp.is_empty() {
@@ -99,10 +99,9 @@ pub fn grasp_text(grasp: &[crate::grasp::FingerGrasp], difference_pct: f64) -> S
                 g.held_for_s
             ));
         }
-        if difference_pct.is_finite() {
+        if let Some(d) = difference_pct {
             out.push_str(&format!(
-                "       the fingers' held forces differ by {:.2} % of the force\n",
-                difference_pct
+                "       the fingers' held forces differ by {d:.2} % of the force\n"
             ));
         }
     }

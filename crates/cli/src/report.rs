@@ -142,7 +142,7 @@ pub fn summary_table(summary: &Value) -> String {
     if let Some(g) = summary.get("grasp").and_then(|g| {
         serde_json::from_value::<Vec<selfsense_analysis::grasp::FingerGrasp>>(g.clone()).ok()
     }) {
-        let diff = num(summary, "grasp_force_difference_pct").unwrap_or(f64::NAN);
+        let diff = num(summary, "grasp_force_difference_pct");
         out.push_str(&selfsense_analysis::grasp_text(&g, diff));
     }
     let channels = summary
