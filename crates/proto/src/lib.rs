@@ -12,6 +12,7 @@
 //! - [`request`]: commands and their decoder, whose errors name the field, the value and what
 //!   is allowed.
 //! - [`response`], [`status`]: results, errors and the status payload.
+//! - [`scope`]: the live scope's stream (every tick's extrema in buckets, after `scope`).
 //! - [`reader`]: a line reader with a length limit ([`MAX_LINE_BYTES`]) for untrusted peers.
 //! - [`table`]: reference tables (the file format the CLI reads, the inline table it sends).
 //! - [`strict`]: the JSON parser of every message: an object that repeats a key is refused.
@@ -33,6 +34,7 @@ pub mod error;
 pub mod reader;
 pub mod request;
 pub mod response;
+pub mod scope;
 pub mod status;
 pub mod strict;
 pub mod table;

@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
 use crate::error::{DecodeError, ErrorCode};
+use crate::scope::{MAX_BUCKET_TICKS, MIN_BUCKET_TICKS};
 use crate::table::{WaveformTable, MAX_INLINE_TABLE_POINTS};
 use crate::units::{self, clip, Dimension, Quantity, UnitError};
 use crate::PROTOCOL_VERSION;
@@ -176,6 +177,30 @@ pub static SPECS: &[CommandSpec] = &[
                 Err(f.bad_value(format!(
                     "rate_hz {rate} is out of range: use {MIN_WATCH_HZ} to {MAX_WATCH_HZ} Hz, or \
                      0 to stop watching"
+                )))
+            }
+        },
+    },
+    CommandSpec {
+        name: "scope",
+        fields: &["bucket_ticks"],
+        extension: false,
+        help: "stream every tick's extrema in buckets (the live scope): `bucket_ticks` 10 to \
+               20000, or 0 to stop",
+        decode: |f| {
+            let v = f.req("bucket_ticks")?;
+            let n = v
+                .as_u64()
+                .ok_or_else(|| f.bad_type("bucket_ticks", "a non-negative integer", v))?;
+            let range = u64::from(MIN_BUCKET_TICKS)..=u64::from(MAX_BUCKET_TICKS);
+            if n == 0 || range.contains(&n) {
+                Ok(Command::Scope {
+                    bucket_ticks: n as u32,
+                })
+            } else {
+                Err(f.bad_value(format!(
+                    "bucket_ticks {n} is out of range: use {MIN_BUCKET_TICKS} to \
+                     {MAX_BUCKET_TICKS} ticks, or 0 to stop the scope"
                 )))
             }
         },
@@ -740,6 +765,12 @@ pub enum Command {
         /// Frame rate, Hz: 0, or [`MIN_WATCH_HZ`] to [`MAX_WATCH_HZ`].
         rate_hz: f64,
     },
+    /// Stream every tick's extrema in buckets of `bucket_ticks` ticks (0 stops): the live
+    /// scope (`crate::scope`).
+    Scope {
+        /// Ticks per bucket: 0, or [`MIN_BUCKET_TICKS`] to [`MAX_BUCKET_TICKS`].
+        bucket_ticks: u32,
+    },
     /// Ramp the outputs down and stop the daemon.
     Shutdown,
     /// Extension: put an object at the simulated tip, or remove it.
@@ -805,6 +836,7 @@ impl Command {
             Command::ResetChargeAmp { .. } => "reset-charge-amp",
             Command::Limits { .. } => "limits",
             Command::Watch { .. } => "watch",
+            Command::Scope { .. } => "scope",
             Command::Shutdown => "shutdown",
             Command::SimContact { .. } => "sim-contact",
             Command::SimFault { .. } => "sim-fault",
@@ -1018,6 +1050,9 @@ impl Request {
             Command::ResetChargeAmp { channel: c } => channel(&mut m, c),
             Command::Watch { rate_hz } => {
                 m.insert("rate_hz".into(), Value::from(*rate_hz));
+            }
+            Command::Scope { bucket_ticks } => {
+                m.insert("bucket_ticks".into(), Value::from(*bucket_ticks));
             }
         }
         Value::Object(m)

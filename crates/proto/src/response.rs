@@ -7,11 +7,13 @@
 //! ```
 //!
 //! A response carries `result` or `error` and the request's `id` (if it had one); a frame,
-//! streamed after `watch`, carries `frame` and no id.
+//! streamed after `watch`, carries `frame` and no id; a batch of buckets, streamed after
+//! `scope`, carries `scope` ([`crate::scope::ScopeBatch`]) and no id.
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{DecodeError, ErrorBody, ErrorCode};
+use crate::scope::ScopeBatch;
 use crate::status::{
     CalibrationReport, LatencyHistograms, Limits, RecordingInfo, StatusReport, WatchFrame,
 };
@@ -33,6 +35,15 @@ pub enum Payload {
     Watching {
         /// Frame rate, Hz.
         rate_hz: f64,
+    },
+    /// Answer to `scope`: batches of buckets follow (`bucket_ticks` 0: stopped).
+    Scoping {
+        /// Ticks per bucket.
+        bucket_ticks: u32,
+        /// The loop's rate, Hz (a bucket lasts `bucket_ticks / sample_rate_hz`).
+        sample_rate_hz: f64,
+        /// Channels in every batch.
+        channels: u8,
     },
     /// Answer to `latency-histograms`.
     LatencyHistograms(LatencyHistograms),
@@ -62,6 +73,8 @@ pub enum ServerMessage {
     },
     /// A watch frame.
     Frame(WatchFrame),
+    /// A batch of scope buckets (after `scope`).
+    Scope(Box<ScopeBatch>),
 }
 
 impl ServerMessage {
@@ -135,6 +148,8 @@ struct Wire {
     error: Option<ErrorBody>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     frame: Option<WatchFrame>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    scope: Option<Box<ScopeBatch>>,
 }
 
 impl From<ServerMessage> for Wire {
@@ -145,6 +160,7 @@ impl From<ServerMessage> for Wire {
             result: None,
             error: None,
             frame: None,
+            scope: None,
         };
         match m {
             ServerMessage::Response { id, outcome } => {
@@ -155,6 +171,7 @@ impl From<ServerMessage> for Wire {
                 }
             }
             ServerMessage::Frame(f) => w.frame = Some(f),
+            ServerMessage::Scope(b) => w.scope = Some(b),
         }
         w
     }
@@ -170,18 +187,21 @@ impl TryFrom<Wire> for ServerMessage {
                 w.v
             ));
         }
-        match (w.result, w.error, w.frame) {
-            (Some(p), None, None) => Ok(ServerMessage::Response {
+        match (w.result, w.error, w.frame, w.scope) {
+            (Some(p), None, None, None) => Ok(ServerMessage::Response {
                 id: w.id,
                 outcome: Ok(p),
             }),
-            (None, Some(e), None) => Ok(ServerMessage::Response {
+            (None, Some(e), None, None) => Ok(ServerMessage::Response {
                 id: w.id,
                 outcome: Err(e),
             }),
-            (None, None, Some(f)) if w.id.is_none() => Ok(ServerMessage::Frame(f)),
+            (None, None, Some(f), None) if w.id.is_none() => Ok(ServerMessage::Frame(f)),
+            (None, None, None, Some(b)) if w.id.is_none() => Ok(ServerMessage::Scope(b)),
             _ => Err(
-                "a message carries exactly one of result, error, frame (a frame has no id)".into(),
+                "a message carries exactly one of result, error, frame, scope (a frame or a \
+                 scope batch has no id)"
+                    .into(),
             ),
         }
     }
