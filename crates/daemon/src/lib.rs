@@ -31,6 +31,7 @@ pub mod calstate;
 pub mod config;
 pub mod logger;
 pub mod notify;
+pub mod scope;
 pub mod server;
 pub mod task;
 

@@ -1,6 +1,6 @@
 //! The logger thread (normal priority): drains the telemetry ring, keeps the latest frame of
-//! each channel for `status`, writes the recording, feeds `watch` subscribers, and frees the
-//! waveforms the loop handed back.
+//! each channel for `status`, writes the recording, feeds `watch` subscribers and the live
+//! scope's buckets (`crate::scope`), and frees the waveforms the loop handed back.
 //!
 //! It never blocks the loop: the loop only ever pushes into the ring. A slow disk makes the
 //! ring fill, and the loop counts the frames it could not push (`Frame::dropped`, the
@@ -143,6 +143,8 @@ pub enum LoggerMsg {
         /// The subscriber's queue (frames are dropped when it is full).
         tx: SyncSender<WatchFrame>,
     },
+    /// Add a `scope` subscriber (buckets of every tick's extrema: `crate::scope`).
+    Scope(Box<crate::scope::ScopeSubscriber>),
     /// Sleep this long after every batch of frames popped from the ring (a stalled logger,
     /// for tests; zero ends it). The stall ends with [`LoggerMsg::Finish`].
     DebugStall {
@@ -267,6 +269,7 @@ impl Logger {
     pub fn run(mut self) {
         let mut recording: Option<Recording> = None;
         let mut subs: Vec<Subscriber> = Vec::new();
+        let mut scopes: Vec<Box<crate::scope::ScopeSubscriber>> = Vec::new();
         let mut tick_frames: Vec<Frame> = Vec::with_capacity(self.channels);
         let mut finishing = false;
         let mut stall = Duration::ZERO;
@@ -279,6 +282,7 @@ impl Logger {
                             .stall_ms
                             .store(stall.as_millis() as u64, Ordering::Release);
                     }
+                    Ok(LoggerMsg::Scope(s)) => scopes.push(s),
                     Ok(m) => self.message(m, &mut recording, &mut subs, &mut finishing),
                     Err(mpsc::TryRecvError::Empty) => break,
                     Err(mpsc::TryRecvError::Disconnected) => {
@@ -294,6 +298,9 @@ impl Logger {
                 self.shared.set_latest(&f);
                 if let Some(r) = recording.as_mut() {
                     r.write_frame(&f, &self.shared);
+                }
+                if !scopes.is_empty() {
+                    scopes.retain_mut(|s| s.feed(&f));
                 }
                 if !subs.is_empty() {
                     tick_frames.push(f);
@@ -510,7 +517,7 @@ impl Logger {
             }),
             LoggerMsg::Finish => *finishing = true,
             // Taken in `run`.
-            LoggerMsg::DebugStall { .. } => {}
+            LoggerMsg::DebugStall { .. } | LoggerMsg::Scope(_) => {}
         }
     }
 }

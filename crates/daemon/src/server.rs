@@ -20,7 +20,7 @@ use std::io::{ErrorKind as IoKind, Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::mpsc::{self, Receiver};
+use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -522,6 +522,33 @@ impl ServerCtx {
         }
     }
 
+    /// `scope`: subscribes this client to buckets of every tick's extrema (`crate::scope`),
+    /// replacing a `watch` or an earlier `scope`; 0 ends it.
+    fn scope(
+        &self,
+        bucket_ticks: u32,
+        sub: &mut Option<crate::scope::Subscription>,
+    ) -> Result<Payload, ErrorBody> {
+        let channels = self.limits.len();
+        *sub = None;
+        if bucket_ticks > 0 {
+            let (tx, rx) = mpsc::sync_channel(crate::scope::ScopeSubscriber::QUEUE);
+            let s = crate::scope::ScopeSubscriber::new(
+                channels,
+                bucket_ticks,
+                1.0 / self.sample_rate_hz,
+                tx,
+            );
+            self.logger_send(LoggerMsg::Scope(Box::new(s)))?;
+            *sub = Some(crate::scope::Subscription::Scope(rx));
+        }
+        Ok(Payload::Scoping {
+            bucket_ticks,
+            sample_rate_hz: self.sample_rate_hz,
+            channels: channels as u8,
+        })
+    }
+
     fn record_stop(&self) -> Result<Payload, ErrorBody> {
         let (tx, rx) = mpsc::channel();
         self.logger_send(LoggerMsg::Stop { reply: tx })?;
@@ -548,7 +575,7 @@ impl ServerCtx {
     fn execute(
         &self,
         req: &Request,
-        watch: &mut Option<Receiver<selfsense_proto::status::WatchFrame>>,
+        watch: &mut Option<crate::scope::Subscription>,
     ) -> Result<Payload, ErrorBody> {
         if self.stopping.load(Ordering::Acquire)
             && !matches!(req.command, Command::Status | Command::Limits { .. })
@@ -615,9 +642,10 @@ impl ServerCtx {
                     every_ticks: every,
                     tx,
                 })?;
-                *watch = Some(rx);
+                *watch = Some(crate::scope::Subscription::Watch(rx));
                 Ok(Payload::Watching { rate_hz: *rate_hz })
             }
+            Command::Scope { bucket_ticks } => self.scope(*bucket_ticks, watch),
             Command::Shutdown => {
                 let tx = match self.events.lock() {
                     Ok(t) => t,
@@ -791,7 +819,7 @@ impl ServerCtx {
     fn answer(
         &self,
         line: &[u8],
-        watch: &mut Option<Receiver<selfsense_proto::status::WatchFrame>>,
+        watch: &mut Option<crate::scope::Subscription>,
     ) -> Option<String> {
         if line.iter().all(|b| b.is_ascii_whitespace()) {
             return None;
@@ -922,7 +950,7 @@ fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
     let mut pending: Vec<u8> = Vec::new();
     let mut buf = [0u8; 8192];
     let mut last_request = Instant::now();
-    let mut watch: Option<Receiver<selfsense_proto::status::WatchFrame>> = None;
+    let mut watch: Option<crate::scope::Subscription> = None;
     loop {
         if ctx.stopping.load(Ordering::Acquire) {
             return;
@@ -947,20 +975,11 @@ fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
         me.watching.store(watch.is_some(), Ordering::Release);
         let timeout = if watch.is_some() { 10 } else { 100 };
         let _ = stream.set_read_timeout(Some(Duration::from_millis(timeout)));
-        if let Some(rx) = &watch {
-            loop {
-                match rx.try_recv() {
-                    Ok(f) => {
-                        if !write_line(&mut stream, &ServerMessage::Frame(f).encode_line()) {
-                            return;
-                        }
-                    }
-                    Err(mpsc::TryRecvError::Empty) => break,
-                    Err(mpsc::TryRecvError::Disconnected) => {
-                        watch = None;
-                        break;
-                    }
-                }
+        if let Some(sub) = &watch {
+            match sub.drain(&mut stream) {
+                Ok(true) => {}
+                Ok(false) => watch = None,
+                Err(_) => return,
             }
         }
         match stream.read(&mut buf) {
