@@ -157,7 +157,10 @@ impl ScopeSubscriber {
                 }
                 self.bucket = Some(index);
             }
-            None => self.bucket = Some(index),
+            // The first bucket starts with the first frame of a bucket's first tick: a
+            // subscriber never sees a bucket it joined half-way.
+            None if f.tick % self.bucket_ticks == 0 && f.channel == 0 => self.bucket = Some(index),
+            None => return true,
         }
         self.frames_dropped += u64::from(f.dropped);
         if let Some(o) = self.open.get_mut(usize::from(f.channel)) {
@@ -327,7 +330,8 @@ mod tests {
     fn a_gap_starts_a_new_batch_and_dropped_frames_are_counted() {
         let (tx, rx) = mpsc::sync_channel(QUEUE_BATCHES);
         let mut s = ScopeSubscriber::new(1, 10, 50e-6, tx);
-        for tick in 0..35 {
+        // Joined half-way through a bucket: that bucket is skipped.
+        for tick in 5..35 {
             s.feed(&frame(tick, 0, 1.0));
         }
         let mut f = frame(100, 0, 2.0);
@@ -335,7 +339,7 @@ mod tests {
         s.feed(&f);
         let b: Vec<ScopeBatch> = rx.try_iter().collect();
         assert_eq!(b.len(), 1);
-        assert_eq!((b[0].first_tick, b[0].buckets), (0, 4));
+        assert_eq!((b[0].first_tick, b[0].buckets), (10, 3));
         assert_eq!(b[0].frames_dropped, 0);
         for tick in 101..600 {
             s.feed(&frame(tick, 0, 2.0));

@@ -154,6 +154,14 @@ fn every_command_decodes_from_its_documented_form() {
             r#"{"v":1,"cmd":"watch","rate_hz":0}"#,
             Command::Watch { rate_hz: 0.0 },
         ),
+        (
+            r#"{"v":1,"cmd":"scope","bucket_ticks":20}"#,
+            Command::Scope { bucket_ticks: 20 },
+        ),
+        (
+            r#"{"v":1,"cmd":"scope","bucket_ticks":0}"#,
+            Command::Scope { bucket_ticks: 0 },
+        ),
         (r#"{"v":1,"cmd":"shutdown"}"#, Command::Shutdown),
     ];
     for (line, want) in cases {
@@ -375,7 +383,7 @@ fn the_errors_a_user_meets_say_exactly_what_is_wrong() {
         (
             r#"{"v":1,"cmd":"stat"}"#,
             ErrorCode::UnknownCommand,
-            "unknown command 'stat': commands are status, version, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, shutdown",
+            "unknown command 'stat': commands are status, version, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, scope, shutdown",
         ),
         (
             r#"{"v":2,"cmd":"status"}"#,
@@ -548,6 +556,29 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
             }],
             dropped: 0,
         }),
+        ServerMessage::ok(
+            None,
+            Payload::Scoping {
+                bucket_ticks: 20,
+                sample_rate_hz: 20_000.0,
+                channels: 2,
+            },
+        ),
+        ServerMessage::Scope(Box::new({
+            let mut c = selfsense_proto::scope::ScopeChannel::new(0);
+            c.push_bucket(selfsense_telemetry::Mode::Fault, 0x90);
+            c.y_hat_m.push(1e-6, 2e-6);
+            c.y_ref_m.push(f64::NAN, f64::NAN);
+            selfsense_proto::scope::ScopeBatch {
+                first_tick: 400,
+                bucket_ticks: 20,
+                t0_s: 0.02,
+                buckets: 1,
+                channels: vec![c],
+                frames_dropped: 1,
+                batches_dropped: 2,
+            }
+        })),
     ];
     for m in msgs {
         let line = m.encode_line();
@@ -711,6 +742,8 @@ fn arb_command() -> impl Strategy<Value = Command> {
             .prop_map(|channel| Command::ResetChargeAmp { channel }),
         proptest::option::of(0u8..8).prop_map(|channel| Command::Limits { channel }),
         prop_oneof![Just(0.0), 1.0..=50.0f64].prop_map(|rate_hz| Command::Watch { rate_hz }),
+        prop_oneof![Just(0u32), 10u32..=20_000]
+            .prop_map(|bucket_ticks| Command::Scope { bucket_ticks }),
         Just(Command::Shutdown),
         (
             proptest::option::of(-1e-4..1e-4f64),
