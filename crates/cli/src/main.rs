@@ -16,6 +16,7 @@ mod paths;
 mod remote;
 mod replay;
 mod report;
+mod scope;
 mod simulate;
 mod synth;
 mod watch;

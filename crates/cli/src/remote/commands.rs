@@ -260,6 +260,11 @@ pub enum DaemonCmd {
         #[command(flatten)]
         conn: Conn,
     },
+    /// The live scope in a browser: serves a page on 127.0.0.1:8765 (--listen) showing every
+    /// tick's extrema of y_ref, y_hat, F_hat, U (and the simulated truth) per channel, with
+    /// modes, contact, faults and loop latency; trigger on a reference step, pause, CSV and
+    /// PNG export. Read-only unless --allow-control.
+    Scope(crate::scope::ScopeArgs),
     /// A live view of y_hat, F_hat and U.
     Watch {
         /// Frames per second, 1 to 50.
@@ -449,6 +454,7 @@ pub fn run(cmd: DaemonCmd) -> Result<()> {
             Payload::Limits(l) => print!("{}", limits_text(&l)),
             other => return Err(unexpected("limits", other)),
         },
+        DaemonCmd::Scope(a) => crate::scope::run(a)?,
         DaemonCmd::Watch {
             rate,
             count,

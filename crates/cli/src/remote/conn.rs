@@ -128,12 +128,29 @@ impl Client {
             .context("sending the request")?;
         loop {
             match self.next_message()? {
-                ServerMessage::Frame(_) => continue,
+                ServerMessage::Frame(_) | ServerMessage::Scope(_) => continue,
                 ServerMessage::Response { outcome, .. } => {
                     return outcome.map_err(|e| anyhow!("{}: {}", e.code.as_str(), e.message))
                 }
             }
         }
+    }
+
+    /// The next line as the daemon sent it, and its decoded message (the scope relays the
+    /// line itself).
+    pub fn next_raw(&mut self) -> Result<(Vec<u8>, ServerMessage)> {
+        let mut line = Vec::new();
+        let got = selfsense_proto::reader::read_line_limited(
+            &mut self.reader,
+            &mut line,
+            MAX_ANSWER_BYTES,
+        )
+        .context("reading the daemon's stream")?;
+        if !got {
+            bail!("the daemon closed the connection");
+        }
+        let msg = ServerMessage::decode(&line).map_err(|e| anyhow!("{e}"))?;
+        Ok((line, msg))
     }
 
     /// The next decoded message.
