@@ -56,6 +56,11 @@ if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   # simulated plant): 60 s at 20 kHz, recording, schedule, 100 flooding clients, the report.
   step "short soak: selfsensed on the simulated plant at 20 kHz for 60 s (scripts/soak.sh)"
   SOAK_SHORT=1 SOAK_BIN="${CARGO_TARGET_DIR:-target}/vm" bash scripts/soak.sh
+  # The live scope in headless chromium against the VM step's binaries (profile vm): page,
+  # moving traces, screenshot pixels, trigger, CSV, fault banner, and the daemon's CPU and
+  # latency with and without the scope (printed, not asserted). About 40 s.
+  step "live scope in headless chromium (scripts/scope-test.sh)"
+  SCOPE_BIN="${CARGO_TARGET_DIR:-target}/vm" bash scripts/scope-test.sh
   step "charge-amplifier drift: one simulated hour of observation at 40 V, drift within 20 nm"
   cargo build --profile vm --locked -q -p selfsense-faults --example drift
   "${CARGO_TARGET_DIR:-target}/vm/examples/drift" 1 40 20 | tail -2

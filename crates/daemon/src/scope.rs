@@ -159,7 +159,9 @@ impl ScopeSubscriber {
             }
             // The first bucket starts with the first frame of a bucket's first tick: a
             // subscriber never sees a bucket it joined half-way.
-            None if f.tick % self.bucket_ticks == 0 && f.channel == 0 => self.bucket = Some(index),
+            None if index * self.bucket_ticks == f.tick && f.channel == 0 => {
+                self.bucket = Some(index)
+            }
             None => return true,
         }
         self.frames_dropped += u64::from(f.dropped);
