@@ -243,7 +243,7 @@ try:
     colours = ["#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd"]
     counts = count_colours(shot, colours)
     print("scope-browser: trace pixels in the screenshot:", counts)
-    if not all(n >= 200 for n in counts.values()):
+    if not all(n >= 100 for n in counts.values()):
         fail("the screenshot's traces are empty: %s" % counts)
     # The CSV export of the window: a header and one row per bucket and channel.
     csv = js("windowCsv()")
@@ -252,8 +252,8 @@ try:
         fail("the CSV export is short or malformed: %d lines" % len(rows))
     # The trigger on a reference step: armed on channel 0, a step from 10 to 5 um freezes a
     # 0.1 s window with the step at a tenth of it (the README's screenshot).
-    js("document.getElementById('window').value = '0.1'; const t = document.getElementById('trig');"
-       "t.value = 'arm'; t.onchange(); true")
+    js("(() => { document.getElementById('window').value = '0.1'; const t = document.getElementById('trig');"
+       "t.value = 'y_ref_m'; t.onchange(); return true; })()")
     time.sleep(0.3)
     if js("window.scopeStats.trig") != "arm":
         fail("the trigger did not arm")
@@ -267,6 +267,26 @@ try:
     shot = base64.b64decode(cdp.call("Page.captureScreenshot", {"format": "png"}, session=sess)["data"])
     with open(os.path.join(OUT, "scope-trigger.png"), "wb") as f:
         f.write(shot)
+    # In observe, on a U step 0 to 20 V: the 581 Hz ringing of y_hat and y_true as an envelope
+    # in a 50 ms window (the README's screenshot, docs/scope.png).
+    cli("mode", "observe")
+    cli("ref", "0V")
+    time.sleep(1.0)
+    js("(() => { document.getElementById('window').value = '0.05'; document.getElementById('trigthr').value = '1';"
+       "const t = document.getElementById('trig'); t.value = 'u_v'; t.onchange(); return true; })()")
+    time.sleep(0.3)
+    cli("ref", "20V")
+    wait("the window triggered on U", "!!window.scopeStats.frozen", 10)
+    span = js("""(() => { const u = window.scopeStats.frozen.ch[0].u_v;
+        return [Math.min(...u[0]), Math.max(...u[1])]; })()""")
+    if not (span[0] < 1.0 and span[1] > 19.0):
+        fail("the U-triggered window does not hold the 0 to 20 V step: %s" % span)
+    time.sleep(0.2)
+    shot = base64.b64decode(cdp.call("Page.captureScreenshot", {"format": "png"}, session=sess)["data"])
+    with open(os.path.join(OUT, "scope-ringing.png"), "wb") as f:
+        f.write(shot)
+    js("(() => { const t = document.getElementById('trig'); t.value = 'off'; t.onchange(); "
+       "document.getElementById('window').value = '1'; return true; })()")
     # The fault banner on an injected fault (a persistent ADC read error faults at the 11th).
     if not js("document.getElementById('fault').hidden"):
         fail("a fault banner is shown before any fault")

@@ -75,4 +75,32 @@ code=$(curl -s -o /dev/null -w '%{http_code}' -H 'Host: example.com' "$url")
 
 MEASURE=$secs DAEMON_PID=$dpid python3 scripts/scope-browser.py "$url" "$OUT" "$bin/selfsense" "$sock"
 kill -0 "$spid" || { echo "scope-test: selfsense scope died"; cat "$OUT/scope.log"; exit 1; }
+kill "$spid"; wait "$spid" 2>/dev/null || true
+
+# With --allow-control: a control needs the run's token (from the page's stream) and goes to
+# the daemon through the CLI's checks.
+"$bin/selfsense" scope --socket "$sock" --listen 127.0.0.1:0 --allow-control >"$OUT/scope-control.log" 2>&1 &
+spid=$!
+url=
+for _ in $(seq 100); do
+	url=$(sed -n 's/^selfsense scope: \(http[^ ]*\).*/\1/p' "$OUT/scope-control.log")
+	[ -n "$url" ] && break
+	sleep 0.05
+done
+token=$(curl -s -N -m 1 "${url}events" | sed -n 's/.*"token":"\([0-9a-f]*\)".*/\1/p' | head -1 || true)
+[ ${#token} = 32 ] || { echo "scope-test: no control token in the stream"; exit 1; }
+post() { curl -s -o "$OUT/control.json" -w '%{http_code}' -X POST -H 'Content-Type: application/json' "$@" "${url}control"; }
+code=$(post -d '{"action":"mode","value":"observe"}')
+[ "$code" = 403 ] || { echo "scope-test: a control without the token got $code"; exit 1; }
+code=$(post -H "X-Selfsense-Token: $token" -H 'Origin: http://evil.example' -d '{"action":"mode","value":"observe"}')
+[ "$code" = 403 ] || { echo "scope-test: a control from another origin got $code"; exit 1; }
+code=$(post -H "X-Selfsense-Token: $token" -d '{"action":"ref","value":"5"}')
+[ "$code" = 400 ] && grep -q "no unit" "$OUT/control.json" || { echo "scope-test: a bad ref got $code: $(cat "$OUT/control.json")"; exit 1; }
+code=$(post -H "X-Selfsense-Token: $token" -d '{"action":"shutdown"}')
+[ "$code" = 400 ] || { echo "scope-test: shutdown from the page got $code"; exit 1; }
+code=$(post -H "X-Selfsense-Token: $token" -d '{"action":"mode","value":"observe"}')
+[ "$code" = 200 ] || { echo "scope-test: a control with the token got $code: $(cat "$OUT/control.json")"; exit 1; }
+code=$(post -H "X-Selfsense-Token: $token" -d '{"action":"ref","value":"12V"}')
+[ "$code" = 200 ] || { echo "scope-test: ref 12V got $code: $(cat "$OUT/control.json")"; exit 1; }
+"$bin/selfsense" status --socket "$sock" | grep -q "^0 *observe" || { echo "scope-test: the mode did not reach the daemon"; exit 1; }
 echo "scope-test: ok (screenshots and numbers in $OUT)"
