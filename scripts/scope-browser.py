@@ -204,7 +204,8 @@ try:
         u0, b0, t0 = js("window.scopeStats.updates"), js("window.scopeStats.buckets"), time.time()
         subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "scope-measure.py"),
                         os.environ["DAEMON_PID"], CLI, SOCKET, os.environ["MEASURE"],
-                        "with one scope open", os.path.join(OUT, "with-scope.json")], check=True)
+                        "with one scope open", os.path.join(OUT, "with-scope.json"),
+                        os.environ.get("SCOPE_PID", "")], check=True)
         u1, b1, t1 = js("window.scopeStats.updates"), js("window.scopeStats.buckets"), time.time()
         measured = {"page_updates_per_s_mean": round((u1 - u0) / (t1 - t0), 1),
                     "buckets_per_s": round((b1 - b0) / (t1 - t0), 1)}

@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
 """The cost of the live scope, measured on a running daemon (scripts/scope-test.sh):
 
-    scope-measure.py PID CLI SOCKET SECONDS LABEL OUT.json
+    scope-measure.py PID CLI SOCKET SECONDS LABEL OUT.json [RELAY_PID]
 
 Over SECONDS: the daemon's CPU (utime + stime of /proc/PID/stat and of each thread in
 /proc/PID/task, the RT thread apart from the rest), the loop's wake-up latency and compute
 time of the ticks in that interval (two `selfsense stats --histograms` answers differenced),
 the overruns and the telemetry frames dropped (`status`). Prints one line and writes
-OUT.json. Numbers only: nothing here is a pass or fail.
+OUT.json; with RELAY_PID also the CPU of that process (`selfsense scope`). Numbers only:
+nothing here is a pass or fail.
 """
 import json
 import os
@@ -16,7 +17,15 @@ import sys
 import time
 
 PID, CLI, SOCKET, SECONDS, LABEL, OUT = sys.argv[1:7]
+RELAY = sys.argv[7] if len(sys.argv) > 7 else None
 TCK = os.sysconf("SC_CLK_TCK")
+
+
+def proc_ticks(pid):
+    with open("/proc/%s/stat" % pid) as f:
+        s = f.read()
+    fields = s[s.rindex(")") + 2:].split()
+    return int(fields[11]) + int(fields[12])
 
 
 def cpu():
@@ -71,8 +80,10 @@ def status():
 
 
 s0, h0, (c0, t0), w0 = status(), hist(), cpu(), time.monotonic()
+r0 = proc_ticks(RELAY) if RELAY else 0
 time.sleep(float(SECONDS))
 s1, h1, (c1, t1), w1 = status(), hist(), cpu(), time.monotonic()
+r1 = proc_ticks(RELAY) if RELAY else 0
 wall = w1 - w0
 threads = {k: 100.0 * (c1.get(k, 0) - c0.get(k, 0)) / TCK / wall for k in c1}
 rt = sum(v for k, v in threads.items() if k == "selfsense-rt")
@@ -88,6 +99,8 @@ res = {
     "overruns": h1["overruns"] - h0["overruns"],
     "telemetry_dropped": s1["telemetry_dropped"] - s0["telemetry_dropped"],
 }
+if RELAY:
+    res["relay_cpu_percent_of_a_core"] = round(100.0 * (r1 - r0) / TCK / wall, 2)
 with open(OUT, "w") as f:
     json.dump(res, f, indent=1)
 w = res["wake_lateness"]
@@ -97,4 +110,5 @@ print("%s: daemon CPU %.2f %% of a core (RT thread %.2f %%, other threads %.2f %
           LABEL, res["cpu_percent_of_a_core"], res["cpu_percent_rt_thread"],
           res["cpu_percent_non_rt_threads"], w.get("p50_ns", 0) / 1e3, w.get("p99_ns", 0) / 1e3,
           w.get("p999_ns", 0) / 1e3, w["max_ns"] / 1e3, res["compute"].get("p50_ns", 0) / 1e3,
-          res["compute"].get("p99_ns", 0) / 1e3, res["overruns"], res["telemetry_dropped"], wall))
+          res["compute"].get("p99_ns", 0) / 1e3, res["overruns"], res["telemetry_dropped"], wall)
+      + ("; selfsense scope %.2f %% of a core" % res["relay_cpu_percent_of_a_core"] if RELAY else ""))

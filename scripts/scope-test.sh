@@ -73,7 +73,7 @@ code=$(curl -s -o "$OUT/control.json" -w '%{http_code}' -X POST -H 'Content-Type
 code=$(curl -s -o /dev/null -w '%{http_code}' -H 'Host: example.com' "$url")
 [ "$code" = 421 ] || { echo "scope-test: a foreign Host header got $code"; exit 1; }
 
-MEASURE=$secs DAEMON_PID=$dpid python3 scripts/scope-browser.py "$url" "$OUT" "$bin/selfsense" "$sock"
+MEASURE=$secs DAEMON_PID=$dpid SCOPE_PID=$spid python3 scripts/scope-browser.py "$url" "$OUT" "$bin/selfsense" "$sock"
 kill -0 "$spid" || { echo "scope-test: selfsense scope died"; cat "$OUT/scope.log"; exit 1; }
 kill "$spid"; wait "$spid" 2>/dev/null || true
 

@@ -262,7 +262,7 @@ pub enum DaemonCmd {
     },
     /// The live scope in a browser: serves a page on 127.0.0.1:8765 (--listen) showing every
     /// tick's extrema of y_ref, y_hat, F_hat, U (and the simulated truth) per channel, with
-    /// modes, contact, faults and loop latency; trigger on a reference step, pause, CSV and
+    /// modes, contact, faults and loop latency; trigger on a y_ref or U step, pause, CSV and
     /// PNG export. Read-only unless --allow-control.
     Scope(crate::scope::ScopeArgs),
     /// A live view of y_hat, F_hat and U.
