@@ -251,6 +251,18 @@ try:
     rows = csv.strip().split("\n")
     if not rows[1].startswith("t_s,tick,channel,mode,events,y_true_m_min") or len(rows) < 500:
         fail("the CSV export is short or malformed: %d lines" % len(rows))
+    # Pause freezes the window while the buckets keep arriving; run resumes.
+    js("document.getElementById('pause').click(), true")
+    end0, n0 = js("[window.scopeStats.frozen.end, window.scopeStats.buckets]")
+    wait("buckets while paused", "window.scopeStats.buckets > %d + 100" % n0)
+    if js("window.scopeStats.frozen && window.scopeStats.frozen.end") != end0:
+        fail("the paused window moved")
+    js("document.getElementById('pause').click(), true")
+    if js("window.scopeStats.frozen") is not None:
+        fail("run did not resume")
+    # The PNG export is the canvas as a PNG.
+    if not js("document.getElementById('plot').toDataURL('image/png').startsWith('data:image/png;base64,')"):
+        fail("the canvas does not export as PNG")
     # The trigger on a reference step: armed on channel 0, a step from 10 to 5 um freezes a
     # 0.1 s window with the step at a tenth of it (the README's screenshot).
     js("(() => { document.getElementById('window').value = '0.1'; const t = document.getElementById('trig');"

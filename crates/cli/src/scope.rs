@@ -48,7 +48,7 @@ const STATUS_EVERY: Duration = Duration::from_millis(250);
 /// `selfsense scope`.
 #[derive(Debug, Clone, Args)]
 pub struct ScopeArgs {
-    /// Where to serve the page: a loopback address and port (127.0.0.1:8765, [::1]:8765);
+    /// Where to serve the page: a loopback address and port (`127.0.0.1:8765`, `[::1]:8765`);
     /// other addresses are refused.
     #[arg(long, default_value = "127.0.0.1:8765")]
     pub listen: SocketAddr,
