@@ -3,6 +3,7 @@ the status with generous timeouts; nothing asserts timing beyond loose sanity.""
 
 from __future__ import annotations
 
+import math
 import statistics
 import time
 
@@ -124,6 +125,28 @@ def test_watch_delivers_frames_at_the_rate(client: selfsense.Client) -> None:
     f = got[-1]
     assert [c.channel for c in f.channels] == [0] and f.channels[0].contact == "free"
     assert len(list(client.watch(50, count=7))) == 7
+
+
+def test_scope_streams_every_ticks_extrema_in_consecutive_buckets(
+    client: selfsense.Client,
+) -> None:
+    client.ref("10V")  # observe: a voltage step, the 581 Hz ringing
+    with client.scope(20, count=10) as batches:
+        got = list(batches)
+    assert len(got) == 10
+    for a, b in zip(got, got[1:]):
+        # Consecutive batches follow each other unless a batch was dropped (counted).
+        if b.batches_dropped == 0:
+            assert b.first_tick == a.first_tick + a.buckets * a.bucket_ticks
+    for b in got:
+        assert b.bucket_ticks == 20 and b.first_tick % 20 == 0 and b.frames_dropped == 0
+        (ch,) = b.channels
+        assert len(ch.mode) == len(ch.events) == len(ch.y_hat_m.min) == b.buckets
+        assert all(lo <= hi for lo, hi in zip(ch.y_hat_m.min, ch.y_hat_m.max))
+        assert all(math.isnan(v) for v in ch.y_ref_m.min)  # no reference in observe
+    with pytest.raises(selfsense.DaemonError) as e:
+        client.scope(5)
+    assert e.value.code == "bad-value" and "10 to 20000" in e.value.message
 
 
 def test_recording_then_load(client: selfsense.Client, daemon: selfsense.SimDaemon) -> None:

@@ -22,7 +22,7 @@ Example::
     selfsense.load_recording(rec.path).data[["t_s", "y_ref_m", "y_hat_m"]]
 """
 
-from .client import DEFAULT_SOCKET, Client, DaemonError, Ramp, Sine, Step, Table, Watch
+from .client import DEFAULT_SOCKET, Client, DaemonError, Ramp, Scope, Sine, Step, Table, Watch
 from .payloads import (
     CalibrationParameter,
     CalibrationState,
@@ -36,7 +36,10 @@ from .payloads import (
     LoopTiming,
     ProtocolError,
     RealtimeGrant,
+    MinMax,
     RecordingInfo,
+    ScopeBatch,
+    ScopeChannel,
     Status,
     WatchChannel,
 )
@@ -80,12 +83,16 @@ __all__ = [
     "Limits",
     "LoopState",
     "LoopTiming",
+    "MinMax",
     "ProtocolError",
     "Quantity",
     "Ramp",
     "RealtimeGrant",
     "Recording",
     "RecordingInfo",
+    "Scope",
+    "ScopeBatch",
+    "ScopeChannel",
     "SimDaemon",
     "Sine",
     "Table",

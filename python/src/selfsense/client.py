@@ -37,6 +37,7 @@ from .payloads import (
     Limits,
     ProtocolError,
     RecordingInfo,
+    ScopeBatch,
     Status,
     build,
 )
@@ -70,6 +71,7 @@ __all__ = [
     "Ramp",
     "Sine",
     "Watch",
+    "Scope",
 ]
 
 DEFAULT_SOCKET = "/run/selfsense/selfsensed.sock"
@@ -395,6 +397,13 @@ class Client(Closing):
         """
         return Watch(self.socket, self.timeout, rate_hz, count, duration)
 
+    def scope(self, bucket_ticks: int = 20, *, count: int | None = None) -> Scope:
+        """Stream every tick's extrema in buckets of ``bucket_ticks`` ticks (10 to 20000) on a
+        connection of its own: a :class:`Scope`, an iterator of :class:`ScopeBatch` (about
+        one per 20 ms of loop time) and a context manager; it ends after ``count`` batches if
+        given, else when closed. The live scope's stream (``selfsense scope``)."""
+        return Scope(self.socket, self.timeout, bucket_ticks, count)
+
     def shutdown(self) -> None:
         """Stop the daemon: outputs ramped to 0 V, recording closed, socket removed."""
         self.request("shutdown")
@@ -529,6 +538,60 @@ class Watch(Closing, Iterator[Frame]):
         if self._count is not None:
             self._count -= 1
         return build(Frame, msg["frame"])
+
+    def close(self) -> None:
+        """End the stream (closing its connection stops the daemon's side)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def __del__(self) -> None:
+        self.close()
+
+
+class Scope(Closing, Iterator[ScopeBatch]):
+    """A stream of scope batches on its own connection (see :meth:`Client.scope`)."""
+
+    def __init__(
+        self, socket_path: str, timeout: float, bucket_ticks: int, count: int | None
+    ) -> None:
+        self.bucket_ticks = bucket_ticks
+        """Ticks per bucket."""
+        self._count = count
+        self._conn: _Connection | None = None
+        self._conn = _Connection(socket_path, timeout)
+        try:
+            self._conn.send(
+                {"v": PROTOCOL_VERSION, "id": 1, "cmd": "scope", "bucket_ticks": bucket_ticks}
+            )
+            reply = self._conn.read()
+        except BaseException:
+            self.close()
+            raise
+        if "error" in reply:
+            self.close()
+            raise _error(reply, "scope")
+
+    def __iter__(self) -> Scope:
+        return self
+
+    def __next__(self) -> ScopeBatch:
+        while True:
+            if self._conn is None or self._count == 0:
+                self.close()
+                raise StopIteration
+            try:
+                msg = self._conn.read()
+            except BaseException:
+                self.close()
+                raise
+            if "error" in msg:
+                self.close()
+                raise _error(msg, "scope")
+            if "scope" in msg:
+                if self._count is not None:
+                    self._count -= 1
+                return build(ScopeBatch, msg["scope"])
 
     def close(self) -> None:
         """End the stream (closing its connection stops the daemon's side)."""

@@ -32,6 +32,9 @@ __all__ = [
     "LatencyHistograms",
     "WatchChannel",
     "Frame",
+    "MinMax",
+    "ScopeChannel",
+    "ScopeBatch",
 ]
 
 
@@ -239,6 +242,48 @@ class Frame:
     channels: list[WatchChannel]
     dropped: int
     """Telemetry frames dropped since the previous frame sent to this watcher."""
+
+
+@dataclass(frozen=True, slots=True)
+class MinMax:
+    """One signal's minimum and maximum in each bucket of a :class:`ScopeBatch` (NaN where the
+    signal has no value: y_ref outside control, the truth on a bench)."""
+
+    min: list[float]
+    max: list[float]
+
+
+@dataclass(frozen=True, slots=True)
+class ScopeChannel:
+    """One channel's buckets in a :class:`ScopeBatch`; every list has ``buckets`` entries."""
+
+    channel: int
+    mode: list[str]
+    """The mode at each bucket's last tick (``fault`` included)."""
+    events: list[int]
+    """The OR of each bucket's event bits."""
+    y_ref_m: MinMax
+    y_hat_m: MinMax
+    f_hat_n: MinMax
+    u_v: MinMax
+    y_true_m: MinMax
+    f_true_n: MinMax
+
+
+@dataclass(frozen=True, slots=True)
+class ScopeBatch:
+    """Consecutive buckets of every tick's extrema, streamed by ``scope`` (``docs/scope.md``)."""
+
+    first_tick: int
+    """The first tick of the first bucket; bucket i starts at ``first_tick + i * bucket_ticks``."""
+    bucket_ticks: int
+    t0_s: float
+    buckets: int
+    channels: list[ScopeChannel]
+    frames_dropped: int
+    """Telemetry frames the loop dropped within these buckets."""
+    batches_dropped: int
+    """Batches this subscriber's queue in the daemon dropped since its previous batch."""
 
 
 T = TypeVar("T")
