@@ -34,6 +34,7 @@
 
 mod command;
 mod fault;
+mod grasp;
 mod guard;
 mod tick;
 mod waveform;
@@ -41,6 +42,7 @@ mod waveform;
 pub use command::{CalibrationControl, Command};
 pub use fault::FaultReason;
 use fault::StuckCheck;
+pub use grasp::{GraspPhase, GraspSpec};
 pub use guard::{GuardParams, RunawayCause, RunawayGuard};
 pub use waveform::{Table, Waveform, WaveformError};
 
@@ -167,7 +169,7 @@ impl Default for EngineOptions {
 /// A waveform the engine no longer uses, to be dropped off the real-time thread.
 pub type Garbage = Box<Waveform>;
 
-struct Channel {
+pub(crate) struct Channel {
     observer: CompleteObserver,
     controller: Box<dyn Controller>,
     stage: OutputStage,
@@ -205,6 +207,25 @@ struct Channel {
     guard_restart: bool,
     /// 1 / alpha, m/C: the voltage model's free displacement from its charges.
     inv_alpha: f64,
+    /// The `force` mode's loop (None: the model has no `[force_control]`).
+    force: Option<ForceLoop>,
+    /// The last finite F_hat, N (entering force control holds it).
+    last_f_hat_n: f64,
+    /// The grasp sequencer of this finger.
+    grasp: grasp::Grasp,
+    /// d_p of the model, m/V (the release's voltage rate from its speed).
+    d_p_m_per_v: f64,
+}
+
+/// The `force` mode of one channel: its controller on `F_ref - F_hat` and its reference.
+struct ForceLoop {
+    controller: Box<dyn Controller>,
+    reference: Box<Waveform>,
+    origin_s: f64,
+    /// Overrides `reference` (entering force control holds the present F_hat).
+    hold: Option<f64>,
+    /// A force reference was set since force control was last entered.
+    explicit: bool,
 }
 
 /// A duration in whole ticks (at least 1).
@@ -317,6 +338,24 @@ impl<D: Daq> Engine<D> {
                 }),
                 guard_restart: true,
                 inv_alpha: 1.0 / p.observer.alpha_c_per_m,
+                force: match &p.force_control {
+                    Some(f) => Some(ForceLoop {
+                        controller: build_controller(&f.controller, ts_s).map_err(|e| {
+                            EngineError::Control {
+                                channel: i,
+                                message: format!("force control: {e}"),
+                            }
+                        })?,
+                        reference: Box::new(Waveform::Constant(0.0)),
+                        origin_s: 0.0,
+                        hold: None,
+                        explicit: false,
+                    }),
+                    None => None,
+                },
+                last_f_hat_n: 0.0,
+                grasp: grasp::Grasp::default(),
+                d_p_m_per_v: p.observer.d_p_m_per_v,
             });
         }
         Ok(Self {
@@ -383,6 +422,21 @@ impl<D: Daq> Engine<D> {
     /// The backend, for the simulator's scenario (moving the contact object, say).
     pub fn daq_mut(&mut self) -> &mut D {
         &mut self.daq
+    }
+
+    /// True when `channel` has a force controller (`[force_control]` in its model), so
+    /// that [`Mode::Force`] can be entered.
+    pub fn has_force_control(&self, channel: usize) -> bool {
+        self.channels
+            .get(channel)
+            .is_some_and(|c| c.force.is_some())
+    }
+
+    /// Where `channel` is in a grasp.
+    pub fn grasp_phase(&self, channel: usize) -> GraspPhase {
+        self.channels
+            .get(channel)
+            .map_or(GraspPhase::Idle, |c| c.grasp.phase)
     }
 
     /// The mode of a channel.

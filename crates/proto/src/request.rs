@@ -420,6 +420,8 @@ pub enum Mode {
     Control,
     /// Outputs at 0 V.
     Off,
+    /// Closed loop on the estimated force (references in newtons: `2mN`).
+    Force,
 }
 
 impl Mode {
@@ -429,6 +431,7 @@ impl Mode {
             "observe" => Some(Mode::Observe),
             "control" => Some(Mode::Control),
             "off" => Some(Mode::Off),
+            "force" => Some(Mode::Force),
             _ => None,
         }
     }
@@ -439,6 +442,7 @@ impl Mode {
         match m {
             selfsense_telemetry::Mode::Observe => Mode::Observe,
             selfsense_telemetry::Mode::Control => Mode::Control,
+            selfsense_telemetry::Mode::Force => Mode::Force,
             selfsense_telemetry::Mode::Off | selfsense_telemetry::Mode::Fault => Mode::Off,
         }
     }
@@ -449,6 +453,7 @@ impl Mode {
             Mode::Observe => "observe",
             Mode::Control => "control",
             Mode::Off => "off",
+            Mode::Force => "force",
         }
     }
 }
@@ -460,6 +465,7 @@ impl From<Mode> for selfsense_telemetry::Mode {
             Mode::Observe => selfsense_telemetry::Mode::Observe,
             Mode::Control => selfsense_telemetry::Mode::Control,
             Mode::Off => selfsense_telemetry::Mode::Off,
+            Mode::Force => selfsense_telemetry::Mode::Force,
         }
     }
 }

@@ -54,6 +54,9 @@ pub struct ChannelStatus {
     pub contact_weight: f64,
     /// Displacement reference, m; `None` when not in control mode.
     pub y_ref_m: Option<f64>,
+    /// Force reference, N; `None` when not in force mode.
+    #[serde(default)]
+    pub f_ref_n: Option<f64>,
     /// Estimated displacement, m.
     #[serde(with = "nan_as_null")]
     pub y_hat_m: f64,
@@ -175,6 +178,9 @@ pub struct Limits {
     pub y_ref_max_m: f64,
     /// Ramp-down rate on stop or fault, V/s.
     pub ramp_down_v_per_s: f64,
+    /// Largest |F_ref| of the force mode, N (`None`: the model has no force control).
+    #[serde(default)]
+    pub f_ref_max_n: Option<f64>,
 }
 
 /// The answer to `calibration show`: the free-motion self-calibration of each channel.
@@ -220,6 +226,9 @@ pub struct WatchChannel {
     pub channel: u8,
     /// Displacement reference, m; `None` when not controlling.
     pub y_ref_m: Option<f64>,
+    /// Force reference, N; `None` when not in force mode.
+    #[serde(default)]
+    pub f_ref_n: Option<f64>,
     /// Estimated displacement, m.
     #[serde(with = "nan_as_null")]
     pub y_hat_m: f64,
