@@ -451,7 +451,7 @@ impl Server {
     }
 
     /// One control from the page: `{"action":"mode","value":"control"}`, `ref` with a value
-    /// as typed (`5um`, `20V`), `record-start` (value: an optional name), `record-stop`;
+    /// as typed (`5um`, `2mN`, `20V`), `record-start` (value: an optional name), `record-stop`;
     /// `channel` optional. Refused without `--allow-control`.
     fn control(&self, head: &Head, body: &[u8]) -> Result<String, (&'static str, String)> {
         if !self.args.allow_control {
@@ -496,8 +496,9 @@ impl Server {
         let command = match action {
             "mode" => {
                 let m = value.unwrap_or_default();
-                let mode = Mode::from_wire(m)
-                    .ok_or_else(|| bad(format!("mode '{m}': use observe, control or off")))?;
+                let mode = Mode::from_wire(m).ok_or_else(|| {
+                    bad(format!("mode '{m}': use observe, control, force or off"))
+                })?;
                 Command::Mode { mode, channel }
             }
             "ref" => {

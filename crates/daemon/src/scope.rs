@@ -56,7 +56,7 @@ struct Open {
     seen: bool,
     mode: Mode,
     events: u32,
-    signals: [Extrema; 6],
+    signals: [Extrema; 7],
 }
 
 impl Open {
@@ -64,24 +64,27 @@ impl Open {
         seen: false,
         mode: Mode::Off,
         events: 0,
-        signals: [Extrema::EMPTY; 6],
+        signals: [Extrema::EMPTY; 7],
     };
 
     fn take(&mut self, f: &Frame) {
         self.seen = true;
         self.mode = f.mode;
         self.events |= f.events;
-        // y_ref is NaN outside control already (the frame's contract).
+        // Each reference only in the mode that follows it.
         let y_ref = if f.mode == Mode::Control {
             f.y_ref_m
         } else {
             f64::NAN
         };
-        for (s, v) in self
-            .signals
-            .iter_mut()
-            .zip([y_ref, f.y_hat_m, f.f_hat_n, f.u_v, f.y_true_m, f.f_true_n])
-        {
+        let f_ref = if f.mode == Mode::Force {
+            f.f_ref_n
+        } else {
+            f64::NAN
+        };
+        for (s, v) in self.signals.iter_mut().zip([
+            y_ref, f_ref, f.y_hat_m, f.f_hat_n, f.u_v, f.y_true_m, f.f_true_n,
+        ]) {
             s.take(v);
         }
     }
@@ -188,8 +191,9 @@ impl ScopeSubscriber {
         });
         for (o, ch) in self.open.iter_mut().zip(batch.channels.iter_mut()) {
             ch.push_bucket(o.mode, o.events);
-            let [r, y, fh, u, yt, ft] = o.signals;
+            let [r, fr, y, fh, u, yt, ft] = o.signals;
             r.close_into(&mut ch.y_ref_m);
+            fr.close_into(&mut ch.f_ref_n);
             y.close_into(&mut ch.y_hat_m);
             fh.close_into(&mut ch.f_hat_n);
             u.close_into(&mut ch.u_v);

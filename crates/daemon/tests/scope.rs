@@ -73,6 +73,7 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
     let rec = d.dir.path().join("scope.csv");
     d.ok(&["record", "start", &d.rec_name(&rec)]);
     let (_s, mut r) = subscribe(&d, 20);
+    d.ok(&["mode", "observe"]);
     d.ok(&["ref", "10V"]);
     d.run_ticks(2_000);
     d.ok(&["mode", "control"]);
@@ -131,6 +132,17 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
                     extrema(&window, |f| {
                         if f.mode == Mode::Control {
                             f.y_ref_m
+                        } else {
+                            f64::NAN
+                        }
+                    }),
+                );
+                check(
+                    "F_ref",
+                    &c.f_ref_n,
+                    extrema(&window, |f| {
+                        if f.mode == Mode::Force {
+                            f.f_ref_n
                         } else {
                             f64::NAN
                         }

@@ -4,7 +4,7 @@
 //! `{"kind":"scoping",...}` and then streams, about every [`BATCH_SECONDS`] of loop time, a
 //! line `{"v":1,"scope":{...}}` holding a [`ScopeBatch`]: consecutive buckets of
 //! `bucket_ticks` ticks each, and for each channel and bucket the minimum and the maximum of
-//! every signal over **every** tick of the bucket (a 581 Hz ringing shows as its envelope at
+//! every signal (y_ref, F_ref, y_hat, F_hat, U, the truth) over **every** tick of the bucket (a 581 Hz ringing shows as its envelope at
 //! any zoom), the bucket's last mode and the OR of its event bits. Arrays are columnar (one
 //! array per signal), so a batch of 20 one-millisecond buckets of two channels is about
 //! 10 kB of JSON.
@@ -82,6 +82,8 @@ pub struct ScopeChannel {
     pub events: Vec<u32>,
     /// Displacement reference, m (null outside control).
     pub y_ref_m: MinMax,
+    /// Force reference, N (null outside force control).
+    pub f_ref_n: MinMax,
     /// Estimated displacement, m.
     pub y_hat_m: MinMax,
     /// Estimated force, N.
@@ -102,6 +104,7 @@ impl ScopeChannel {
             mode: Vec::new(),
             events: Vec::new(),
             y_ref_m: MinMax::default(),
+            f_ref_n: MinMax::default(),
             y_hat_m: MinMax::default(),
             f_hat_n: MinMax::default(),
             u_v: MinMax::default(),
@@ -122,6 +125,7 @@ impl ScopeChannel {
             && self.events.len() == n
             && [
                 &self.y_ref_m,
+                &self.f_ref_n,
                 &self.y_hat_m,
                 &self.f_hat_n,
                 &self.u_v,
@@ -190,6 +194,7 @@ mod tests {
         ch.push_bucket(Mode::Fault, 0x90);
         for m in [
             &mut ch.y_ref_m,
+            &mut ch.f_ref_n,
             &mut ch.y_hat_m,
             &mut ch.f_hat_n,
             &mut ch.u_v,

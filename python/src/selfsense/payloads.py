@@ -269,6 +269,8 @@ class ScopeChannel:
     events: list[int]
     """The OR of each bucket's event bits."""
     y_ref_m: MinMax
+    f_ref_n: MinMax
+    """Force reference, N (NaN outside force control)."""
     y_hat_m: MinMax
     f_hat_n: MinMax
     u_v: MinMax
