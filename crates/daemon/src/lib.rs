@@ -12,7 +12,8 @@
 //!                          |   '-- latest frames, recorder state (locks,   |  one Frame per channel
 //!                          |       non-RT only)                            v
 //!                          '-----> logger thread <--telemetry ring (wait-free, Frame, drops counted)
-//!                                    | CSV recording, watch streams   <--garbage queue (waveforms to free)
+//!                                    | CSV recording, watch streams,  <--garbage queue (waveforms to free)
+//!                                    | scope buckets (`scope`)
 //!  main thread: config, backend, spawn, sd_notify READY / WATCHDOG (only while the heartbeat
 //!               advances), shutdown; signal thread: sigwait(every stop signal, STOP_SIGNALS)
 //! ```
