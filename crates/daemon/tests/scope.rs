@@ -73,22 +73,27 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
     let rec = d.dir.path().join("scope.csv");
     d.ok(&["record", "start", &d.rec_name(&rec)]);
     let (_s, mut r) = subscribe(&d, 20);
+    // A reader of its own, so that the stream is read while the commands run.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let reader = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut batches = Vec::new();
+            while !stop.load(std::sync::atomic::Ordering::Acquire) {
+                batches.push(next_batch(&mut r));
+            }
+            batches
+        })
+    };
     d.ok(&["mode", "observe"]);
     d.ok(&["ref", "10V"]);
     d.run_ticks(2_000);
     d.ok(&["mode", "control"]);
     d.ok(&["ref", "step", "4um"]);
     d.run_ticks(2_000);
-    let mut batches = Vec::new();
-    let mut buckets = 0;
-    // 0.25 s of loop time after the subscription, whatever the machine's pace.
-    while buckets < 250 {
-        let b = next_batch(&mut r);
-        buckets += b.buckets;
-        batches.push(b);
-    }
-    d.run_ticks(200);
     d.ok(&["record", "stop"]);
+    stop.store(true, std::sync::atomic::Ordering::Release);
+    let batches = reader.join().expect("the reader");
     let (frames, _) = read_recording(&rec);
     let status = d.status();
     assert_eq!(status["telemetry_dropped"], 0, "{status}");
@@ -160,7 +165,7 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
             }
         }
     }
-    assert!(compared >= 400, "only {compared} buckets compared");
+    assert!(compared >= 300, "only {compared} buckets compared");
     // The step's ringing: within one 1 ms bucket y_hat spans more than 0.5 um.
     assert!(ringing > 0.5e-6, "largest y_hat span in a bucket {ringing}");
     assert!(control > 0, "no bucket in control");

@@ -5,7 +5,7 @@ use proptest::prelude::*;
 use selfsense_proto::error::ErrorCode;
 use selfsense_proto::reader::{Incoming, ReadError, RequestReader};
 use selfsense_proto::request::{
-    CalibrationAction, Command, CommandSpec, ContactMode, FaultOrigin, Mode, RampPace,
+    CalibrationAction, Command, CommandSpec, ContactMode, FaultOrigin, Grasp, Mode, RampPace,
     RecordFormat, Reference, Request, Signal, Waveform,
 };
 use selfsense_proto::response::{Payload, ServerMessage};
@@ -383,7 +383,7 @@ fn the_errors_a_user_meets_say_exactly_what_is_wrong() {
         (
             r#"{"v":1,"cmd":"stat"}"#,
             ErrorCode::UnknownCommand,
-            "unknown command 'stat': commands are status, version, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, scope, shutdown",
+            "unknown command 'stat': commands are status, version, mode, ref, record-start, record-stop, reset-charge-amp, limits, watch, scope, grasp, release, shutdown",
         ),
         (
             r#"{"v":2,"cmd":"status"}"#,
@@ -459,6 +459,7 @@ fn sample_status() -> StatusReport {
             u_v: 7.25,
             uo_v: -1.375,
             fault: Some("U_o at the rail for 10 ms".into()),
+            grasp: Some("held".into()),
         }],
         timing: Some(LoopTiming {
             period_ns: 50_000,
@@ -728,7 +729,12 @@ fn arb_command() -> impl Strategy<Value = Command> {
         Just(Command::Status),
         Just(Command::Version),
         (
-            prop_oneof![Just(Mode::Observe), Just(Mode::Control), Just(Mode::Off)],
+            prop_oneof![
+                Just(Mode::Observe),
+                Just(Mode::Control),
+                Just(Mode::Off),
+                Just(Mode::Force)
+            ],
             channel.clone()
         )
             .prop_map(|(mode, channel)| Command::Mode { mode, channel }),
@@ -748,6 +754,27 @@ fn arb_command() -> impl Strategy<Value = Command> {
         prop_oneof![Just(0u32), 10u32..=20_000]
             .prop_map(|bucket_ticks| Command::Scope { bucket_ticks }),
         Just(Command::Shutdown),
+        (
+            1e-6..1e-2f64,
+            1e-7..1e-3f64,
+            proptest::option::of(proptest::collection::btree_set(0u8..32, 1..4)),
+            proptest::option::of(1e-7..1e-4f64),
+            proptest::option::of(1e-6..1e-3f64),
+        )
+            .prop_map(|(force_n, speed_m_per_s, fingers, max_travel_m, touch_n)| {
+                Command::Grasp(Grasp {
+                    force_n,
+                    speed_m_per_s,
+                    fingers: fingers.map(|f| f.into_iter().collect()),
+                    max_travel_m,
+                    touch_n,
+                })
+            }),
+        proptest::option::of(proptest::collection::btree_set(0u8..32, 1..4)).prop_map(|f| {
+            Command::Release {
+                fingers: f.map(|f| f.into_iter().collect()),
+            }
+        }),
         (
             proptest::option::of(-1e-4..1e-4f64),
             proptest::option::of(0.0..1e6f64),
