@@ -11,15 +11,17 @@
 #   scripts/scope-test.sh [OUT_DIR]      (default: a temporary directory; screenshots, the
 #                                         page's and the daemon's numbers are kept there)
 # SCOPE_BIN=DIR uses the binaries in DIR (CI: the VM step's target/vm) instead of building
-# the debug ones; MEASURE_SECONDS (default 10). Needs chromium (apt-get install chromium);
-# without it the test is skipped, except in CI where it fails.
+# the debug ones; MEASURE_SECONDS (default 10). Needs chromium and curl (apt-get install
+# chromium curl; .ci/run does); without them the test is skipped, except in CI where it fails.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! command -v "${CHROMIUM:-chromium}" >/dev/null 2>&1; then
-	if [ "${CI:-}" = true ]; then echo "scope-test: chromium is missing (apt-get install chromium)"; exit 1; fi
-	echo "scope-test: SKIPPED (no chromium: apt-get install chromium)"
-	exit 0
-fi
+for tool in "${CHROMIUM:-chromium}" curl python3; do
+	if ! command -v "$tool" >/dev/null 2>&1; then
+		if [ "${CI:-}" = true ]; then echo "scope-test: $tool is missing (apt-get install chromium curl)"; exit 1; fi
+		echo "scope-test: SKIPPED (no $tool: apt-get install chromium curl)"
+		exit 0
+	fi
+done
 if [ -z "${SCOPE_BIN:-}" ]; then
 	cargo build --locked -q -p selfsense-daemon -p selfsense-cli
 	SCOPE_BIN=${CARGO_TARGET_DIR:-target}/debug
