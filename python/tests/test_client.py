@@ -130,7 +130,6 @@ def test_watch_delivers_frames_at_the_rate(client: selfsense.Client) -> None:
 def test_scope_streams_every_ticks_extrema_in_consecutive_buckets(
     client: selfsense.Client,
 ) -> None:
-    client.ref("10V")  # observe: a voltage step, the 581 Hz ringing
     with client.scope(20, count=10) as batches:
         got = list(batches)
     assert len(got) == 10
