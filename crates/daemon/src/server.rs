@@ -87,7 +87,7 @@ pub struct ServerCtx {
     /// Per-channel limits.
     pub limits: Vec<ChannelLimits>,
     /// Per channel, the mode this server last asked the loop for and the loop's heartbeat
-    /// (tick count) when it did ([`ServerCtx::mode_of`]).
+    /// (tick count) when it did (`ServerCtx::mode_of`).
     pub asked_modes: Mutex<Vec<Option<(Mode, u64)>>>,
     /// Loop rate, Hz.
     pub sample_rate_hz: f64,

@@ -22,7 +22,18 @@ Example::
     selfsense.load_recording(rec.path).data[["t_s", "y_ref_m", "y_hat_m"]]
 """
 
-from .client import DEFAULT_SOCKET, Client, DaemonError, Ramp, Scope, Sine, Step, Table, Watch
+from .client import (
+    DEFAULT_SOCKET,
+    Client,
+    DaemonError,
+    GraspError,
+    Ramp,
+    Scope,
+    Sine,
+    Step,
+    Table,
+    Watch,
+)
 from .payloads import (
     CalibrationParameter,
     CalibrationState,
@@ -75,6 +86,7 @@ __all__ = [
     "ChannelStatus",
     "Client",
     "DaemonError",
+    "GraspError",
     "DroppedFramesError",
     "DroppedFramesWarning",
     "Frame",

@@ -22,7 +22,7 @@ import os
 import select
 import socket
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Literal, TypeVar
@@ -183,6 +183,16 @@ def _opt(value: Value | None, field: str, dim: Dimension | None) -> str | None:
 
 def _drop_none(**fields: Any) -> dict[str, Any]:
     return {k: v for k, v in fields.items() if v is not None}
+
+
+class GraspError(RuntimeError):
+    """A grasp that did not end held: ``outcome`` is ``no-object`` or ``slipped``;
+    ``status`` the daemon's status then."""
+
+    def __init__(self, outcome: str, status: Status) -> None:
+        super().__init__(f"grasp: {outcome}")
+        self.outcome = outcome
+        self.status = status
 
 
 class _Connection:
@@ -415,6 +425,53 @@ class Client(Closing):
         self.request("shutdown")
 
     # -- the daemon's extensions ----------------------------------------------------------
+
+    def grasp(
+        self,
+        force: Value,
+        speed: Value = "20um/s",
+        fingers: Sequence[int] | None = None,
+        max_travel: Value | None = None,
+        touch: Value | None = None,
+        timeout: float = 30.0,
+    ) -> Status:
+        """Grasp with the fingers (default: every channel) and hold ``force`` (``"2mN"``):
+        each closes at ``speed`` in displacement control, switches to force control at its
+        touch, and together they hold the force. Returns the status once every finger is
+        ``held``; :class:`GraspError` if a finger found no object or slipped."""
+        self.request(
+            "grasp",
+            force=units.to_wire(force, "force", Dimension.FORCE),
+            speed=units.to_wire(speed, "speed", Dimension.LENGTH_RATE),
+            fingers=None if fingers is None else list(fingers),
+            max_travel=_opt(max_travel, "max_travel", Dimension.LENGTH),
+            touch=_opt(touch, "touch", Dimension.FORCE),
+        )
+        chosen = list(range(len(self.status().channels))) if fingers is None else list(fingers)
+
+        def phases(s: Status) -> list[str | None]:
+            return [s.channels[f].grasp for f in chosen]
+
+        def done(s: Status) -> bool:
+            p = phases(s)
+            return all(x == "held" for x in p) or any(
+                x in ("slipped", "no-object") for x in p
+            )
+
+        st = self.wait_status(done, timeout=timeout)
+        bad = [x for x in phases(st) if x != "held"]
+        if bad:
+            raise GraspError(bad[0], st)
+        return st
+
+    def release(self, fingers: Sequence[int] | None = None, timeout: float = 30.0) -> Status:
+        """Open a grasp: the fingers go back to where it started. Returns the status once
+        no finger is in a grasp."""
+        self.request("release", fingers=None if fingers is None else list(fingers))
+        chosen = list(range(len(self.status().channels))) if fingers is None else list(fingers)
+        return self.wait_status(
+            lambda s: all(s.channels[f].grasp is None for f in chosen), timeout=timeout
+        )
 
     def sim_contact(
         self,

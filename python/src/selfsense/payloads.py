@@ -73,6 +73,9 @@ class ChannelStatus:
     """Charge-amplifier output, V."""
     fault: str | None
     """Why the channel is in fault, if it is."""
+    grasp: str | None = None
+    """Where the finger is in a grasp (``approach``, ``touched``, ``squeeze``, ``held``,
+    ``slipped``, ``no-object``, ``releasing``); ``None``: no grasp."""
     f_ref_n: float | None = None
     """Force reference, N; ``None`` when not in force mode."""
 

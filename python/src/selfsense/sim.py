@@ -44,7 +44,8 @@ class SimDaemon(Closing):
     entry of ``channels`` copies; ``binary``: see :func:`find_selfsensed`; ``daemon``:
     extra lines of the ``[daemon]`` table (``"client_idle_timeout_s = 2.0"``); ``seed``:
     the simulated plant's noise seed; ``directory``: where to put everything (a new
-    temporary directory, removed at the end, when ``None``).
+    temporary directory, removed at the end, when ``None``); ``sim``: extra tables after
+    ``[backend.sim]`` (the gripper's object: ``"[backend.sim.object]\\ngap_m = 30e-6 ..."``).
     """
 
     def __init__(
@@ -56,6 +57,7 @@ class SimDaemon(Closing):
         seed: int = 3,
         directory: str | os.PathLike[str] | None = None,
         start_timeout: float = 60.0,
+        sim: str = "",
     ) -> None:
         self.binary = find_selfsensed(binary)
         """The daemon binary."""
@@ -75,7 +77,7 @@ class SimDaemon(Closing):
         text = (
             f"[daemon]\nsocket = {_toml(self.socket)}\nrecording_dir = {_toml(self.dir)}\n"
             "lock_memory = false\noverrun_limit = 0\nring_frames = 262144\n"
-            f'{daemon}\n[backend]\nkind = "sim"\n[backend.sim]\nseed = {seed}\n'
+            f'{daemon}\n[backend]\nkind = "sim"\n[backend.sim]\nseed = {seed}\n{sim}\n'
         )
         text += f"[[channel]]\nmodel = {_toml(model_path)}\n" * channels
         self.config.write_text(text)
