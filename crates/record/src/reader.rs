@@ -9,7 +9,7 @@ use std::fs::File;
 use std::io::{self, BufRead, BufReader, Read};
 use std::path::Path;
 
-use selfsense_telemetry::{events, Frame, Mode, COLUMNS, COLUMNS_V1};
+use selfsense_telemetry::{events, Frame, Mode, COLUMNS, F_REF_COLUMN};
 
 use crate::format::parse_f64;
 
@@ -462,8 +462,8 @@ fn missing_hint(wanted: &str, header: &[String]) -> String {
     String::new()
 }
 
-/// Streams the [`Frame`]s of a recording (header exactly the telemetry [`COLUMNS`], or the
-/// [`COLUMNS_V1`] of recordings made before force control, read with `f_ref_n` NaN).
+/// Streams the [`Frame`]s of a recording (header exactly the telemetry [`COLUMNS`], or those
+/// without [`F_REF_COLUMN`] of recordings made before force control, read with `f_ref_n` NaN).
 ///
 /// Checks every cell: integers in range, a known mode, floats that parse, finite except in
 /// [`NAN_COLUMNS`] (and [`ESTIMATE_COLUMNS`] on `NON_FINITE` rows), non-decreasing `tick` and
@@ -490,8 +490,8 @@ pub struct RecordingReader<R> {
     anomalies: Anomalies,
     detailed: [u64; 4],
     ended: bool,
-    /// The file's layout: [`COLUMNS`], or [`COLUMNS_V1`] (no `f_ref_n`).
-    v1: bool,
+    /// The file's columns: [`COLUMNS`], or those without [`F_REF_COLUMN`].
+    layout: Vec<&'static str>,
 }
 
 impl RecordingReader<BufReader<File>> {
@@ -513,7 +513,8 @@ impl<R: BufRead> RecordingReader<R> {
     pub fn from_reader(r: R, name: &str) -> Result<Self, ReadError> {
         let mut lines = Lines::new(r, name.to_owned());
         let h = lines.header()?;
-        let v1 = h.iter().map(String::as_str).eq(COLUMNS_V1);
+        let before_force = || COLUMNS.iter().copied().filter(|c| *c != F_REF_COLUMN);
+        let v1 = h.iter().map(String::as_str).eq(before_force());
         for i in 0..COLUMNS.len().max(h.len()) {
             if v1 {
                 break;
@@ -547,7 +548,11 @@ impl<R: BufRead> RecordingReader<R> {
             anomalies: Anomalies::default(),
             detailed: [0; 4],
             ended: false,
-            v1,
+            layout: if v1 {
+                before_force().collect()
+            } else {
+                COLUMNS.to_vec()
+            },
         })
     }
 
@@ -690,7 +695,7 @@ impl<R: BufRead> RecordingReader<R> {
             return Ok(None);
         }
         let l = &self.lines;
-        let layout: &[&str] = if self.v1 { &COLUMNS_V1 } else { &COLUMNS };
+        let layout = self.layout.as_slice();
         let n = layout.len();
         l.field_count(n)?;
         let tick = l.uint(0, layout[0], u64::MAX)?;

@@ -274,26 +274,12 @@ impl Frame {
     };
 }
 
-/// The recording's columns before force control (`f_ref_n`) was added: recordings with
-/// this header are still read, their force reference NaN.
-pub const COLUMNS_V1: [&str; 14] = [
-    "tick",
-    "t_s",
-    "channel",
-    "mode",
-    "y_ref_m",
-    "u_v",
-    "uo_v",
-    "y_hat_m",
-    "f_hat_n",
-    "y_hat_qs_m",
-    "y_true_m",
-    "f_true_n",
-    "dropped",
-    "events",
-];
+/// The recording's columns, in order (CSV header). [`F_REF_COLUMN`] came with force control:
+/// recordings made before it lack it, and the readers still take them.
+/// The column force control added.
+pub const F_REF_COLUMN: &str = "f_ref_n";
 
-/// The recording's columns, in order (CSV header).
+/// The columns of a recording.
 pub const COLUMNS: [&str; 15] = [
     "tick",
     "t_s",

@@ -551,7 +551,68 @@ class Client(Closing):
         return self.wait_status(lambda s: (s.ticks or 0) >= target, timeout)
 
 
-class Watch(Closing, Iterator[Frame]):
+class _Stream(Closing):
+    """A subscription on its own connection: the request ``cmd`` with ``fields``, then one
+    message a read; items are the messages' ``key`` (others are skipped), at most ``count``
+    of them, until ``duration`` seconds have passed."""
+
+    def __init__(
+        self,
+        socket_path: str,
+        timeout: float,
+        cmd: str,
+        fields: dict[str, Any],
+        key: str,
+        count: int | None,
+        duration: float | None = None,
+    ) -> None:
+        self._cmd, self._key, self._count = cmd, key, count
+        self._deadline = None if duration is None else time.monotonic() + duration
+        self._conn: _Connection | None = None
+        self._conn = _Connection(socket_path, timeout)
+        try:
+            self._conn.send({"v": PROTOCOL_VERSION, "id": 1, "cmd": cmd, **fields})
+            reply = self._conn.read()
+        except BaseException:
+            self.close()
+            raise
+        if "error" in reply:
+            self.close()
+            raise _error(reply, cmd)
+
+    def _next_item(self) -> Any:
+        """The next message's item; StopIteration at the count or the deadline."""
+        while True:
+            if self._conn is None or self._count == 0:
+                self.close()
+                raise StopIteration
+            if self._deadline is not None and time.monotonic() >= self._deadline:
+                self.close()
+                raise StopIteration
+            try:
+                msg = self._conn.read()
+            except BaseException:
+                self.close()
+                raise
+            if "error" in msg:
+                self.close()
+                raise _error(msg, self._cmd)
+            if self._key in msg:
+                if self._count is not None:
+                    self._count -= 1
+                return msg[self._key]
+
+    def close(self) -> None:
+        """End the stream (closing its connection stops the daemon's side)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def __del__(self) -> None:
+        self.close()
+
+
+class Watch(_Stream, Iterator[Frame]):
     """A stream of watch frames on its own connection (see :meth:`Client.watch`)."""
 
     def __init__(
@@ -564,55 +625,18 @@ class Watch(Closing, Iterator[Frame]):
     ) -> None:
         self.rate_hz = rate_hz
         """The frame rate asked for, Hz."""
-        self._count = count
-        self._deadline = None if duration is None else time.monotonic() + duration
-        self._conn: _Connection | None = None
-        self._conn = _Connection(socket_path, timeout)
-        try:
-            self._conn.send({"v": PROTOCOL_VERSION, "id": 1, "cmd": "watch", "rate_hz": rate_hz})
-            reply = self._conn.read()
-        except BaseException:
-            self.close()
-            raise
-        if "error" in reply:
-            self.close()
-            raise _error(reply, "watch")
+        super().__init__(
+            socket_path, timeout, "watch", {"rate_hz": rate_hz}, "frame", count, duration
+        )
 
     def __iter__(self) -> Watch:
         return self
 
     def __next__(self) -> Frame:
-        if self._conn is None or self._count == 0:
-            self.close()
-            raise StopIteration
-        if self._deadline is not None and time.monotonic() >= self._deadline:
-            self.close()
-            raise StopIteration
-        try:
-            msg = self._conn.read()
-        except BaseException:
-            self.close()
-            raise
-        if "error" in msg:
-            self.close()
-            raise _error(msg, "watch")
-        if "frame" not in msg:
-            return self.__next__()
-        if self._count is not None:
-            self._count -= 1
-        return build(Frame, msg["frame"])
-
-    def close(self) -> None:
-        """End the stream (closing its connection stops the daemon's side)."""
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-
-    def __del__(self) -> None:
-        self.close()
+        return build(Frame, self._next_item())
 
 
-class Scope(Closing, Iterator[ScopeBatch]):
+class Scope(_Stream, Iterator[ScopeBatch]):
     """A stream of scope batches on its own connection (see :meth:`Client.scope`)."""
 
     def __init__(
@@ -620,47 +644,12 @@ class Scope(Closing, Iterator[ScopeBatch]):
     ) -> None:
         self.bucket_ticks = bucket_ticks
         """Ticks per bucket."""
-        self._count = count
-        self._conn: _Connection | None = None
-        self._conn = _Connection(socket_path, timeout)
-        try:
-            self._conn.send(
-                {"v": PROTOCOL_VERSION, "id": 1, "cmd": "scope", "bucket_ticks": bucket_ticks}
-            )
-            reply = self._conn.read()
-        except BaseException:
-            self.close()
-            raise
-        if "error" in reply:
-            self.close()
-            raise _error(reply, "scope")
+        super().__init__(
+            socket_path, timeout, "scope", {"bucket_ticks": bucket_ticks}, "scope", count
+        )
 
     def __iter__(self) -> Scope:
         return self
 
     def __next__(self) -> ScopeBatch:
-        while True:
-            if self._conn is None or self._count == 0:
-                self.close()
-                raise StopIteration
-            try:
-                msg = self._conn.read()
-            except BaseException:
-                self.close()
-                raise
-            if "error" in msg:
-                self.close()
-                raise _error(msg, "scope")
-            if "scope" in msg:
-                if self._count is not None:
-                    self._count -= 1
-                return build(ScopeBatch, msg["scope"])
-
-    def close(self) -> None:
-        """End the stream (closing its connection stops the daemon's side)."""
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-
-    def __del__(self) -> None:
-        self.close()
+        return build(ScopeBatch, self._next_item())
