@@ -67,6 +67,10 @@ if [ "${CI:-}" = true ] || [ "${SELFSENSE_VM_TEST:-0}" = 1 ]; then
   # The package reuses the VM step's binaries (profile vm, Comedi backend): about 30 s.
   step "Debian package: build (lintian), install, systemd-analyze verify, --check, purge (scripts/package-test.sh)"
   bash scripts/package-test.sh
+  # The README's lab workflow as written (identify with the 10-minute hold, synth --into,
+  # simulate --model, replay) on the VM step's binaries: about 3 minutes.
+  step "the README's lab workflow, run from the README (scripts/workflow-test.sh)"
+  WORKFLOW_BIN="${CARGO_TARGET_DIR:-target}/vm" bash scripts/workflow-test.sh
   # Each fuzz target for a bounded time besides the corpus replay of the test suite (about
   # 3 min to build instrumented, 60 s a target); a crash fails CI, its input printed and
   # copied to fuzz/regressions/<target>/.
