@@ -86,7 +86,9 @@ fn back_off_relieves_the_force() {
 #[test]
 fn the_model_files_force_limit_protects_with_default_options() {
     let text = include_str!("../../../config/paper-actuator.toml")
-        .replace("force_limit_mn = 5.0", "force_limit_mn = 1.0");
+        .replace("force_limit_mn = 5.0", "force_limit_mn = 1.0")
+        // The force mode's references stay within the limit (the loader refuses more).
+        .replace("f_ref_max_mn = 4.0", "f_ref_max_mn = 0.8");
     let plan = selfsense_config::parse_actuator(
         std::path::Path::new("force.toml"),
         &text,
