@@ -1232,10 +1232,10 @@ fn force_control(
     let fc = c.positive("force_control.crossover_hz", f.crossover_hz)?;
     let fl = c.positive("force_control.lowpass_hz", f.lowpass_hz)?;
     let nyquist = 0.5 / ts_s;
-    if fl >= 0.25 * nyquist {
+    if fl >= nyquist {
         return Err(c.invalid(
             "force_control.lowpass_hz",
-            format!("{fl} Hz: keep it below a quarter of the Nyquist frequency ({nyquist} Hz)"),
+            format!("{fl} Hz: keep it below the Nyquist frequency ({nyquist} Hz)"),
         ));
     }
     if fc * 4.0 > fl {
