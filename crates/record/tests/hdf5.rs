@@ -106,7 +106,7 @@ fn hdf5_round_trip_is_bit_exact_with_metadata() {
     let mode = f.dataset("mode").unwrap().read_raw::<u8>().unwrap();
     let events = f.dataset("events").unwrap().read_raw::<u32>().unwrap();
     let float = |n: &str| f.dataset(n).unwrap().read_raw::<f64>().unwrap();
-    let cols: Vec<Vec<f64>> = COLUMNS[4..12].iter().map(|n| float(n)).collect();
+    let cols: Vec<Vec<f64>> = COLUMNS[4..13].iter().map(|n| float(n)).collect();
     let t_s = float("t_s");
     for (k, fr) in fs_.iter().enumerate() {
         assert_eq!(tick[k], fr.tick);
@@ -115,6 +115,7 @@ fn hdf5_round_trip_is_bit_exact_with_metadata() {
         assert_eq!(t_s[k].to_bits(), fr.t_s.to_bits());
         let want = [
             fr.y_ref_m,
+            fr.f_ref_n,
             fr.u_v,
             fr.uo_v,
             fr.y_hat_m,
