@@ -55,7 +55,7 @@ __all__ = [
     "load_recording",
 ]
 
-MODES = ("off", "observe", "control", "fault")
+MODES = ("off", "observe", "control", "fault", "force")
 """The mode names by code, as a recording's sidecar lists them (``modes``; in HDF5 the
 ``mode`` dataset's ``names``), here for recordings written before the sidecar had them."""
 
