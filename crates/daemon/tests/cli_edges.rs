@@ -45,20 +45,18 @@ fn issue14_limits_are_printed_rounded() {
 #[test]
 fn issue14_clear_fault_without_a_fault_says_so() {
     let _machine = serial();
-    let mut d = Daemon::start(Opts {
-        daemon: "debug_commands = true\n".into(),
-        overrun_limit: 5,
-        ..Opts::default()
-    });
+    // No overrun limit: on a loaded machine an overrun storm must not fault the daemon
+    // before the first command (CI saw it); the fault below is a persistent ADC error.
+    let mut d = Daemon::start(Opts::default());
     let out = d.ok(&["clear-fault"]);
     assert!(
         out.contains("there was no fault to clear; nothing changed"),
         "{out}"
     );
     assert_eq!(d.status()["channels"][0]["mode"], "observe");
-    d.ok(&["debug", "delay", "80us"]);
-    d.wait_status("the overrun fault", |s| s["loop_state"]["state"] == "fault");
-    d.ok(&["debug", "delay", "0"]);
+    d.ok(&["sim", "fault", "adc-read-error"]);
+    d.wait_status("the read-error fault", |s| s["loop_state"]["state"] == "fault");
+    d.ok(&["sim", "fault", "clear"]);
     let out = d.ok(&["clear-fault"]);
     assert!(out.contains("fault cleared (channels off)"), "{out}");
     d.wait_status("off", |s| s["channels"][0]["mode"] == "off");
