@@ -55,7 +55,9 @@ fn issue14_clear_fault_without_a_fault_says_so() {
     );
     assert_eq!(d.status()["channels"][0]["mode"], "observe");
     d.ok(&["sim", "fault", "adc-read-error"]);
-    d.wait_status("the read-error fault", |s| s["loop_state"]["state"] == "fault");
+    d.wait_status("the read-error fault", |s| {
+        s["loop_state"]["state"] == "fault"
+    });
     d.ok(&["sim", "fault", "clear"]);
     let out = d.ok(&["clear-fault"]);
     assert!(out.contains("fault cleared (channels off)"), "{out}");
