@@ -219,7 +219,9 @@ impl Grasp {
     pub(crate) fn release(&mut self) {
         match self.phase {
             GraspPhase::NoObject { returning: false } => self.cancel(),
-            GraspPhase::NoObject { returning: true } | GraspPhase::Idle => {}
+            // On its way back already: the same ramp, ending idle instead of latched.
+            GraspPhase::NoObject { returning: true } => self.phase = GraspPhase::Releasing,
+            GraspPhase::Idle => {}
             _ if self.spec.is_some() => self.phase = GraspPhase::Releasing,
             _ => {}
         }

@@ -77,7 +77,9 @@ impl<D: Daq> Engine<D> {
                 c.reset_ticks_left = self.reset_ticks;
             }
             let group = c.grasp.group();
-            if group & no_object != 0 {
+            if group & no_object & !(1 << i) != 0
+                && !matches!(c.grasp.phase, crate::GraspPhase::NoObject { .. })
+            {
                 // Another finger found no object: this one opens too.
                 c.grasp.release();
             }

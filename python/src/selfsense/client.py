@@ -454,9 +454,9 @@ class Client(Closing):
 
         def done(s: Status) -> bool:
             p = phases(s)
-            return all(x == "held" for x in p) or any(
-                x in ("slipped", "no-object") for x in p
-            )
+            if any(x == "no-object (returning)" for x in p):
+                return False  # wait until every finger is back
+            return all(x == "held" for x in p) or any(x in ("slipped", "no-object") for x in p)
 
         st = self.wait_status(done, timeout=timeout)
         bad = [x for x in phases(st) if x != "held"]
