@@ -7,6 +7,7 @@ use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
+use selfsense_record::reader::{MAX_PHYSICAL_M, MAX_PHYSICAL_N, MAX_PHYSICAL_V};
 use selfsense_record::{ColumnReader, ColumnSpec, ReadError, RecordingReader};
 use selfsense_telemetry::{events, Mode, COLUMNS};
 
@@ -52,6 +53,38 @@ pub(crate) struct RawSample {
     pub mode: Mode,
     /// A recording's estimates: y_hat, F_hat, y_hat_qs.
     pub recorded: Option<[f64; 3]>,
+}
+
+/// Refuses a row with a value no actuator produces: |U| or |U_o| beyond
+/// [`MAX_PHYSICAL_V`], an external displacement beyond [`MAX_PHYSICAL_M`], an external force
+/// beyond [`MAX_PHYSICAL_N`], or an infinite one (NaN in the sensors means "not measured";
+/// NaN in U or U_o never gets here, the readers refuse it). The observer would carry such a
+/// value into its filters and leakage sum for the rest of the run, and the error metrics
+/// would be meaningless; the limits are the recording reader's (`summary` counts the same
+/// rows). Returns the column's role header and the message.
+pub(crate) fn check_physical(
+    s: &RawSample,
+    header: impl Fn(Role) -> String,
+) -> Result<(), (String, String)> {
+    let checks = [
+        (Role::U, s.u_v, MAX_PHYSICAL_V, "V"),
+        (Role::Uo, s.uo_v, MAX_PHYSICAL_V, "V"),
+        (Role::YExt, s.y_ext_m, MAX_PHYSICAL_M, "m"),
+        (Role::FExt, s.f_ext_n, MAX_PHYSICAL_N, "N"),
+    ];
+    for (role, x, max, unit) in checks {
+        if !x.is_nan() && (x.is_infinite() || x.abs() > max) {
+            return Err((
+                header(role),
+                format!(
+                    "{x:e} {unit} is not physical (beyond {max:e} {unit}): the observer would \
+                     carry it into every later estimate, so the replay stops here; correct or \
+                     remove the row (rows before it are not written either)"
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 struct Counting<R> {
@@ -273,8 +306,34 @@ impl Source {
         }
     }
 
-    /// The next row of the selected channel; `Ok(None)` at the end.
+    /// The next row of the selected channel; `Ok(None)` at the end. A row whose U, U_o or
+    /// external sensor is not physical ([`check_physical`]) is an error naming its line and
+    /// column.
     pub fn next(&mut self) -> Result<Option<RawSample>, ReplayError> {
+        let Some(s) = self.next_row()? else {
+            return Ok(None);
+        };
+        check_physical(&s, |r| self.header_of(r))
+            .map_err(|(column, message)| self.err(s.line, &column, message))?;
+        Ok(Some(s))
+    }
+
+    /// The header of a role in this input.
+    fn header_of(&self, role: Role) -> String {
+        match &self.kind {
+            Kind::Recording(_) => match role {
+                Role::U => "u_v",
+                Role::Uo => "uo_v",
+                Role::YExt => "y_true_m",
+                Role::FExt => "f_true_n",
+                _ => "",
+            }
+            .to_owned(),
+            Kind::Generic { names, .. } => names[role_index(role)].clone(),
+        }
+    }
+
+    fn next_row(&mut self) -> Result<Option<RawSample>, ReplayError> {
         loop {
             match &mut self.kind {
                 Kind::Recording(r) => {

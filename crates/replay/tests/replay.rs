@@ -640,3 +640,98 @@ fn gaps_bridge_and_ticks_with_a_period_are_accepted_when_asked() {
         "{e}"
     );
 }
+
+/// A recording in the project's format, 200 rows at 20 kHz: U ramps to 20 V, U_o follows;
+/// `bad` replaces one cell: (tick, column, text).
+fn ramp_recording(bad: Option<(u64, &str, &str)>) -> String {
+    let cols = selfsense_telemetry::COLUMNS;
+    let mut text = cols.join(",") + "\n";
+    for t in 0..200u64 {
+        let mut row: Vec<String> = cols
+            .iter()
+            .map(|c| match *c {
+                "tick" => t.to_string(),
+                "t_s" => format!("{}", t as f64 * 5e-5),
+                "channel" | "dropped" | "events" => "0".into(),
+                "mode" => "observe".into(),
+                "u_v" => format!("{}", 0.1 * t as f64),
+                "uo_v" => format!("{}", -0.004 * t as f64),
+                "y_hat_m" | "f_hat_n" | "y_hat_qs_m" => "0".into(),
+                _ => "nan".into(),
+            })
+            .collect();
+        if let Some((tick, col, cell)) = bad {
+            if tick == t {
+                let i = cols.iter().position(|c| *c == col).unwrap();
+                row[i] = cell.into();
+            }
+        }
+        text.push_str(&(row.join(",") + "\n"));
+    }
+    text
+}
+
+/// Issue 13, defect 8: `replay` carried U = 1e300 (a row the reader counts as non-physical)
+/// into y_hat for the rest of the run. A replay now refuses a row whose U, U_o or external
+/// sensor is non-physical or infinite, naming the line and the column, and writes nothing; a
+/// NaN in U_o is refused the same way (the reader's "must be finite"). The clean recording
+/// replays.
+#[test]
+fn replay_of_u_1e300_or_uo_nan_refuses_the_row_instead_of_carrying_it_into_y_hat() {
+    let d = ReplayOptions::default();
+    let config = root().join("config/paper-actuator.toml");
+    let run = |text: &str| {
+        let dir = tempfile::tempdir().unwrap();
+        let input = write(dir.path(), "in.csv", text);
+        let out = dir.path().join("out");
+        let r = replay_to_dir(&input, &config, &out, &d, &mut |_, _| {});
+        if r.is_err() {
+            assert!(!out.exists(), "an output was left behind");
+            let left = std::fs::read_dir(dir.path()).unwrap().count();
+            assert_eq!(left, 1, "a staging directory was left behind");
+        }
+        r.map(|o| frames(&o.recording))
+    };
+    let clean = run(&ramp_recording(None)).unwrap();
+    assert_eq!(clean.len(), 200);
+    assert!(clean
+        .iter()
+        .all(|f| f.y_hat_m.is_finite() && f.f_hat_n.is_finite()));
+    assert!(
+        clean[199].y_hat_m > 1e-6,
+        "y_hat {} m at 20 V",
+        clean[199].y_hat_m
+    );
+    // The row of tick 100 is line 102 (the header is line 1).
+    let e = run(&ramp_recording(Some((100, "u_v", "1e300"))))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("line 102, column 'u_v': 1e300 V is not physical (beyond 1e4 V)"),
+        "{e}"
+    );
+    let e = run(&ramp_recording(Some((150, "uo_v", "nan"))))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("line 152, column 'uo_v'") && e.contains("must be finite"),
+        "{e}"
+    );
+    let e = run(&ramp_recording(Some((120, "y_true_m", "inf"))))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("line 122, column 'y_true_m': inf m is not physical"),
+        "{e}"
+    );
+    // A NaN sensor is "not measured": accepted (the clean recording has only NaN sensors).
+    // A generic CSV: the column is named by its header.
+    let e = fails(
+        "t_s,U [kV],uo_v\n0,0,0\n0.001,0,0\n0.002,-20,0\n",
+        &ReplayOptions::default(),
+    );
+    assert!(
+        e.contains("line 4, column 'U [kV]': -2e4 V is not physical"),
+        "{e}"
+    );
+}
