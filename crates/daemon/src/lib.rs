@@ -15,7 +15,8 @@
 //!                                    | CSV recording, watch streams,  <--garbage queue (waveforms to free)
 //!                                    | scope buckets (`scope`)
 //!  main thread: config, backend, spawn, sd_notify READY / WATCHDOG (only while the heartbeat
-//!               advances), shutdown; signal thread: sigwait(every stop signal, STOP_SIGNALS)
+//!               advances), shutdown; signal thread: signalfd(every stop signal, STOP_SIGNALS
+//!               and SIGRTMIN..SIGRTMAX)
 //! ```
 //!
 //! Exit codes of `selfsensed` ([`EXIT_CODES`], shown by `--help` and the man page): 0 clean
@@ -323,16 +324,18 @@ pub fn run(args: Args, logging: &selfsense_manual::Logging) -> ExitCode {
     }
 }
 
-/// The signals that stop the daemon through its safe stop (ramp every output to 0 V, close
-/// the recording with its sidecar, remove the socket, exit 0): every catchable signal whose
-/// default action ends the process, except the synchronous faults (SIGSEGV, SIGBUS, SIGFPE,
-/// SIGILL, SIGTRAP, SIGSYS, SIGABRT), which the kernel delivers to the faulting thread
-/// whatever the mask. SIGHUP is one of them: a daemon started from a terminal stops safely
-/// when the terminal closes (nothing is reloaded). SIGPIPE sent by `kill` stops it too; a
-/// write to a socket whose peer has gone raises SIGPIPE on the writing thread only, where it
-/// stays blocked and the write fails with EPIPE (the client is dropped). SIGXFSZ likewise:
-/// a recording past the file size limit fails with EFBIG (R18). The real-time signals
-/// (SIGRTMIN to SIGRTMAX) are not handled: they still end the process at once (systemd's
+/// The standard signals that stop the daemon through its safe stop (ramp every output to
+/// 0 V, close the recording with its sidecar, remove the socket, exit 0): every catchable
+/// signal whose default action ends the process, except the synchronous faults (SIGSEGV,
+/// SIGBUS, SIGFPE, SIGILL, SIGTRAP, SIGSYS, SIGABRT), which the kernel delivers to the
+/// faulting thread whatever the mask. SIGHUP is one of them: a daemon started from a terminal
+/// stops safely when the terminal closes (nothing is reloaded). SIGPIPE sent by `kill` stops
+/// it too; a write to a socket whose peer has gone raises SIGPIPE on the writing thread only,
+/// where it stays blocked and the write fails with EPIPE (the client is dropped). SIGXFSZ
+/// likewise: a recording past the file size limit fails with EFBIG (R18). Every real-time
+/// signal (SIGRTMIN to SIGRTMAX, which nix's [`Signal`] cannot name) stops it the same way:
+/// [`handled_signals`] holds them too, and the signal thread reads them by number from a
+/// signalfd ([`CaughtSignal`]). Only SIGKILL ends the process at once (systemd's
 /// `ExecStopPost=selfsensed --safe-outputs` then writes 0 V).
 pub const STOP_SIGNALS: [Signal; 15] = [
     Signal::SIGTERM,
@@ -357,14 +360,92 @@ pub const STOP_SIGNALS: [Signal; 15] = [
 /// the stall it causes is detected (`daemon.stall_limit_ms`).
 pub const IGNORED_SIGNALS: [Signal; 3] = [Signal::SIGTSTP, Signal::SIGTTIN, Signal::SIGTTOU];
 
-/// [`STOP_SIGNALS`] and [`IGNORED_SIGNALS`]: blocked in every thread, taken by the signal
-/// thread with `sigwait`.
+/// [`STOP_SIGNALS`], [`IGNORED_SIGNALS`] and every real-time signal (SIGRTMIN to SIGRTMAX):
+/// blocked in every thread, read by the signal thread from a signalfd.
+///
+/// nix's [`SigSet::add`] takes a [`Signal`], which has no real-time variant; the set is
+/// therefore built as the full set (`sigfillset`: every signal, the real-time ones included,
+/// without the C library's two internal ones, which `pthread_sigmask` would not block
+/// anyway) less every standard signal that is neither a stop nor an ignored signal
+/// (SIGCHLD, SIGWINCH, the synchronous faults, ...). This keeps the daemon free of `unsafe`:
+/// no raw `libc::sigset_t`, no `sigwait` on it ([`SigSet::wait`] would panic converting a
+/// real-time number into a [`Signal`]; [`nix::sys::signalfd::SignalFd`] returns the number).
 pub fn handled_signals() -> SigSet {
-    let mut set = SigSet::empty();
-    for s in STOP_SIGNALS.iter().chain(IGNORED_SIGNALS.iter()) {
-        set.add(*s);
+    let mut set = SigSet::all();
+    for s in Signal::iterator() {
+        if !STOP_SIGNALS.contains(&s) && !IGNORED_SIGNALS.contains(&s) {
+            set.remove(s);
+        }
     }
     set
+}
+
+/// A signal taken by the signal thread, by number: a standard one ([`Signal`]) or a real-time
+/// one, which nix cannot name. Shown as the standard name (`SIGHUP`) or `SIGRTMIN+n`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CaughtSignal(pub i32);
+
+impl CaughtSignal {
+    /// The standard signal, if the number is one.
+    pub fn standard(self) -> Option<Signal> {
+        Signal::try_from(self.0).ok()
+    }
+
+    /// A terminal stop signal ([`IGNORED_SIGNALS`]): logged and ignored.
+    pub fn is_ignored(self) -> bool {
+        self.standard()
+            .is_some_and(|s| IGNORED_SIGNALS.contains(&s))
+    }
+}
+
+impl std::fmt::Display for CaughtSignal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if let Some(s) = self.standard() {
+            return f.write_str(s.as_str());
+        }
+        let (min, max) = (libc::SIGRTMIN(), libc::SIGRTMAX());
+        match self.0 {
+            n if n == min => f.write_str("SIGRTMIN"),
+            n if n == max => f.write_str("SIGRTMAX"),
+            n if n > min && n <= max => write!(f, "SIGRTMIN+{}", n - min),
+            n => write!(f, "signal {n}"),
+        }
+    }
+}
+
+/// The signal thread: reads every handled signal from the signalfd; a stop signal goes to
+/// the main loop, an ignored one is logged. If the signalfd fails (it should not), the
+/// thread unblocks the signals in itself, so that a stop signal still ends the process
+/// (without the ramp) rather than being held pending for ever.
+fn signal_thread(
+    fd: &nix::sys::signalfd::SignalFd,
+    sigs: &SigSet,
+    tx: &crossbeam_channel::Sender<CaughtSignal>,
+) {
+    loop {
+        match fd.read_signal() {
+            Ok(Some(info)) => {
+                let sig = CaughtSignal(info.ssi_signo as i32);
+                if sig.is_ignored() {
+                    warn(format!(
+                        "{sig} ignored: the loop cannot be suspended from a terminal (stop the \
+                         daemon with `selfsense shutdown` or SIGTERM)"
+                    ));
+                } else if tx.send(sig).is_err() {
+                    return;
+                }
+            }
+            Ok(None) | Err(nix::errno::Errno::EINTR) => {}
+            Err(e) => {
+                error(format!(
+                    "the signal thread failed (signalfd read: {e}): a signal now ends the \
+                     daemon at once, without the ramp to 0 V"
+                ));
+                let _ = sigs.thread_unblock();
+                return;
+            }
+        }
+    }
 }
 
 fn limits_of(plan: &DaemonPlan) -> Vec<ChannelLimits> {
@@ -531,23 +612,23 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
     // The main loop waits on channels alone: the server's events, the signals, and two
     // timers (the supervision of the loop's shared state, the watchdog). The RT thread sends
     // on none of them: it publishes atomics, which the supervision tick reads.
-    let (signal_tx, signal_rx) = crossbeam_channel::unbounded::<Signal>();
-    let _ = std::thread::Builder::new()
-        .name("selfsense-signal".into())
-        .spawn(move || loop {
-            match sigs.wait() {
-                Ok(sig) if IGNORED_SIGNALS.contains(&sig) => warn(format!(
-                    "{sig} ignored: the loop cannot be suspended from a terminal (stop the \
-                     daemon with `selfsense shutdown` or SIGTERM)"
-                )),
-                Ok(sig) => {
-                    if signal_tx.send(sig).is_err() {
-                        return;
-                    }
-                }
-                Err(_) => {}
-            }
-        });
+    let (signal_tx, signal_rx) = crossbeam_channel::unbounded::<CaughtSignal>();
+    match nix::sys::signalfd::SignalFd::new(&sigs) {
+        Ok(fd) => {
+            let _ = std::thread::Builder::new()
+                .name("selfsense-signal".into())
+                .spawn(move || signal_thread(&fd, &sigs, &signal_tx));
+        }
+        // The signals stay blocked: only `selfsense shutdown` would stop the daemon. Unblock
+        // them instead (their default action ends the process at once).
+        Err(e) => {
+            error(format!(
+                "cannot read the signals (signalfd: {e}): a signal now ends the daemon at \
+                 once, without the ramp to 0 V"
+            ));
+            let _ = sigs.thread_unblock();
+        }
+    }
     let status = format!(
         "running: {} channel(s), backend {}, {}",
         plan.channels.len(),
@@ -590,7 +671,8 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
                     why = format!("{sig} received");
                     break;
                 }
-                // The signal thread is gone (it never returns but by a failed send).
+                // The signal thread is gone (a failed send or signalfd: the signals are
+                // unblocked then).
                 Err(_) => signals = crossbeam_channel::never(),
             },
             recv(supervise) -> _ => {

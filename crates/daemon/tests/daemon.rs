@@ -733,6 +733,50 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
     }
 }
 
+/// Issue 13, defect 3 (the rest): the real-time signals (SIGRTMIN to SIGRTMAX) still ended
+/// the daemon at once with U held (exit 128 + n, the socket left behind, the sidecar
+/// incomplete): nix's `Signal` cannot name them, so they were outside the blocked set. They
+/// now go through the safe stop too, read by number from a signalfd.
+#[test]
+fn sigrtmin_3_and_sigrtmax_go_through_the_safe_stop() {
+    let _machine = serial();
+    for (name, shown) in [("RTMIN+3", "SIGRTMIN+3"), ("RTMAX", "SIGRTMAX")] {
+        let mut d = Daemon::start(Opts::default());
+        let rec = d.dir.path().join("rt.csv");
+        d.ok(&["record", "start", &d.rec_name(&rec)]);
+        d.ok(&["ref", "25V"]);
+        d.run_ticks(4_000);
+        let u = d.status()["channels"][0]["u_v"].as_f64().unwrap();
+        assert!((u - 25.0).abs() < 0.5, "{name}: U {u} V before the signal");
+        d.signal_named(name);
+        let st = d.wait_exit();
+        assert!(st.success(), "{name}: exit {st}:\n{}", d.log());
+        assert!(
+            d.log()
+                .contains(&format!("{shown} received: ramping the outputs to 0 V")),
+            "{name}: {}",
+            d.log()
+        );
+        assert!(!d.socket.exists(), "{name}: the socket is left behind");
+        let meta =
+            selfsense_record::RecordingMeta::read(&d.dir.path().join("rt.meta.json")).unwrap();
+        assert!(meta.complete, "{name}: the sidecar is incomplete");
+        let (frames, warnings) = read_recording(&rec);
+        assert!(warnings.is_empty(), "{name}: {warnings:?}");
+        let last = frames.last().unwrap();
+        assert_eq!(last.mode, Mode::Off, "{name}");
+        assert!(
+            last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
+            "{name}: last U {} V",
+            last.u_v
+        );
+        assert!(
+            frames.iter().any(|f| f.events & events::RAMPING_DOWN != 0),
+            "{name}: no ramp in the recording"
+        );
+    }
+}
+
 /// `kill -9` during a recording: the file is readable, and everything older than about a
 /// second is on disk. A restart on the same socket path then works (stale socket removed).
 #[test]

@@ -324,6 +324,18 @@ impl Daemon {
         let pid = self.child.as_ref().expect("running").id();
         nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), sig).expect("kill");
     }
+
+    /// Sends a signal by the shell's name (`RTMIN+3`, `RTMAX`): the real-time signals, which
+    /// nix's `Signal` cannot name, through `sh -c 'kill -s NAME PID'`.
+    pub fn signal_named(&self, name: &str) {
+        let pid = self.child.as_ref().expect("running").id();
+        let st = std::process::Command::new("sh")
+            .arg("-c")
+            .arg(format!("kill -s {name} {pid}"))
+            .status()
+            .expect("sh");
+        assert!(st.success(), "kill -s {name} {pid}: {st}");
+    }
 }
 
 impl Drop for Daemon {
