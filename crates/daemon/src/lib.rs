@@ -47,6 +47,9 @@ use nix::sys::signal::{SigSet, Signal};
 use selfsense_engine::{Command, Engine};
 use selfsense_manual::{ExitStatus, Shell};
 use selfsense_proto::status::Limits;
+use selfsense_proto::strict::MAX_VALUES;
+use selfsense_proto::table::MAX_INLINE_TABLE_POINTS;
+use selfsense_proto::MAX_LINE_BYTES;
 use selfsense_record::RecordingInfo;
 use selfsense_rt::ring::{command_mailbox, telemetry_ring_prefaulted};
 use selfsense_rt::runner::{spawn_loop, LoopConfig, LoopExit, RtPolicy, SpawnError};
@@ -56,6 +59,25 @@ use crate::config::{BackendPlan, DaemonPlan};
 use crate::logger::{Logger, LoggerMsg, LoggerShared};
 use crate::server::{ChannelLimits, MainEvent, ServerCtx};
 use crate::task::{Backend, FaultCause, LoopTask, RtCommand, RtShared};
+
+/// The most memory one client connection can make the daemon hold at once, bytes: its
+/// thread's stack ([`server::CLIENT_STACK_BYTES`]); its receive buffer, up to twice a
+/// maximal line as a `Vec` grows ([`MAX_LINE_BYTES`] and the 8 KiB read); the line itself;
+/// the line's parse tree, at most [`MAX_VALUES`] values at up to 96 bytes each (32 for the
+/// value, twice that for the growth of its array or an object's entry and key) and the
+/// line's strings; and the decoded request, at most an inline table of
+/// [`MAX_INLINE_TABLE_POINTS`] points (times and values, 16 bytes a point), counted four
+/// times (the decoded table, the engine's waveform, their growth). About 10.1 MiB.
+/// `daemon.max_clients` times this, plus the daemon at rest, bounds the daemon's memory
+/// (`docs/daemon.md`, "Memory"; the unit's `MemoryMax`).
+pub const CLIENT_MEMORY_BOUND_BYTES: u64 = {
+    let line = MAX_LINE_BYTES as u64;
+    let stack = server::CLIENT_STACK_BYTES as u64;
+    let pending = 2 * (line + 8192);
+    let tree = MAX_VALUES as u64 * 96 + line;
+    let table = 4 * 16 * MAX_INLINE_TABLE_POINTS as u64;
+    stack + pending + (line + 1) + tree + table
+};
 
 /// Exit code: clean shutdown.
 pub const EXIT_OK: u8 = 0;

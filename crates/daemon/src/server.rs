@@ -121,6 +121,9 @@ pub struct ServerCtx {
     pub sim_faults: Mutex<Vec<Value>>,
 }
 
+/// The stack of a client's thread, bytes (locked with the rest of the daemon's memory).
+pub const CLIENT_STACK_BYTES: usize = 256 * 1024;
+
 /// A client idle this long may be closed to make room for a new one when `max_clients` are
 /// connected.
 pub const EVICT_IDLE_AFTER: Duration = Duration::from_millis(500);
@@ -1261,7 +1264,7 @@ pub fn accept_loop(ctx: Arc<ServerCtx>, listener: UnixListener) {
                 let c = ctx.clone();
                 let spawned = std::thread::Builder::new()
                     .name("selfsense-client".into())
-                    .stack_size(256 * 1024)
+                    .stack_size(CLIENT_STACK_BYTES)
                     .spawn(move || {
                         serve_client(&c, stream);
                         c.clients.fetch_sub(1, Ordering::AcqRel);

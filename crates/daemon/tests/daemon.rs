@@ -673,6 +673,153 @@ fn ref_file_is_read_by_the_cli_and_sent_inline_the_daemon_opens_no_path() {
     assert!(d.wait_exit().success(), "{}", d.log());
 }
 
+/// A field of /proc/PID/status, KiB (VmHWM: the peak resident set).
+fn proc_status_kib(pid: u32, field: &str) -> u64 {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    text.lines()
+        .find_map(|l| l.strip_prefix(field)?.strip_prefix(':'))
+        .and_then(|v| v.split_whitespace().next()?.parse().ok())
+        .unwrap_or_else(|| panic!("no {field} in /proc/{pid}/status"))
+}
+
+/// Issue 13, defect 1 and "no request can grow the daemon beyond a stated bound": with its
+/// memory locked, every client slot but the two subscribers (and one spare) sending maximal request lines at
+/// once (a 1 MiB `[0,0,...]`, whose parse tree was 24 MiB a client before the parser counted
+/// values, and an inline table of 20,000 points), twice each, while recording with `watch`
+/// and `scope` subscribers. The peak resident set (VmHWM) stays within the daemon at rest
+/// plus `max_clients` times `CLIENT_MEMORY_BOUND_BYTES`: a bound on memory, not on time.
+#[test]
+fn worst_case_requests_keep_the_daemon_under_its_memory_bound() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Barrier};
+    let _machine = serial();
+    let mut d = Daemon::start(Opts {
+        lock_memory: true,
+        ..Opts::default()
+    });
+    let pid = d.child.as_ref().unwrap().id();
+    let rec = d.dir.path().join("mem.csv");
+    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    d.ok(&["ref", "25V"]);
+    let stop = Arc::new(AtomicBool::new(false));
+    let subscribers: Vec<_> = [
+        r#"{"v":1,"cmd":"watch","rate_hz":50}"#,
+        r#"{"v":1,"cmd":"scope","bucket_ticks":20}"#,
+    ]
+    .into_iter()
+    .map(|line| {
+        let mut s = UnixStream::connect(&d.socket).unwrap();
+        writeln!(s, "{line}").unwrap();
+        s.set_read_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            let mut buf = vec![0u8; 1 << 16];
+            let mut got = 0usize;
+            while !stop.load(Ordering::Relaxed) {
+                match s.read(&mut buf) {
+                    Ok(0) => break,
+                    Ok(n) => got += n,
+                    Err(_) => {}
+                }
+            }
+            got
+        })
+    })
+    .collect();
+    d.run_ticks(10_000);
+    let rest_kib = proc_status_kib(pid, "VmHWM");
+    let max_clients = 32; // the default, which the test config keeps
+    let pad = {
+        let head = r#"{"v":1,"cmd":"status","pad":["#;
+        let n = (selfsense_proto::MAX_LINE_BYTES - head.len() - 2) / 2;
+        format!("{head}{}]}}", vec!["0"; n].join(","))
+    };
+    let table = {
+        let n = selfsense_proto::table::MAX_INLINE_TABLE_POINTS;
+        let t: Vec<String> = (0..n)
+            .map(|i| format!("{:.9}", i as f64 * 1.234567e-3))
+            .collect();
+        let u: Vec<String> = (0..n)
+            .map(|i| format!("{:.9}", 0.123456789 * (i % 7) as f64))
+            .collect();
+        format!(
+            r#"{{"v":1,"cmd":"ref","ref":{{"waveform":"table","signal":"voltage","t_s":[{}],"values":[{}]}}}}"#,
+            t.join(","),
+            u.join(",")
+        )
+    };
+    assert!(pad.len() <= selfsense_proto::MAX_LINE_BYTES);
+    assert!(table.len() <= selfsense_proto::MAX_LINE_BYTES);
+    let lines = Arc::new([pad, table]);
+    // One slot stays free: a CLI connection that has just closed may still be counted.
+    let hostile = max_clients - 3;
+    let barrier = Arc::new(Barrier::new(hostile));
+    let clients: Vec<_> = (0..hostile)
+        .map(|i| {
+            let (lines, barrier, socket) = (lines.clone(), barrier.clone(), d.socket.clone());
+            std::thread::spawn(move || {
+                let s = UnixStream::connect(&socket).unwrap();
+                s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+                let mut r = BufReader::new(s.try_clone().unwrap());
+                let mut w = s;
+                barrier.wait();
+                let mut answers = Vec::new();
+                for k in 0..4 {
+                    let line = &lines[(i + k) % 2];
+                    w.write_all(line.as_bytes()).unwrap();
+                    w.write_all(b"\n").unwrap();
+                    let mut a = String::new();
+                    r.read_line(&mut a).unwrap();
+                    answers.push(((i + k) % 2, a));
+                }
+                answers
+            })
+        })
+        .collect();
+    for c in clients {
+        for (kind, a) in c.join().unwrap() {
+            let v: serde_json::Value =
+                serde_json::from_str(&a).unwrap_or_else(|e| panic!("{e}: {a}"));
+            if kind == 0 {
+                assert_eq!(v["error"]["code"], "bad-json", "{a}");
+                assert!(
+                    v["error"]["message"]
+                        .as_str()
+                        .unwrap()
+                        .contains("more than 50000 JSON values in one message"),
+                    "{a}"
+                );
+            } else {
+                assert_eq!(v["result"]["kind"], "ack", "{a}");
+            }
+        }
+    }
+    let peak_kib = proc_status_kib(pid, "VmHWM");
+    let locked_kib = proc_status_kib(pid, "VmLck");
+    let bound_kib =
+        rest_kib + max_clients as u64 * selfsense_daemon::CLIENT_MEMORY_BOUND_BYTES / 1024;
+    eprintln!(
+        "VmHWM at rest (recording, 25 V, watch, scope) {rest_kib} KiB, after {hostile} clients' \
+         maximal requests {peak_kib} KiB (VmLck {locked_kib} KiB); bound {bound_kib} KiB"
+    );
+    assert!(
+        peak_kib <= bound_kib,
+        "peak {peak_kib} KiB beyond the bound {bound_kib} KiB (at rest {rest_kib} KiB)"
+    );
+    // Still serving, and the stop is the usual one.
+    d.ok(&["ref", "25V"]);
+    d.run_ticks(2_000);
+    stop.store(true, Ordering::Relaxed);
+    for s in subscribers {
+        assert!(s.join().unwrap() > 0, "a subscriber got nothing");
+    }
+    d.ok(&["shutdown"]);
+    assert!(d.wait_exit().success(), "{}", d.log());
+    let meta = selfsense_record::RecordingMeta::read(&d.dir.path().join("mem.meta.json")).unwrap();
+    assert!(meta.complete);
+}
+
 /// Issue 13, defect 3: SIGHUP, SIGQUIT, SIGUSR1, SIGUSR2, SIGALRM and SIGPIPE ended the
 /// daemon at once (exit 129 to 142) with U held, the socket left behind and the sidecar
 /// incomplete. Each now goes through the safe stop, as SIGTERM does: 0 V, the recording

@@ -101,6 +101,8 @@ pub struct Opts {
     /// Set `$JOURNAL_STREAM` to the device and inode of the daemon's stderr (its log file),
     /// as systemd does for a service whose stderr is the journal.
     pub journal_stream: bool,
+    /// `daemon.lock_memory` (false: the tests do not lock the daemon's memory).
+    pub lock_memory: bool,
 }
 
 impl Default for Opts {
@@ -115,6 +117,7 @@ impl Default for Opts {
             shell_prefix: None,
             sim: String::new(),
             journal_stream: false,
+            lock_memory: false,
         }
     }
 }
@@ -126,12 +129,13 @@ impl Daemon {
         let socket = dir.path().join("selfsensed.sock");
         let mut text = format!(
             "[daemon]\nsocket = {socket:?}\nrecording_dir = {rec:?}\nring_frames = {ring}\n\
-             overrun_limit = {limit}\nstall_limit_ms = {stall:?}\nlock_memory = false\nclient_idle_timeout_s = 2.0\n{extra}\n\
+             overrun_limit = {limit}\nstall_limit_ms = {stall:?}\nlock_memory = {lock}\nclient_idle_timeout_s = 2.0\n{extra}\n\
              [backend]\nkind = \"sim\"\n[backend.sim]\nseed = 3\n{sim}\n",
             rec = dir.path(),
             ring = opts.ring_frames,
             limit = opts.overrun_limit,
             stall = opts.stall_limit_ms,
+            lock = opts.lock_memory,
             extra = opts.daemon,
             sim = opts.sim
         );
