@@ -71,3 +71,95 @@ fn summary_and_metrics_show_every_anomaly_of_a_damaged_recording() {
         }
     }
 }
+
+/// A recording in the current format (with `f_ref_n`), 200 rows; `bad` replaces one cell.
+fn ramp_recording(bad: Option<(u64, &str, &str)>) -> String {
+    let cols = selfsense_telemetry::COLUMNS;
+    let mut text = cols.join(",") + "\n";
+    for t in 0..200u64 {
+        let mut row: Vec<String> = cols
+            .iter()
+            .map(|c| match *c {
+                "tick" => t.to_string(),
+                "t_s" => format!("{}", t as f64 * 5e-5),
+                "channel" | "dropped" | "events" => "0".into(),
+                "mode" => "observe".into(),
+                "u_v" => format!("{}", 0.1 * t as f64),
+                "uo_v" => format!("{}", -0.004 * t as f64),
+                "y_hat_m" | "f_hat_n" | "y_hat_qs_m" => "0".into(),
+                _ => "nan".into(),
+            })
+            .collect();
+        if let Some((tick, col, cell)) = bad {
+            if tick == t {
+                row[cols.iter().position(|c| *c == col).unwrap()] = cell.into();
+            }
+        }
+        text.push_str(&(row.join(",") + "\n"));
+    }
+    text
+}
+
+/// Issue 13, defect 8 (the replay): `selfsense replay` carried U = 1e300 into y_hat for the
+/// rest of the run. On the same files, `summary` counts the 1e300 row as non-physical and
+/// refuses the NaN in U_o naming it; `replay` refuses both rows, naming the line and the
+/// column, and writes nothing.
+#[test]
+fn replay_and_summary_report_u_1e300_and_uo_nan_by_line_and_column() {
+    let dir = tempfile::tempdir().unwrap();
+    let config =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper-actuator.toml");
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_selfsense"))
+            .args(args)
+            .env_remove("SELFSENSE_LOG")
+            .env_remove("RUST_LOG")
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let huge = dir.path().join("huge.csv");
+    std::fs::write(&huge, ramp_recording(Some((100, "u_v", "1e300")))).unwrap();
+    let nan = dir.path().join("nan.csv");
+    std::fs::write(&nan, ramp_recording(Some((150, "uo_v", "nan")))).unwrap();
+    let (ok, stdout, stderr) = run(&["summary".as_ref(), huge.as_os_str()]);
+    assert!(ok, "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("ANOMALIES: 1 row(s) with a non-physical value"),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("line 102: column 'u_v': 1e300 V is not physical"),
+        "{stderr}"
+    );
+    let (ok, stdout, stderr) = run(&["summary".as_ref(), nan.as_os_str()]);
+    assert!(!ok, "{stdout}");
+    assert!(
+        stderr.contains("line 152, column 'uo_v'") && stderr.contains("must be finite"),
+        "{stderr}"
+    );
+    for (input, want) in [
+        (
+            &huge,
+            "line 102, column 'u_v': 1e300 V is not physical (beyond 1e4 V)",
+        ),
+        (&nan, "line 152, column 'uo_v'"),
+    ] {
+        let out = dir.path().join("out");
+        let (ok, stdout, stderr) = run(&[
+            "replay".as_ref(),
+            input.as_os_str(),
+            "--config".as_ref(),
+            config.as_os_str(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ]);
+        assert!(!ok, "{stdout}");
+        assert!(stderr.contains(want), "{stderr}");
+        assert!(!out.exists(), "replay wrote {}", out.display());
+    }
+}

@@ -864,3 +864,47 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
     };
     ExitCode::from(code)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The blocked set holds every stop and ignored signal and none of the signals whose
+    /// default is harmless or that belong to a faulting thread.
+    #[test]
+    fn handled_signals_hold_the_stop_signals_and_leave_the_others() {
+        let set = handled_signals();
+        for s in STOP_SIGNALS.iter().chain(IGNORED_SIGNALS.iter()) {
+            assert!(set.contains(*s), "{s} is not blocked");
+        }
+        for s in [
+            Signal::SIGCHLD,
+            Signal::SIGCONT,
+            Signal::SIGWINCH,
+            Signal::SIGURG,
+            Signal::SIGSEGV,
+            Signal::SIGBUS,
+            Signal::SIGFPE,
+            Signal::SIGILL,
+            Signal::SIGTRAP,
+            Signal::SIGSYS,
+            Signal::SIGABRT,
+            Signal::SIGKILL,
+            Signal::SIGSTOP,
+        ] {
+            assert!(!set.contains(s), "{s} is blocked");
+        }
+    }
+
+    #[test]
+    fn caught_signals_are_named_as_the_shell_names_them() {
+        let min = libc::SIGRTMIN();
+        assert_eq!(CaughtSignal(libc::SIGHUP).to_string(), "SIGHUP");
+        assert_eq!(CaughtSignal(min).to_string(), "SIGRTMIN");
+        assert_eq!(CaughtSignal(min + 3).to_string(), "SIGRTMIN+3");
+        assert_eq!(CaughtSignal(libc::SIGRTMAX()).to_string(), "SIGRTMAX");
+        assert!(CaughtSignal(libc::SIGTSTP).is_ignored());
+        assert!(!CaughtSignal(min + 3).is_ignored());
+        assert!(!CaughtSignal(libc::SIGTERM).is_ignored());
+    }
+}
