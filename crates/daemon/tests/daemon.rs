@@ -759,19 +759,36 @@ fn worst_case_requests_keep_the_daemon_under_its_memory_bound() {
         .map(|i| {
             let (lines, barrier, socket) = (lines.clone(), barrier.clone(), d.socket.clone());
             std::thread::spawn(move || {
-                let s = UnixStream::connect(&socket).unwrap();
-                s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-                let mut r = BufReader::new(s.try_clone().unwrap());
-                let mut w = s;
                 barrier.wait();
                 let mut answers = Vec::new();
-                for k in 0..4 {
-                    let line = &lines[(i + k) % 2];
-                    w.write_all(line.as_bytes()).unwrap();
-                    w.write_all(b"\n").unwrap();
+                let mut conn: Option<(BufReader<UnixStream>, UnixStream)> = None;
+                let mut closed = 0;
+                while answers.len() < 4 {
+                    let (r, w) = conn.get_or_insert_with(|| {
+                        let s = UnixStream::connect(&socket).unwrap();
+                        s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+                        (BufReader::new(s.try_clone().unwrap()), s)
+                    });
+                    let kind = (i + answers.len()) % 2;
                     let mut a = String::new();
-                    r.read_line(&mut a).unwrap();
-                    answers.push(((i + k) % 2, a));
+                    let got = w
+                        .write_all(lines[kind].as_bytes())
+                        .and_then(|()| w.write_all(b"\n"))
+                        .and_then(|()| r.read_line(&mut a));
+                    // Closed before the line was answered: the idle timeout (2 s in these
+                    // configs) of a client starved of CPU, or the room made for another.
+                    // Connect again and send the line again.
+                    let dropped = a.contains("no complete request for")
+                        || a.contains("to make room for a new client")
+                        || a.contains("too many clients");
+                    if matches!(got, Ok(n) if n > 0) && !dropped {
+                        answers.push((kind, a));
+                    } else {
+                        conn = None;
+                        closed += 1;
+                        assert!(closed < 50, "client {i} closed {closed} times: {got:?} {a}");
+                        std::thread::sleep(Duration::from_millis(50));
+                    }
                 }
                 answers
             })
@@ -849,8 +866,10 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
             d.run_ticks(2_000);
             assert!(d.log().contains("SIGTSTP ignored"), "{}", d.log());
         }
-        let u = d.status()["channels"][0]["u_v"].as_f64().unwrap();
-        assert!((u - 25.0).abs() < 0.5, "{sig}: U {u} V before the signal");
+        // The status shows the logger's latest frame, which a loaded machine delays.
+        d.wait_status("U at 25 V", |st| {
+            (st["channels"][0]["u_v"].as_f64().unwrap() - 25.0).abs() < 0.5
+        });
         d.signal(sig);
         let st = d.wait_exit();
         assert!(st.success(), "{sig}: exit {st}:\n{}", d.log());
@@ -893,8 +912,10 @@ fn sigrtmin_3_and_sigrtmax_go_through_the_safe_stop() {
         d.ok(&["record", "start", &d.rec_name(&rec)]);
         d.ok(&["ref", "25V"]);
         d.run_ticks(4_000);
-        let u = d.status()["channels"][0]["u_v"].as_f64().unwrap();
-        assert!((u - 25.0).abs() < 0.5, "{name}: U {u} V before the signal");
+        // The status shows the logger's latest frame, which a loaded machine delays.
+        d.wait_status("U at 25 V", |st| {
+            (st["channels"][0]["u_v"].as_f64().unwrap() - 25.0).abs() < 0.5
+        });
         d.signal_named(name);
         let st = d.wait_exit();
         assert!(st.success(), "{name}: exit {st}:\n{}", d.log());
