@@ -43,7 +43,10 @@ def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SimDaemon]:
 @pytest.fixture
 def client(daemon: SimDaemon) -> Iterator[selfsense.Client]:
     """A client of the session's daemon, which it first puts back to rest: no fault, no
-    recording, no object, automatic contact detection, observe at 0 V."""
+    recording, no object, automatic contact detection, observe at 0 V, the self-calibration
+    back at the model file's values (what a test's few seconds of declared free motion
+    taught it is not the next test's business: docs/self-calibration.md measures how a
+    short free phase can leave F_hat 0.1 mN off)."""
     with daemon.client() as c:
         c.clear_fault()
         if c.status().recording is not None:
@@ -53,4 +56,5 @@ def client(daemon: SimDaemon) -> Iterator[selfsense.Client]:
         c.contact_mode("auto")
         c.mode("observe")
         c.ref("0V")
+        c.calibration("reset")
         yield c

@@ -931,10 +931,10 @@ fn calibration_learns_in_declared_free_motion_and_is_shown_disabled_reset_and_sa
     let updates = ch["updates"].as_u64().unwrap();
     assert!(updates > 100, "{ch}");
     let params = ch["parameters"].as_array().unwrap();
-    // 15 plays, 4 lags, the leakage; each with a finite deviation within its prior.
-    assert_eq!(params.len(), 20, "{ch}");
-    assert_eq!(params[15]["name"], "lag 0.5 s");
-    assert_eq!(params[19]["name"], "leakage");
+    // 15 plays, 6 lags, the leakage; each with a finite deviation within its prior.
+    assert_eq!(params.len(), 22, "{ch}");
+    assert_eq!(params[15]["name"], "lag 0.3 s");
+    assert_eq!(params[21]["name"], "leakage");
     assert!(params
         .iter()
         .all(|p| p["sd"].as_f64().is_some_and(|s| s > 0.0 && s <= 0.75)));
