@@ -22,12 +22,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .map(|i| format!("{:+.3}({:.3})", s.theta[i], s.sd[i]))
                     .collect();
                 println!(
-                    "{:7.2} {:8} e_y={:+7.3}um F={:6.3}mN F_hat={:6.3}mN upd={} {}",
+                    "{:7.2} {:8} u={:6.2} uo={:6.2} ev={:x} e_y={:+7.3}um F={:6.3}mN F_hat={:6.3}mN corr={:+.3}nC upd={} {}",
                     f.t_s,
                     f.mode.as_str(),
+                    f.u_v,
+                    f.uo_v,
+                    f.events,
                     (f.y_hat_m - f.y_true_m) * 1e6,
                     f.f_true_n * 1e3,
                     f.f_hat_n * 1e3,
+                    s.correction_c * 1e9,
                     s.updates,
                     th.join(" ")
                 );

@@ -2,8 +2,8 @@
 //!
 //! In free motion F = 0, so the force channel's residual `r = q - Gamma(U) - Q_cr(U) - L`
 //! (= `beta F_s`) is the free-charge model's error, measured every tick with no sensor. It
-//! is regressed, by recursive least squares with exponential forgetting, on corrections
-//! the model's own structure offers:
+//! is regressed, by a Kalman filter on the parameters (recursive least squares with a
+//! random-walk forgetting), on corrections the model's own structure offers:
 //!
 //! - each Prandtl-Ishlinskii play, relative: `theta_i w_i p_i(U)` (the hysteresis weights);
 //! - first-order lags of U at fixed time constants, `theta_j alpha d_p lag_j(U)` (creep and
@@ -18,10 +18,14 @@
 //! - Learning only while the caller says the tip is free (no contact detected or
 //!   declared, the contact weight 0, no bridging): the regressors are averaged over blocks
 //!   of `block_ticks`, and a block with one gated tick is dropped. One RLS update per block.
-//! - Every parameter is projected into its bounds after each update, so the corrected model
-//!   stays within a stated distance of the file's and the observer stays stable (the
-//!   corrections are static maps and stable lags of U: they add to the charge model, they
-//!   do not enter a feedback path).
+//! - The covariance is carried as U-D factors (`P = U D U'`, Bierman's measurement update,
+//!   Agee-Turner rank-one updates for the random walk): symmetric positive definite by
+//!   construction, whatever the conditioning of the regressors.
+//! - Every parameter is projected into its bounds after each update (along the filter's
+//!   correlations, at most [`PROJECTIONS_PER_UPDATE`] times, then clamped), so the
+//!   corrected model stays within a stated distance of the file's and the observer stays
+//!   stable (the corrections are static maps and stable lags of U: they add to the charge
+//!   model, they do not enter a feedback path).
 //! - Covariance windup is bounded: the forgetting is a random walk of the parameters
 //!   (a Kalman filter), and each variance is kept at or below its prior, so a direction
 //!   left unexcited for long cannot make the gain burst when it is excited again; the
@@ -41,6 +45,9 @@ use crate::ObserverError;
 pub const MAX_PARAMS: usize = 24;
 /// The most creep lags.
 pub const MAX_LAGS: usize = 6;
+/// The most parameters projected along the filter's correlations per update (each O(n^2));
+/// any other parameter past its bound is clamped. Bounds the update's work.
+pub const PROJECTIONS_PER_UPDATE: usize = 3;
 
 /// What the calibration adapts, and how fast; SI and fractions.
 #[derive(Debug, Clone, PartialEq)]
@@ -90,18 +97,18 @@ pub enum LearnWhen {
 }
 
 impl CalibrationParams {
-    /// The shipped defaults: lags at 0.5, 2, 8 and 30 s, plays +/-30 % (linear +/-10 %),
-    /// lags +/-12 % of alpha d_p each, leakage -50..+100 %, 600 s memory, 0.2 nC, 1 ms
-    /// blocks at 20 kHz, learning in declared free motion.
+    /// The shipped defaults: lags at 0.3, 1, 3, 8, 20 and 60 s, plays +/-30 % (linear
+    /// +/-10 %), lags +/-12 % of alpha d_p each, leakage -50..+100 %, 10^6 s memory,
+    /// 0.2 nC, 1 ms blocks at 20 kHz, learning in declared free motion.
     pub fn defaults(enabled: bool) -> Self {
         Self {
             enabled,
-            lags_s: vec![0.5, 2.0, 8.0, 30.0],
+            lags_s: vec![0.3, 1.0, 3.0, 8.0, 20.0, 60.0],
             play_bound: 0.3,
             linear_bound: 0.1,
             lag_bound: 0.12,
             leakage_bounds: (-0.5, 1.0),
-            memory_s: 600.0,
+            memory_s: 1e6,
             residual_sd_c: 0.2e-9,
             block_ticks: 20,
             leakage_prior: 1.0,
@@ -122,10 +129,16 @@ pub struct SelfCalibration {
     theta: [f64; MAX_PARAMS],
     lo: [f64; MAX_PARAMS],
     hi: [f64; MAX_PARAMS],
-    p: [[f64; MAX_PARAMS]; MAX_PARAMS],
+    /// The covariance as `P = U D U'`: `u` unit upper triangular (the entries above the
+    /// diagonal; the diagonal and below are never read), `d` its diagonal factor, every
+    /// entry > 0 (Bierman's U-D form: `P` is symmetric positive definite by construction).
+    u: [[f64; MAX_PARAMS]; MAX_PARAMS],
+    d: [f64; MAX_PARAMS],
     p0: [f64; MAX_PARAMS],
     /// The random walk's variance per block.
     q: [f64; MAX_PARAMS],
+    /// The parameter whose random walk the next update applies.
+    walk_next: usize,
     phi: [f64; MAX_PARAMS],
     acc_phi: [f64; MAX_PARAMS],
     acc_r: f64,
@@ -269,9 +282,11 @@ impl SelfCalibration {
             theta: [0.0; MAX_PARAMS],
             lo,
             hi,
-            p: [[0.0; MAX_PARAMS]; MAX_PARAMS],
+            u: [[0.0; MAX_PARAMS]; MAX_PARAMS],
+            d: [0.0; MAX_PARAMS],
             p0,
             q,
+            walk_next: 0,
             phi: [0.0; MAX_PARAMS],
             acc_phi: [0.0; MAX_PARAMS],
             acc_r: 0.0,
@@ -299,10 +314,65 @@ impl SelfCalibration {
     }
 
     fn reset_covariance(&mut self) {
-        self.p = [[0.0; MAX_PARAMS]; MAX_PARAMS];
-        for i in 0..self.n {
-            self.p[i][i] = self.p0[i];
+        self.u = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        self.d = [0.0; MAX_PARAMS];
+        self.d[..self.n].copy_from_slice(&self.p0[..self.n]);
+    }
+
+    /// `P_ii = d_i + sum_{k > i} u_ik^2 d_k`.
+    #[inline]
+    fn variance(&self, i: usize) -> f64 {
+        let mut v = self.d[i];
+        for k in i + 1..self.n {
+            v += self.u[i][k] * self.u[i][k] * self.d[k];
         }
+        v
+    }
+
+    /// `P += c e_i e_i'` on the factors (Agee-Turner's rank-one update with `c > 0`, the
+    /// vector a unit vector: the columns above `i` are untouched). O(i^2), every `d_j`
+    /// only grows.
+    fn add_variance(&mut self, i: usize, c: f64) {
+        if c.is_nan() || c <= 0.0 {
+            return;
+        }
+        let mut a = [0.0; MAX_PARAMS];
+        a[i] = 1.0;
+        let mut c = c;
+        for j in (1..=i).rev() {
+            let s = a[j];
+            let dj = self.d[j] + c * s * s;
+            let b = c / dj;
+            let beta = s * b;
+            c = b * self.d[j];
+            self.d[j] = dj;
+            for k in 0..j {
+                a[k] -= s * self.u[k][j];
+                self.u[k][j] += beta * a[k];
+            }
+        }
+        self.d[0] += c * a[0] * a[0];
+    }
+
+    /// The covariance, reassembled (`U D U'`, first `n` rows and columns), O(n^3).
+    #[cfg(test)]
+    fn covariance(&self) -> [[f64; MAX_PARAMS]; MAX_PARAMS] {
+        let n = self.n;
+        let mut p = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        for i in 0..n {
+            for j in i..n {
+                // k >= j: u_ik u_jk d_k with u_kk = 1.
+                let mut v = 0.0;
+                for k in j..n {
+                    let uik = if k == i { 1.0 } else { self.u[i][k] };
+                    let ujk = if k == j { 1.0 } else { self.u[j][k] };
+                    v += uik * ujk * self.d[k];
+                }
+                p[i][j] = v;
+                p[j][i] = v;
+            }
+        }
+        p
     }
 
     /// This tick's regressors and correction, from the plays of `gamma` (already stepped
@@ -366,57 +436,147 @@ impl SelfCalibration {
     /// One step of a Kalman filter on the parameters (random walk of variance `q` per
     /// block, the recursive least squares with forgetting in its bounded form), with the
     /// innovation clipped to 3 standard deviations (an unmodelled event, a contact not yet
-    /// detected, moves the parameters by a bounded step), then the projection. O(n^2).
+    /// detected, moves the parameters by a bounded step), then the projection.
+    ///
+    /// The covariance is carried as `P = U D U'` (Bierman): the measurement update
+    /// `P - P x x' P / s` is computed on the factors, every `d_j` multiplied by a ratio in
+    /// (0, 1], so `P` stays symmetric positive definite whatever the conditioning; the
+    /// conventional form loses that on ill-conditioned regressors (`docs/self-calibration.md`).
+    /// O(n^2) per block: the measurement, one parameter's random walk (a rank-one update),
+    /// the projection when a bound is passed (O(n^2) per parameter past it); fixed-size
+    /// arrays.
     fn update(&mut self, x: &[f64; MAX_PARAMS], y: f64) {
         let n = self.n;
-        // The random walk, and the covariance kept within the prior: a direction that is
-        // not excited grows back to the prior, never past it (no burst when it is excited
-        // again). Scaling row and column i by the same factor keeps P positive definite.
-        for i in 0..n {
-            self.p[i][i] += self.q[i];
-        }
-        for i in 0..n {
-            let pii = self.p[i][i];
-            if pii > self.p0[i] {
-                let f = (self.p0[i] / pii).sqrt();
-                for j in 0..n {
-                    self.p[i][j] *= f;
-                    self.p[j][i] *= f;
-                }
+        // The random walk, one parameter per block in turn with n blocks' worth of its
+        // variance (the same noise per n blocks as every parameter every block, at O(i^2)
+        // per block instead of O(n^3)), and the covariance kept within the prior: a
+        // direction that is not excited grows back to the prior, never past it (no burst
+        // when it is excited again). Only P_ii grew, so only parameter i can pass its cap;
+        // scaling row and column i of P by f is U_ik -> f U_ik (k > i), U_ki -> U_ki / f
+        // (k < i), d_i -> f^2 d_i: still a U-D factorisation of a positive definite matrix.
+        let i = self.walk_next;
+        self.walk_next = if i + 1 >= n { 0 } else { i + 1 };
+        self.add_variance(i, self.q[i] * n as f64);
+        let pii = self.variance(i);
+        if pii > self.p0[i] {
+            let f = (self.p0[i] / pii).sqrt();
+            let inv_f = 1.0 / f;
+            for kk in i + 1..n {
+                self.u[i][kk] *= f;
             }
-        }
-        let mut px = [0.0; MAX_PARAMS];
-        for i in 0..n {
-            let mut a = 0.0;
-            for j in 0..n {
-                a += self.p[i][j] * x[j];
+            for kk in 0..i {
+                self.u[kk][i] *= inv_f;
             }
-            px[i] = a;
+            self.d[i] *= f * f;
         }
-        // Unit measurement noise: x and y are in units of the residual's deviation.
-        let mut denom = 1.0;
+        // Bierman's measurement update, unit measurement noise (x and y are in units of
+        // the residual's deviation): g = U' x, v = D g; alpha runs to s = 1 + x' P x,
+        // `k` ends as P x (the prior's), the gain is k / s.
+        let mut g = [0.0; MAX_PARAMS];
+        for j in 0..n {
+            let mut a = x[j];
+            for i in 0..j {
+                a += self.u[i][j] * x[i];
+            }
+            g[j] = a;
+        }
         let mut pred = 0.0;
         for i in 0..n {
-            denom += x[i] * px[i];
             pred += self.theta[i] * x[i];
         }
-        if !(denom.is_finite() && denom > 0.0) {
-            return;
-        }
-        let limit = 3.0 * denom.sqrt();
-        let e = (y - pred).clamp(-limit, limit);
-        let inv = 1.0 / denom;
-        for i in 0..n {
-            self.theta[i] = (self.theta[i] + px[i] * inv * e).clamp(self.lo[i], self.hi[i]);
-        }
-        for i in 0..n {
-            for j in i..n {
-                let v = self.p[i][j] - px[i] * px[j] * inv;
-                self.p[i][j] = v;
-                self.p[j][i] = v;
+        let mut k = [0.0; MAX_PARAMS];
+        let mut alpha = 1.0;
+        for j in 0..n {
+            let v = self.d[j] * g[j];
+            let prev = alpha;
+            alpha += v * g[j];
+            if !(alpha.is_finite() && alpha > 0.0) {
+                // Unreachable with finite inputs (alpha only grows); the factors of the
+                // columns before j are already updated, so restart from the prior.
+                self.reset_covariance();
+                return;
             }
+            let lambda = -g[j] / prev;
+            self.d[j] *= prev / alpha;
+            for i in 0..j {
+                let uij = self.u[i][j];
+                self.u[i][j] = uij + lambda * k[i];
+                k[i] += v * uij;
+            }
+            k[j] = v;
         }
+        let limit = 3.0 * alpha.sqrt();
+        let e = (y - pred).clamp(-limit, limit);
+        let inv = 1.0 / alpha;
+        for i in 0..n {
+            self.theta[i] += k[i] * inv * e;
+        }
+        self.project();
         self.updates += 1;
+    }
+
+    /// Into the bounds, the way the filter's own uncertainty says: a parameter past its
+    /// bound is set to it and every other parameter moves by its regression on that one,
+    /// `theta -= P e_i (theta_i - b_i) / P_ii` (the conditional mean given `theta_i = b_i`,
+    /// the estimate projection of a constrained Kalman filter). Clamping alone left the
+    /// correlated parameters where the unbounded update had put them, so that the
+    /// prediction jumped away from the measurement and the next updates pushed further
+    /// along the poorly determined direction (measured: F_hat from 0 to -8 mN in 1 s of
+    /// declared free motion, see docs/self-calibration.md). The covariance is kept. At
+    /// most [`PROJECTIONS_PER_UPDATE`] projections of O(n^2), the worst first, then a clamp
+    /// (the bounds hold whatever the arithmetic did).
+    fn project(&mut self) {
+        let n = self.n;
+        for _ in 0..PROJECTIONS_PER_UPDATE {
+            // The parameter farthest past its bound, in its prior's deviations.
+            let mut worst = None;
+            let mut worst_z = 0.0;
+            for i in 0..n {
+                let over = if self.theta[i] > self.hi[i] {
+                    self.theta[i] - self.hi[i]
+                } else if self.theta[i] < self.lo[i] {
+                    self.theta[i] - self.lo[i]
+                } else {
+                    continue;
+                };
+                let z = over.abs() / self.p0[i].sqrt();
+                if z > worst_z {
+                    worst_z = z;
+                    worst = Some((i, over));
+                }
+            }
+            let Some((i, over)) = worst else {
+                break;
+            };
+            // P e_i = U D U' e_i: w = U' e_i (row i of U from the diagonal on), v = D w.
+            let mut v = [0.0; MAX_PARAMS];
+            v[i] = self.d[i];
+            for kk in i + 1..n {
+                v[kk] = self.u[i][kk] * self.d[kk];
+            }
+            let mut col = [0.0; MAX_PARAMS];
+            for j in 0..n {
+                let mut a = v[j];
+                for kk in j.max(i) + 1..n {
+                    a += self.u[j][kk] * v[kk];
+                }
+                if j < i {
+                    a += self.u[j][i] * v[i];
+                }
+                col[j] = a;
+            }
+            let pii = col[i];
+            if pii.is_nan() || pii <= 0.0 {
+                break;
+            }
+            for j in 0..n {
+                self.theta[j] -= col[j] * over / pii;
+            }
+            self.theta[i] = if over > 0.0 { self.hi[i] } else { self.lo[i] };
+        }
+        for i in 0..n {
+            self.theta[i] = self.theta[i].clamp(self.lo[i], self.hi[i]);
+        }
     }
 
     /// When it learns.
@@ -434,6 +594,7 @@ impl SelfCalibration {
     pub fn reset(&mut self) {
         self.theta = [0.0; MAX_PARAMS];
         self.reset_covariance();
+        self.walk_next = 0;
         self.acc_n = 0;
         self.acc_r = 0.0;
         self.updates = 0;
@@ -466,7 +627,7 @@ impl SelfCalibration {
     pub fn state(&self) -> CalibrationState {
         let mut sd = [0.0; MAX_PARAMS];
         for (i, s) in sd.iter_mut().enumerate().take(self.n) {
-            *s = self.p[i][i].max(0.0).sqrt();
+            *s = self.variance(i).max(0.0).sqrt();
         }
         CalibrationState {
             enabled: self.enabled,
@@ -562,12 +723,13 @@ mod tests {
         let s = cal.state();
         // A residual 5000 standard deviations off: every step clipped, every parameter
         // within its bounds, the linear play and the lags pushed to theirs.
-        let bounds = [0.1, 0.12, 0.12, 0.12, 0.12];
+        assert_eq!((s.n, s.n_lags), (8, 6));
+        let bounds = [0.1, 0.12, 0.12, 0.12, 0.12, 0.12, 0.12];
         for (i, b) in bounds.iter().enumerate() {
             assert!(s.theta[i].abs() <= *b, "theta[{i}] = {}", s.theta[i]);
         }
-        assert!((-0.5..=1.0).contains(&s.theta[5]), "{}", s.theta[5]);
-        assert!(s.theta[..5].iter().zip(&bounds).any(|(t, b)| t.abs() == *b));
+        assert!((-0.5..=1.0).contains(&s.theta[7]), "{}", s.theta[7]);
+        assert!(s.theta[..7].iter().zip(&bounds).any(|(t, b)| t.abs() == *b));
         let before = s.updates;
         for _ in 0..1000 {
             cal.regress(&gamma, 10.0, 1e-9);
@@ -577,5 +739,203 @@ mod tests {
         assert_eq!(cal.state().theta, s.theta);
         cal.reset();
         assert!(cal.state().theta.iter().all(|t| *t == 0.0));
+    }
+
+    /// Cholesky of the first `n` rows and columns: true when `p` is positive definite.
+    fn cholesky_succeeds(p: &[[f64; MAX_PARAMS]; MAX_PARAMS], n: usize) -> bool {
+        let mut l = [[0.0; MAX_PARAMS]; MAX_PARAMS];
+        for i in 0..n {
+            for j in 0..=i {
+                let mut s = p[i][j];
+                for k in 0..j {
+                    s -= l[i][k] * l[j][k];
+                }
+                if i == j {
+                    if s.is_nan() || s <= 0.0 {
+                        return false;
+                    }
+                    l[i][i] = s.sqrt();
+                } else {
+                    l[i][j] = s / l[j][j];
+                }
+            }
+        }
+        true
+    }
+
+    /// The projection into the bounds moves the correlated parameter by its regression on
+    /// the one past its bound (closed form for two parameters: theta_1 -= P_01 / P_00
+    /// (theta_0 - b_0)), and a parameter not correlated stays.
+    #[test]
+    fn the_projection_moves_the_correlated_parameters_by_their_regression() {
+        let p = CalibrationParams {
+            lags_s: vec![],
+            ..CalibrationParams::defaults(true)
+        };
+        let mut cal = SelfCalibration::new(&p, 1, 1.7e-8, 50e-6).unwrap();
+        assert_eq!(cal.n, 2);
+        // P = U D U' with u_01 = -0.4, d = [0.002, 0.05]: P_00 = 0.002 + 0.16 * 0.05 = 0.01,
+        // P_01 = -0.02.
+        cal.u[0][1] = -0.4;
+        cal.d[0] = 0.002;
+        cal.d[1] = 0.05;
+        cal.theta[0] = 0.15;
+        cal.theta[1] = 0.2;
+        cal.project();
+        assert_eq!(cal.theta[0], 0.1);
+        let want = 0.2 - (-0.02 / 0.01) * (0.15 - 0.1);
+        assert!(
+            (cal.theta[1] - want).abs() < 1e-15,
+            "{} want {want}",
+            cal.theta[1]
+        );
+        // Uncorrelated: the other parameter stays.
+        cal.u[0][1] = 0.0;
+        cal.theta[0] = -0.3;
+        cal.theta[1] = 0.2;
+        cal.project();
+        assert_eq!((cal.theta[0], cal.theta[1]), (-0.1, 0.2));
+    }
+
+    /// The U-D form gives the conventional Kalman filter's parameters and covariance, as
+    /// computed with the full matrix by `tests/reference/calibration_kf.py` (plain float64
+    /// Python, the equations of docs/self-calibration.md): 200 updates of a well-conditioned
+    /// case with the random walk (q = 2 % of the prior per update, applied to one parameter
+    /// per update in turn) and the cap at the prior acting (the leakage's regressor is 0 for
+    /// the first 100 updates).
+    #[test]
+    fn the_ud_update_equals_the_conventional_kalman_filter() {
+        // Output of `python3 crates/observer/tests/reference/calibration_kf.py`
+        // (200 updates, 0 innovations clipped, 0 past a bound).
+        const THETA: [f64; 5] = [
+            0.01729163966555647,
+            -0.10256582985941573,
+            0.03840252866268715,
+            -0.014273856029787117,
+            0.23802528576821183,
+        ];
+        const P: [[f64; 5]; 5] = [
+            [
+                0.009726096903400781,
+                -0.00034485185692760095,
+                9.773979856750651e-05,
+                -2.577930567486793e-05,
+                0.0010083879249960764,
+            ],
+            [
+                -0.00034485185692760095,
+                0.028467606107213425,
+                -0.0010705410332172115,
+                0.0006566379317940027,
+                -0.004244252543365022,
+            ],
+            [
+                9.773979856750651e-05,
+                -0.0010705410332172115,
+                0.008746369475284094,
+                -0.0008926490680073363,
+                -0.00027195746098913984,
+            ],
+            [
+                -2.577930567486793e-05,
+                0.0006566379317940027,
+                -0.0008926490680073363,
+                0.0074114388963268975,
+                0.004658565153916579,
+            ],
+            [
+                0.0010083879249960764,
+                -0.004244252543365022,
+                -0.00027195746098913984,
+                0.004658565153916579,
+                0.04928233978018782,
+            ],
+        ];
+        // 2 plays, 2 lags, the leakage: prior half-ranges 0.1, 0.3, 0.12, 0.12, 0.75;
+        // 1 ms blocks and 0.05 s of memory.
+        let p = CalibrationParams {
+            lags_s: vec![2.0, 8.0],
+            memory_s: 0.05,
+            ..CalibrationParams::defaults(true)
+        };
+        let mut cal = SelfCalibration::new(&p, 2, 1.7e-8, 50e-6).unwrap();
+        assert_eq!(cal.n, 5);
+        let truth = [0.03, -0.1, 0.05, -0.02, 0.3];
+        for k in 0..200 {
+            let mut x = [0.0; MAX_PARAMS];
+            for (i, xi) in x.iter_mut().enumerate().take(5) {
+                let fi = i as f64;
+                *xi = (0.7 * (k + 1) as f64 * (fi + 1.0) + 0.3 * fi).sin() * (1.0 + fi);
+            }
+            if k < 100 {
+                x[4] = 0.0;
+            }
+            let y =
+                (0..5).map(|i| truth[i] * x[i]).sum::<f64>() + 0.5 * (1.3 * k as f64 + 0.1).sin();
+            cal.update(&x, y);
+        }
+        let got = cal.covariance();
+        for i in 0..5 {
+            assert!(
+                (cal.theta[i] - THETA[i]).abs() < 1e-9,
+                "theta[{i}] = {} want {}",
+                cal.theta[i],
+                THETA[i]
+            );
+            for j in 0..5 {
+                assert!(
+                    (got[i][j] - P[i][j]).abs() < 1e-9 * P[i][i].max(P[j][j]),
+                    "P[{i}][{j}] = {} want {}",
+                    got[i][j],
+                    P[i][j]
+                );
+            }
+        }
+    }
+
+    /// A million updates of nearly collinear regressors (x = A [1, 1 + e sin, 1 + e cos],
+    /// A = 1e8, e = 1e-8: an information matrix of condition ~1e16) with hardly any process
+    /// noise (10^15 s of memory): the factors keep every d_j > 0, the covariance they make is
+    /// positive definite, and the parameters converge to the truth. Measured with the
+    /// conventional update `P - P x x' P / s` (the code this replaced) on the same inputs:
+    /// P is not positive definite (Cholesky fails) from the first check at update 100 to the
+    /// last, a diagonal entry negative after 999,883 of the 10^6 updates, and the parameters
+    /// end at their bounds (-0.1, 0.12, -0.5 for a truth of 0.05, -0.03, 0.2).
+    #[test]
+    fn the_covariance_stays_positive_definite_over_a_million_ill_conditioned_updates() {
+        let p = CalibrationParams {
+            lags_s: vec![1.0],
+            memory_s: 1e15,
+            ..CalibrationParams::defaults(true)
+        };
+        let mut cal = SelfCalibration::new(&p, 1, 1.7e-8, 50e-6).unwrap();
+        let n = cal.n;
+        assert_eq!(n, 3);
+        let truth = [0.05, -0.03, 0.2];
+        let (a, e) = (1e8, 1e-8);
+        for k in 0..1_000_000 {
+            let kf = k as f64;
+            let mut x = [0.0; MAX_PARAMS];
+            x[0] = a;
+            x[1] = a * (1.0 + e * (0.1 * kf).sin());
+            x[2] = a * (1.0 + e * (0.37 * kf).cos());
+            let y = (0..n).map(|i| truth[i] * x[i]).sum::<f64>() + 0.5 * (1.7 * kf).sin();
+            cal.update(&x, y);
+            if k % 1000 == 999 {
+                assert!(
+                    cal.d[..n].iter().all(|d| *d > 0.0),
+                    "update {k}: d = {:?}",
+                    &cal.d[..n]
+                );
+                assert!(cholesky_succeeds(&cal.covariance(), n), "update {k}");
+            }
+        }
+        for i in 0..n {
+            assert!(
+                (cal.theta[i] - truth[i]).abs() < 1e-3,
+                "theta[{i}] = {}",
+                cal.theta[i]
+            );
+        }
     }
 }

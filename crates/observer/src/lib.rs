@@ -57,6 +57,7 @@ mod static_observer;
 
 pub use calibration::{
     CalibrationParams, CalibrationState, LearnWhen, SelfCalibration, MAX_LAGS, MAX_PARAMS,
+    PROJECTIONS_PER_UPDATE,
 };
 pub use complete::{CompleteObserver, Estimate, FrameIo};
 pub use contact::ContactEstimator;
