@@ -123,7 +123,7 @@ fn text(ch: &ChannelCalibration) -> String {
     }
     let _ = writeln!(
         s,
-        "channel {}: {} ({}), {} updates",
+        "channel {}: {} ({}), {} updates, {}",
         ch.channel,
         if ch.enabled {
             "learning"
@@ -131,7 +131,8 @@ fn text(ch: &ChannelCalibration) -> String {
             "not learning"
         },
         ch.learns,
-        ch.updates
+        ch.updates,
+        ch.applied_text()
     );
     for p in &ch.parameters {
         let _ = writeln!(s, "  {:<12} {:+9.4}  +/- {:.4}", p.name, p.value, p.sd);

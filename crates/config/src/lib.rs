@@ -308,6 +308,10 @@ pub struct RawCalibration {
     pub initial: Option<Vec<f64>>,
     /// The leakage's prior standard deviation, % of its half-range.
     pub leakage_prior_pct: Option<f64>,
+    /// Seconds of free motion with the voltage moving before the corrections apply.
+    pub apply_after_s: Option<f64>,
+    /// ... or once the residual's RMS passes this, nC.
+    pub apply_residual_nc: Option<f64>,
 }
 
 fn default_charge_amp_input() -> String {
@@ -763,6 +767,20 @@ fn calibration(
             Some(v) => c.positive("observer.calibration.residual_sd_nc", v)? * 1e-9,
         },
         block_ticks,
+        apply_after_s: match rc.apply_after_s {
+            None => d.apply_after_s,
+            Some(v) if v.is_finite() && (0.0..=3600.0).contains(&v) => v,
+            Some(v) => {
+                return Err(c.invalid(
+                    "observer.calibration.apply_after_s",
+                    format!("must be 0 to 3600 s, got {v}"),
+                ))
+            }
+        },
+        apply_residual_c: match rc.apply_residual_nc {
+            None => d.apply_residual_c,
+            Some(v) => c.positive("observer.calibration.apply_residual_nc", v)? * 1e-9,
+        },
         leakage_prior: match rc.leakage_prior_pct {
             None => d.leakage_prior,
             Some(v) if v.is_finite() && v > 0.0 && v <= 100.0 => v * 1e-2,

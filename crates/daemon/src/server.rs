@@ -381,6 +381,7 @@ impl ServerCtx {
                     CalibrationBrief {
                         configured: c.configured,
                         enabled: c.enabled,
+                        applies: c.applied_text(),
                         learns: c.learns,
                         updates: c.updates,
                     }
@@ -1416,6 +1417,9 @@ fn channel_calibration(
             learns: String::new(),
             updates: 0,
             parameters: Vec::new(),
+            excited_s: 0.0,
+            apply_after_s: 0.0,
+            applied: 0.0,
         };
     };
     let s = p.state;
@@ -1440,6 +1444,9 @@ fn channel_calibration(
         .to_string(),
         updates: s.updates,
         parameters,
+        excited_s: s.excited_s,
+        apply_after_s: s.apply_after_s,
+        applied: s.applied,
     }
 }
 

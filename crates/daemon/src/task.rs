@@ -180,8 +180,11 @@ pub struct RtShared {
 pub const CALIBRATION_EVERY: u64 = 2000;
 
 /// Words of one channel on the board: configured, enabled, learns, updates, n, n_plays,
-/// n_lags, the lags, the parameters, their deviations.
-const CAL_WORDS: usize = 7 + MAX_LAGS + 2 * MAX_PARAMS;
+/// n_lags, the lags, the parameters, their deviations, the excitation (excited, needed,
+/// applied).
+const CAL_WORDS: usize = 7 + MAX_LAGS + 2 * MAX_PARAMS + 3;
+/// Where the excitation's three words start.
+const CAL_EXCITATION: usize = 7 + MAX_LAGS + 2 * MAX_PARAMS;
 
 /// A seqlock of atomics: the RT thread writes a channel's calibration state (O(n) stores,
 /// no lock, no allocation); a reader retries while a write is under way. Sized at
@@ -243,6 +246,9 @@ impl CalibrationBoard {
                     put(7 + MAX_LAGS + k, f(s.theta[k]));
                     put(7 + MAX_LAGS + MAX_PARAMS + k, f(s.sd[k]));
                 }
+                put(CAL_EXCITATION, f(s.excited_s));
+                put(CAL_EXCITATION + 1, f(s.apply_after_s));
+                put(CAL_EXCITATION + 2, f(s.applied));
             }
         }
         self.seq.fetch_add(1, Ordering::AcqRel);
@@ -273,6 +279,10 @@ impl CalibrationBoard {
                 sd: [0.0; MAX_PARAMS],
                 lags_s: [0.0; MAX_LAGS],
                 correction_c: 0.0,
+                excited_s: g(CAL_EXCITATION),
+                apply_after_s: g(CAL_EXCITATION + 1),
+                applied: g(CAL_EXCITATION + 2),
+                residual_rms_c: 0.0,
             };
             for k in 0..MAX_LAGS {
                 state.lags_s[k] = g(7 + k);

@@ -22,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     .map(|i| format!("{:+.3}({:.3})", s.theta[i], s.sd[i]))
                     .collect();
                 println!(
-                    "{:7.2} {:8} u={:6.2} uo={:6.2} ev={:x} e_y={:+7.3}um F={:6.3}mN F_hat={:6.3}mN corr={:+.3}nC upd={} {}",
+                    "{:7.2} {:8} u={:6.2} uo={:6.2} ev={:x} e_y={:+7.3}um F={:6.3}mN F_hat={:6.3}mN corr={:+.3}nC upd={} exc={:.1}s app={:.2} rrms={:.3}nC {}",
                     f.t_s,
                     f.mode.as_str(),
                     f.u_v,
@@ -33,6 +33,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     f.f_hat_n * 1e3,
                     s.correction_c * 1e9,
                     s.updates,
+                    s.excited_s,
+                    s.applied,
+                    s.residual_rms_c * 1e9,
                     th.join(" ")
                 );
             }

@@ -77,9 +77,34 @@ pub struct CalibrationParams {
     /// When to learn.
     pub learn: LearnWhen,
     /// The parameters to start from (plays, lags, leakage; missing ones 0), projected into
-    /// the bounds: what `selfsense calibration save` wrote.
+    /// the bounds: what `selfsense calibration save` wrote. Non-empty: they apply at once.
     pub initial: Vec<f64>,
+    /// The excitation check: seconds of learnt free motion with the voltage moving (more
+    /// than [`MOVING_V`] from its [`MOVING_MEAN_S`] mean) before the corrections apply; they
+    /// then fade in over [`APPLY_RAMP_S`]. A few seconds of moves fit the structure's own
+    /// error (the plant's hysteresis is not the model's 15 plays) with the directions they
+    /// hardly excite, and that fit extrapolates badly: measured, a play at its bound and
+    /// F_hat 0.25 mN off after 5 s (`docs/self-calibration.md`). 0: apply at once.
+    pub apply_after_s: f64,
+    /// ... or as soon as the model is plainly wrong: the residual's RMS over the last
+    /// [`RESIDUAL_RMS_S`] of learnt blocks above this, C (a drifted actuator's charge error
+    /// of several nC must be corrected at once: uncorrected, F_hat is mN off in free motion
+    /// and the runaway guard faults).
+    pub apply_residual_c: f64,
 }
+
+/// The time constant of the residual's RMS that [`CalibrationParams::apply_residual_c`]
+/// reads, s.
+pub const RESIDUAL_RMS_S: f64 = 0.2;
+
+/// A learnt block counts as excitation when its mean voltage is this far from the voltage's
+/// recent mean, V.
+pub const MOVING_V: f64 = 0.05;
+/// The time constant of that recent mean, s.
+pub const MOVING_MEAN_S: f64 = 0.1;
+/// Once the excitation check passes, the corrections fade in over this time, s (no jump of
+/// F_hat when they start to apply).
+pub const APPLY_RAMP_S: f64 = 1.0;
 
 /// When the calibration learns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -114,6 +139,8 @@ impl CalibrationParams {
             leakage_prior: 1.0,
             learn: LearnWhen::DeclaredFree,
             initial: Vec::new(),
+            apply_after_s: 20.0,
+            apply_residual_c: 0.5e-9,
         }
     }
 }
@@ -153,6 +180,25 @@ pub struct SelfCalibration {
     /// Sum of the corrections this tick, C, and the leakage part of it.
     delta: f64,
     delta_leak: f64,
+    /// The excitation check: learnt blocks with the voltage moving, how many open the gate,
+    /// the recent mean of the voltage (per block), this block's sum of U, the last U.
+    moving_blocks: u64,
+    apply_after_blocks: u64,
+    u_mean: f64,
+    u_mean_gain: f64,
+    acc_u: f64,
+    last_u: f64,
+    /// The weight the corrections apply with (0 until the gate opens, then up to 1 by
+    /// `gain_step` per tick).
+    gain: f64,
+    gain_step: f64,
+    block_s: f64,
+    /// The residual's mean square over the recent learnt blocks (in units of sigma^2), its
+    /// gain per block, and the threshold (sigma^2 units) that opens the gate.
+    r2_mean: f64,
+    r2_gain: f64,
+    r2_open: f64,
+    gate_open: bool,
 }
 
 /// What the calibration holds, for status and telemetry.
@@ -176,6 +222,15 @@ pub struct CalibrationState {
     pub lags_s: [f64; MAX_LAGS],
     /// The correction of this tick, C.
     pub correction_c: f64,
+    /// Seconds of learnt free motion with the voltage moving (the excitation check).
+    pub excited_s: f64,
+    /// How many of them the corrections wait for.
+    pub apply_after_s: f64,
+    /// The weight the corrections apply with: 0 before the excitation check passes, 1 once
+    /// faded in.
+    pub applied: f64,
+    /// The residual's RMS over the recent learnt blocks, C.
+    pub residual_rms_c: f64,
 }
 
 impl SelfCalibration {
@@ -235,6 +290,16 @@ impl SelfCalibration {
         }
         if p.block_ticks == 0 {
             return bad("calibration.block_ticks", 0.0, "must be at least 1");
+        }
+        if !(p.apply_after_s.is_finite() && p.apply_after_s >= 0.0) {
+            return bad("calibration.apply_after_s", p.apply_after_s, "must be >= 0");
+        }
+        if !(p.apply_residual_c.is_finite() && p.apply_residual_c > 0.0) {
+            return bad(
+                "calibration.apply_residual_c",
+                p.apply_residual_c,
+                "must be > 0",
+            );
         }
         let (mut lo, mut hi) = ([0.0; MAX_PARAMS], [0.0; MAX_PARAMS]);
         for i in 0..n {
@@ -300,6 +365,19 @@ impl SelfCalibration {
             updates: 0,
             delta: 0.0,
             delta_leak: 0.0,
+            moving_blocks: 0,
+            apply_after_blocks: (p.apply_after_s / block_s).ceil() as u64,
+            u_mean: 0.0,
+            u_mean_gain: (block_s / MOVING_MEAN_S).min(1.0),
+            acc_u: 0.0,
+            last_u: 0.0,
+            gain: 0.0,
+            gain_step: ts_s / APPLY_RAMP_S,
+            block_s,
+            r2_mean: 0.0,
+            r2_gain: (block_s / RESIDUAL_RMS_S).min(1.0),
+            r2_open: (p.apply_residual_c / p.residual_sd_c).powi(2),
+            gate_open: false,
         };
         me.reset_covariance();
         if p.initial.len() > n {
@@ -310,6 +388,10 @@ impl SelfCalibration {
             );
         }
         me.set_theta(&p.initial);
+        if !p.initial.is_empty() || me.apply_after_blocks == 0 {
+            // Corrections learnt before (a saved calibration) apply at once.
+            me.open_gate();
+        }
         Ok(me)
     }
 
@@ -398,8 +480,12 @@ impl SelfCalibration {
         for i in 0..self.n {
             d += self.theta[i] * self.phi[i];
         }
-        self.delta_leak = self.theta[k] * self.phi[k] * self.sigma;
-        self.delta = d * self.sigma;
+        self.last_u = u;
+        if self.gain < 1.0 && self.gate_open {
+            self.gain = (self.gain + self.gain_step).min(1.0);
+        }
+        self.delta_leak = self.gain * self.theta[k] * self.phi[k] * self.sigma;
+        self.delta = self.gain * d * self.sigma;
         (self.delta, self.delta_leak)
     }
 
@@ -415,11 +501,13 @@ impl SelfCalibration {
         }
         if self.acc_n == 0 {
             self.acc_phi[..self.n].fill(0.0);
+            self.acc_u = 0.0;
         }
         for i in 0..self.n {
             self.acc_phi[i] += self.phi[i];
         }
         self.acc_r += r * self.inv_sigma;
+        self.acc_u += self.last_u;
         self.acc_n += 1;
         if self.acc_n >= self.block {
             let inv = 1.0 / f64::from(self.acc_n);
@@ -427,7 +515,21 @@ impl SelfCalibration {
             for i in 0..self.n {
                 x[i] = self.acc_phi[i] * inv;
             }
-            self.update(&x, self.acc_r * inv);
+            let y = self.acc_r * inv;
+            self.update(&x, y);
+            // The excitation: this block's voltage away from its recent mean; or a residual
+            // too large to leave uncorrected.
+            let u = self.acc_u * inv;
+            if u.is_finite() {
+                if (u - self.u_mean).abs() > MOVING_V {
+                    self.moving_blocks = self.moving_blocks.saturating_add(1);
+                }
+                self.u_mean += self.u_mean_gain * (u - self.u_mean);
+            }
+            self.r2_mean += self.r2_gain * (y * y - self.r2_mean);
+            if self.moving_blocks >= self.apply_after_blocks || self.r2_mean > self.r2_open {
+                self.gate_open = true;
+            }
             self.acc_n = 0;
             self.acc_r = 0.0;
         }
@@ -600,6 +702,16 @@ impl SelfCalibration {
         self.updates = 0;
         self.delta = 0.0;
         self.delta_leak = 0.0;
+        self.moving_blocks = 0;
+        self.r2_mean = 0.0;
+        self.gate_open = self.apply_after_blocks == 0;
+        self.gain = if self.gate_open { 1.0 } else { 0.0 };
+    }
+
+    /// The excitation check passed: the corrections apply in full from now on.
+    fn open_gate(&mut self) {
+        self.gate_open = true;
+        self.gain = 1.0;
     }
 
     /// Back to rest after an observer reset: lag states to 0; what was learnt stays.
@@ -639,6 +751,10 @@ impl SelfCalibration {
             sd,
             lags_s: self.lags_s,
             correction_c: self.delta,
+            excited_s: self.moving_blocks as f64 * self.block_s,
+            apply_after_s: self.apply_after_blocks as f64 * self.block_s,
+            applied: self.gain,
+            residual_rms_c: self.r2_mean.max(0.0).sqrt() * self.sigma,
         }
     }
 
@@ -739,6 +855,77 @@ mod tests {
         assert_eq!(cal.state().theta, s.theta);
         cal.reset();
         assert!(cal.state().theta.iter().all(|t| *t == 0.0));
+    }
+
+    /// The excitation check. A residual the model's structure leaves (0.15 % of the linear
+    /// play, at most 0.34 nC: under `apply_residual_c`) is learnt at once but applied only
+    /// after `apply_after_s` of moving voltage, then faded in over [`APPLY_RAMP_S`]; a held
+    /// voltage does not count. A plainly wrong model (5 %, 7.5 nC at 10 V) is corrected at
+    /// once. A saved calibration applies at once; `reset` closes the check again.
+    #[test]
+    fn corrections_apply_after_enough_moves_or_at_once_when_the_model_is_plainly_wrong() {
+        let ts = 50e-6;
+        let w = 1.5e-8;
+        let p = CalibrationParams {
+            lags_s: vec![2.0],
+            ..CalibrationParams::defaults(true)
+        };
+        // Runs `secs` from `t0` with the linear play `err` off; returns (t, applied,
+        // correction) every 0.1 s.
+        let run = |cal: &mut SelfCalibration, t0: f64, secs: f64, err: f64, moving: bool| {
+            let mut gamma = PrandtlIshlinskii::new(&[0.0], &[w]).unwrap();
+            let mut out = Vec::new();
+            for k in 0..(secs / ts) as usize {
+                let t = t0 + k as f64 * ts;
+                let u = if moving {
+                    10.0 + 5.0 * (std::f64::consts::PI * t).sin()
+                } else {
+                    10.0
+                };
+                gamma.step(u);
+                let (delta, _) = cal.regress(&gamma, u, 0.0);
+                cal.learn(err * w * u, true);
+                if k % 2000 == 0 {
+                    out.push((t, cal.state().applied, delta));
+                }
+            }
+            out
+        };
+        let mut cal = SelfCalibration::new(&p, 1, 1.7e-8, ts).unwrap();
+        assert_eq!(cal.state().apply_after_s, 20.0);
+        let first = run(&mut cal, 0.0, 19.0, 0.0015, true);
+        assert!(first.iter().all(|&(_, a, d)| a == 0.0 && d == 0.0));
+        let s = cal.state();
+        assert!((s.theta[0] - 0.0015).abs() < 2e-4, "learnt {}", s.theta[0]);
+        assert!((18.0..19.0).contains(&s.excited_s), "{}", s.excited_s);
+        let then = run(&mut cal, 19.0, 4.0, 0.0015, true);
+        let opened = then.iter().find(|x| x.1 > 0.0).expect("the check passed").0;
+        assert!((19.0..21.0).contains(&opened), "opened at {opened} s");
+        let &(_, a, d) = then.last().unwrap();
+        assert_eq!(a, 1.0);
+        assert!(d.abs() > 0.5 * 0.0015 * w * 5.0, "correction {d}");
+        // The fade: no step larger than a tenth of the final correction per 0.1 s.
+        assert!(then.iter().all(|x| x.1 == 0.0 || x.1 == 1.0 || x.1 < 0.999));
+
+        let mut held = SelfCalibration::new(&p, 1, 1.7e-8, ts).unwrap();
+        run(&mut held, 0.0, 30.0, 0.0015, false);
+        // The step from 0 to 10 V is a move (0.53 s until the recent mean is within 50 mV).
+        assert!(held.state().excited_s < 1.0, "{}", held.state().excited_s);
+        assert_eq!(held.state().applied, 0.0);
+
+        let mut wrong = SelfCalibration::new(&p, 1, 1.7e-8, ts).unwrap();
+        let r = run(&mut wrong, 0.0, 1.5, 0.05, true);
+        assert_eq!(r.last().unwrap().1, 1.0);
+        assert!(wrong.state().residual_rms_c > p.apply_residual_c);
+        wrong.reset();
+        assert_eq!(wrong.state().applied, 0.0);
+
+        let saved = CalibrationParams {
+            initial: vec![0.01],
+            ..p.clone()
+        };
+        let s = SelfCalibration::new(&saved, 1, 1.7e-8, ts).unwrap().state();
+        assert_eq!((s.applied, s.theta[0]), (1.0, 0.01));
     }
 
     /// Cholesky of the first `n` rows and columns: true when `p` is positive definite.

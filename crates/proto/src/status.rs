@@ -167,6 +167,9 @@ pub struct CalibrationBrief {
     pub learns: String,
     /// Updates since start or the last reset.
     pub updates: u64,
+    /// Whether the corrections apply ([`ChannelCalibration::applied_text`]).
+    #[serde(default)]
+    pub applies: String,
 }
 
 /// The answer to `limits` (read only: the hard limit is set by the config file alone).
@@ -210,6 +213,33 @@ pub struct ChannelCalibration {
     /// The parameters: each play's relative weight correction, each lag's coefficient (a
     /// fraction of alpha d_p), the leakage's relative correction.
     pub parameters: Vec<CalibrationParameter>,
+    /// The excitation check: seconds of free motion with the voltage moving learnt from.
+    #[serde(default)]
+    pub excited_s: f64,
+    /// How many of those seconds the corrections wait for.
+    #[serde(default)]
+    pub apply_after_s: f64,
+    /// The weight the corrections apply with: 0 before the excitation check passes, 1 once
+    /// faded in.
+    #[serde(default)]
+    pub applied: f64,
+}
+
+impl ChannelCalibration {
+    /// Whether the corrections apply: `applied`, `fading in (40 %)`, or `applies after 20 s
+    /// of free moves (12.3 s so far)`.
+    pub fn applied_text(&self) -> String {
+        if self.applied >= 1.0 {
+            "applied".to_string()
+        } else if self.applied > 0.0 {
+            format!("fading in ({:.0} %)", 100.0 * self.applied)
+        } else {
+            format!(
+                "applies after {:.0} s of free moves ({:.1} s so far)",
+                self.apply_after_s, self.excited_s
+            )
+        }
+    }
 }
 
 /// One adapted parameter.

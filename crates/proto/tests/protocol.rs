@@ -509,6 +509,7 @@ fn sample_status() -> StatusReport {
             enabled: true,
             learns: "declared-free".into(),
             updates: 40,
+            applies: "applied".into(),
         }],
         compute_delay_us: 0,
         logger_stall_ms: 0,

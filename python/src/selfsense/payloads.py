@@ -142,6 +142,10 @@ class CalibrationState:
     """When it learns: ``declared-free`` or ``auto-free``."""
     updates: int
     """Blocks learnt from since start or the last reset."""
+    applies: str = dataclasses.field(default="", kw_only=True)
+    """Whether the corrections apply: ``applied``, ``fading in (40 %)`` or ``applies after
+    20 s of free moves (12.3 s so far)`` (the excitation check; empty from ``calibration
+    show``, which gives the numbers)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,6 +212,12 @@ class ChannelCalibration(CalibrationState):
 
     channel: int
     parameters: list[CalibrationParameter]
+    excited_s: float = 0.0
+    """Seconds of free motion with the voltage moving learnt from (the excitation check)."""
+    apply_after_s: float = 0.0
+    """How many of those seconds the corrections wait for."""
+    applied: float = 0.0
+    """The weight the corrections apply with: 0 before the check passes, 1 once faded in."""
 
 
 @dataclass(frozen=True, slots=True)

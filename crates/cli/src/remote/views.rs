@@ -141,14 +141,15 @@ pub fn status_text(r: &StatusReport) -> String {
             continue;
         }
         out.push_str(&format!(
-            "calibration channel {ch}: {} ({}), {} updates (`selfsense calibration show`)\n",
+            "calibration channel {ch}: {} ({}), {} updates, {} (`selfsense calibration show`)\n",
             if c.enabled {
                 "learning"
             } else {
                 "not learning"
             },
             c.learns,
-            c.updates
+            c.updates,
+            c.applies
         ));
     }
     if r.compute_delay_us > 0 {
