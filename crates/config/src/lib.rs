@@ -275,6 +275,14 @@ pub struct RawObserver {
     /// Bridge after a charge-amplifier reset, ms (default 1).
     #[serde(default = "default_settle_ms")]
     pub reset_settle_ms: f64,
+    /// After the bridge, the new charge baseline is averaged over this, ms (default 5; 0:
+    /// one sample).
+    #[serde(default = "default_average_ms")]
+    pub reset_average_ms: f64,
+    /// The force a bridge holds is F_s low-passed with this time constant, ms (default 5;
+    /// 0: the last sample).
+    #[serde(default = "default_hold_ms")]
+    pub reset_hold_ms: f64,
     /// `[observer.calibration]`: free-motion self-calibration (absent: none).
     pub calibration: Option<RawCalibration>,
 }
@@ -316,6 +324,14 @@ fn default_charge_amp_input() -> String {
 
 fn default_settle_ms() -> f64 {
     1.0
+}
+
+fn default_average_ms() -> f64 {
+    5.0
+}
+
+fn default_hold_ms() -> f64 {
+    5.0
 }
 
 /// `[controller]`, by `kind`.
@@ -820,6 +836,17 @@ impl Checker<'_> {
         }
     }
 
+    fn non_negative(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.invalid(
+                key,
+                format!("must be a non-negative finite number, got {v}"),
+            ))
+        }
+    }
+
     fn finite(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
         if v.is_finite() {
             Ok(v)
@@ -975,6 +1002,8 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
             },
         },
         reset_settle_s: c.positive("observer.reset_settle_ms", o.reset_settle_ms)? * 1e-3,
+        reset_average_s: c.non_negative("observer.reset_average_ms", o.reset_average_ms)? * 1e-3,
+        reset_hold_tau_s: c.non_negative("observer.reset_hold_ms", o.reset_hold_ms)? * 1e-3,
         calibration: match &o.calibration {
             Some(rc) => Some(calibration(&c, rc, ts_s)?),
             None => None,

@@ -108,8 +108,11 @@ impl Estimate {
 ///
 /// While the reset relay is closed, for `reset_settle_s` after it opens, and on samples at
 /// the rails, `U_o` carries no information: the observer bridges with the model's charge
-/// (force held at its last value), then re-baselines the charge so that it continues from
-/// the bridged value: `y_hat` and `F_hat` do not jump.
+/// (the force held at F_s low-passed over `reset_hold_tau_s` before the bridge), then
+/// re-baselines the charge so that it continues from the bridged value: `y_hat` and `F_hat`
+/// do not jump. The new baseline is the mean of `model - measured` over `reset_average_s`
+/// after the bridge (still bridging meanwhile), so that neither the held force nor the
+/// baseline carries one sample's ADC noise.
 ///
 /// Construction allocates; [`step`](Self::step), [`set_contact_mode`](Self::set_contact_mode)
 /// and [`reset`](Self::reset) are RT-safe (no allocation, no lock, no system call).
@@ -126,6 +129,11 @@ pub struct CompleteObserver {
     rail_v: f64,
     settle_ticks: u32,
     settle_left: u32,
+    /// Ticks of the averaged re-baseline, and how many are left.
+    average_ticks: u32,
+    average_left: u32,
+    /// The low-pass coefficient per tick of the held force.
+    hold_a: f64,
     was_bridging: bool,
     /// Bridged on the tick before (the re-baselined tick is not learnt from either).
     was_bridging_before: bool,
@@ -150,6 +158,16 @@ impl CompleteObserver {
                 reason: "is too many ticks",
             });
         }
+        let average = non_negative("reset_average_s", p.reset_average_s)?;
+        let average_ticks = (average / ts).round();
+        if average_ticks > f64::from(u32::MAX / 2) {
+            return Err(ObserverError::InvalidParameter {
+                name: "reset_average_s",
+                value: average,
+                reason: "is too many ticks",
+            });
+        }
+        let hold_tau = non_negative("reset_hold_tau_s", p.reset_hold_tau_s)?;
         let statics = StaticObserver::new(p)?;
         let dynamics = DynamicsObserver::new(p)?;
         let contact = ContactEstimator::new(&p.contact, ts)?;
@@ -177,6 +195,13 @@ impl CompleteObserver {
             rail_v,
             settle_ticks: settle_ticks as u32,
             settle_left: 0,
+            average_ticks: average_ticks as u32,
+            average_left: 0,
+            hold_a: if hold_tau > 0.0 {
+                1.0 - (-ts / hold_tau).exp()
+            } else {
+                1.0
+            },
             was_bridging: false,
             was_bridging_before: false,
             last_fs: 0.0,
@@ -200,15 +225,36 @@ impl CompleteObserver {
         } else {
             uo_at_rail
         };
-        let s = if bridging {
-            self.statics.step_bridged(u_v, self.last_fs)
+        // The averaged re-baseline ended on this tick: the next one measures.
+        let mut rebaselined = false;
+        let (s, bridging) = if bridging {
+            self.average_left = self.average_ticks;
+            (self.statics.step_bridged(u_v, self.last_fs), true)
+        } else if self.average_left > 0 {
+            // The averaged re-baseline: still the model's estimate.
+            let first = self.average_left == self.average_ticks;
+            let s = self
+                .statics
+                .step_rebaselining(u_v, uo_v, self.last_fs, first);
+            self.average_left -= 1;
+            if self.average_left == 0 {
+                self.statics.finish_rebaseline();
+                rebaselined = true;
+            }
+            (s, true)
         } else if self.was_bridging {
-            self.statics.step_rebaselined(u_v, uo_v, self.last_fs)
+            (
+                self.statics.step_rebaselined(u_v, uo_v, self.last_fs),
+                false,
+            )
         } else {
-            self.statics.step(u_v, uo_v)
+            (self.statics.step(u_v, uo_v), false)
         };
-        self.was_bridging = bridging;
-        self.last_fs = s.f_s_n;
+        if !bridging {
+            // The force a bridge holds: F_s low-passed (one sample's noise would be held).
+            self.last_fs += self.hold_a * (s.f_s_n - self.last_fs);
+        }
+        self.was_bridging = bridging && !rebaselined;
         self.last_static = s;
 
         let (c, in_contact) = self.contact.step(s.f_s_n);
@@ -274,6 +320,7 @@ impl CompleteObserver {
             lp.set(0.0);
         }
         self.settle_left = 0;
+        self.average_left = 0;
         self.was_bridging = false;
         self.was_bridging_before = false;
         self.last_fs = 0.0;

@@ -26,8 +26,12 @@
 //!   construction starts at `c = 1`.
 //! - Bridge: ticks with the relay closed, the `round(reset_settle_s / Ts)` ticks after it
 //!   opens, and ticks with `|U_o| >= rail_v` (or `U_o` NaN) use the model's charge with
-//!   `F_s` held at its last value. On the first tick after a bridge, `q_off` is set so that
-//!   this tick's measured charge equals the model's: `q` continues from the bridged value.
+//!   `F_s` held at its value low-passed over `reset_hold_tau_s` (first order, on the ticks
+//!   not bridged). The `round(reset_average_s / Ts)` ticks after a bridge still use the
+//!   model's charge while `q_off` is averaged: at their end `q_off` is the mean of the model's
+//!   charge less the measured one over them, so that `q` continues from the bridged value
+//!   without one sample's noise in the baseline (with `reset_average_s = 0`, `q_off` is set
+//!   on the first tick after the bridge from that tick alone).
 //! - The rational Delta's extra poles are the roots of `G3 Ah(z) - (C/alpha) kh Nh(z)`,
 //!   found in `w = z - 1` so that the slow poles keep their distance from 1; sections pair
 //!   the real poles closest to / farthest from 1 (see the golden-vector tests: both forms

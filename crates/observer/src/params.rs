@@ -116,6 +116,14 @@ pub struct ObserverParams {
     pub contact: ContactParams,
     /// How long the observer keeps bridging after the reset relay opens, s.
     pub reset_settle_s: f64,
+    /// After the bridge, how long the new charge baseline is averaged over, s (0: one
+    /// sample). The estimate stays the model's (bridging) meanwhile: the force held and the
+    /// baseline's noise 1 / sqrt(n) of one sample's, so that F_hat does not jump by the ADC
+    /// noise of one sample (0.05 mN rms at 1 mV) at every reset.
+    pub reset_average_s: f64,
+    /// How the force is held while bridging: F_s low-passed with this time constant, s (0:
+    /// the last sample).
+    pub reset_hold_tau_s: f64,
     /// Free-motion self-calibration of the free-charge model (None: none, no cost).
     pub calibration: Option<crate::CalibrationParams>,
 }
@@ -172,6 +180,8 @@ impl ObserverParams {
                 force_filter_hz: None,
             },
             reset_settle_s: 1e-3,
+            reset_average_s: 5e-3,
+            reset_hold_tau_s: 5e-3,
             calibration: None,
         }
     }

@@ -17,6 +17,9 @@ struct ChargeChannel {
     leakage: CompensatedSum,
     da: SosFilter,
     q_off: f64,
+    /// The re-baseline's running sum of `q_model - q_measured`, C, and its count.
+    rebase_sum_c: f64,
+    rebase_n: u32,
 }
 
 impl ChargeChannel {
@@ -41,6 +44,8 @@ impl ChargeChannel {
             leakage: CompensatedSum::new(),
             da,
             q_off: 0.0,
+            rebase_sum_c: 0.0,
+            rebase_n: 0,
         })
     }
 
@@ -61,6 +66,8 @@ impl ChargeChannel {
         self.leakage.reset();
         self.da.reset();
         self.q_off = 0.0;
+        self.rebase_sum_c = 0.0;
+        self.rebase_n = 0;
     }
 }
 
@@ -318,6 +325,41 @@ impl StaticObserver {
         let q_model = self.model_charge(m, f_hold_n);
         self.charge.q_off = q_model - self.charge.raw_charge(u_v, uo_v);
         self.finish(q_model, m)
+    }
+
+    /// A tick of an averaged re-baseline (after a bridge): the estimate is the model's, as
+    /// in [`step_bridged`](Self::step_bridged), and `model - measured` is added to the
+    /// re-baseline's average (`first`: the first tick of it, which starts the average);
+    /// [`finish_rebaseline`](Self::finish_rebaseline) sets `q_off` to the mean. Averaged
+    /// over n samples, the ADC noise of the new baseline is 1 / sqrt(n) of a single
+    /// sample's. RT-safe: yes.
+    #[inline]
+    pub fn step_rebaselining(
+        &mut self,
+        u_v: f64,
+        uo_v: f64,
+        f_hold_n: f64,
+        first: bool,
+    ) -> StaticEstimate {
+        let m = self.advance(u_v);
+        let q_model = self.model_charge(m, f_hold_n);
+        if first {
+            self.charge.rebase_sum_c = 0.0;
+            self.charge.rebase_n = 0;
+        }
+        self.charge.rebase_sum_c += q_model - self.charge.raw_charge(u_v, uo_v);
+        self.charge.rebase_n += 1;
+        self.finish(q_model, m)
+    }
+
+    /// Ends an averaged re-baseline: `q_off` becomes the mean of `model - measured` over its
+    /// ticks (no-op if none). RT-safe: yes.
+    pub fn finish_rebaseline(&mut self) {
+        if self.charge.rebase_n > 0 {
+            self.charge.q_off = self.charge.rebase_sum_c / f64::from(self.charge.rebase_n);
+            self.charge.rebase_n = 0;
+            self.charge.rebase_sum_c = 0.0;
+        }
     }
 
     /// The charge offset `q_off` added to the measurement since the last re-baseline, C.
