@@ -105,6 +105,16 @@ def main():
                 "settle_2pct_ms": settle * 1e3 if math.isfinite(settle) else None,
             }
         rows.append(row)
+    # The loader's check (crates/config): the discrete closed loop stable at 16 stiffnesses
+    # over the range, with both contact forms.
+    worst = 0.0
+    for k in np.geomspace(k_min, k_max, 16):
+        for p in (ct.tf(g * k * d_p / (1 + k * s_p) * num, den),
+                  ct.tf([k * d_p * mode[2]], [1.0, mode[1], mode[2] * (1 + k * s_p)])):
+            cl = ct.feedback(delay * cz * ct.sample_system(p, ts, method="zoh"), 1)
+            worst = max(worst, float(np.max(np.abs(ct.poles(cl)))))
+    if worst >= 1.0:
+        sys.exit(f"the force loop is unstable over the stiffness range (largest |pole| {worst})")
     out = {
         "generated_by": "scripts/force/reference.py (python-control %s)" % ct.__version__,
         "ki_v_per_n_s": ki,
@@ -112,6 +122,7 @@ def main():
         "lowpass_hz": fc_cfg["lowpass_hz"],
         "stiffness_range_n_per_m": [k_min, k_max],
         "rows": rows,
+        "max_pole_abs_16": worst,
     }
     path = os.path.join(ROOT, "tests", "golden", "force", "reference.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
@@ -123,6 +134,7 @@ def main():
         print(f"k {r['k_n_per_m']:7.0f} N/m  qs: fc {q['crossover_hz']:6.1f} Hz PM {q['phase_margin_deg']:5.1f} "
               f"GM {q['gain_margin_db'] or float('inf'):5.1f} dB os {q['overshoot_pct']:5.2f} % ts {q['settle_2pct_ms'] or float('inf'):6.1f} ms | "
               f"dyn: PM {d['phase_margin_deg']:5.1f} GM {d['gain_margin_db'] or float('inf'):5.1f} dB |p| {d['max_pole_abs']:.6f}")
+    print(f"stable at 16 stiffnesses over {k_min:g}-{k_max:g} N/m, both forms: largest |pole| {worst:.6f}")
     print("wrote", os.path.relpath(path, ROOT))
 
 

@@ -1393,8 +1393,8 @@ mod tests {
     fn force_control_is_designed_from_the_model_and_checked_over_the_stiffness_range() {
         let plan = parse_actuator(p(), PAPER, &[]).unwrap();
         let f = plan.force_control.unwrap();
-        // K_i = 2 pi 14 Hz (1 + 200 N/m x 1.2858e-3 m/N) / (200 N/m x 0.690e-6 m/V).
-        let ki = 2.0 * std::f64::consts::PI * 14.0 * (1.0 + 200.0 * 1.2858e-3) / (200.0 * 0.690e-6);
+        // K_i = 2 pi 20 Hz (1 + 200 N/m x 1.2858e-3 m/N) / (200 N/m x 0.690e-6 m/V).
+        let ki = 2.0 * std::f64::consts::PI * 20.0 * (1.0 + 200.0 * 1.2858e-3) / (200.0 * 0.690e-6);
         assert!(
             (f.ki_v_per_n_s - ki).abs() < 1e-9 * ki,
             "{}",

@@ -176,6 +176,10 @@ pub struct RawDaemon {
     /// Automatic charge-amplifier reset when |U_o| passes this fraction of the rail.
     #[serde(default = "default_auto_reset")]
     pub auto_reset_fraction: Option<f64>,
+    /// Also an automatic reset of each charge amplifier not reset for this long, s (absent:
+    /// none).
+    #[serde(default)]
+    pub auto_reset_interval_s: Option<f64>,
     /// How long a charge-amplifier reset keeps the relay closed, ms.
     #[serde(default = "default_reset_ms")]
     pub reset_duration_ms: f64,
@@ -210,6 +214,7 @@ impl Default for RawDaemon {
             client_idle_timeout_s: default_idle(),
             leave_control: default_leave(),
             auto_reset_fraction: default_auto_reset(),
+            auto_reset_interval_s: None,
             reset_duration_ms: default_reset_ms(),
             debug_commands: false,
             log_level: None,
@@ -450,6 +455,14 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
             ));
         }
     }
+    if let Some(t) = d.auto_reset_interval_s {
+        if !(t.is_finite() && t >= 0.1) {
+            return Err(invalid(
+                "daemon.auto_reset_interval_s",
+                format!("{t}: use at least 0.1 s, or leave it out"),
+            ));
+        }
+    }
     if !(d.reset_duration_ms.is_finite()
         && d.reset_duration_ms > 0.0
         && d.reset_duration_ms <= 1000.0)
@@ -616,6 +629,7 @@ pub fn parse(path: &Path, text: &str) -> Result<DaemonPlan, DaemonConfigError> {
     let engine = EngineOptions {
         reset_duration_s: d.reset_duration_ms * 1e-3,
         auto_reset_fraction: d.auto_reset_fraction,
+        auto_reset_interval_s: d.auto_reset_interval_s,
         leave_control,
         ..EngineOptions::default()
     };

@@ -10,7 +10,7 @@
 //! | approach | control | its reference ramps from where it was at `speed` | the low-passed F_hat rises by `touch` above its mean over the first 10 ms (the tare; to touched), or the reference reaches `max_travel` (to no-object) |
 //! | touched | force | holds the touch force, waiting | every finger of the grasp has touched (to squeeze) |
 //! | squeeze | force | the force reference goes to `force` | the low-passed F_hat stays within 5 % of it for `settle` (to held) |
-//! | held | force | holds the force, less [`CENTRING_N_PER_M`] times how far it went on since held (the object stays centred) | F_hat below half the force for 5 ms, or y_hat past `max_travel` (to slipped) |
+//! | held | force | holds the force, less [`CENTRING_N_PER_M`] times how far it went on since held beyond the mean of the held fingers' moves (the object stays centred, the grip stays the force) | F_hat below half the force for 5 ms, or y_hat past `max_travel` (to slipped) |
 //! | slipped | control | holds the position where it noticed | a release |
 //! | no-object | observe | the voltage back to where it was at the start, at the voltage rate of `speed` (`speed / d_p`), then its mode before the grasp | (latched until the next grasp or release) |
 //! | releasing | observe | the same | arrived: the mode it had before the grasp |
@@ -135,10 +135,12 @@ const SLIP_S: f64 = 5e-3;
 /// Held: the centring stiffness, N/m. Two fingers in force control on a free (lifted)
 /// object leave its position undetermined: any difference of the two F_hat's errors moves it
 /// until a finger runs out of travel. Each finger's force reference is lowered by this times
-/// how far the finger went on since the grasp was held, so that a drift of the object by x
-/// meets a restoring net force of 2 x [`CENTRING_N_PER_M`] while the grip (the sum) stays.
-/// A difference b of the two estimates' errors then moves it by b / (2 x 50 N/m): 1 um for
-/// 0.1 mN.
+/// how far the finger went on since the grasp was held less the mean of the held fingers'
+/// moves (the difference mode only), so that a drift of the object by x meets a restoring
+/// net force of 2 x [`CENTRING_N_PER_M`] while the grip (the sum of the references) stays
+/// exactly the grasp force: a common move (the object compressing further, y_hat drifting
+/// alike in both fingers) biases neither force. A difference b of the two estimates' errors
+/// then moves it by b / (2 x 50 N/m): 1 um for 0.1 mN.
 pub const CENTRING_N_PER_M: f64 = 50.0;
 
 /// The tare at the start of the approach (F_hat's mean over it is the zero of the touch), s.
@@ -240,6 +242,12 @@ impl Grasp {
         )
     }
 
+    /// How far the finger went on since the grasp was held, from `y_hat_m` (None: not held).
+    pub(crate) fn moved_since_held_m(&self, y_hat_m: f64) -> Option<f64> {
+        (self.phase == GraspPhase::Held && self.held_y_m.is_finite() && y_hat_m.is_finite())
+            .then_some(y_hat_m - self.held_y_m)
+    }
+
     /// Moves `target_m` one step towards `to`; true on arrival.
     fn walk(&mut self, to: f64) -> bool {
         let d = to - self.target_m;
@@ -257,13 +265,16 @@ impl Channel {
     /// One tick of this finger's grasp, before the mode's command: switches its mode and
     /// sets its references' holds. `all_touched`: every finger of the grasp has touched
     /// (computed by the engine over the group); `bridging`: the observer bridges this
-    /// sample (a charge-amplifier reset), so no decision is taken on it. RT-safe: yes.
+    /// sample (a charge-amplifier reset), so no decision is taken on it; `centring_m`: how
+    /// far this finger went on since held beyond the mean of the group's held fingers (the
+    /// engine's, from the last tick's y_hat; 0 until held). RT-safe: yes.
     pub(crate) fn grasp_step(
         &mut self,
         f_hat_n: f64,
         y_hat_m: f64,
         all_touched: bool,
         bridging: bool,
+        centring_m: f64,
     ) {
         let Some(spec) = self.grasp.spec else {
             return;
@@ -340,10 +351,9 @@ impl Channel {
                 }
                 if self.grasp.phase == GraspPhase::Slipped {
                     self.switch_mode(Mode::Control, LeaveControl::Hold);
-                } else if self.grasp.phase == GraspPhase::Held && y_hat_m.is_finite() {
-                    let centring = CENTRING_N_PER_M * (y_hat_m - self.grasp.held_y_m);
+                } else if self.grasp.phase == GraspPhase::Held && centring_m.is_finite() {
                     if let Some(f) = self.force.as_mut() {
-                        f.hold = Some(spec.force_n - centring);
+                        f.hold = Some(spec.force_n - CENTRING_N_PER_M * centring_m);
                     }
                 }
             }

@@ -146,6 +146,10 @@ pub struct EngineOptions {
     pub reset_duration_s: f64,
     /// Trigger a reset automatically when |U_o| exceeds this fraction of the rail (None: never).
     pub auto_reset_fraction: Option<f64>,
+    /// Also trigger one on a schedule: when a channel's amplifier has not been reset for this
+    /// long, s (None: never). A charge amplifier whose output drifts slowly (leakage, the op
+    /// amp's bias current) is reset before it nears its rail, as a bench's amplifier is.
+    pub auto_reset_interval_s: Option<f64>,
     /// Consecutive I/O errors tolerated before the fault state.
     pub io_error_limit: u32,
     /// What leaving control does to the voltage.
@@ -159,6 +163,7 @@ impl Default for EngineOptions {
         Self {
             reset_duration_s: 2e-3,
             auto_reset_fraction: Some(0.9),
+            auto_reset_interval_s: None,
             io_error_limit: 10,
             leave_control: LeaveControl::Hold,
             force_limit: None,
@@ -192,6 +197,8 @@ pub(crate) struct Channel {
     /// w[k]: the voltage written at this tick.
     u_now_v: f64,
     reset_ticks_left: u32,
+    /// Ticks since this channel's amplifier was last reset (the scheduled automatic reset).
+    since_reset_ticks: u64,
     mode_changed: bool,
     last_y_hat_m: f64,
     /// The force limit is acting (control only).
@@ -244,6 +251,8 @@ pub struct Engine<D: Daq> {
     ts_s: f64,
     reset_ticks: u32,
     auto_reset_fraction: Option<f64>,
+    /// The scheduled automatic reset's interval in ticks (None: none).
+    auto_reset_interval_ticks: Option<u64>,
     io_error_limit: u32,
     io_errors_in_a_row: u32,
     /// Failed exchanges in a row that did not write the outputs
@@ -310,6 +319,7 @@ impl<D: Daq> Engine<D> {
                 u_held_v: 0.0,
                 u_now_v: 0.0,
                 reset_ticks_left: 0,
+                since_reset_ticks: 0,
                 mode_changed: false,
                 last_y_hat_m: 0.0,
                 force_limited: false,
@@ -368,6 +378,10 @@ impl<D: Daq> Engine<D> {
             ts_s,
             reset_ticks: (opts.reset_duration_s / ts_s).ceil().max(1.0) as u32,
             auto_reset_fraction: opts.auto_reset_fraction,
+            auto_reset_interval_ticks: opts
+                .auto_reset_interval_s
+                .filter(|t| t.is_finite() && *t > 0.0)
+                .map(|t| (t / ts_s).round().max(1.0) as u64),
             io_error_limit: opts.io_error_limit,
             io_errors_in_a_row: 0,
             write_errors_in_a_row: 0,
@@ -740,6 +754,53 @@ mod tests {
         assert_eq!(e.fault_reason(), None);
         let last = frames[frames.len() - 1];
         assert!((last.y_hat_m - last.y_true_m).abs() < 0.3e-6, "{:?}", last);
+    }
+
+    #[test]
+    fn scheduled_auto_reset_resets_each_amplifier_every_interval_and_a_manual_one_restarts_it() {
+        let mut e = engine(EngineOptions {
+            auto_reset_interval_s: Some(0.5),
+            ..EngineOptions::default()
+        });
+        // 5 V: U_o stays far from the rail, so only the schedule resets.
+        observe_at(&mut e, 5.0);
+        let frames = run(&mut e, 24_000);
+        // The relay's first tick of each reset (the tick the AUTO_RESET event names).
+        let starts: Vec<u64> = frames
+            .windows(2)
+            .filter(|w| {
+                w[1].events & events::RESET_RELAY != 0 && w[0].events & events::RESET_RELAY == 0
+            })
+            .map(|w| w[1].tick)
+            .collect();
+        let autos = frames
+            .iter()
+            .filter(|f| f.events & events::AUTO_RESET != 0)
+            .count();
+        // 1.2 s at 0.5 s: two resets, 0.5 s (10 000 ticks) after the relay opened.
+        assert_eq!(starts.len(), 2, "{starts:?}");
+        assert_eq!(autos, 2);
+        assert!(
+            (10_000..=10_100).contains(&(starts[1] - starts[0])),
+            "{starts:?}"
+        );
+        // A manual reset restarts the count: the next scheduled one 0.5 s after it.
+        e.apply(Command::ResetChargeAmp { channel: Some(0) });
+        let manual = e.frame(0).tick + 1;
+        let frames = run(&mut e, 12_000);
+        let next = frames
+            .iter()
+            .find(|f| f.events & events::AUTO_RESET != 0)
+            .expect("the next scheduled reset");
+        let since = next.tick - manual;
+        assert!(
+            (10_000..=10_100).contains(&since),
+            "{since} ticks after the manual reset"
+        );
+        // Bridged each time, never faulted; y_hat still on the truth.
+        assert_eq!(e.fault_reason(), None);
+        let last = frames[frames.len() - 1];
+        assert!((last.y_hat_m - last.y_true_m).abs() < 0.2e-6, "{last:?}");
     }
 
     /// The check with the paper model's numbers: 10 ms at 20 kHz, 1.5 mV, g = 0.112.

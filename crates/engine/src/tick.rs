@@ -1,7 +1,7 @@
 //! One tick of the engine ([`Engine::tick`]): the exchange, then per channel the observer,
 //! the checks that fault, the mode's voltage, the output stage and the frame.
 
-use selfsense_hal::{Daq, Error as _};
+use selfsense_hal::{Daq, Error as _, MAX_CHANNELS};
 use selfsense_observer::FrameIo;
 use selfsense_telemetry::{events, Frame, Mode};
 
@@ -51,10 +51,16 @@ impl<D: Daq> Engine<D> {
         let mut relays = 0_u8;
         let mut any_fault: Option<FaultReason> = None;
         // The grasp groups as of the last tick: who has touched, who found nothing.
-        let (mut touched, mut no_object) = (0_u32, 0_u32);
+        let (mut touched, mut no_object, mut held) = (0_u32, 0_u32, 0_u32);
+        // How far each held finger went on since held (the centring's common part), m.
+        let mut held_moved_m = [0.0_f64; MAX_CHANNELS];
         for (i, c) in self.channels.iter().enumerate() {
             if c.grasp.touched() {
                 touched |= 1 << i;
+            }
+            if let Some(d) = c.grasp.moved_since_held_m(c.last_y_hat_m) {
+                held |= 1 << i;
+                held_moved_m[i] = d;
             }
             if matches!(c.grasp.phase, crate::GraspPhase::NoObject { .. }) {
                 no_object |= 1 << i;
@@ -67,9 +73,17 @@ impl<D: Daq> Engine<D> {
             // a rail the ADC reads one code short of (`|U_o| >= rail` misses it), and the
             // reset that follows would re-baseline the observer on it.
             let auto_reset = !resetting
-                && self
+                && (self
                     .auto_reset_fraction
-                    .is_some_and(|f| uo.abs() > f * c.rail_v);
+                    .is_some_and(|f| uo.abs() > f * c.rail_v)
+                    || self
+                        .auto_reset_interval_ticks
+                        .is_some_and(|n| c.since_reset_ticks >= n));
+            c.since_reset_ticks = if resetting || auto_reset {
+                0
+            } else {
+                c.since_reset_ticks.saturating_add(1)
+            };
             let est = c
                 .observer
                 .step(c.u_held_v, uo, resetting || auto_reset || io_events != 0);
@@ -83,11 +97,28 @@ impl<D: Daq> Engine<D> {
                 // Another finger found no object: this one opens too.
                 c.grasp.release();
             }
+            // The centring acts on how far this finger went on since held beyond the mean of
+            // the group's held fingers (as of the last tick, for all alike): a common move
+            // (the grip compressing, the estimates drifting together) is no drift of the
+            // object, and the offsets of the group sum to zero.
+            let (mut sum_m, mut n) = (0.0, 0_u32);
+            for (j, d) in held_moved_m.iter().enumerate() {
+                if (group & held) & (1 << j) != 0 {
+                    sum_m += d;
+                    n += 1;
+                }
+            }
+            let centring_m = if held & (1 << i) != 0 {
+                held_moved_m[i] - sum_m / f64::from(n.max(1))
+            } else {
+                0.0
+            };
             c.grasp_step(
                 est.f_hat_n,
                 est.y_hat_m,
                 group != 0 && group & touched == group,
                 est.bridging,
+                centring_m,
             );
             let mut ev = io_events | c.grasp.phase.events();
             let mut y_ref = f64::NAN;

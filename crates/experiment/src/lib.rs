@@ -250,6 +250,11 @@ pub struct RawExperiment {
     /// Charge-amplifier resets of every channel.
     #[serde(default)]
     pub reset: Vec<RawReset>,
+    /// The charge amplifiers' scheduled automatic resets: each channel's is reset when it
+    /// has not been for this long, s (the daemon's `auto_reset_interval_s`; absent: only the
+    /// automatic reset near the rail).
+    #[serde(default)]
+    pub auto_reset_interval_s: Option<f64>,
     /// Metrics.
     #[serde(default)]
     pub metrics: RawMetrics,
@@ -339,6 +344,14 @@ impl Experiment {
                 "duration_s",
                 format!("{} s: must be positive and at most 2 hours", raw.duration_s),
             ));
+        }
+        if let Some(t) = raw.auto_reset_interval_s {
+            if !(t.is_finite() && t >= 0.1) {
+                return Err(invalid(
+                    "auto_reset_interval_s",
+                    format!("{t} s: must be at least 0.1 s (or left out)"),
+                ));
+            }
         }
         let texts: Vec<ChannelText<'_>> = if raw.channel.is_empty() {
             vec![channel_text(&raw, 0, None)]
@@ -431,7 +444,11 @@ impl Experiment {
             .set_object(self.object)
             .map_err(|e| ExperimentError::Plant(e.to_string()))?;
         let fingers = self.object.map_or([u8::MAX; 2], |o| o.fingers);
-        let mut engine = Engine::new(plant, &plans, EngineOptions::default())?;
+        let opts = EngineOptions {
+            auto_reset_interval_s: self.raw.auto_reset_interval_s,
+            ..EngineOptions::default()
+        };
+        let mut engine = Engine::new(plant, &plans, opts)?;
         let mut next_mode = vec![0; self.drives.len()];
         let mut contacts: Vec<Option<(f64, Waveform)>> =
             self.drives.iter().map(|d| d.contact.clone()).collect();
