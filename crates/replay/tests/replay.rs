@@ -305,12 +305,13 @@ fn independent_linear_actuator_matches_the_known_truth_at_steady_state() {
             stats.f_error_n.max_abs.unwrap()
         );
     }
-    // The reset relay closed for 5 samples: the observer bridged (and 1 ms of settling).
+    // The reset relay closed for 5 samples: the observer bridged (and 1 ms of settling, then
+    // the 5 ms of the averaged re-baseline: 1 + 5 samples at 1 kHz).
     let bridged = fr
         .iter()
         .filter(|x| x.events & events::BRIDGING != 0)
         .count();
-    assert_eq!(bridged, 6);
+    assert_eq!(bridged, 11);
 
     // The paper's literal form: biased by Delta(0) (beta / alpha) F in contact, Delta(0) = 1.
     let o = replay(
