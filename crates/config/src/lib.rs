@@ -275,6 +275,14 @@ pub struct RawObserver {
     /// Bridge after a charge-amplifier reset, ms (default 1).
     #[serde(default = "default_settle_ms")]
     pub reset_settle_ms: f64,
+    /// After the bridge, the new charge baseline is averaged over this, ms (default 5; 0:
+    /// one sample).
+    #[serde(default = "default_average_ms")]
+    pub reset_average_ms: f64,
+    /// The force a bridge holds is F_s low-passed with this time constant, ms (default 5;
+    /// 0: the last sample).
+    #[serde(default = "default_hold_ms")]
+    pub reset_hold_ms: f64,
     /// `[observer.calibration]`: free-motion self-calibration (absent: none).
     pub calibration: Option<RawCalibration>,
 }
@@ -320,6 +328,14 @@ fn default_charge_amp_input() -> String {
 
 fn default_settle_ms() -> f64 {
     1.0
+}
+
+fn default_average_ms() -> f64 {
+    5.0
+}
+
+fn default_hold_ms() -> f64 {
+    5.0
 }
 
 /// `[controller]`, by `kind`.
@@ -838,6 +854,17 @@ impl Checker<'_> {
         }
     }
 
+    fn non_negative(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(self.invalid(
+                key,
+                format!("must be a non-negative finite number, got {v}"),
+            ))
+        }
+    }
+
     fn finite(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
         if v.is_finite() {
             Ok(v)
@@ -993,6 +1020,8 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
             },
         },
         reset_settle_s: c.positive("observer.reset_settle_ms", o.reset_settle_ms)? * 1e-3,
+        reset_average_s: c.non_negative("observer.reset_average_ms", o.reset_average_ms)? * 1e-3,
+        reset_hold_tau_s: c.non_negative("observer.reset_hold_ms", o.reset_hold_ms)? * 1e-3,
         calibration: match &o.calibration {
             Some(rc) => Some(calibration(&c, rc, ts_s)?),
             None => None,
@@ -1382,8 +1411,8 @@ mod tests {
     fn force_control_is_designed_from_the_model_and_checked_over_the_stiffness_range() {
         let plan = parse_actuator(p(), PAPER, &[]).unwrap();
         let f = plan.force_control.unwrap();
-        // K_i = 2 pi 14 Hz (1 + 200 N/m x 1.2858e-3 m/N) / (200 N/m x 0.690e-6 m/V).
-        let ki = 2.0 * std::f64::consts::PI * 14.0 * (1.0 + 200.0 * 1.2858e-3) / (200.0 * 0.690e-6);
+        // K_i = 2 pi 20 Hz (1 + 200 N/m x 1.2858e-3 m/N) / (200 N/m x 0.690e-6 m/V).
+        let ki = 2.0 * std::f64::consts::PI * 20.0 * (1.0 + 200.0 * 1.2858e-3) / (200.0 * 0.690e-6);
         assert!(
             (f.ki_v_per_n_s - ki).abs() < 1e-9 * ki,
             "{}",
