@@ -1,43 +1,14 @@
 //! One controller tick plus the output stage, for each controller kind.
 
 use criterion::{black_box, criterion_main, Criterion};
-use selfsense_control::{
-    build_controller, paper_k, ControllerSpec, Discretisation, OutputLimits, OutputStage,
-    PAPER_K_METHOD,
-};
+use selfsense_control::{build_controller, OutputLimits, OutputStage};
 
-fn paper_spec() -> ControllerSpec {
-    ControllerSpec::Hinf {
-        tf_v_per_m: paper_k(),
-        method: PAPER_K_METHOD,
-    }
-}
+#[path = "../tests/common/mod.rs"]
+mod common;
 
 fn bench(c: &mut Criterion) {
     let ts = 50e-6;
-    let specs = [
-        ("hinf", paper_spec()),
-        (
-            "pid",
-            ControllerSpec::Pid {
-                kp_v_per_m: 1e5,
-                ki_v_per_m_s: 1e8,
-                kd_v_s_per_m: 10.0,
-                derivative_filter_hz: 2000.0,
-            },
-        ),
-        (
-            "state-space-2",
-            ControllerSpec::StateSpace {
-                a: vec![vec![0.0, 1.0], vec![-9e6, -300.0]],
-                b: vec![0.0, 1.0],
-                c: vec![9e12, 0.0],
-                d: 1e5,
-                method: Discretisation::Zoh,
-            },
-        ),
-    ];
-    for (name, spec) in specs {
+    for (name, spec) in common::one_of_each() {
         let mut k = build_controller(&spec, ts).expect("controller");
         let mut stage = OutputStage::new(&OutputLimits::paper_defaults(), ts).expect("stage");
         let limits = stage.limits();

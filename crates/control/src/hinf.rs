@@ -237,15 +237,6 @@ impl HinfController {
         let i = self.integrator().map_or(1.0, FirstOrderSection::dc_gain);
         self.rest.dc_gain() * i
     }
-
-    fn rebase_after_overflow(&mut self, applied_v: f64) {
-        let u = if applied_v.is_finite() {
-            applied_v
-        } else {
-            0.0
-        };
-        self.bumpless_start(u);
-    }
 }
 
 impl Controller for HinfController {
@@ -268,8 +259,7 @@ impl Controller for HinfController {
             None => x + self.offset_v,
         };
         if !u.is_finite() || !self.rest.is_finite() {
-            self.rebase_after_overflow(applied_v);
-            return f64::NAN;
+            return crate::rebase_after_overflow(self, applied_v);
         }
         u
     }

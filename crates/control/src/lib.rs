@@ -96,10 +96,24 @@ pub trait Controller: Send {
     /// Bumpless start (RT-safe: yes): from now on, with zero error, the output stays at
     /// `u_now_v` (the voltage being applied when control takes over).
     fn bumpless_start(&mut self, u_now_v: f64);
-    /// Back to rest: every state 0, output 0 for a zero error (RT-safe: yes).
-    fn reset(&mut self);
+    /// Back to rest: every state 0, output 0 for a zero error (RT-safe: yes). By default a
+    /// bumpless start at 0 V.
+    fn reset(&mut self) {
+        self.bumpless_start(0.0);
+    }
     /// A short name for logs and telemetry ("hinf", "pid", "state-space").
     fn name(&self) -> &'static str;
+}
+
+/// What `step` does when its state overflows (RT-safe: yes): re-base on `applied_v` (on 0 V
+/// when that is not finite either) and return NaN, the value `step` then returns.
+pub(crate) fn rebase_after_overflow<C: Controller + ?Sized>(c: &mut C, applied_v: f64) -> f64 {
+    c.bumpless_start(if applied_v.is_finite() {
+        applied_v
+    } else {
+        0.0
+    });
+    f64::NAN
 }
 
 /// The voltage range a controller may ask for (the output stage's clamp).

@@ -101,13 +101,7 @@ impl Controller for PidController {
         let i = self.integral.step(error_m, i_applied, lo, hi);
         let u = pd + i;
         if !u.is_finite() || !self.integral.is_finite() || !self.derivative.peek().is_finite() {
-            let back = if applied_v.is_finite() {
-                applied_v
-            } else {
-                0.0
-            };
-            self.bumpless_start(back);
-            return f64::NAN;
+            return crate::rebase_after_overflow(self, applied_v);
         }
         self.pd_prev = pd;
         self.last_out = u;
@@ -119,10 +113,6 @@ impl Controller for PidController {
         self.integral.preset(u_now_v);
         self.pd_prev = 0.0;
         self.last_out = u_now_v;
-    }
-
-    fn reset(&mut self) {
-        self.bumpless_start(0.0);
     }
 
     fn name(&self) -> &'static str {

@@ -197,13 +197,7 @@ impl Controller for StateSpaceController {
         }
         core::mem::swap(&mut self.x, &mut self.scratch);
         if !y.is_finite() || !self.x.iter().all(|v| v.is_finite()) || !self.offset_v.is_finite() {
-            let back = if applied_v.is_finite() {
-                applied_v
-            } else {
-                0.0
-            };
-            self.bumpless_start(back);
-            return f64::NAN;
+            return crate::rebase_after_overflow(self, applied_v);
         }
         self.last_out = y;
         y
@@ -213,10 +207,6 @@ impl Controller for StateSpaceController {
         self.x.iter_mut().for_each(|v| *v = 0.0);
         self.offset_v = u_now_v;
         self.last_out = u_now_v;
-    }
-
-    fn reset(&mut self) {
-        self.bumpless_start(0.0);
     }
 
     fn name(&self) -> &'static str {

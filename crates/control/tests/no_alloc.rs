@@ -3,13 +3,12 @@
 //! Own test binary (`harness = false`) so that no test-runner thread allocates while the
 //! counter is armed.
 
+mod common;
+
 use std::alloc::System;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use selfsense_control::{
-    build_controller, paper_k, Controller, ControllerSpec, Discretisation, OutputLimits,
-    OutputStage, PAPER_K_METHOD,
-};
+use selfsense_control::{build_controller, Controller, OutputLimits, OutputStage};
 use stats_alloc::{StatsAlloc, INSTRUMENTED_SYSTEM};
 
 #[global_allocator]
@@ -34,28 +33,6 @@ fn disarm() {
     COUNT.store(total() - BASE.load(Ordering::SeqCst), Ordering::SeqCst);
 }
 
-fn specs() -> Vec<ControllerSpec> {
-    vec![
-        ControllerSpec::Hinf {
-            tf_v_per_m: paper_k(),
-            method: PAPER_K_METHOD,
-        },
-        ControllerSpec::Pid {
-            kp_v_per_m: 1e5,
-            ki_v_per_m_s: 1e8,
-            kd_v_s_per_m: 10.0,
-            derivative_filter_hz: 2000.0,
-        },
-        ControllerSpec::StateSpace {
-            a: vec![vec![0.0, 1.0], vec![-9e6, -300.0]],
-            b: vec![0.0, 1.0],
-            c: vec![9e12, 0.0],
-            d: 1e5,
-            method: Discretisation::Zoh,
-        },
-    ]
-}
-
 fn main() {
     // The counter works: a Vec allocated while armed is seen.
     arm();
@@ -69,7 +46,7 @@ fn main() {
 
     let ts = 50e-6;
     let mut all = 0;
-    for spec in specs() {
+    for (_, spec) in common::one_of_each() {
         let mut k: Box<dyn Controller> = build_controller(&spec, ts).expect("controller");
         let mut stage = OutputStage::new(&OutputLimits::paper_defaults(), ts).expect("stage");
         let limits = stage.limits();
