@@ -82,17 +82,7 @@ impl Columns {
         self.t_s.push(f.t_s);
         self.channel.push(f.channel);
         self.mode.push(f.mode as u8);
-        for (v, x) in self.floats.iter_mut().zip([
-            f.y_ref_m,
-            f.f_ref_n,
-            f.u_v,
-            f.uo_v,
-            f.y_hat_m,
-            f.f_hat_n,
-            f.y_hat_qs_m,
-            f.y_true_m,
-            f.f_true_n,
-        ]) {
+        for (v, x) in self.floats.iter_mut().zip(f.float_columns()) {
             v.push(x);
         }
         self.dropped.push(f.dropped);
@@ -135,14 +125,7 @@ pub struct Hdf5Recorder {
 
 fn text_attr(loc: &h5::Location, name: &'static str, text: &str) -> Result<(), Hdf5Error> {
     let v = VarLenUnicode::from_str(text).map_err(|_| Hdf5Error::Nul(name))?;
-    let a = loc
-        .new_attr::<VarLenUnicode>()
-        .shape(())
-        .create(name)
-        .map_err(|source| h5_err(loc, &format!("attribute {name}"), source))?;
-    a.as_writer()
-        .write_scalar(&v)
-        .map_err(|source| h5_err(loc, &format!("attribute {name}"), source))
+    scalar_attr(loc, name, v)
 }
 
 fn scalar_attr<T: h5::H5Type>(
@@ -176,7 +159,7 @@ impl Hdf5Recorder {
         info: &RecordingInfo,
         opts: RecorderOptions,
     ) -> Result<Self, Hdf5Error> {
-        if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+        if !crate::writer::is_valid_name(name) {
             return Err(Hdf5Error::BadName(name.to_owned()));
         }
         let path = dir.join(format!("{name}.h5"));

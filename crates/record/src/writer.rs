@@ -180,7 +180,7 @@ impl CsvRecorder {
         info: &RecordingInfo,
         opts: RecorderOptions,
     ) -> Result<Self, RecordError> {
-        if name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.') {
+        if !is_valid_name(name) {
             return Err(RecordError::BadName(name.to_owned()));
         }
         let csv_path = dir.join(format!("{name}.csv"));
@@ -535,6 +535,11 @@ impl Drop for CsvRecorder {
     }
 }
 
+/// Whether `name` may name a recording's files: not empty, no path separator, not hidden.
+pub(crate) fn is_valid_name(name: &str) -> bool {
+    !(name.is_empty() || name.contains(['/', '\\']) || name.starts_with('.'))
+}
+
 /// Appends one frame as a CSV row (with its `\n`) in [`COLUMNS`] order.
 pub(crate) fn format_frame(out: &mut Vec<u8>, f: &Frame) {
     push_u64(out, f.tick);
@@ -544,17 +549,7 @@ pub(crate) fn format_frame(out: &mut Vec<u8>, f: &Frame) {
     push_u64(out, u64::from(f.channel));
     out.push(b',');
     out.extend_from_slice(f.mode.as_str().as_bytes());
-    for x in [
-        f.y_ref_m,
-        f.f_ref_n,
-        f.u_v,
-        f.uo_v,
-        f.y_hat_m,
-        f.f_hat_n,
-        f.y_hat_qs_m,
-        f.y_true_m,
-        f.f_true_n,
-    ] {
+    for x in f.float_columns() {
         out.push(b',');
         push_f64(out, x);
     }

@@ -272,14 +272,29 @@ impl Frame {
         dropped: 0,
         events: 0,
     };
+
+    /// The float columns, `y_ref_m` to `f_true_n`, in [`COLUMNS`] order (what a recording
+    /// writes between `mode` and `dropped`).
+    pub const fn float_columns(&self) -> [f64; 9] {
+        [
+            self.y_ref_m,
+            self.f_ref_n,
+            self.u_v,
+            self.uo_v,
+            self.y_hat_m,
+            self.f_hat_n,
+            self.y_hat_qs_m,
+            self.y_true_m,
+            self.f_true_n,
+        ]
+    }
 }
 
-/// The recording's columns, in order (CSV header). [`F_REF_COLUMN`] came with force control:
-/// recordings made before it lack it, and the readers still take them.
-/// The column force control added.
+/// The column force control added: recordings made before it lack it, and the readers still
+/// take them.
 pub const F_REF_COLUMN: &str = "f_ref_n";
 
-/// The columns of a recording.
+/// The recording's columns, in order (CSV header).
 pub const COLUMNS: [&str; 15] = [
     "tick",
     "t_s",
