@@ -13,10 +13,10 @@
 //! least one automatic reset happened, U_o never reached the rail, no bridged tick moved
 //! y_hat by more than MAX_DRIFT_NM / 2 and the drift stayed within MAX_DRIFT_NM.
 
-use selfsense_engine::{Command, EngineOptions, Waveform};
-use selfsense_faults::{paper_plan, sim_engine};
+use selfsense_engine::EngineOptions;
+use selfsense_faults::{observe_at, paper_plan, sim_engine};
 use selfsense_plant::PlantParams;
-use selfsense_telemetry::{events, Mode};
+use selfsense_telemetry::events;
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -36,14 +36,7 @@ fn main() {
         &[(paper_plan(&[]), PlantParams::default())],
         EngineOptions::default(),
     );
-    e.apply(Command::SetMode {
-        channel: None,
-        mode: Mode::Observe,
-    });
-    e.apply(Command::SetVoltage {
-        channel: 0,
-        wave: Box::new(Waveform::Constant(volts)),
-    });
+    observe_at(&mut e, volts);
     let rate = 1.0 / e.ts_s();
     let ticks = (hours * 3600.0 * rate) as u64;
     let minute = (60.0 * rate) as u64;

@@ -10,6 +10,7 @@
 //!   such as NaN over a [`FaultWindow`] (the non-finite-observer row);
 //! - [`sim_engine`]: the engine over a probed [`SimulatedPlant`] with given truth
 //!   parameters (the plant's own `faults` table injects the HAL-level faults);
+//! - [`observe_at`]: every channel observing, channel 0 at a constant voltage;
 //! - [`run`]: ticks and collects the frames.
 //!
 //! - [`fuzz`]: the bodies of the cargo-fuzz targets in `fuzz/`, also run by the normal test
@@ -181,6 +182,19 @@ pub fn sim_in_control(
         wave: Box::new(reference),
     });
     e
+}
+
+/// Every channel of `e` to observe, channel 0 at a constant `volts`: the start of every
+/// open-loop scenario.
+pub fn observe_at<D: Daq>(e: &mut Engine<D>, volts: f64) {
+    e.apply(Command::SetMode {
+        channel: None,
+        mode: Mode::Observe,
+    });
+    e.apply(Command::SetVoltage {
+        channel: 0,
+        wave: Box::new(Waveform::Constant(volts)),
+    });
 }
 
 /// Runs `ticks` ticks and returns every frame (channel-major within a tick).

@@ -8,7 +8,9 @@
 //! (0.1 V per tick at 20 kHz).
 
 use selfsense_engine::{Command, Engine, EngineOptions, FaultReason, Waveform};
-use selfsense_faults::{max_step, paper_plan, run, sim_engine, sim_in_control, Probe, UoOverride};
+use selfsense_faults::{
+    max_step, observe_at, paper_plan, run, sim_engine, sim_in_control, Probe, UoOverride,
+};
 use selfsense_plant::{
     FaultInjection, FaultWindow, NoiseBurst, PlantParams, Rail, RailFault, SimulatedPlant,
 };
@@ -394,17 +396,6 @@ fn huge_weights() -> String {
         "hysteresis.weights_c_per_v=[{}]",
         vec!["1e308"; 15].join(",")
     )
-}
-
-fn observe_at(e: &mut Sim, volts: f64) {
-    e.apply(Command::SetMode {
-        channel: None,
-        mode: Mode::Observe,
-    });
-    e.apply(Command::SetVoltage {
-        channel: 0,
-        wave: Box::new(Waveform::Constant(volts)),
-    });
 }
 
 #[test]
