@@ -415,6 +415,17 @@ impl Experiment {
         self.run_inspect(&mut |f, _| sink(f))
     }
 
+    /// Runs the experiment and returns every frame, in tick order (channel-major within a
+    /// tick): for short runs and tests; a long run streams through [`run`](Self::run).
+    pub fn frames(&self) -> Result<Vec<Frame>, ExperimentError> {
+        let mut frames = Vec::new();
+        self.run(&mut |f| {
+            frames.push(*f);
+            Ok(())
+        })?;
+        Ok(frames)
+    }
+
     /// As [`run`](Self::run), the sink also seeing the engine after each tick (its
     /// observers' calibration, for example).
     pub fn run_inspect(&self, sink: &mut InspectSink<'_>) -> Result<RunStats, ExperimentError> {

@@ -13,13 +13,7 @@ fn run(toml: &str) -> Vec<Frame> {
         "/../../experiments/test.toml"
     ));
     let exp = Experiment::parse(&path, toml).unwrap();
-    let mut frames = Vec::new();
-    exp.run(&mut |f| {
-        frames.push(*f);
-        Ok(())
-    })
-    .unwrap();
-    frames
+    exp.frames().unwrap()
 }
 
 fn mean(frames: &[Frame], t0: f64, t1: f64, f: impl Fn(&Frame) -> f64) -> f64 {

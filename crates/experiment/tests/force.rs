@@ -42,13 +42,7 @@ position_um = {{ kind = "steps", points = [[0.0, 3.0]] }}
         model = repo("config/paper-actuator.toml").display()
     );
     let exp = Experiment::parse(&repo("experiments/force-step.toml"), &text).unwrap();
-    let mut frames = Vec::new();
-    exp.run(&mut |f| {
-        frames.push(*f);
-        Ok(())
-    })
-    .unwrap();
-    frames
+    exp.frames().unwrap()
 }
 
 /// Overshoot (% of the step) and 2 % settling time (of the step, ms) of the true force

@@ -64,12 +64,7 @@ fn a_synthesised_controller_loads_into_the_model_and_meets_the_specification() {
     )
     .unwrap();
     assert_eq!(exp.plan.source, mine);
-    let mut frames: Vec<Frame> = Vec::new();
-    exp.run(&mut |f| {
-        frames.push(*f);
-        Ok(())
-    })
-    .unwrap();
+    let frames = exp.frames().unwrap();
     // The 5 -> 10 um step at 0.6 s, on the true tip.
     let step: Vec<&Frame> = frames
         .iter()

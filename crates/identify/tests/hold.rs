@@ -8,6 +8,8 @@
 //! Tolerances: R_fp and k_DA within 1 %, tau_DA within 2 %. Measured here: at most 0.15 %,
 //! 0.15 % and 0.27 % (the DAC's quantisation, docs/identification.md).
 
+mod common;
+
 use std::path::PathBuf;
 
 use selfsense_experiment::Experiment;
@@ -15,7 +17,8 @@ use selfsense_identify::{
     identify, HoldFit, Identified, IdentifyError, Options, Recordings, Signals,
 };
 use selfsense_observer::ObserverParams;
-use selfsense_telemetry::Frame;
+
+use common::{assert_default_creep, rel};
 
 /// The paper's values (config/paper-actuator.toml and the plant's defaults).
 const R_FP: f64 = 4.35e11;
@@ -46,23 +49,14 @@ fn hold_experiment(plant: &str, rate_hz: f64) -> Experiment {
     .unwrap()
 }
 
-fn frames(exp: &Experiment) -> Vec<Frame> {
-    let mut out = Vec::new();
-    exp.run(&mut |f| {
-        out.push(*f);
-        Ok(())
-    })
-    .unwrap();
-    out
-}
-
 fn base() -> ObserverParams {
     hold_experiment("", 2000.0).plan.observer
 }
 
 fn hold_record(plant: &str) -> Signals {
     let t0 = std::time::Instant::now();
-    let s = Signals::from_frames("hold", &frames(&hold_experiment(plant, 2000.0))).unwrap();
+    let s =
+        Signals::from_frames("hold", &hold_experiment(plant, 2000.0).frames().unwrap()).unwrap();
     eprintln!("simulated in {:.1} s", t0.elapsed().as_secs_f64());
     s
 }
@@ -87,10 +81,6 @@ fn identify_hold(s: Signals) -> Identified {
 
 fn fit(s: Signals) -> HoldFit {
     identify_hold(s).hold.unwrap()
-}
-
-fn rel(a: f64, b: f64) -> f64 {
-    (a - b).abs() / b.abs()
 }
 
 /// Asserts R_fp within 1 %, k_DA within 1 % and tau_DA within 2 % of the truth.
@@ -178,7 +168,10 @@ fn leakage_20_pct_low_and_absorption_30_pct_slower() {
     );
     let creep = Signals::from_frames(
         "creep",
-        &frames(&Experiment::parse(&path, &creep_exp).unwrap()),
+        &Experiment::parse(&path, &creep_exp)
+            .unwrap()
+            .frames()
+            .unwrap(),
     )
     .unwrap();
     let alpha_dp = base().alpha_c_per_m * 0.690e-6;
@@ -201,18 +194,7 @@ fn leakage_20_pct_low_and_absorption_30_pct_slower() {
         c
     };
     let with = run(Some(hold));
-    assert!(
-        rel(with.time_constants_s[0], 2.0) < 0.03,
-        "{:?}",
-        with.time_constants_s
-    );
-    assert!(
-        rel(with.time_constants_s[1], 25.0) < 0.05,
-        "{:?}",
-        with.time_constants_s
-    );
-    assert!(rel(with.gains_c_per_v[0], 0.008 * alpha_dp) < 0.03);
-    assert!(rel(with.gains_c_per_v[1], 0.012 * alpha_dp) < 0.03);
+    assert_default_creep(&with, alpha_dp);
     let without = run(None);
     assert!(
         rel(without.gains_c_per_v[1], 0.012 * alpha_dp) > 0.2,

@@ -8,6 +8,8 @@
 //! pole and zero lie beyond half the Nyquist frequency and keep the base model's values). The
 //! identify-*.toml experiments are the same scenarios at the real 20 kHz.
 
+mod common;
+
 use std::path::PathBuf;
 
 use selfsense_experiment::Experiment;
@@ -15,26 +17,18 @@ use selfsense_identify::{identify, Identified, Options, Recordings, Signals};
 use selfsense_observer::ObserverParams;
 use selfsense_telemetry::Frame;
 
+use common::{assert_default_creep, rel};
+
 fn experiment(toml: &str) -> Experiment {
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../experiments/test.toml");
     Experiment::parse(&path, toml).unwrap()
-}
-
-fn frames(exp: &Experiment) -> Vec<Frame> {
-    let mut out = Vec::new();
-    exp.run(&mut |f| {
-        out.push(*f);
-        Ok(())
-    })
-    .unwrap();
-    out
 }
 
 fn record(name: &str, rate_hz: f64, body: &str) -> Signals {
     let toml = format!(
         "name = \"{name}\"\nmodel = \"../config/paper-actuator.toml\"\nmodel_overrides = [\"sample_rate_hz={rate_hz}\"]\n{body}"
     );
-    Signals::from_frames(name, &frames(&experiment(&toml))).unwrap()
+    Signals::from_frames(name, &experiment(&toml).frames().unwrap()).unwrap()
 }
 
 const STEP: &str = r#"
@@ -113,17 +107,13 @@ fn fig15(obs: &ObserverParams) -> (f64, f64, f64) {
         ts_s: ts,
         ..obs.clone()
     };
-    let fr = frames(&exp);
+    let fr = exp.frames().unwrap();
     let w: Vec<&Frame> = fr.iter().filter(|f| f.t_s >= 8.0).collect();
     let n = w.len() as f64;
     let ey = w.iter().map(|f| f.y_hat_m - f.y_true_m).sum::<f64>() / n;
     let ef = w.iter().map(|f| f.f_hat_n - f.f_true_n).sum::<f64>() / n;
     let f = w.iter().map(|f| f.f_true_n).sum::<f64>() / n;
     (ey, ef, f)
-}
-
-fn rel(a: f64, b: f64) -> f64 {
-    (a - b).abs() / b.abs()
 }
 
 #[test]
@@ -153,26 +143,7 @@ fn identified_parameters_match_the_plant_truth_and_the_observer_meets_the_paper(
 
     // Creep: 0.8 % at 2 s and 1.2 % at 25 s of alpha d_p.
     let c = id.creep.as_ref().unwrap();
-    assert!(
-        rel(c.time_constants_s[0], 2.0) < 0.03,
-        "{:?}",
-        c.time_constants_s
-    );
-    assert!(
-        rel(c.time_constants_s[1], 25.0) < 0.05,
-        "{:?}",
-        c.time_constants_s
-    );
-    assert!(
-        rel(c.gains_c_per_v[0], 0.008 * alpha * d_p) < 0.03,
-        "{:?}",
-        c.gains_c_per_v
-    );
-    assert!(
-        rel(c.gains_c_per_v[1], 0.012 * alpha * d_p) < 0.03,
-        "{:?}",
-        c.gains_c_per_v
-    );
+    assert_default_creep(c, alpha * d_p);
 
     // Hysteresis: 15 non-negative weights reproducing the sweep's charge to a few nm.
     let h = id.hysteresis.as_ref().unwrap();
