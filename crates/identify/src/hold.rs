@@ -175,20 +175,7 @@ pub(crate) fn fit_hold(
         4 => tb[i],
         _ => 1.0,
     });
-    let scale: Vec<f64> = (0..6)
-        .map(|j| {
-            let v = jac.column(j).norm();
-            if v > 0.0 {
-                v
-            } else {
-                1.0
-            }
-        })
-        .collect();
-    let mut js = jac.clone();
-    for (j, sc) in scale.iter().enumerate() {
-        js.column_mut(j).unscale_mut(*sc);
-    }
+    let (js, scale) = crate::linalg::unit_columns(&jac);
     // The block residuals are not white: the DAC's quantisation (the recorded U is the
     // command) leaves a constant charge per hold, and a bench adds drift. Their lag-1
     // autocorrelation rho (between neighbouring blocks of one hold) scales the variance by

@@ -6,7 +6,19 @@ use nalgebra::{DMatrix, DVector};
 /// first, singular values below `1e-12` of the largest dropped).
 pub fn lstsq(a: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
     let n = a.ncols();
-    let scale: Vec<f64> = (0..n)
+    let (an, scale) = unit_columns(a);
+    let svd = an.svd(true, true);
+    let smax = svd.singular_values.iter().fold(0.0_f64, |m, v| m.max(*v));
+    let x = svd
+        .solve(b, 1e-12 * smax.max(f64::MIN_POSITIVE))
+        .unwrap_or_else(|_| DVector::zeros(n));
+    DVector::from_iterator(n, x.iter().zip(&scale).map(|(v, s)| v / s))
+}
+
+/// `a` with every non-zero column scaled to unit norm, and the norms (1 for a zero column):
+/// `a = an * diag(scale)`.
+pub fn unit_columns(a: &DMatrix<f64>) -> (DMatrix<f64>, Vec<f64>) {
+    let scale: Vec<f64> = (0..a.ncols())
         .map(|j| {
             let s = a.column(j).norm();
             if s > 0.0 {
@@ -20,12 +32,7 @@ pub fn lstsq(a: &DMatrix<f64>, b: &DVector<f64>) -> DVector<f64> {
     for (j, s) in scale.iter().enumerate() {
         an.column_mut(j).unscale_mut(*s);
     }
-    let svd = an.svd(true, true);
-    let smax = svd.singular_values.iter().fold(0.0_f64, |m, v| m.max(*v));
-    let x = svd
-        .solve(b, 1e-12 * smax.max(f64::MIN_POSITIVE))
-        .unwrap_or_else(|_| DVector::zeros(n));
-    DVector::from_iterator(n, x.iter().zip(&scale).map(|(v, s)| v / s))
+    (an, scale)
 }
 
 /// Lawson-Hanson non-negative least squares: `min |A x - b|` with `x_j >= 0` for every j
