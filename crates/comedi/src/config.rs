@@ -255,23 +255,19 @@ impl ComediConfig {
                 }
             }
             for (j, other) in self.channel.iter().enumerate().take(i) {
-                if same_analog(&ch.ao, &other.ao) {
-                    return Err(ConfigError::new(
-                        k("ao.channel"),
-                        format!(
-                            "AO channel {} is already channel[{j}]'s output",
-                            ch.ao.channel
-                        ),
-                    ));
-                }
-                if same_analog(&ch.ai, &other.ai) {
-                    return Err(ConfigError::new(
-                        k("ai.channel"),
-                        format!(
-                            "AI channel {} is already channel[{j}]'s input",
-                            ch.ai.channel
-                        ),
-                    ));
+                for (name, label, role, mine, theirs) in [
+                    ("ao", "AO", "output", &ch.ao, &other.ao),
+                    ("ai", "AI", "input", &ch.ai, &other.ai),
+                ] {
+                    if same_analog(mine, theirs) {
+                        return Err(ConfigError::new(
+                            k(&format!("{name}.channel")),
+                            format!(
+                                "{label} channel {} is already channel[{j}]'s {role}",
+                                mine.channel
+                            ),
+                        ));
+                    }
                 }
                 if let (Some(a), Some(b)) = (&ch.reset_do, &other.reset_do) {
                     if a.subdevice == b.subdevice && a.channel == b.channel {

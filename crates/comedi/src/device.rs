@@ -1,6 +1,6 @@
 //! The real backend over comedilib (feature `hardware`).
 
-use std::ffi::{CStr, CString};
+use std::ffi::{c_int, CStr, CString};
 use std::os::unix::ffi::OsStrExt;
 use std::os::unix::fs::{FileTypeExt, MetadataExt};
 use std::path::{Path, PathBuf};
@@ -254,19 +254,10 @@ impl RawDevice {
         r: u32,
         to_physical: bool,
     ) -> Option<Polynomial> {
-        let mut p = sys::comedi_polynomial_t {
-            coefficients: [0.0; 4],
-            expansion_origin: 0.0,
-            order: 0,
-        };
-        let dir = if to_physical {
-            sys::COMEDI_TO_PHYSICAL
-        } else {
-            sys::COMEDI_FROM_PHYSICAL
-        };
-        // SAFETY: valid open handle; `p` is a valid out-pointer for the call.
-        let rc = unsafe { sys::comedi_get_hardcal_converter(self.raw(), s, c, r, dir, &mut p) };
-        (rc == 0).then(|| from_sys_poly(&p))
+        get_converter(to_physical, |dir, p| {
+            // SAFETY: valid open handle; `p` is a valid out-pointer for the call.
+            unsafe { sys::comedi_get_hardcal_converter(self.raw(), s, c, r, dir, p) }
+        })
     }
 
     /// `comedi_data_read` of one sample.
@@ -355,6 +346,25 @@ impl Drop for RawDevice {
     }
 }
 
+/// Runs one of comedilib's `comedi_get_*_converter` calls (`get(direction, out)`) into a
+/// zeroed polynomial: the polynomial when it returns 0.
+fn get_converter(
+    to_physical: bool,
+    get: impl FnOnce(sys::comedi_conversion_direction, *mut sys::comedi_polynomial_t) -> c_int,
+) -> Option<Polynomial> {
+    let mut p = sys::comedi_polynomial_t {
+        coefficients: [0.0; 4],
+        expansion_origin: 0.0,
+        order: 0,
+    };
+    let dir = if to_physical {
+        sys::COMEDI_TO_PHYSICAL
+    } else {
+        sys::COMEDI_FROM_PHYSICAL
+    };
+    (get(dir, &mut p) == 0).then(|| from_sys_poly(&p))
+}
+
 fn from_sys_poly(p: &sys::comedi_polynomial_t) -> Polynomial {
     Polynomial {
         coefficients: p.coefficients,
@@ -385,20 +395,10 @@ impl SoftCal {
     }
 
     fn converter(&self, s: u32, c: u32, r: u32, to_physical: bool) -> Option<Polynomial> {
-        let mut p = sys::comedi_polynomial_t {
-            coefficients: [0.0; 4],
-            expansion_origin: 0.0,
-            order: 0,
-        };
-        let dir = if to_physical {
-            sys::COMEDI_TO_PHYSICAL
-        } else {
-            sys::COMEDI_FROM_PHYSICAL
-        };
-        // SAFETY: the calibration is valid until drop; `p` is a valid out-pointer.
-        let rc =
-            unsafe { sys::comedi_get_softcal_converter(s, c, r, dir, self.0.as_ptr(), &mut p) };
-        (rc == 0).then(|| from_sys_poly(&p))
+        get_converter(to_physical, |dir, p| {
+            // SAFETY: the calibration is valid until drop; `p` is a valid out-pointer.
+            unsafe { sys::comedi_get_softcal_converter(s, c, r, dir, self.0.as_ptr(), p) }
+        })
     }
 }
 
@@ -417,6 +417,41 @@ struct Resolved {
     aref: u32,
     maxdata: u32,
     info: RangeInfo,
+}
+
+/// The error of a `<key>.subdevice` left out on a card with no subdevice of the `kind` named.
+fn no_subdevice(dev: &RawDevice, key: &str, kind: &str) -> ConfigError {
+    ConfigError::new(
+        format!("{key}.subdevice"),
+        format!(
+            "the card has no {kind} subdevice; its subdevices: {}",
+            dev.describe_subdevices()
+        ),
+    )
+}
+
+/// Checks that `<key>.channel` names one of subdevice `s`'s channels (a DIO subdevice's
+/// `noun` is "line"; `what` follows the subdevice's number in the message); returns the
+/// subdevice's channel count.
+fn check_channel(
+    dev: &RawDevice,
+    key: &str,
+    s: u32,
+    channel: u32,
+    noun: &str,
+    what: &str,
+) -> Result<u32, ConfigError> {
+    let n = dev.n_channels(s);
+    if channel >= n {
+        return Err(ConfigError::new(
+            format!("{key}.channel"),
+            format!(
+                "{noun} {channel} does not exist: subdevice {s}{what} has {noun}s 0 to {}",
+                n.saturating_sub(1)
+            ),
+        ));
+    }
+    Ok(n)
 }
 
 fn resolve_analog(
@@ -450,27 +485,18 @@ fn resolve_analog(
             }
             s
         }
-        None => dev.first_of(kind).ok_or_else(|| {
-            ConfigError::new(
-                format!("{key}.subdevice"),
-                format!(
-                    "the card has no {kind} subdevice; its subdevices: {}",
-                    dev.describe_subdevices()
-                ),
-            )
-        })?,
+        None => dev
+            .first_of(kind)
+            .ok_or_else(|| no_subdevice(dev, key, &kind.to_string()))?,
     };
-    let n = dev.n_channels(subdevice);
-    if a.channel >= n {
-        return Err(ConfigError::new(
-            format!("{key}.channel"),
-            format!(
-                "channel {} does not exist: subdevice {subdevice} ({kind}) has channels 0 to {}",
-                a.channel,
-                n.saturating_sub(1)
-            ),
-        ));
-    }
+    let n = check_channel(
+        dev,
+        key,
+        subdevice,
+        a.channel,
+        "channel",
+        &format!(" ({kind})"),
+    )?;
     let ranges = dev.ranges(subdevice, a.channel);
     let range = match a.range {
         RangeSpec::Index(r) => {
@@ -673,28 +699,9 @@ impl ComediDaq {
                     None => dev
                         .first_of(SubdeviceKind::Dio)
                         .or_else(|| dev.first_of(SubdeviceKind::Do))
-                        .ok_or_else(|| {
-                            ConfigError::new(
-                                format!("{key}.subdevice"),
-                                format!(
-                                    "the card has no DIO or DO subdevice; its subdevices: {}",
-                                    dev.describe_subdevices()
-                                ),
-                            )
-                        })?,
+                        .ok_or_else(|| no_subdevice(&dev, &key, "DIO or DO"))?,
                 };
-                let n = dev.n_channels(s);
-                if d.channel >= n {
-                    return Err(ConfigError::new(
-                        format!("{key}.channel"),
-                        format!(
-                            "line {} does not exist: subdevice {s} has lines 0 to {}",
-                            d.channel,
-                            n.saturating_sub(1)
-                        ),
-                    )
-                    .into());
-                }
+                check_channel(&dev, &key, s, d.channel, "line", "")?;
                 if dev.subdevice_kind(s) == Some(SubdeviceKind::Dio) {
                     // SAFETY: valid open handle; indices checked above.
                     let rc = unsafe {
