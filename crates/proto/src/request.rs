@@ -29,6 +29,8 @@ use crate::error::{DecodeError, ErrorCode};
 use crate::scope::{MAX_BUCKET_TICKS, MIN_BUCKET_TICKS};
 use crate::table::{WaveformTable, MAX_INLINE_TABLE_POINTS};
 use crate::units::{self, clip, Dimension, Quantity, UnitError};
+// Defined in `units`, beside the dimensions, where the table reader finds it too.
+pub use crate::units::Signal;
 use crate::PROTOCOL_VERSION;
 
 /// One command of the protocol: its wire name, its fields, its help and its decoder. [`SPECS`]
@@ -635,39 +637,6 @@ impl FaultOrigin {
         match self {
             FaultOrigin::Now => "now",
             FaultOrigin::Start => "start",
-        }
-    }
-}
-
-/// What a reference sets: the dimension of its levels.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Signal {
-    /// Displacement reference y_r, m (control mode).
-    Displacement,
-    /// Piezo voltage U, V (open loop, observe mode).
-    Voltage,
-    /// Force, N.
-    Force,
-}
-
-impl Signal {
-    /// The dimension of this signal's levels.
-    pub fn dimension(self) -> Dimension {
-        match self {
-            Signal::Displacement => Dimension::Length,
-            Signal::Voltage => Dimension::Voltage,
-            Signal::Force => Dimension::Force,
-        }
-    }
-
-    /// The signal whose levels have dimension `d`.
-    pub fn from_dimension(d: Dimension) -> Option<Signal> {
-        match d {
-            Dimension::Length => Some(Signal::Displacement),
-            Dimension::Voltage => Some(Signal::Voltage),
-            Dimension::Force => Some(Signal::Force),
-            _ => None,
         }
     }
 }

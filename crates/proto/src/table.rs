@@ -24,8 +24,7 @@
 //! assert_eq!(t.value_at(0.25), 2.5);
 //! ```
 
-use crate::request::Signal;
-use crate::units::{clip, decimal_value, parse_unit, split_number, Dimension};
+use crate::units::{clip, decimal_value, parse_unit, split_number, Dimension, Signal};
 
 /// The largest table accepted by default (points).
 pub const MAX_TABLE_POINTS: usize = 1_000_000;
@@ -144,27 +143,15 @@ impl WaveformTable {
                 })
             }
         };
-        let (value_exp, signal) = match parse_unit(u2) {
-            Some((e, d)) => match Signal::from_dimension(d) {
-                Some(s) => (e, s),
-                None => {
-                    return Err(TableError::BadUnit {
-                        line: hline,
-                        column: 2,
-                        unit: clip(u2),
-                        allowed: "the second column is a displacement, voltage or force: use e.g. um, V or mN",
-                    })
-                }
-            },
-            None => {
-                return Err(TableError::BadUnit {
-                    line: hline,
-                    column: 2,
-                    unit: clip(u2),
-                    allowed: "the second column is a displacement, voltage or force: use e.g. um, V or mN",
-                })
-            }
-        };
+        let (value_exp, signal) = parse_unit(u2)
+            .and_then(|(e, d)| Some((e, Signal::from_dimension(d)?)))
+            .ok_or_else(|| TableError::BadUnit {
+                line: hline,
+                column: 2,
+                unit: clip(u2),
+                allowed:
+                    "the second column is a displacement, voltage or force: use e.g. um, V or mN",
+            })?;
         let mut times_s = Vec::new();
         let mut values = Vec::new();
         for (line, l) in lines {

@@ -413,6 +413,39 @@ fn parse_inner(field: &str, text: &str, hint: Option<Dimension>) -> Result<Quant
     Ok(Quantity { value, dimension })
 }
 
+/// What a reference sets: the dimension of its levels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Signal {
+    /// Displacement reference y_r, m (control mode).
+    Displacement,
+    /// Piezo voltage U, V (open loop, observe mode).
+    Voltage,
+    /// Force, N.
+    Force,
+}
+
+impl Signal {
+    /// The dimension of this signal's levels.
+    pub fn dimension(self) -> Dimension {
+        match self {
+            Signal::Displacement => Dimension::Length,
+            Signal::Voltage => Dimension::Voltage,
+            Signal::Force => Dimension::Force,
+        }
+    }
+
+    /// The signal whose levels have dimension `d`.
+    pub fn from_dimension(d: Dimension) -> Option<Signal> {
+        match d {
+            Dimension::Length => Some(Signal::Displacement),
+            Dimension::Voltage => Some(Signal::Voltage),
+            Dimension::Force => Some(Signal::Force),
+            _ => None,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -490,34 +523,28 @@ mod tests {
         let e = parse_quantity("reference", "5 UM").unwrap_err();
         assert!(matches!(e, UnitError::UnknownUnit { ref unit, .. } if unit == "UM"));
         assert!(e.to_string().contains("did you mean 'um'?"), "{e}");
-        assert!(matches!(
-            parse_quantity("r", "um").unwrap_err(),
-            UnitError::NoNumber { .. }
-        ));
-        assert!(matches!(
-            parse_quantity("r", "").unwrap_err(),
-            UnitError::Empty { .. }
-        ));
-        assert!(matches!(
-            parse_quantity("r", "inf m").unwrap_err(),
-            UnitError::NoNumber { .. }
-        ));
-        assert!(matches!(
-            parse_quantity("r", "1e400 m").unwrap_err(),
-            UnitError::NotFinite { .. }
-        ));
-        assert!(matches!(
-            parse_quantity("r", "5 m/V").unwrap_err(),
-            UnitError::UnknownUnit { .. }
-        ));
-        assert!(matches!(
-            parse_quantity("r", "5 Hz/s").unwrap_err(),
-            UnitError::UnknownUnit { .. }
-        ));
-        assert!(matches!(
-            parse_quantity("r", "5 xm").unwrap_err(),
-            UnitError::UnknownUnit { .. }
-        ));
+        let kind = |e: UnitError| match e {
+            UnitError::Empty { .. } => "empty",
+            UnitError::NoNumber { .. } => "no number",
+            UnitError::NotFinite { .. } => "not finite",
+            UnitError::UnknownUnit { .. } => "unknown unit",
+            other => panic!("unexpected {other:?}"),
+        };
+        for (text, want) in [
+            ("um", "no number"),
+            ("", "empty"),
+            ("inf m", "no number"),
+            ("1e400 m", "not finite"),
+            ("5 m/V", "unknown unit"),
+            ("5 Hz/s", "unknown unit"),
+            ("5 xm", "unknown unit"),
+        ] {
+            assert_eq!(
+                kind(parse_quantity("r", text).unwrap_err()),
+                want,
+                "{text:?}"
+            );
+        }
         // A huge exponent saturates instead of overflowing.
         assert_eq!(si("1e-999999999999999999999 m").0, 0.0);
     }
