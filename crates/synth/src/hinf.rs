@@ -94,6 +94,28 @@ pub struct Normalised {
     pub gamma_min: f64,
 }
 
+/// The SVD `M = U S V'` of a tall `m`, as `(U, S^-1, V')`; `rank_error(smallest singular
+/// value)` unless `m` has full column rank (no column: full rank).
+fn full_rank_svd(m: Mat, rank_error: fn(f64) -> PlantError) -> Result<(Mat, Mat, Mat), PlantError> {
+    let cols = m.ncols();
+    let svd = m.svd(true, true);
+    let smin = svd
+        .singular_values
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let smax = svd.singular_values.iter().copied().fold(0.0, f64::max);
+    if cols > 0 && (smin.is_nan() || smin <= 1e-12 * smax.max(1.0)) {
+        return Err(rank_error(smin));
+    }
+    let (u, v_t) = match (svd.u, svd.v_t) {
+        (Some(u), Some(v)) => (u, v),
+        _ => return Err(rank_error(0.0)),
+    };
+    let s_inv = Mat::from_diagonal(&svd.singular_values.map(|x| 1.0 / x));
+    Ok((u, s_inv, v_t))
+}
+
 impl Normalised {
     /// Normalises a generalized plant (SVD of D12 and D21; orthogonal rotations of z and w,
     /// which leave the closed-loop norm unchanged; scalings of u and y).
@@ -110,70 +132,35 @@ impl Normalised {
             });
         }
         let (p1, m1) = (np_ - p2, m - m2);
-        let b1 = s.b.columns(0, m1).into_owned();
-        let b2 = s.b.columns(m1, m2).into_owned();
-        let c1 = s.c.rows(0, p1).into_owned();
-        let c2 = s.c.rows(p1, p2).into_owned();
-        let d11 = s.d.view((0, 0), (p1, m1)).into_owned();
-        let d12 = s.d.view((0, m1), (p1, m2)).into_owned();
-        let d21 = s.d.view((p1, 0), (p2, m1)).into_owned();
-        let d22 = s.d.view((p1, m1), (p2, m2)).into_owned();
+        let blk = s.blocks(p2, m2);
 
         // D12 = U1 S1 V1': theta1 = [U1perp'; U1'], tu = V1 S1^-1.
-        let svd = d12.clone().svd(true, true);
-        let smin = svd
-            .singular_values
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
-        let smax = svd.singular_values.iter().copied().fold(0.0, f64::max);
-        if m2 > 0 && (smin.is_nan() || smin <= 1e-12 * smax.max(1.0)) {
-            return Err(PlantError::D12Rank(smin));
-        }
-        let (u1, v1t) = match (svd.u, svd.v_t) {
-            (Some(u), Some(v)) => (u, v),
-            _ => return Err(PlantError::D12Rank(0.0)),
-        };
-        let s1inv = Mat::from_diagonal(&svd.singular_values.map(|x| 1.0 / x));
+        let (u1, s1inv, v1t) = full_rank_svd(blk.d12, PlantError::D12Rank)?;
         let tu = v1t.transpose() * s1inv;
         let u1perp = orth_complement(&u1);
         let theta1 = blocks(&[&[&u1perp.transpose()], &[&u1.transpose()]]);
 
         // D21' = U2 S2 V2' (D21 = V2 S2 U2'): theta2 = [U2perp, U2], ty = S2^-1 V2'.
-        let svd2 = d21.transpose().svd(true, true);
-        let smin2 = svd2
-            .singular_values
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min);
-        let smax2 = svd2.singular_values.iter().copied().fold(0.0, f64::max);
-        if p2 > 0 && (smin2.is_nan() || smin2 <= 1e-12 * smax2.max(1.0)) {
-            return Err(PlantError::D21Rank(smin2));
-        }
-        let (u2, v2t) = match (svd2.u, svd2.v_t) {
-            (Some(u), Some(v)) => (u, v),
-            _ => return Err(PlantError::D21Rank(0.0)),
-        };
-        let s2inv = Mat::from_diagonal(&svd2.singular_values.map(|x| 1.0 / x));
+        let (u2, s2inv, v2t) = full_rank_svd(blk.d21.transpose(), PlantError::D21Rank)?;
         let ty = s2inv * v2t;
         let u2perp = orth_complement(&u2);
         let theta2 = blocks(&[&[&u2perp, &u2]]);
 
-        let d11n = &theta1 * &d11 * &theta2;
+        let d11n = &theta1 * &blk.d11 * &theta2;
         let nd1 = p1 - m2;
         let nd2 = m1 - p2;
         let gamma_min = sigma_max(&d11n.rows(0, nd1).into_owned())
             .max(sigma_max(&d11n.columns(0, nd2).into_owned()));
         Ok(Self {
             a: s.a.clone(),
-            b1: &b1 * &theta2,
-            b2: &b2 * &tu,
-            c1: &theta1 * &c1,
-            c2: &ty * &c2,
+            b1: &blk.b1 * &theta2,
+            b2: &blk.b2 * &tu,
+            c1: &theta1 * &blk.c1,
+            c2: &ty * &blk.c2,
             d11: d11n,
             tu,
             ty,
-            d22,
+            d22: blk.d22,
             gamma_min,
         })
     }

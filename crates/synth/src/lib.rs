@@ -1,6 +1,7 @@
 //! Mixed-sensitivity H-infinity synthesis for the selfsense displacement controller
 //! (`selfsense synth`, paper Section IV, docs/model.md section 4).
-//! No workspace dependencies. Never on the RT thread: an offline tool.
+//! Workspace dependencies: `dsp` (its transfer-function type). Never on the RT thread: an
+//! offline tool.
 //!
 //! Given the plant G(s) (um/V) and the weights W1 (on the error) and W2 (on the control
 //! voltage), [`synthesize`] finds the smallest gamma with a stabilising K such that
@@ -39,7 +40,7 @@ pub use nalgebra::Complex;
 
 pub use analysis::{LoopResponse, Margins, StepMetrics};
 pub use hinf::{GeneralizedPlant, Infeasible, PlantError};
-pub use ss::StateSpace;
+pub use ss::{Blocks, StateSpace};
 pub use tf::{from_roots, tf, Tf, TfExt};
 
 use linalg::{blocks, eigenvalues, Mat};

@@ -586,10 +586,11 @@ mod tests {
     #[test]
     fn eigenvalues_of_badly_scaled_matrix() {
         // Companion matrix of (s + 1e-3)(s + 3976)(s^2 + 54 s + 1.36e7).
-        let mut p = vec![1.0];
+        let mut p = selfsense_dsp::Poly::one();
         for f in [vec![1.0, 1e-3], vec![1.0, 3976.0], vec![1.0, 54.0, 1.36e7]] {
-            p = crate::tf::poly_mul(&p, &f);
+            p = p.mul(&selfsense_dsp::Poly(f));
         }
+        let p = p.0;
         let mut c = Mat::zeros(4, 4);
         for j in 0..4 {
             c[(0, j)] = -p[j + 1];

@@ -3,7 +3,6 @@
 use nalgebra::{Complex, DMatrix};
 
 use crate::linalg::{blkdiag, blocks, eigenvalues, inv, Mat};
-use crate::tf::{from_roots, Tf};
 
 /// A continuous-time system x' = A x + B u, y = C x + D u.
 #[derive(Debug, Clone, PartialEq)]
@@ -16,6 +15,28 @@ pub struct StateSpace {
     pub c: Mat,
     /// Feedthrough, p x m.
     pub d: Mat,
+}
+
+/// The input and output blocks of a generalized plant (see [`StateSpace::blocks`]): w and u
+/// the exogenous and control inputs, z and y the performance outputs and the measurements.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Blocks {
+    /// w to the state.
+    pub b1: Mat,
+    /// u to the state.
+    pub b2: Mat,
+    /// The state to z.
+    pub c1: Mat,
+    /// The state to y.
+    pub c2: Mat,
+    /// w to z.
+    pub d11: Mat,
+    /// u to z.
+    pub d12: Mat,
+    /// w to y.
+    pub d21: Mat,
+    /// u to y.
+    pub d22: Mat,
 }
 
 impl StateSpace {
@@ -206,10 +227,24 @@ impl StateSpace {
         Vec::new()
     }
 
-    /// The factored transfer function (real first/second-order monic factors).
-    pub fn to_tf(&self) -> Tf {
-        let (_, lead) = self.relative_degree();
-        from_roots(lead, &self.zeros_siso(), &self.poles())
+    /// The blocks of a plant P = [A B1 B2; C1 D11 D12; C2 D21 D22] whose last `ny` outputs
+    /// are the measurements and last `nu` inputs the control inputs.
+    ///
+    /// # Panics
+    /// If the plant has fewer than `ny` outputs or `nu` inputs.
+    pub fn blocks(&self, ny: usize, nu: usize) -> Blocks {
+        let (p, m) = self.d.shape();
+        let (nz, nw) = (p - ny, m - nu);
+        Blocks {
+            b1: self.b.columns(0, nw).into_owned(),
+            b2: self.b.columns(nw, nu).into_owned(),
+            c1: self.c.rows(0, nz).into_owned(),
+            c2: self.c.rows(nz, ny).into_owned(),
+            d11: self.d.view((0, 0), (nz, nw)).into_owned(),
+            d12: self.d.view((0, nw), (nz, nu)).into_owned(),
+            d21: self.d.view((nz, 0), (ny, nw)).into_owned(),
+            d22: self.d.view((nz, nw), (ny, nu)).into_owned(),
+        }
     }
 
     /// Lower LFT of a plant P = [A B1 B2; C1 D11 D12; C2 D21 D22] (split by `nu` control
@@ -219,14 +254,16 @@ impl StateSpace {
         let n = self.order();
         let (p, m) = self.d.shape();
         let (nz, nw) = (p - ny, m - nu);
-        let b1 = self.b.columns(0, nw).into_owned();
-        let b2 = self.b.columns(nw, nu).into_owned();
-        let c1 = self.c.rows(0, nz).into_owned();
-        let c2 = self.c.rows(nz, ny).into_owned();
-        let d11 = self.d.view((0, 0), (nz, nw)).into_owned();
-        let d12 = self.d.view((0, nw), (nz, nu)).into_owned();
-        let d21 = self.d.view((nz, 0), (ny, nw)).into_owned();
-        let d22 = self.d.view((nz, nw), (ny, nu)).into_owned();
+        let Blocks {
+            b1,
+            b2,
+            c1,
+            c2,
+            d11,
+            d12,
+            d21,
+            d22,
+        } = self.blocks(ny, nu);
         // y = C2 x + D21 w + D22 u, u = CK xk + DK y
         // => u = M^-1 (DK C2 x + CK xk + DK D21 w), M = I - DK D22.
         let mi = inv(&(Mat::identity(nu, nu) - &k.d * &d22))?;

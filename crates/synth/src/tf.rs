@@ -1,6 +1,7 @@
 //! Transfer functions in the config's factored form and their state-space realisation.
 
 use nalgebra::Complex;
+use selfsense_dsp::Poly;
 
 use crate::linalg::Mat;
 use crate::ss::StateSpace;
@@ -16,20 +17,6 @@ pub use selfsense_dsp::ContinuousTf as Tf;
 /// `gain * prod(num) / prod(den)`, unchecked: [`TfExt::check`] validates where it is used.
 pub fn tf(gain: f64, num: Vec<Vec<f64>>, den: Vec<Vec<f64>>) -> Tf {
     Tf { gain, num, den }
-}
-
-/// Multiplies two polynomials (highest power first).
-pub fn poly_mul(a: &[f64], b: &[f64]) -> Vec<f64> {
-    if a.is_empty() || b.is_empty() {
-        return Vec::new();
-    }
-    let mut out = vec![0.0; a.len() + b.len() - 1];
-    for (i, x) in a.iter().enumerate() {
-        for (j, y) in b.iter().enumerate() {
-            out[i + j] += x * y;
-        }
-    }
-    out
 }
 
 /// Evaluates a polynomial (highest power first) at a complex point (Horner).
@@ -287,7 +274,9 @@ fn group_sections(poles: &[Complex<f64>], zeros: &[Complex<f64>]) -> Vec<(Vec<f6
             })
             .map(|(i, _)| i);
         if let Some(i) = best {
-            secs[i].num = poly_mul(&secs[i].num, &[1.0, -z]);
+            secs[i].num = Poly(std::mem::take(&mut secs[i].num))
+                .mul(&Poly(vec![1.0, -z]))
+                .0;
             secs[i].cap -= 1;
         }
     }
@@ -318,6 +307,15 @@ fn section_ss(num: &[f64], den: &[f64]) -> StateSpace {
         b: bm,
         c: cm,
         d: Mat::from_element(1, 1, d),
+    }
+}
+
+impl StateSpace {
+    /// The factored transfer function (real first/second-order monic factors). Here, beside
+    /// [`TfExt::to_state_space`], so that the state-space module needs no transfer functions.
+    pub fn to_tf(&self) -> Tf {
+        let (_, lead) = self.relative_degree();
+        from_roots(lead, &self.zeros_siso(), &self.poles())
     }
 }
 
@@ -355,16 +353,7 @@ mod tests {
 
     #[test]
     fn roots_and_factors_round_trip() {
-        let g_tf = tf(
-            163.0,
-            vec![vec![1.0, 8e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
-            vec![
-                vec![1.0, 5e4],
-                vec![1.0, 4137.0],
-                vec![1.0, 0.001],
-                vec![1.0, 519.0, 1.4e7],
-            ],
-        );
+        let g_tf = crate::paper_controller();
         let back = from_roots(163.0, &g_tf.zero_roots(), &g_tf.pole_roots());
         assert_eq!(back.num.len(), 3);
         assert_eq!(back.den.len(), 4);
