@@ -1,10 +1,58 @@
 //! One simulated actuator channel: HV amplifier, cantilever, charge amplifier and the
 //! two converters that serve it.
 
+use crate::error::{ExchangeError, PlantError};
 use crate::lti::{FirstOrderFoh, FohBlock};
 use crate::params::{Contact, ContactSide, PlantParams, Rail};
 use crate::rng::Rng;
-use crate::{ChannelTruth, ExchangeError, PlantError};
+
+/// What really happened on one channel at the last exchange's sample instant `t_k`,
+/// for the recorder and the tests (a superset of the HAL's [`Truth`](selfsense_hal::Truth)). SI units.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ChannelTruth {
+    /// Channel index.
+    pub channel: u8,
+    /// Exchange tick k.
+    pub tick: u64,
+    /// Time `t_k = k Ts`, seconds.
+    pub t_s: f64,
+    /// Tip displacement y, metres.
+    pub y_m: f64,
+    /// Force of the tip on the object along +y, newtons (0 when free).
+    pub f_n: f64,
+    /// Whether the tip touches the object.
+    pub in_contact: bool,
+    /// Free displacement y_free (what y would be without the object), metres.
+    pub y_free_m: f64,
+    /// Quasi-static free displacement (without D_true's dynamics), metres.
+    pub y_qs_free_m: f64,
+    /// The true hysteresis deviation `d_p U - PI_true(U)`, metres.
+    pub hysteresis_m: f64,
+    /// The true creep displacement, metres.
+    pub creep_m: f64,
+    /// Voltage on the piezo U at `t_k`, volts.
+    pub u_piezo_v: f64,
+    /// Where the HV amplifier heads after this exchange's write, volts.
+    pub u_target_v: f64,
+    /// The charge q of the model (noise-free), coulombs.
+    pub charge_c: f64,
+    /// The leakage charge L, coulombs.
+    pub leakage_c: f64,
+    /// The dielectric-absorption charge Q_DA, coulombs.
+    pub q_da_c: f64,
+    /// The charge the resets have dumped, coulombs (U_o is short of `-this / C`).
+    pub reset_offset_c: f64,
+    /// U_o before the rails, with the reset offset, noise-free, volts.
+    pub uo_unclipped_v: f64,
+    /// U_o after rails and reset, noise-free, volts.
+    pub uo_v: f64,
+    /// What the ADC returned (noise, quantisation, faults), volts.
+    pub uo_sampled_v: f64,
+    /// Whether the reset relay was closed over the past interval.
+    pub reset_closed: bool,
+    /// Whether U_o is at a rail.
+    pub uo_at_rail: bool,
+}
 
 /// A uniform converter: `2^bits` codes over `[min, max)`, step `(max - min) / 2^bits`.
 #[derive(Debug, Clone, Copy)]

@@ -60,135 +60,27 @@
 #![forbid(unsafe_code)]
 
 mod channel;
+mod error;
 mod lti;
 mod object;
 mod params;
 mod rng;
 
+pub use channel::ChannelTruth;
+pub use error::{ExchangeError, PlantError};
 pub use object::{ObjectParams, ObjectTruth, DROP_AFTER_S};
 pub use rng::Rng;
 
-use selfsense_hal::{Daq, ErrorKind, ErrorType, Inputs, Outputs, Truth, MAX_CHANNELS};
+use selfsense_hal::{Daq, ErrorType, Inputs, Outputs, Truth, MAX_CHANNELS};
 
 use channel::Channel;
+pub use lti::TfParams;
 use object::Object;
 pub use params::{
     BoucWenParams, ChargeAmpParams, Contact, ContactSide, CreepParams, DaqParams, FaultInjection,
     FaultWindow, HvAmpParams, HysteresisParams, MechanicsParams, NoiseBurst, PlantParams, Rail,
-    RailFault, TfParams,
+    RailFault,
 };
-
-/// Building or reconfiguring the plant failed.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum PlantError {
-    /// A parameter is out of its domain. `key` is its path inside the `[plant]` table
-    /// (prefixed with `channels[i].` when the plant has several channels).
-    #[error("invalid plant parameter `{key}`: {reason}")]
-    Invalid {
-        /// Path of the offending key, e.g. `hysteresis.thresholds_v[3]`.
-        key: String,
-        /// What is wrong with it.
-        reason: String,
-    },
-    /// The number of channels is not 1 to [`MAX_CHANNELS`].
-    #[error("the simulated plant serves 1 to {max} channels, {given} were given", max = MAX_CHANNELS)]
-    ChannelCount {
-        /// How many parameter sets were given.
-        given: usize,
-    },
-    /// The sample rate is not positive and finite.
-    #[error("the sample rate must be positive and finite, is {hz} Hz")]
-    SampleRate {
-        /// The rate given, Hz.
-        hz: f64,
-    },
-    /// A channel index beyond the plant's channels.
-    #[error("plant channel {channel} does not exist (the plant has {channels})")]
-    NoSuchChannel {
-        /// The index asked for.
-        channel: usize,
-        /// How many channels the plant has.
-        channels: usize,
-    },
-}
-
-/// An [`SimulatedPlant::exchange`] failure (an injected fault). `Copy`, no allocation.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
-pub enum ExchangeError {
-    /// The ADC read of `channel` failed at `tick`; its input was left unchanged.
-    #[error("simulated ADC read error on channel {channel} at tick {tick}")]
-    AdcRead {
-        /// Channel index.
-        channel: u8,
-        /// Exchange tick.
-        tick: u64,
-    },
-    /// The DAC write of `channel` failed at `tick`; the DAC holds its previous code.
-    #[error("simulated DAC write error on channel {channel} at tick {tick}")]
-    DacWrite {
-        /// Channel index.
-        channel: u8,
-        /// Exchange tick.
-        tick: u64,
-    },
-}
-
-impl selfsense_hal::Error for ExchangeError {
-    fn kind(&self) -> ErrorKind {
-        match self {
-            Self::AdcRead { .. } => ErrorKind::Read,
-            Self::DacWrite { .. } => ErrorKind::Write,
-        }
-    }
-}
-
-/// What really happened on one channel at the last exchange's sample instant `t_k`,
-/// for the recorder and the tests (a superset of the HAL's [`Truth`]). SI units.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct ChannelTruth {
-    /// Channel index.
-    pub channel: u8,
-    /// Exchange tick k.
-    pub tick: u64,
-    /// Time `t_k = k Ts`, seconds.
-    pub t_s: f64,
-    /// Tip displacement y, metres.
-    pub y_m: f64,
-    /// Force of the tip on the object along +y, newtons (0 when free).
-    pub f_n: f64,
-    /// Whether the tip touches the object.
-    pub in_contact: bool,
-    /// Free displacement y_free (what y would be without the object), metres.
-    pub y_free_m: f64,
-    /// Quasi-static free displacement (without D_true's dynamics), metres.
-    pub y_qs_free_m: f64,
-    /// The true hysteresis deviation `d_p U - PI_true(U)`, metres.
-    pub hysteresis_m: f64,
-    /// The true creep displacement, metres.
-    pub creep_m: f64,
-    /// Voltage on the piezo U at `t_k`, volts.
-    pub u_piezo_v: f64,
-    /// Where the HV amplifier heads after this exchange's write, volts.
-    pub u_target_v: f64,
-    /// The charge q of the model (noise-free), coulombs.
-    pub charge_c: f64,
-    /// The leakage charge L, coulombs.
-    pub leakage_c: f64,
-    /// The dielectric-absorption charge Q_DA, coulombs.
-    pub q_da_c: f64,
-    /// The charge the resets have dumped, coulombs (U_o is short of `-this / C`).
-    pub reset_offset_c: f64,
-    /// U_o before the rails, with the reset offset, noise-free, volts.
-    pub uo_unclipped_v: f64,
-    /// U_o after rails and reset, noise-free, volts.
-    pub uo_v: f64,
-    /// What the ADC returned (noise, quantisation, faults), volts.
-    pub uo_sampled_v: f64,
-    /// Whether the reset relay was closed over the past interval.
-    pub reset_closed: bool,
-    /// Whether U_o is at a rail.
-    pub uo_at_rail: bool,
-}
 
 /// The simulated bench: 1 to [`MAX_CHANNELS`] independent actuators behind one DAQ.
 #[derive(Debug, Clone)]

@@ -8,9 +8,34 @@
 //! default) and the voltage that drives the blocks is monotone within a tick, so the
 //! only approximation left is the linear interpolation of the block inputs.
 //!
-//! Everything here is private to the crate; the public face is [`crate::TfParams`].
+//! Everything here but [`TfParams`], the config form of a transfer function, is private to
+//! the crate.
 
-use crate::params::TfParams;
+use serde::{Deserialize, Serialize};
+
+/// A transfer function in the config form: `gain` times the product of the `num`
+/// factors over the product of the `den` factors, each factor a polynomial in s with
+/// the highest power first (`[1.0, 3976.0]` is `s + 3976`). The same form as
+/// `config/paper-actuator.toml`. When a `[plant]` table overrides one, it gives all
+/// three keys.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct TfParams {
+    /// Constant factor.
+    pub gain: f64,
+    /// Numerator factors (an empty list is 1).
+    pub num: Vec<Vec<f64>>,
+    /// Denominator factors (an empty list is 1).
+    pub den: Vec<Vec<f64>>,
+}
+
+impl TfParams {
+    /// The static gain num(0) / den(0); `None` if the function cannot be simulated
+    /// (improper, unstable, not finite).
+    pub fn dc_gain(&self) -> Option<f64> {
+        dc_gain(self).ok()
+    }
+}
 
 /// Largest order of one transfer function the plant accepts.
 pub(crate) const MAX_ORDER: usize = 8;

@@ -16,8 +16,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::PlantError;
 use crate::params::{finite, non_negative, positive};
-use crate::{Contact, ContactSide, PlantError};
+use crate::{Contact, ContactSide};
 
 /// The object and the two fingers holding it (`[object]` of an experiment, or of the
 /// daemon's `[backend.sim]`).

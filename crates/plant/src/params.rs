@@ -3,32 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::lti;
-use crate::PlantError;
-
-/// A transfer function in the config form: `gain` times the product of the `num`
-/// factors over the product of the `den` factors, each factor a polynomial in s with
-/// the highest power first (`[1.0, 3976.0]` is `s + 3976`). The same form as
-/// `config/paper-actuator.toml`. When a `[plant]` table overrides one, it gives all
-/// three keys.
-#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
-#[serde(deny_unknown_fields)]
-pub struct TfParams {
-    /// Constant factor.
-    pub gain: f64,
-    /// Numerator factors (an empty list is 1).
-    pub num: Vec<Vec<f64>>,
-    /// Denominator factors (an empty list is 1).
-    pub den: Vec<Vec<f64>>,
-}
-
-impl TfParams {
-    /// The static gain num(0) / den(0); `None` if the function cannot be simulated
-    /// (improper, unstable, not finite).
-    pub fn dc_gain(&self) -> Option<f64> {
-        lti::dc_gain(self).ok()
-    }
-}
+use crate::error::PlantError;
+use crate::lti::{self, TfParams};
 
 /// True mechanics of the cantilever: `y_free = D_true(s) [PI_true(U)] + creep_true(U)`.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
