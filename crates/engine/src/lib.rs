@@ -523,6 +523,14 @@ mod tests {
         (0..ticks).flat_map(|_| e.tick().to_vec()).collect()
     }
 
+    /// The largest change of `x` between consecutive frames.
+    fn max_step(frames: &[Frame], x: impl Fn(&Frame) -> f64) -> f64 {
+        frames
+            .windows(2)
+            .map(|w| (x(&w[1]) - x(&w[0])).abs())
+            .fold(0.0, f64::max)
+    }
+
     /// A backend whose transaction stops at a failed read, as Comedi's instruction list does:
     /// from tick `from` every exchange fails before writing (the piezo keeps its voltage).
     struct ReadStopsWrites {
@@ -617,10 +625,7 @@ mod tests {
         });
         let after = run(&mut e, 2000);
         // Holding the present estimate at the present voltage: the voltage barely moves.
-        let max_jump = after
-            .windows(2)
-            .map(|w| (w[1].u_v - w[0].u_v).abs())
-            .fold(0.0, f64::max);
+        let max_jump = max_step(&after, |f| f.u_v);
         assert!(
             max_jump < 0.05,
             "largest step of U after the switch: {max_jump} V"
@@ -648,10 +653,7 @@ mod tests {
         });
         let frames = run(&mut e, 1000);
         // 2000 V/s at 20 kHz is 0.1 V per tick: 50 V take 500 ticks.
-        let step = frames
-            .windows(2)
-            .map(|w| (w[1].u_v - w[0].u_v).abs())
-            .fold(0.0, f64::max);
+        let step = max_step(&frames, |f| f.u_v);
         assert!(step <= 0.1 + 1e-12, "{step}");
         assert_eq!(e.voltage(0), 0.0);
         assert!(frames[10].events & events::RAMPING_DOWN != 0);
@@ -705,10 +707,7 @@ mod tests {
             .filter(|f| f.events & events::RESET_RELAY != 0)
             .collect();
         assert_eq!(relay.len(), 40, "2 ms at 20 kHz");
-        let jump = frames
-            .windows(2)
-            .map(|w| (w[1].y_hat_m - w[0].y_hat_m).abs())
-            .fold(0.0, f64::max);
+        let jump = max_step(&frames, |f| f.y_hat_m);
         // Noise alone moves y_hat by tens of nm per tick; a lost baseline would be ~12 um.
         assert!(jump < 0.2e-6, "{jump}");
         assert!((frames[399].y_hat_m - frames[399].y_true_m).abs() < 0.2e-6);
