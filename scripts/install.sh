@@ -61,13 +61,9 @@ pages=$(mktemp -d)
 "$target/selfsensed" --man "$pages" >/dev/null
 for m in "$pages"/*.1; do gzip -9n <"$m" >"$man1/$(basename "$m").gz"; done
 rm -rf "$pages"
-for b in selfsense selfsensed; do
-	gen=(--completions)
-	[ $b = selfsense ] && gen=(completions)
-	"$target/$b" "${gen[@]}" bash >"$PREFIX/share/bash-completion/completions/$b"
-	"$target/$b" "${gen[@]}" zsh >"$PREFIX/share/zsh/site-functions/_$b"
-	"$target/$b" "${gen[@]}" fish >"$PREFIX/share/fish/vendor_completions.d/$b.fish"
-done
+. scripts/completions.sh
+write_completions "$target" "$PREFIX/share/bash-completion/completions" "$PREFIX/share/zsh/site-functions" \
+	"$PREFIX/share/fish/vendor_completions.d"
 
 getent group selfsense >/dev/null || groupadd --system selfsense
 id -u selfsense >/dev/null 2>&1 ||

@@ -82,13 +82,9 @@ chmod 0644 "$doc/examples/"*
 for m in "$work/man"/*.1; do
 	gzip -9n <"$m" >"$st/usr/share/man/man1/$(basename "$m").gz"
 done
-for b in selfsense selfsensed; do
-	gen=(--completions)
-	[ $b = selfsense ] && gen=(completions)
-	"$bin/$b" "${gen[@]}" bash >"$st/usr/share/bash-completion/completions/$b"
-	"$bin/$b" "${gen[@]}" zsh >"$st/usr/share/zsh/vendor-completions/_$b"
-	"$bin/$b" "${gen[@]}" fish >"$st/usr/share/fish/vendor_completions.d/$b.fish"
-done
+. scripts/completions.sh
+write_completions "$bin" "$st/usr/share/bash-completion/completions" "$st/usr/share/zsh/vendor-completions" \
+	"$st/usr/share/fish/vendor_completions.d"
 
 # Docs: README, the daemon, Comedi and safety notes, copyright with the built-in crates, and
 # the changelog a native package carries.
