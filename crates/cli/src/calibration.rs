@@ -18,7 +18,7 @@ pub struct CalibrationArgs {
     action: Action,
     /// Channel (default: all).
     #[arg(long, global = true, allow_negative_numbers = true,
-          value_parser = crate::remote::commands::channel_arg())]
+          value_parser = crate::remote::conn::channel_arg())]
     channel: Option<u8>,
     #[command(flatten)]
     conn: Conn,

@@ -22,6 +22,21 @@ fn stdout(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// A recording of the format before force control (no `f_ref_n`): `ticks` rows of channel 0
+/// observing at a constant `u_v`, at 20 kHz.
+fn observe_csv(ticks: u64, u_v: f64) -> String {
+    let mut text = String::from(
+        "tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events\n",
+    );
+    for t in 0..ticks {
+        text.push_str(&format!(
+            "{t},{},0,observe,nan,{u_v:?},-0.2,1e-6,0.0,1e-6,1e-6,0.0,0,0\n",
+            t as f64 * 5e-5
+        ));
+    }
+    text
+}
+
 fn repo(p: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../..")
@@ -110,15 +125,7 @@ fn issue14_an_error_cause_is_printed_once() {
 #[test]
 fn issue14_metrics_takes_a_directory_as_summary_and_plot_do() {
     let dir = tempfile::tempdir().unwrap();
-    let mut text = String::from(
-        "tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events\n",
-    );
-    for t in 0..400u64 {
-        text.push_str(&format!(
-            "{t},{},0,observe,nan,10.0,-0.2,1e-6,0.0,1e-6,1e-6,0.0,0,0\n",
-            t as f64 * 5e-5
-        ));
-    }
+    let text = observe_csv(400, 10.0);
     std::fs::write(dir.path().join("recording.csv"), text).unwrap();
     let by_dir = selfsense(&["metrics", &dir.path().display().to_string()]);
     assert!(by_dir.status.success(), "{}", stderr(&by_dir));
@@ -249,15 +256,7 @@ fn issue14_synth_below_the_optimum_says_the_optimum() {
 fn issue14_summary_of_a_recording_gives_its_wall_time() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("run.csv");
-    let mut text = String::from(
-        "tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events\n",
-    );
-    for t in 0..200u64 {
-        text.push_str(&format!(
-            "{t},{},0,observe,nan,1.0,-0.2,1e-6,0.0,1e-6,1e-6,0.0,0,0\n",
-            t as f64 * 5e-5
-        ));
-    }
+    let text = observe_csv(200, 1.0);
     std::fs::write(&csv, text).unwrap();
     let meta = |end: &str| {
         format!(

@@ -13,15 +13,9 @@ use selfsense_proto::table::{WaveformTable, MAX_INLINE_TABLE_POINTS, MAX_TABLE_F
 use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::{Command, DecodeError, Payload};
 
-use super::conn::Conn;
-use super::sim::{duration_in, fault_command};
+use super::conn::{channel_arg, Conn};
+use super::sim::{duration_in, fault_command, FaultArgs};
 use super::views::{limits_text, status_text};
-
-/// A `--channel` value: 0 to 7 (the daemon's at most 8 channels). A negative number is
-/// taken as a value (`--channel -1` is refused as out of range, not as an unknown option).
-pub fn channel_arg() -> clap::builder::RangedI64ValueParser<u8> {
-    clap::value_parser!(u8).range(0..8)
-}
 
 /// Options shared by the `ref` forms.
 #[derive(Debug, Clone, Args)]
@@ -152,42 +146,6 @@ pub enum SimCmd {
     /// Each call replaces the channel's whole fault table. Windows count from the tick that
     /// applies the command (`--from-start`: from tick 0, the recording's tick column).
     Fault(FaultArgs),
-}
-
-/// `sim fault KIND ...`.
-#[derive(Debug, Clone, Args)]
-pub struct FaultArgs {
-    /// What to inject: adc-read-error, dac-write-error, uo-stuck, uo-at-rail, noise-burst;
-    /// `table` (a whole fault table, TOML); `clear` (no fault).
-    #[arg(value_parser = ["adc-read-error", "dac-write-error", "uo-stuck", "uo-at-rail",
-        "noise-burst", "table", "clear"])]
-    pub kind: String,
-    /// With `table`: the table in the config's TOML form, e.g.
-    /// 'adc_read_error = { start_tick = 0, ticks = 20 }', or a file holding it.
-    pub table: Option<String>,
-    /// First tick of the fault, counted from now (or from tick 0 with --from-start).
-    #[arg(long, default_value_t = 0)]
-    pub start: u64,
-    /// Length in ticks (20 kHz: 20 ticks = 1 ms); absent: persistent.
-    #[arg(long)]
-    pub ticks: Option<u64>,
-    /// Repeat every this many ticks (needs --ticks).
-    #[arg(long, requires = "ticks")]
-    pub every: Option<u64>,
-    /// Count --start from tick 0 (the recording's tick column), not from now.
-    #[arg(long)]
-    pub from_start: bool,
-    /// uo-at-rail: which rail.
-    #[arg(long, value_parser = ["positive", "negative"])]
-    pub rail: Option<String>,
-    /// noise-burst: the added noise, rms, with its unit (50mV).
-    #[arg(long)]
-    pub rms: Option<String>,
-    /// Channel (default: all).
-    #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
-    pub channel: Option<u8>,
-    #[command(flatten)]
-    pub conn: Conn,
 }
 
 /// `debug ...`: the daemon's test switches (need `daemon.debug_commands = true`).

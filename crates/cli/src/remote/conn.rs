@@ -10,6 +10,12 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::Args;
 use selfsense_proto::{Command, Payload, Request, ServerMessage, DEFAULT_SOCKET};
 
+/// A `--channel` value: 0 to 7 (the daemon's at most 8 channels). A negative number is
+/// taken as a value (`--channel -1` is refused as out of range, not as an unknown option).
+pub fn channel_arg() -> clap::builder::RangedI64ValueParser<u8> {
+    clap::value_parser!(u8).range(0..8)
+}
+
 /// Where the daemon listens.
 #[derive(Debug, Clone, Args)]
 pub struct Conn {
@@ -152,33 +158,28 @@ impl Client {
     /// The next line as the daemon sent it, and its decoded message (the scope relays the
     /// line itself).
     pub fn next_raw(&mut self) -> Result<(Vec<u8>, ServerMessage)> {
+        self.read_message("stream")
+    }
+
+    /// The next decoded message.
+    pub fn next_message(&mut self) -> Result<ServerMessage> {
+        self.read_message("answer").map(|(_, msg)| msg)
+    }
+
+    /// Reads and decodes one line; `what` (stream, answer) names it in the error.
+    fn read_message(&mut self, what: &str) -> Result<(Vec<u8>, ServerMessage)> {
         let mut line = Vec::new();
         let got = selfsense_proto::reader::read_line_limited(
             &mut self.reader,
             &mut line,
             MAX_ANSWER_BYTES,
         )
-        .context("reading the daemon's stream")?;
+        .with_context(|| format!("reading the daemon's {what}"))?;
         if !got {
             bail!("the daemon closed the connection");
         }
         let msg = ServerMessage::decode(&line).map_err(|e| anyhow!("{e}"))?;
         Ok((line, msg))
-    }
-
-    /// The next decoded message.
-    pub fn next_message(&mut self) -> Result<ServerMessage> {
-        let mut line = Vec::new();
-        let got = selfsense_proto::reader::read_line_limited(
-            &mut self.reader,
-            &mut line,
-            MAX_ANSWER_BYTES,
-        )
-        .context("reading the daemon's answer")?;
-        if !got {
-            bail!("the daemon closed the connection");
-        }
-        ServerMessage::decode(&line).map_err(|e| anyhow!("{e}"))
     }
 }
 

@@ -4,12 +4,49 @@
 use std::path::Path;
 
 use anyhow::{anyhow, bail, Context, Result};
+use clap::Args;
 use selfsense_proto::request::FaultOrigin;
 use selfsense_proto::units::{parse_expect, Dimension};
 use selfsense_proto::Command;
 use serde_json::{json, Map, Value};
 
-use super::commands::FaultArgs;
+use super::conn::{channel_arg, Conn};
+
+/// `sim fault KIND ...`.
+#[derive(Debug, Clone, Args)]
+pub struct FaultArgs {
+    /// What to inject: adc-read-error, dac-write-error, uo-stuck, uo-at-rail, noise-burst;
+    /// `table` (a whole fault table, TOML); `clear` (no fault).
+    #[arg(value_parser = ["adc-read-error", "dac-write-error", "uo-stuck", "uo-at-rail",
+        "noise-burst", "table", "clear"])]
+    pub kind: String,
+    /// With `table`: the table in the config's TOML form, e.g.
+    /// 'adc_read_error = { start_tick = 0, ticks = 20 }', or a file holding it.
+    pub table: Option<String>,
+    /// First tick of the fault, counted from now (or from tick 0 with --from-start).
+    #[arg(long, default_value_t = 0)]
+    pub start: u64,
+    /// Length in ticks (20 kHz: 20 ticks = 1 ms); absent: persistent.
+    #[arg(long)]
+    pub ticks: Option<u64>,
+    /// Repeat every this many ticks (needs --ticks).
+    #[arg(long, requires = "ticks")]
+    pub every: Option<u64>,
+    /// Count --start from tick 0 (the recording's tick column), not from now.
+    #[arg(long)]
+    pub from_start: bool,
+    /// uo-at-rail: which rail.
+    #[arg(long, value_parser = ["positive", "negative"])]
+    pub rail: Option<String>,
+    /// noise-burst: the added noise, rms, with its unit (50mV).
+    #[arg(long)]
+    pub rms: Option<String>,
+    /// Channel (default: all).
+    #[arg(long, allow_negative_numbers = true, value_parser = channel_arg())]
+    pub channel: Option<u8>,
+    #[command(flatten)]
+    pub conn: Conn,
+}
 
 /// `sim contact --stiffness`: a number with a unit of N/m, N/mm, N/um, mN/um or mN/mm (a bare
 /// number is N/m, as before units were taken), in N/m.
