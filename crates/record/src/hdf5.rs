@@ -25,7 +25,7 @@ use selfsense_telemetry::{Frame, COLUMNS};
 
 use crate::format::utc_rfc3339;
 use crate::meta::RecordingInfo;
-use crate::writer::RecorderOptions;
+use crate::writer::{is_valid_name, RecorderOptions, Tally};
 
 /// The value of the root attribute `format`.
 pub const FORMAT_HDF5: &str = "selfsense-hdf5-1";
@@ -115,10 +115,7 @@ pub struct Hdf5Recorder {
     buf: Columns,
     rows: usize,
     last_flush: Instant,
-    ring_dropped: u64,
-    writer_dropped: u64,
-    first_tick: Option<u64>,
-    last_tick: u64,
+    tally: Tally,
     error: Option<String>,
     done: bool,
 }
@@ -159,7 +156,7 @@ impl Hdf5Recorder {
         info: &RecordingInfo,
         opts: RecorderOptions,
     ) -> Result<Self, Hdf5Error> {
-        if !crate::writer::is_valid_name(name) {
+        if !is_valid_name(name) {
             return Err(Hdf5Error::BadName(name.to_owned()));
         }
         let path = dir.join(format!("{name}.h5"));
@@ -232,10 +229,7 @@ impl Hdf5Recorder {
             buf: Columns::default(),
             rows: 0,
             last_flush: Instant::now(),
-            ring_dropped: 0,
-            writer_dropped: 0,
-            first_tick: None,
-            last_tick: 0,
+            tally: Tally::default(),
             error: None,
             done: false,
         })
@@ -260,15 +254,9 @@ impl Hdf5Recorder {
     /// interval has passed. After an error every frame returns [`Hdf5Error::Stopped`] and is
     /// counted as dropped.
     pub fn write_frame(&mut self, f: &Frame) -> Result<(), Hdf5Error> {
-        self.ring_dropped += u64::from(f.dropped);
-        if self.error.is_some() {
-            self.writer_dropped += 1;
+        if self.tally.count(f, self.error.is_some()) {
             return Err(Hdf5Error::Stopped);
         }
-        if self.first_tick.is_none() {
-            self.first_tick = Some(f.tick);
-        }
-        self.last_tick = self.last_tick.max(f.tick);
         self.buf.push(f);
         if self.buf.len() >= CHUNK_ROWS || self.last_flush.elapsed() >= self.opts.flush_interval {
             self.flush()
@@ -295,7 +283,7 @@ impl Hdf5Recorder {
                 Ok(())
             }
             Err(e) => {
-                self.writer_dropped += n as u64;
+                self.tally.writer_dropped += n as u64;
                 self.error = Some(e.to_string());
                 Err(e)
             }
@@ -345,9 +333,7 @@ impl Hdf5Recorder {
             return Err(Hdf5Error::Stopped);
         };
         let root: &h5::Location = &file;
-        let ticks = self
-            .first_tick
-            .map_or(0, |t0| (self.last_tick - t0).saturating_add(1));
+        let ticks = self.tally.ticks();
         text_attr(root, "end_time_utc", &utc_rfc3339(SystemTime::now()))?;
         scalar_attr(root, "complete", u8::from(self.error.is_none()))?;
         scalar_attr(root, "frames", self.rows as u64)?;
@@ -355,10 +341,10 @@ impl Hdf5Recorder {
         scalar_attr(
             root,
             "dropped_frames",
-            self.ring_dropped + self.writer_dropped,
+            self.tally.ring_dropped + self.tally.writer_dropped,
         )?;
-        scalar_attr(root, "ring_dropped_frames", self.ring_dropped)?;
-        scalar_attr(root, "writer_dropped_frames", self.writer_dropped)?;
+        scalar_attr(root, "ring_dropped_frames", self.tally.ring_dropped)?;
+        scalar_attr(root, "writer_dropped_frames", self.tally.writer_dropped)?;
         text_attr(root, "error", self.error.as_deref().unwrap_or(""))?;
         self.datasets.clear();
         file.close().map_err(|source| Hdf5Error::H5 {

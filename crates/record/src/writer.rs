@@ -163,12 +163,45 @@ pub struct CsvRecorder {
     last_flush: Instant,
     meta: RecordingMeta,
     frames_written: u64,
-    ring_dropped: u64,
-    writer_dropped: u64,
-    first_tick: Option<u64>,
-    last_tick: u64,
+    tally: Tally,
     error: Option<String>,
     done: bool,
+}
+
+/// What a recorder counts of the frames handed to it: the sidecar's and the HDF5 file's
+/// counters (both recorders count the same way).
+#[derive(Debug, Default, Clone, Copy)]
+pub(crate) struct Tally {
+    /// Frames the telemetry ring dropped before they reached the recorder.
+    pub(crate) ring_dropped: u64,
+    /// Frames the recorder dropped (after an error).
+    pub(crate) writer_dropped: u64,
+    first_tick: Option<u64>,
+    last_tick: u64,
+}
+
+impl Tally {
+    /// Counts a frame handed to the recorder: the ring's drops it reports, then one more
+    /// frame dropped by the writer if it has `stopped` (after an error), else its tick.
+    /// Returns `stopped`.
+    pub(crate) fn count(&mut self, f: &Frame, stopped: bool) -> bool {
+        self.ring_dropped += u64::from(f.dropped);
+        if stopped {
+            self.writer_dropped += 1;
+        } else {
+            if self.first_tick.is_none() {
+                self.first_tick = Some(f.tick);
+            }
+            self.last_tick = self.last_tick.max(f.tick);
+        }
+        stopped
+    }
+
+    /// Ticks covered: last tick - first tick + 1 (0 before the first frame).
+    pub(crate) fn ticks(&self) -> u64 {
+        self.first_tick
+            .map_or(0, |t0| (self.last_tick - t0).saturating_add(1))
+    }
 }
 
 impl CsvRecorder {
@@ -252,10 +285,7 @@ impl CsvRecorder {
             last_flush: Instant::now(),
             meta,
             frames_written: 0,
-            ring_dropped: 0,
-            writer_dropped: 0,
-            first_tick: None,
-            last_tick: 0,
+            tally: Tally::default(),
             error: None,
             done: false,
         };
@@ -298,16 +328,9 @@ impl CsvRecorder {
     /// passed. After an I/O error: returns it once, then [`RecordError::Stopped`] for every
     /// frame, counting each as dropped.
     pub fn write_frame(&mut self, f: &Frame) -> Result<(), RecordError> {
-        if self.error.is_some() {
-            self.writer_dropped += 1;
-            self.ring_dropped += u64::from(f.dropped);
+        if self.tally.count(f, self.error.is_some()) {
             return Err(RecordError::Stopped);
         }
-        self.ring_dropped += u64::from(f.dropped);
-        if self.first_tick.is_none() {
-            self.first_tick = Some(f.tick);
-        }
-        self.last_tick = self.last_tick.max(f.tick);
         format_frame(&mut self.buf, f);
         self.buffered_frames += 1;
         if self.buf.len() >= self.opts.buffer_bytes {
@@ -356,8 +379,8 @@ impl CsvRecorder {
         RecorderStatus {
             frames_written: self.frames_written,
             frames_buffered: self.buffered_frames,
-            ring_dropped_frames: self.ring_dropped,
-            writer_dropped_frames: self.writer_dropped,
+            ring_dropped_frames: self.tally.ring_dropped,
+            writer_dropped_frames: self.tally.writer_dropped,
             error: self.error.clone(),
         }
     }
@@ -401,7 +424,7 @@ impl CsvRecorder {
                 let lines = self.buf[..done].iter().filter(|&&b| b == b'\n').count() as u64;
                 let rows = lines.saturating_sub(u64::from(header)).min(n);
                 self.frames_written += rows;
-                self.writer_dropped += n - rows;
+                self.tally.writer_dropped += n - rows;
                 let e = RecordError::Io {
                     path: self.write_path.clone(),
                     op: "write",
@@ -421,12 +444,10 @@ impl CsvRecorder {
         m.end_time_utc = Some(utc_rfc3339(SystemTime::now()));
         m.complete = self.error.is_none();
         m.frames = self.frames_written;
-        m.ticks = self
-            .first_tick
-            .map_or(0, |t0| (self.last_tick - t0).saturating_add(1));
-        m.ring_dropped_frames = self.ring_dropped;
-        m.writer_dropped_frames = self.writer_dropped;
-        m.dropped_frames = self.ring_dropped + self.writer_dropped;
+        m.ticks = self.tally.ticks();
+        m.ring_dropped_frames = self.tally.ring_dropped;
+        m.writer_dropped_frames = self.tally.writer_dropped;
+        m.dropped_frames = self.tally.ring_dropped + self.tally.writer_dropped;
         m.error = self.error.clone();
         m
     }
@@ -478,7 +499,7 @@ impl CsvRecorder {
             if let Some(e) = &self.error {
                 return Err(RecordError::Incomplete {
                     first: e.clone(),
-                    dropped: self.writer_dropped,
+                    dropped: self.tally.writer_dropped,
                 });
             }
         }
@@ -504,7 +525,7 @@ impl CsvRecorder {
         if let Some(e) = &self.error {
             return Err(RecordError::Incomplete {
                 first: e.clone(),
-                dropped: self.writer_dropped,
+                dropped: self.tally.writer_dropped,
             });
         }
         Ok(FinishedRecording {
