@@ -514,52 +514,48 @@ fn fails(text: &str, opts: &ReplayOptions) -> String {
 #[test]
 fn input_errors_name_the_line_and_the_column_and_write_nothing() {
     let d = ReplayOptions::default();
-    let e = fails("t_s,u_v\n0,0\n", &d);
-    assert!(
-        e.contains("line 1, column 'uo_v'") && e.contains("missing column"),
-        "{e}"
-    );
-    let e = fails("t_s,U,uo_v\n0,0,0\n", &d);
-    assert!(
-        e.contains("line 1, column 'U'") && e.contains("needs a unit"),
-        "{e}"
-    );
-    let e = fails("t_s,u_v,uo_v\n0,0,0\n0.001,0,0\n0.002,nan,0\n", &d);
-    assert!(
-        e.contains("line 4, column 'u_v'") && e.contains("must be finite"),
-        "{e}"
-    );
-    let e = fails("t_s,u_v,uo_v\n0,0,0\n0.001,0,\n", &d);
-    assert!(
-        e.contains("line 3, column 'uo_v'") && e.contains("empty cell"),
-        "{e}"
-    );
-    let e = fails(
-        "t_s,u_v,uo_v\n0,0,0\n0.001,0,0\n0.002,0,0\n0.0015,0,0\n",
-        &d,
-    );
-    assert!(
-        e.contains("line 5, column 't_s'") && e.contains("does not come after"),
-        "{e}"
-    );
-    // 2 kHz data for a 1 kHz config.
-    let e = fails("t_s,u_v,uo_v\n0,0,0\n0.0005,0,0\n", &d);
-    assert!(
-        e.contains("line 3, column 't_s'") && e.contains("0.500 periods off"),
-        "{e}"
-    );
-    // 500 Hz data for a 1 kHz config: on the grid, but every other sample.
-    let e = fails("t_s,u_v,uo_v\n0,0,0\n0.002,0,0\n", &d);
-    assert!(
-        e.contains("line 3, column 't_s'") && e.contains("sample period is 2000 us"),
-        "{e}"
-    );
-    // A sample missing at 0.002 s.
-    let e = fails("t_s,u_v,uo_v\n0,0,0\n0.001,0,0\n0.003,0,0\n", &d);
-    assert!(
-        e.contains("line 4") && e.contains("1 samples missing"),
-        "{e}"
-    );
+    // Each input and what its error must say.
+    let cases: &[(&str, &[&str])] = &[
+        (
+            "t_s,u_v\n0,0\n",
+            &["line 1, column 'uo_v'", "missing column"],
+        ),
+        (
+            "t_s,U,uo_v\n0,0,0\n",
+            &["line 1, column 'U'", "needs a unit"],
+        ),
+        (
+            "t_s,u_v,uo_v\n0,0,0\n0.001,0,0\n0.002,nan,0\n",
+            &["line 4, column 'u_v'", "must be finite"],
+        ),
+        (
+            "t_s,u_v,uo_v\n0,0,0\n0.001,0,\n",
+            &["line 3, column 'uo_v'", "empty cell"],
+        ),
+        (
+            "t_s,u_v,uo_v\n0,0,0\n0.001,0,0\n0.002,0,0\n0.0015,0,0\n",
+            &["line 5, column 't_s'", "does not come after"],
+        ),
+        // 2 kHz data for a 1 kHz config.
+        (
+            "t_s,u_v,uo_v\n0,0,0\n0.0005,0,0\n",
+            &["line 3, column 't_s'", "0.500 periods off"],
+        ),
+        // 500 Hz data for a 1 kHz config: on the grid, but every other sample.
+        (
+            "t_s,u_v,uo_v\n0,0,0\n0.002,0,0\n",
+            &["line 3, column 't_s'", "sample period is 2000 us"],
+        ),
+        // A sample missing at 0.002 s.
+        (
+            "t_s,u_v,uo_v\n0,0,0\n0.001,0,0\n0.003,0,0\n",
+            &["line 4", "1 samples missing"],
+        ),
+    ];
+    for (text, says) in cases {
+        let e = fails(text, &d);
+        assert!(says.iter().all(|s| e.contains(s)), "{text:?}: {e}");
+    }
     let e = fails("tick,u_v,uo_v\n0,0,0\n", &d);
     assert!(e.contains("--tick-period-s"), "{e}");
     let ch1 = ReplayOptions {
