@@ -442,6 +442,13 @@ impl<D: Backend> LoopTask<D> {
         );
     }
 
+    /// The loop's own faults (overruns, a stall): the cause latched, then the engine
+    /// faulted, after the caller stored the cause's detail.
+    fn fault_with(&mut self, c: FaultCause) {
+        self.set_cause(c);
+        let _ = self.engine.apply(Command::Fault);
+    }
+
     fn handle(&mut self, cmd: RtCommand) {
         match cmd {
             RtCommand::Engine(c) => {
@@ -518,8 +525,7 @@ impl<D: Backend> Task for LoopTask<D> {
             self.shared
                 .fault_overruns
                 .store(info.consecutive_overruns, Ordering::Release);
-            self.set_cause(FaultCause::Overruns);
-            let _ = self.engine.apply(Command::Fault);
+            self.fault_with(FaultCause::Overruns);
         }
         let stalled = self.stall_event_ns > 0 && info.gap_ns > self.stall_event_ns;
         if stalled
@@ -530,8 +536,7 @@ impl<D: Backend> Task for LoopTask<D> {
             self.shared
                 .fault_stall_ns
                 .store(info.gap_ns, Ordering::Release);
-            self.set_cause(FaultCause::Stall);
-            let _ = self.engine.apply(Command::Fault);
+            self.fault_with(FaultCause::Stall);
         }
         let overrun = if info.overran { events::OVERRUN } else { 0 }
             | if stalled { events::STALL } else { 0 };

@@ -24,8 +24,7 @@ fn issue14_a_negative_reference_reaches_the_daemon() {
             .as_f64()
             .is_some_and(|y| (y + 2e-6).abs() < 1e-12)
     });
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// `limits` printed -59.99999999999999 um (the model's -60 um through SI and back).
@@ -36,8 +35,7 @@ fn issue14_limits_are_printed_rounded() {
     let out = d.ok(&["limits"]);
     assert!(out.contains("reference range    -60 to 60 um\n"), "{out}");
     assert!(!out.contains("9999") && !out.contains("0001"), "{out}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// `clear-fault` with no fault said "fault cleared (channels off)" and nothing changed: now
@@ -62,8 +60,7 @@ fn issue14_clear_fault_without_a_fault_says_so() {
     let out = d.ok(&["clear-fault"]);
     assert!(out.contains("fault cleared (channels off)"), "{out}");
     d.wait_status("off", |s| s["channels"][0]["mode"] == "off");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// `sim contact 8um --stiffness 2000N/m` refused the unit; it takes it (and N/mm).
@@ -75,8 +72,7 @@ fn issue14_sim_contact_stiffness_with_its_unit() {
     assert!(out.contains("object at 8um, 2000 N/m"), "{out}");
     let out = d.ok(&["sim", "contact", "8um", "--stiffness", "1.5N/mm"]);
     assert!(out.contains("object at 8um, 1500 N/m"), "{out}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// `watch` wrote escape codes when piped: with stdout not a terminal it prints plain lines.
@@ -94,8 +90,7 @@ fn issue14_watch_piped_prints_plain_lines() {
             .all(|l| l.starts_with("t=") && l.contains("ch0 y_hat=")),
         "{out}"
     );
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// `summary` of a daemon recording printed "wall time 0.00 s": now the time from its start
@@ -104,8 +99,7 @@ fn issue14_watch_piped_prints_plain_lines() {
 fn issue14_summary_of_a_daemon_recording_has_a_wall_time() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
-    let rec = d.dir.path().join("wall.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("wall.csv");
     d.run_ticks(4_000);
     d.ok(&["record", "stop"]);
     let out = d.ok(&["summary", &rec.display().to_string()]);
@@ -117,8 +111,7 @@ fn issue14_summary_of_a_daemon_recording_has_a_wall_time() {
         .unwrap_or_else(|| panic!("no wall time: {out}"));
     // 4000 ticks at 20 kHz are 0.2 s of loop time: the wall time is at least that.
     assert!(wall >= 0.19, "{out}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// `watch` on a terminal: tmux gives the real binary a real 40 x 16 terminal. The view (on
@@ -188,6 +181,5 @@ fn issue14_watch_on_a_40_column_terminal_fits_and_quits_on_q() {
         !after.contains("channel 0"),
         "the alternate screen was not left:\n{after}"
     );
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }

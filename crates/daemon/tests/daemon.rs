@@ -176,8 +176,7 @@ fn gripper_two_channels_record_both() {
         channels: 2,
         ..Opts::default()
     });
-    let rec = d.dir.path().join("gripper");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    d.record_start("gripper");
     d.ok(&["mode", "control", "--channel", "1"]);
     d.ok(&["ref", "step", "6um", "--channel", "1"]);
     d.ok(&["ref", "15V", "--channel", "0"]);
@@ -190,8 +189,7 @@ fn gripper_two_channels_record_both() {
     let err = d.fails(&["limits", "--channel", "2"]);
     assert!(err.contains("channel 2 does not exist"), "{err}");
     d.ok(&["record", "stop"]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
     let (frames, _) = read_recording(&d.dir.path().join("gripper.csv"));
     assert_ticks_accounted(&frames, 2);
     let end = frames.last().unwrap().tick;
@@ -348,8 +346,7 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
     assert!(d.ticks() > t0);
     let st = d.status();
     assert_eq!(st["loop_state"]["state"], "active", "{st}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 }
 
 /// SIGTERM during a recording: 0 V, the file complete and readable, exit 0.
@@ -357,8 +354,7 @@ fn bad_input_gets_errors_and_never_stalls_the_loop() {
 fn sigterm_during_recording_closes_the_file() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
-    let rec = d.dir.path().join("term.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("term.csv");
     d.ok(&["mode", "control"]);
     d.ok(&[
         "ref",
@@ -486,8 +482,7 @@ fn duplicate_keys_are_refused_neither_shutdown_nor_149_v() {
         st["channels"][0]["u_v"].as_f64().unwrap().abs() < 1e-9,
         "{st}"
     );
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 }
 
 /// Issue 13, defect 7: 500 idle clients locked the operator out for 30 s (the idle
@@ -523,8 +518,7 @@ fn idle_clients_cannot_lock_the_operator_out() {
     }
     assert!(told >= 1, "no idle client was closed");
     drop(idle);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 }
 
 /// Issue 13, defects 2 and 7: `record start /root/x` wrote wherever the daemon could, and
@@ -599,8 +593,7 @@ fn record_start_stays_in_the_recording_dir_and_never_overwrites_a_file_of_the_se
     assert!(e.contains("exists already"), "{e}");
     let meta = selfsense_record::RecordingMeta::read(&dir.join("session/run1.meta.json")).unwrap();
     assert!(meta.complete);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 }
 
 /// Issue 13, defects 1 and 2: `ref file /dev/zero` grew the daemon to 14 GB (the size check
@@ -669,8 +662,7 @@ fn ref_file_is_read_by_the_cli_and_sent_inline_the_daemon_opens_no_path() {
     }
     std::fs::write(&long_path, most).unwrap();
     d.ok(&["ref", "file", long_path.to_str().unwrap()]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 }
 
 /// Issue 13, defect 3: SIGHUP, SIGQUIT, SIGUSR1, SIGUSR2, SIGALRM and SIGPIPE ended the
@@ -693,8 +685,7 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
     .enumerate()
     {
         let mut d = Daemon::start(Opts::default());
-        let rec = d.dir.path().join("sig.csv");
-        d.ok(&["record", "start", &d.rec_name(&rec)]);
+        let rec = d.record_start("sig.csv");
         d.ok(&["ref", "25V"]);
         d.run_ticks(4_000);
         if i == 0 {
@@ -739,8 +730,7 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
 fn kill_9_keeps_the_recording_up_to_the_last_second() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
-    let rec = d.dir.path().join("killed.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("killed.csv");
     d.ok(&["ref", "30V"]);
     d.run_ticks(10_000);
     // Every tick up to `mark` was produced more than 1.5 s of loop time before the kill.
@@ -779,8 +769,7 @@ fn kill_9_keeps_the_recording_up_to_the_last_second() {
         assert!(t0.elapsed() < Duration::from_secs(60), "{}", d.log());
         std::thread::sleep(Duration::from_millis(50));
     }
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// The config is validated before anything starts; errors name the key; exit code 2.
@@ -832,8 +821,7 @@ fn panic_in_the_rt_thread_goes_safe_and_exits_3() {
         daemon: "debug_commands = true\n".into(),
         ..Opts::default()
     });
-    let rec = d.dir.path().join("panic.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("panic.csv");
     d.ok(&["ref", "40V"]);
     d.run_ticks(4_000);
     let v = d
@@ -864,8 +852,7 @@ fn debug_panic_needs_the_config_switch() {
     let mut d = Daemon::start(Opts::default());
     let v = d.try_request(r#"{"v":1,"cmd":"debug-panic"}"#).unwrap();
     assert_eq!(code(&v), "not-permitted", "{v}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// Under systemd: `READY=1` once the loop runs, then `WATCHDOG=1` pings (while the loop's
@@ -891,8 +878,7 @@ fn sd_notify_ready_watchdog_stopping() {
         got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
     }
     assert!(got[0].starts_with("READY=1"), "{got:?}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
     loop {
         let n = rx.recv(&mut buf).expect("STOPPING=1");
         if buf[..n].starts_with(b"STOPPING=1") {
@@ -981,8 +967,7 @@ fn calibration_learns_in_declared_free_motion_and_is_shown_disabled_reset_and_sa
         .all(|p| p["value"] == 0.0));
     let e = d.fails(&["calibration", "enable", "--channel", "5"]);
     assert!(e.contains("channel 5 does not exist"), "{e}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// `daemon.calibration_state`: what the self-calibration learnt is saved at a clean stop and
@@ -1017,8 +1002,7 @@ fn calibration_state_is_kept_across_a_restart_when_configured() {
     d.run_ticks(4_000);
     let learnt = values(&d);
     assert!(learnt.iter().any(|v| *v != 0.0), "{learnt:?}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
     assert!(
         d.log().contains("calibration state of 1 channel(s) saved"),
         "{}",
@@ -1033,8 +1017,7 @@ fn calibration_state_is_kept_across_a_restart_when_configured() {
     let mut d = Daemon::start(opts());
     assert!(d.log().contains("channel 0 restored ("), "{}", d.log());
     assert_eq!(values(&d), learnt);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// Force control through the CLI: a reference is refused in a mode that cannot use it (with
@@ -1044,8 +1027,7 @@ fn calibration_state_is_kept_across_a_restart_when_configured() {
 fn force_mode_holds_a_force_and_references_belong_to_their_mode() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
-    let rec = d.dir.path().join("force.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("force.csv");
     d.ok(&["sim", "contact", "3um", "--stiffness", "1000"]);
     d.ok(&["ref", "5V"]);
     d.run_ticks(4_000);
@@ -1075,8 +1057,7 @@ fn force_mode_holds_a_force_and_references_belong_to_their_mode() {
     d.ok(&["mode", "control"]);
     d.run_ticks(2_000);
     d.ok(&["record", "stop"]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
     let (frames, _) = read_recording(&rec);
     let ch0: Vec<&Frame> = frames.iter().filter(|f| f.channel == 0).collect();
     let max_step = |from: u64, to: u64| {
@@ -1132,8 +1113,7 @@ fn grasp_and_release_through_the_cli_on_the_two_finger_sim() {
             .into(),
         ..Opts::default()
     });
-    let rec = d.dir.path().join("grasp.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("grasp.csv");
     d.run_ticks(2_000);
     let out = d.ok(&[
         "grasp",
@@ -1158,8 +1138,7 @@ fn grasp_and_release_through_the_cli_on_the_two_finger_sim() {
     let out = d.fails(&["grasp", "--force", "2mN", "--max-travel", "2um"]);
     assert!(out.contains("no object"), "{out}");
     d.ok(&["record", "stop"]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
     let (frames, _) = read_recording(&rec);
     let held = |ch: u8| -> f64 {
         let w = window(&frames, ch, t_held + 2_000, t_held + 6_000);

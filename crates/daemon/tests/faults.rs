@@ -17,8 +17,7 @@ use serde_json::Value;
 /// whole, no reader warning.
 fn stop_and_read(d: &mut Daemon, rec: &Path) -> Vec<Frame> {
     d.ok(&["record", "stop"]);
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
     let (frames, warnings) = read_recording(rec);
     assert!(warnings.is_empty(), "{warnings:?}");
     frames
@@ -53,8 +52,7 @@ fn debug_daemon(extra: Opts) -> Daemon {
 fn sim_fault_injects_into_the_running_loop_and_clear_removes_it() {
     let _machine = serial();
     let mut d = Daemon::start(Opts::default());
-    let rec = d.dir.path().join("simfault.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("simfault.csv");
     d.ok(&["ref", "16V"]);
     d.run_ticks(2_000);
     let out = d.ok(&["sim", "fault", "adc-read-error", "--ticks", "5"]);
@@ -239,8 +237,7 @@ fn overrun_storm_faults_and_ramps_to_zero() {
         overrun_limit: LIMIT,
         ..Opts::default()
     });
-    let rec = d.dir.path().join("storm.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("storm.csv");
     d.ok(&["ref", "20V"]);
     d.run_ticks(3_000);
     // Control, bumpless from 20 V: the controller holds the present estimate.
@@ -364,8 +361,7 @@ fn sigstop_for_2_s_is_a_stall_event_logged_recorded_and_a_fault_past_the_bound()
         stall_limit_ms: 500.0,
         ..Opts::default()
     });
-    let rec = d.dir.path().join("stall.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("stall.csv");
     d.ok(&["ref", "25V"]);
     d.run_ticks(4_000);
     d.signal(Signal::SIGSTOP);
@@ -643,8 +639,7 @@ fn full_disk_stops_the_recording_with_an_error_and_the_loop_goes_on() {
         std::fs::remove_file(&filler).unwrap();
         std::fs::remove_file(mnt.join("full.csv")).unwrap();
     });
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 }
 
 /// R18 without root: the daemon runs under a 4 MiB file size limit (RLIMIT_FSIZE, SIGXFSZ
@@ -659,6 +654,5 @@ fn file_size_limit_stops_the_recording_like_a_full_disk() {
         ..Opts::default()
     });
     full_disk_case(&d, d.dir.path(), "File too large", || {});
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 }

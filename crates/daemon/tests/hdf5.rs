@@ -51,8 +51,7 @@ fn hdf5_recording_holds_the_rows_of_the_csv() {
     assert!(out.contains("run.csv"), "{out}");
     let st = d.status();
     assert!(st["recording_error"].is_null(), "{st}");
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success(), "{}", d.log());
+    d.shutdown();
 
     let (frames, warnings) = read_recording(&dir.join("run.csv"));
     assert!(warnings.is_empty(), "{warnings:?}");

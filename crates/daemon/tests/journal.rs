@@ -192,8 +192,7 @@ fn issue14_a_redirected_stderr_keeps_the_log() {
         "{}",
         d.log()
     );
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 }
 
 /// The level filter: `daemon.log_level = "warn"` drops the info lines; `$SELFSENSE_LOG`
@@ -210,8 +209,7 @@ fn issue14_the_level_comes_from_the_config_and_the_environment() {
         d.log().contains("WARN selfsensed: SIGTSTP ignored")
     });
     assert!(!d.log().contains("INFO"), "{}", d.log());
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 
     let mut d = Daemon::start(Opts {
         daemon: "log_level = \"warn\"\n".into(),
@@ -223,8 +221,7 @@ fn issue14_the_level_comes_from_the_config_and_the_environment() {
         "{}",
         d.log()
     );
-    d.ok(&["shutdown"]);
-    assert!(d.wait_exit().success());
+    d.shutdown();
 
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("selfsensed.toml");

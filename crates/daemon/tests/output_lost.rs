@@ -28,8 +28,7 @@ fn persistent_dac_write_errors_exit_5_naming_the_interlock() {
     let mut d = start_with_plant_faults();
     // The status says a fault table came with the config.
     assert_eq!(d.status()["sim_faults"][0]["source"], "config");
-    let rec = d.dir.path().join("lost.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("lost.csv");
     d.ok(&["ref", "20V"]);
     let now = d.ticks();
     assert!(

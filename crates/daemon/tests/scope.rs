@@ -70,8 +70,7 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
         channels: 2,
         ..Opts::default()
     });
-    let rec = d.dir.path().join("scope.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("scope.csv");
     let (_s, mut r) = subscribe(&d, 20);
     // A reader of its own, so that the stream is read while the commands run.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -234,8 +233,7 @@ fn a_scope_that_does_not_read_never_costs_the_telemetry_a_frame() {
         channels: 2,
         ..Opts::default()
     });
-    let rec = d.dir.path().join("slow.csv");
-    d.ok(&["record", "start", &d.rec_name(&rec)]);
+    let rec = d.record_start("slow.csv");
     let (_s, mut r) = subscribe(&d, 10);
     // 2 s of loop time with nobody reading: the socket's buffer fills, then the queue.
     d.run_ticks(40_000);

@@ -208,6 +208,14 @@ impl Daemon {
             .to_string()
     }
 
+    /// `selfsense record start` of a recording named `name` inside the daemon's directory;
+    /// returns its path.
+    pub fn record_start(&self, name: &str) -> PathBuf {
+        let rec = self.dir.path().join(name);
+        self.ok(&["record", "start", &self.rec_name(&rec)]);
+        rec
+    }
+
     /// The daemon's stderr so far.
     pub fn log(&self) -> String {
         std::fs::read_to_string(self.dir.path().join("selfsensed.log")).unwrap_or_default()
@@ -301,6 +309,14 @@ impl Daemon {
             );
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// `selfsense shutdown`, then asserts that the daemon exits with status 0 (its log in
+    /// the message when it does not).
+    pub fn shutdown(&mut self) {
+        self.ok(&["shutdown"]);
+        let st = self.wait_exit();
+        assert!(st.success(), "{st}\n{}", self.log());
     }
 
     /// Waits for the process to exit (bounded: 60 s).
