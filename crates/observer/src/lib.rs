@@ -60,8 +60,8 @@ mod params;
 mod static_observer;
 
 pub use calibration::{
-    CalibrationParams, CalibrationState, LearnWhen, SelfCalibration, MAX_LAGS, MAX_PARAMS,
-    PROJECTIONS_PER_UPDATE,
+    CalibrationParams, CalibrationState, LearnWhen, SelfCalibration, APPLY_RAMP_S, MAX_LAGS,
+    MAX_PARAMS, MOVING_MEAN_S, MOVING_V, PROJECTIONS_PER_UPDATE, RESIDUAL_RMS_S,
 };
 pub use complete::{CompleteObserver, Estimate, FrameIo};
 pub use contact::ContactEstimator;

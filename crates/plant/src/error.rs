@@ -37,7 +37,8 @@ pub enum PlantError {
     },
 }
 
-/// An [`SimulatedPlant::exchange`](crate::SimulatedPlant::exchange) failure (an injected fault). `Copy`, no allocation.
+/// A failure of the simulated plant's [`Daq::exchange`](selfsense_hal::Daq::exchange) (an
+/// injected fault). `Copy`, no allocation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum ExchangeError {
     /// The ADC read of `channel` failed at `tick`; its input was left unchanged.
