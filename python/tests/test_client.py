@@ -124,6 +124,12 @@ def test_watch_delivers_frames_at_the_rate(client: selfsense.Client) -> None:
     assert np.mean(steps == every) > 0.5, steps
     f = got[-1]
     assert [c.channel for c in f.channels] == [0] and f.channels[0].contact == "free"
+    # The shipped model has a self-calibration: each frame carries it (15 plays, 6 lags,
+    # the leakage), each parameter with a deviation within its prior.
+    cal = f.channels[0].calibration
+    assert cal is not None and cal.enabled
+    assert len(cal.values) == len(cal.sd) == 22
+    assert all(0.0 < s <= 0.75 for s in cal.sd), cal.sd
     assert len(list(client.watch(50, count=7))) == 7
 
 

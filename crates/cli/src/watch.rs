@@ -35,7 +35,8 @@ pub fn check_rate(rate_hz: f64) -> Result<()> {
     Ok(())
 }
 
-/// One line per frame: `t_s ch y_hat_um f_hat_mN u_v contact` for each channel.
+/// One line per frame: `t_s ch y_hat_um f_hat_mN u_v contact` for each channel, and the
+/// self-calibration's state where the channel has one (`cal applied`, `cal learning 4.2 s`).
 pub fn plain_line(f: &WatchFrame) -> String {
     let mut s = format!("t={:.4}s tick={}", f.t_s, f.tick);
     for c in &f.channels {
@@ -50,6 +51,10 @@ pub fn plain_line(f: &WatchFrame) -> String {
                 ContactState::Free => "free",
             }
         ));
+        if let Some(cal) = &c.calibration {
+            s.push(' ');
+            s.push_str(&cal.brief());
+        }
     }
     if f.dropped > 0 {
         s.push_str(&format!(" | dropped {}", f.dropped));
@@ -233,6 +238,8 @@ impl Trace {
 struct ChannelView {
     channel: u8,
     contact: bool,
+    /// The self-calibration in a few words (empty: none).
+    calibration: String,
     y_ref_m: Option<f64>,
     f_ref_n: Option<f64>,
     y: Trace,
@@ -278,6 +285,11 @@ impl View {
             };
             let v = &mut self.channels[i];
             v.contact = c.contact == ContactState::Contact;
+            v.calibration = c
+                .calibration
+                .as_ref()
+                .map(|k| k.brief())
+                .unwrap_or_default();
             v.y_ref_m = c.y_ref_m;
             v.f_ref_n = c.f_ref_n;
             v.y.push(c.y_hat_m);
@@ -317,9 +329,10 @@ fn render_channel(c: &ChannelView, area: Rect, buf: &mut Buffer) {
         (None, None) => "y_ref -".to_string(),
     };
     let title = format!(
-        "channel {}  {}  {reference}",
+        "channel {}  {}  {reference}  {}",
         c.channel,
         if c.contact { "IN CONTACT" } else { "free" },
+        c.calibration,
     );
     let title_style = if c.contact {
         Style::new().add_modifier(Modifier::BOLD | Modifier::REVERSED)

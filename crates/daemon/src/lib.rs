@@ -32,6 +32,7 @@
 pub mod calstate;
 pub mod config;
 pub mod logger;
+pub mod memory;
 pub mod notify;
 pub mod scope;
 pub mod server;
@@ -544,6 +545,10 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
     };
     let report = handle.setup_report().clone();
     say(format!("kernel: {}", report.kernel.describe()));
+    match memory::check_own(plan.max_clients, plan.ring_frames) {
+        Ok(line) => say(line),
+        Err(w) => warn(w),
+    }
     let reasons = report.non_rt_reasons();
     if reasons.is_empty() {
         say("real-time: SCHED_FIFO, memory locked, PREEMPT_RT: all granted");
@@ -565,6 +570,7 @@ fn run_with<D: Backend>(daq: D, plan: &DaemonPlan, sigs: SigSet, policy: RtPolic
         shared: logger_shared.clone(),
         channels: plan.channels.len(),
         stats: Some(handle.stats().clone()),
+        rt: Some(rt_shared.clone()),
     };
     let logger_join = match std::thread::Builder::new()
         .name("selfsense-log".into())

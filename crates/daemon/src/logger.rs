@@ -26,7 +26,7 @@ use std::time::Instant;
 
 use selfsense_engine::Garbage;
 use selfsense_proto::request::RecordFormat;
-use selfsense_proto::status::{ContactState, WatchChannel, WatchFrame};
+use selfsense_proto::status::{ContactState, WatchCalibration, WatchChannel, WatchFrame};
 use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
 use selfsense_rt::ring::{CommandReceiver, TelemetryConsumer};
 use selfsense_rt::stats::StatsReader;
@@ -246,9 +246,26 @@ pub struct Logger {
     pub channels: usize,
     /// Loop timing, written next to each recording when it closes.
     pub stats: Option<StatsReader>,
+    /// What the loop publishes besides the frames: the watch frames carry each channel's
+    /// self-calibration from its board (`None`: no calibration in the frames).
+    pub rt: Option<Arc<crate::task::RtShared>>,
 }
 
-fn watch_channel(f: &Frame) -> WatchChannel {
+/// Channel `ch`'s self-calibration as the loop last published it, for a watch frame.
+fn watch_calibration(rt: &crate::task::RtShared, ch: usize) -> Option<WatchCalibration> {
+    let p = rt.calibration.read(ch)?;
+    let s = &p.state;
+    Some(WatchCalibration {
+        enabled: p.enabled,
+        updates: s.updates,
+        excited_s: s.excited_s,
+        applied: s.applied,
+        values: s.theta[..s.n].to_vec(),
+        sd: s.sd[..s.n].to_vec(),
+    })
+}
+
+fn watch_channel(f: &Frame, rt: Option<&crate::task::RtShared>) -> WatchChannel {
     WatchChannel {
         channel: f.channel,
         y_ref_m: (f.mode == Mode::Control && f.y_ref_m.is_finite()).then_some(f.y_ref_m),
@@ -262,6 +279,7 @@ fn watch_channel(f: &Frame) -> WatchChannel {
         } else {
             ContactState::Free
         },
+        calibration: rt.and_then(|rt| watch_calibration(rt, usize::from(f.channel))),
     }
 }
 
@@ -306,7 +324,7 @@ impl Logger {
                 if !subs.is_empty() {
                     tick_frames.push(f);
                     if f.channel as usize + 1 >= self.channels {
-                        Self::feed(&mut subs, &tick_frames);
+                        Self::feed(&mut subs, &tick_frames, self.rt.as_deref());
                         tick_frames.clear();
                     }
                     if tick_frames.len() > self.channels {
@@ -337,7 +355,7 @@ impl Logger {
         }
     }
 
-    fn feed(subs: &mut Vec<Subscriber>, frames: &[Frame]) {
+    fn feed(subs: &mut Vec<Subscriber>, frames: &[Frame], rt: Option<&crate::task::RtShared>) {
         let Some(first) = frames.first() else { return };
         let tick = first.tick;
         let dropped: u64 = frames.iter().map(|f| u64::from(f.dropped)).sum();
@@ -350,7 +368,7 @@ impl Logger {
             let wf = WatchFrame {
                 tick,
                 t_s: first.t_s,
-                channels: frames.iter().map(watch_channel).collect(),
+                channels: frames.iter().map(|f| watch_channel(f, rt)).collect(),
                 dropped: s.dropped,
             };
             match s.tx.try_send(wf) {

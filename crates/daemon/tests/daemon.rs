@@ -1146,6 +1146,25 @@ fn calibration_learns_in_declared_free_motion_and_is_shown_disabled_reset_and_sa
         status.contains("calibration channel 0: learning (declared-free)"),
         "{status}"
     );
+    // The watch frames carry it too (telemetry, not only status): the plain view says it
+    // has not applied yet (0.6 s of moves, it waits for 20 s), a frame's JSON has every
+    // parameter with its deviation and the count of updates.
+    let watch = d.ok(&["watch", "--count", "2", "--rate", "50"]);
+    assert!(watch.lines().all(|l| l.contains("cal learning")), "{watch}");
+    let mut s = UnixStream::connect(&d.socket).unwrap();
+    s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+    writeln!(s, r#"{{"v":1,"cmd":"watch","rate_hz":50}}"#).unwrap();
+    let frame = BufReader::new(s)
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(&l.unwrap()).unwrap())
+        .find(|v| v.get("frame").is_some())
+        .expect("a watch frame");
+    let cal = &frame["frame"]["channels"][0]["calibration"];
+    assert!(cal["updates"].as_u64().unwrap() >= updates, "{cal}");
+    assert_eq!(cal["values"].as_array().unwrap().len(), 22, "{cal}");
+    assert_eq!(cal["sd"].as_array().unwrap().len(), 22, "{cal}");
+    assert_eq!(cal["applied"], 0.0, "{cal}");
+    assert!(cal["excited_s"].as_f64().unwrap() > 0.0, "{cal}");
     // Disabled: the count stands still (the board is refreshed every 0.1 s).
     d.ok(&["calibration", "disable"]);
     d.run_ticks(4_000);

@@ -253,8 +253,47 @@ pub struct CalibrationParameter {
     pub sd: f64,
 }
 
+/// A channel's self-calibration in a watch frame, as the loop last published it (at most
+/// 0.1 s old): what `calibration show` says, without the names, so that a script can follow
+/// the parameters converge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WatchCalibration {
+    /// Learning is on.
+    pub enabled: bool,
+    /// Updates (1 ms blocks learnt from) since start or the last reset.
+    pub updates: u64,
+    /// Seconds of free motion with the voltage moving learnt from (the excitation check).
+    #[serde(with = "nan_as_null")]
+    pub excited_s: f64,
+    /// The weight the corrections apply with: 0 before the check passes, 1 once faded in.
+    #[serde(with = "nan_as_null")]
+    pub applied: f64,
+    /// The parameters' values, in the order of `calibration show`'s parameters (each play's
+    /// relative weight correction, each lag's coefficient, the leakage's relative
+    /// correction).
+    pub values: Vec<f64>,
+    /// Their standard deviations, in the same order.
+    pub sd: Vec<f64>,
+}
+
+impl WatchCalibration {
+    /// A few words for a live view: `cal applied`, `cal fading in 40 %`, `cal learning
+    /// 12.3 s` (before the excitation check passes) or `cal off`.
+    pub fn brief(&self) -> String {
+        if !self.enabled && self.applied <= 0.0 {
+            "cal off".to_string()
+        } else if self.applied >= 1.0 {
+            "cal applied".to_string()
+        } else if self.applied > 0.0 {
+            format!("cal fading in {:.0} %", 100.0 * self.applied)
+        } else {
+            format!("cal learning {:.1} s", self.excited_s)
+        }
+    }
+}
+
 /// One channel of a watch frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WatchChannel {
     /// Channel index.
     pub channel: u8,
@@ -277,6 +316,9 @@ pub struct WatchChannel {
     pub uo_v: f64,
     /// Contact state.
     pub contact: ContactState,
+    /// The channel's self-calibration (`None`: its model has none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<WatchCalibration>,
 }
 
 /// A frame streamed to a `watch` subscriber (decimated from the loop's telemetry).

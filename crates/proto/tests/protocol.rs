@@ -11,7 +11,8 @@ use selfsense_proto::request::{
 use selfsense_proto::response::{Payload, ServerMessage};
 use selfsense_proto::status::{
     CalibrationBrief, ChannelStatus, ContactState, LatencyHistograms, LatencySummary, Limits,
-    LoopState, LoopTiming, RealtimeGrant, RecordingInfo, StatusReport, WatchChannel, WatchFrame,
+    LoopState, LoopTiming, RealtimeGrant, RecordingInfo, StatusReport, WatchCalibration,
+    WatchChannel, WatchFrame,
 };
 use selfsense_proto::table::WaveformTable;
 
@@ -558,6 +559,14 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
                 u_v: 1.0,
                 uo_v: -0.2,
                 contact: ContactState::Free,
+                calibration: Some(WatchCalibration {
+                    enabled: true,
+                    updates: 12_000,
+                    excited_s: 12.5,
+                    applied: 0.0,
+                    values: vec![0.02, -0.1, 0.003],
+                    sd: vec![0.01, 0.05, 0.001],
+                }),
             }],
             dropped: 0,
         }),

@@ -52,6 +52,7 @@ from .payloads import (
     ScopeBatch,
     ScopeChannel,
     Status,
+    WatchCalibration,
     WatchChannel,
 )
 from .recording import (
@@ -112,6 +113,7 @@ __all__ = [
     "Step",
     "UnitError",
     "Watch",
+    "WatchCalibration",
     "WatchChannel",
     "decode_events",
     "hertz",

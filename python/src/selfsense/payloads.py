@@ -30,6 +30,7 @@ __all__ = [
     "CalibrationParameter",
     "ChannelCalibration",
     "LatencyHistograms",
+    "WatchCalibration",
     "WatchChannel",
     "Frame",
     "MinMax",
@@ -235,6 +236,24 @@ class LatencyHistograms:
 
 
 @dataclass(frozen=True, slots=True)
+class WatchCalibration:
+    """A channel's self-calibration in a watch :class:`Frame` (at most 0.1 s old): the
+    parameters in the order of ``calibration()``'s, without their names."""
+
+    enabled: bool
+    updates: int
+    """1 ms blocks learnt from since start or the last reset."""
+    excited_s: float
+    """Seconds of free motion with the voltage moving learnt from (the excitation check)."""
+    applied: float
+    """The weight the corrections apply with: 0 before the check passes, 1 once faded in."""
+    values: list[float]
+    """Each play's relative weight correction, each lag's coefficient, the leakage's."""
+    sd: list[float]
+    """Their standard deviations."""
+
+
+@dataclass(frozen=True, slots=True)
 class WatchChannel:
     """One channel of a watch :class:`Frame`."""
 
@@ -249,6 +268,8 @@ class WatchChannel:
     """``free`` or ``contact``."""
     f_ref_n: float | None = None
     """Force reference, N; ``None`` when not in force mode."""
+    calibration: WatchCalibration | None = None
+    """The channel's self-calibration; ``None`` when its model has none."""
 
 
 @dataclass(frozen=True, slots=True)
