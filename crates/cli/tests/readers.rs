@@ -3,6 +3,8 @@
 
 use std::process::Command;
 
+use selfsense_record::testing::ramp_recording;
+
 const HEADER: &str =
     "tick,t_s,channel,mode,y_ref_m,u_v,uo_v,y_hat_m,f_hat_n,y_hat_qs_m,y_true_m,f_true_n,dropped,events";
 
@@ -70,34 +72,6 @@ fn summary_and_metrics_show_every_anomaly_of_a_damaged_recording() {
             assert!(stderr.contains(w), "{cmd}: no '{w}' on stderr:\n{stderr}");
         }
     }
-}
-
-/// A recording in the current format (with `f_ref_n`), 200 rows; `bad` replaces one cell.
-fn ramp_recording(bad: Option<(u64, &str, &str)>) -> String {
-    let cols = selfsense_telemetry::COLUMNS;
-    let mut text = cols.join(",") + "\n";
-    for t in 0..200u64 {
-        let mut row: Vec<String> = cols
-            .iter()
-            .map(|c| match *c {
-                "tick" => t.to_string(),
-                "t_s" => format!("{}", t as f64 * 5e-5),
-                "channel" | "dropped" | "events" => "0".into(),
-                "mode" => "observe".into(),
-                "u_v" => format!("{}", 0.1 * t as f64),
-                "uo_v" => format!("{}", -0.004 * t as f64),
-                "y_hat_m" | "f_hat_n" | "y_hat_qs_m" => "0".into(),
-                _ => "nan".into(),
-            })
-            .collect();
-        if let Some((tick, col, cell)) = bad {
-            if tick == t {
-                row[cols.iter().position(|c| *c == col).unwrap()] = cell.into();
-            }
-        }
-        text.push_str(&(row.join(",") + "\n"));
-    }
-    text
 }
 
 /// Issue 13, defect 8 (the replay): `selfsense replay` carried U = 1e300 into y_hat for the

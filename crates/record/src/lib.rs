@@ -20,6 +20,8 @@
 //!   with a warning. The logger thread owns the ring's consumer and the recorder; see
 //!   [`CsvRecorder`] for why that never blocks the loop and how a full disk is reported.
 //! - Feature `hdf5`: `Hdf5Recorder`, the same frames as chunked HDF5 datasets.
+//! - Feature `test-support` (the readers' tests, through their `[dev-dependencies]`):
+//!   `testing`, recordings to read.
 //!
 //! ```
 //! use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};
@@ -48,6 +50,8 @@ pub mod format;
 pub mod hdf5;
 pub mod meta;
 pub mod reader;
+#[cfg(feature = "test-support")]
+pub mod testing;
 pub mod writer;
 
 #[cfg(feature = "hdf5")]

@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use selfsense_analysis::Window;
 use selfsense_experiment::Experiment;
+use selfsense_record::testing::ramp_recording;
 use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};
 use selfsense_replay::{
     replay_to_dir, ColumnMap, GapPolicy, ReplayError, ReplayOptions, ReplayOutcome,
@@ -636,36 +637,6 @@ fn gaps_bridge_and_ticks_with_a_period_are_accepted_when_asked() {
         ),
         "{e}"
     );
-}
-
-/// A recording in the project's format, 200 rows at 20 kHz: U ramps to 20 V, U_o follows;
-/// `bad` replaces one cell: (tick, column, text).
-fn ramp_recording(bad: Option<(u64, &str, &str)>) -> String {
-    let cols = selfsense_telemetry::COLUMNS;
-    let mut text = cols.join(",") + "\n";
-    for t in 0..200u64 {
-        let mut row: Vec<String> = cols
-            .iter()
-            .map(|c| match *c {
-                "tick" => t.to_string(),
-                "t_s" => format!("{}", t as f64 * 5e-5),
-                "channel" | "dropped" | "events" => "0".into(),
-                "mode" => "observe".into(),
-                "u_v" => format!("{}", 0.1 * t as f64),
-                "uo_v" => format!("{}", -0.004 * t as f64),
-                "y_hat_m" | "f_hat_n" | "y_hat_qs_m" => "0".into(),
-                _ => "nan".into(),
-            })
-            .collect();
-        if let Some((tick, col, cell)) = bad {
-            if tick == t {
-                let i = cols.iter().position(|c| *c == col).unwrap();
-                row[i] = cell.into();
-            }
-        }
-        text.push_str(&(row.join(",") + "\n"));
-    }
-    text
 }
 
 /// Issue 13, defect 8: `replay` carried U = 1e300 (a row the reader counts as non-physical)
