@@ -175,15 +175,11 @@ mod tests {
 
     const TS: f64 = 50e-6;
 
+    /// The paper model's contact parameters, in `mode`.
     fn params(mode: ContactMode) -> ContactParams {
         ContactParams {
             mode,
-            on_threshold_n: 0.2e-3,
-            off_threshold_n: 0.1e-3,
-            debounce_s: 5e-3,
-            detect_lowpass_hz: 50.0,
-            blend_s: 20e-3,
-            force_filter_hz: None,
+            ..crate::ObserverParams::paper_defaults(TS).contact
         }
     }
 
