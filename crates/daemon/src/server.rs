@@ -1151,8 +1151,7 @@ fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
         if me.evict.load(Ordering::Acquire) {
             let _ = write_line(
                 &mut stream,
-                &ServerMessage::error(
-                    None,
+                &closing(
                     ErrorCode::BadState,
                     format!(
                         "idle for {:.1} s while daemon.max_clients = {} clients were connected: \
@@ -1160,8 +1159,7 @@ fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
                         me.idle().as_secs_f64(),
                         ctx.max_clients
                     ),
-                )
-                .encode_line(),
+                ),
             );
             return;
         }
@@ -1206,15 +1204,13 @@ fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
                 if watch.is_none() && last_request.elapsed() >= ctx.idle_timeout {
                     let _ = write_line(
                         &mut stream,
-                        &ServerMessage::error(
-                            None,
+                        &closing(
                             ErrorCode::BadState,
                             format!(
                                 "no complete request for {:.1} s: the connection is closed",
                                 ctx.idle_timeout.as_secs_f64()
                             ),
-                        )
-                        .encode_line(),
+                        ),
                     );
                     return;
                 }
@@ -1225,13 +1221,16 @@ fn serve(ctx: &ServerCtx, mut stream: UnixStream, me: &ClientState) {
     }
 }
 
+/// The line of the error sent before the server closes a connection (it answers no request).
+fn closing(code: ErrorCode, text: String) -> String {
+    ServerMessage::error(None, code, text).encode_line()
+}
+
 fn too_long() -> String {
-    ServerMessage::error(
-        None,
+    closing(
         ErrorCode::LineTooLong,
         format!("request line longer than {MAX_LINE_BYTES} bytes: the connection is closed"),
     )
-    .encode_line()
 }
 
 /// Accepts clients until the daemon stops. Runs on its own thread.
@@ -1249,16 +1248,14 @@ pub fn accept_loop(ctx: Arc<ServerCtx>, listener: UnixListener) {
                     let _ = stream.set_write_timeout(Some(Duration::from_millis(200)));
                     let _ = write_line(
                         &mut stream,
-                        &ServerMessage::error(
-                            None,
+                        &closing(
                             ErrorCode::NotPermitted,
                             format!(
                                 "too many clients ({} connected, daemon.max_clients = {}): \
                                  try again later",
                                 n, ctx.max_clients
                             ),
-                        )
-                        .encode_line(),
+                        ),
                     );
                     continue;
                 }
