@@ -6,15 +6,7 @@ mod common;
 
 use common::{assert_ticks_accounted, read_recording, serial, Daemon, Opts};
 use hdf5_metno as h5;
-
-fn text(f: &h5::File, name: &str) -> String {
-    f.attr(name)
-        .unwrap()
-        .read_scalar::<h5::types::VarLenUnicode>()
-        .unwrap()
-        .as_str()
-        .to_owned()
-}
+use selfsense_record::hdf5::read_text_attr;
 
 /// A controlled step recorded in both formats: the HDF5 datasets hold exactly the CSV's rows
 /// (count, ticks and estimates bit for bit), with the run's metadata as attributes. An
@@ -59,9 +51,12 @@ fn hdf5_recording_holds_the_rows_of_the_csv() {
     assert_ticks_accounted(&frames, 1);
 
     let f = h5::File::open(dir.join("run.h5")).unwrap();
-    assert_eq!(text(&f, "format"), selfsense_record::FORMAT_HDF5);
-    assert_eq!(text(&f, "error"), "");
-    assert!(text(&f, "config").contains("[backend]"));
+    assert_eq!(
+        read_text_attr(&f, "format").unwrap(),
+        selfsense_record::FORMAT_HDF5
+    );
+    assert_eq!(read_text_attr(&f, "error").unwrap(), "");
+    assert!(read_text_attr(&f, "config").unwrap().contains("[backend]"));
     assert_eq!(f.attr("complete").unwrap().read_scalar::<u8>().unwrap(), 1);
     assert_eq!(
         f.attr("frames").unwrap().read_scalar::<u64>().unwrap(),

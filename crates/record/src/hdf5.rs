@@ -33,7 +33,7 @@ pub const FORMAT_HDF5: &str = "selfsense-hdf5-1";
 /// Rows per chunk, and the rows buffered before an append.
 pub const CHUNK_ROWS: usize = 8192;
 
-/// Errors of the HDF5 writer.
+/// Errors of the HDF5 writer (and of [`read_text_attr`]).
 #[derive(Debug, thiserror::Error)]
 pub enum Hdf5Error {
     /// An HDF5 call failed.
@@ -123,6 +123,18 @@ pub struct Hdf5Recorder {
 fn text_attr(loc: &h5::Location, name: &'static str, text: &str) -> Result<(), Hdf5Error> {
     let v = VarLenUnicode::from_str(text).map_err(|_| Hdf5Error::Nul(name))?;
     scalar_attr(loc, name, v)
+}
+
+/// Reads back a text attribute of a recording (one that [`Hdf5Recorder`] writes on the root
+/// group: `format`, `columns`, `experiment`, `config`, `error`, ...).
+///
+/// # Errors
+/// [`Hdf5Error::H5`] if `loc` has no attribute `name` or it is not a scalar text.
+pub fn read_text_attr(loc: &h5::Location, name: &str) -> Result<String, Hdf5Error> {
+    loc.attr(name)
+        .and_then(|a| a.read_scalar::<VarLenUnicode>())
+        .map(|v| v.as_str().to_owned())
+        .map_err(|source| h5_err(loc, &format!("attribute {name}"), source))
 }
 
 fn scalar_attr<T: h5::H5Type>(

@@ -2,6 +2,7 @@
 #![cfg(feature = "hdf5")]
 
 use hdf5_metno as h5;
+use selfsense_record::hdf5::read_text_attr;
 use selfsense_record::{Hdf5Recorder, RecorderOptions, RecordingInfo, FORMAT_HDF5};
 use selfsense_telemetry::{Frame, Mode, COLUMNS};
 
@@ -42,15 +43,6 @@ fn info() -> RecordingInfo {
     }
 }
 
-fn text(f: &h5::File, name: &str) -> String {
-    f.attr(name)
-        .unwrap()
-        .read_scalar::<h5::types::VarLenUnicode>()
-        .unwrap()
-        .as_str()
-        .to_owned()
-}
-
 #[test]
 fn hdf5_round_trip_is_bit_exact_with_metadata() {
     let dir = tempfile::tempdir().unwrap();
@@ -66,11 +58,11 @@ fn hdf5_round_trip_is_bit_exact_with_metadata() {
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
 
     let f = h5::File::open(&path).unwrap();
-    assert_eq!(text(&f, "format"), FORMAT_HDF5);
-    assert_eq!(text(&f, "columns"), COLUMNS.join(","));
-    assert_eq!(text(&f, "experiment"), "hdf5 round trip");
-    assert_eq!(text(&f, "config"), info().config);
-    assert_eq!(text(&f, "error"), "");
+    assert_eq!(read_text_attr(&f, "format").unwrap(), FORMAT_HDF5);
+    assert_eq!(read_text_attr(&f, "columns").unwrap(), COLUMNS.join(","));
+    assert_eq!(read_text_attr(&f, "experiment").unwrap(), "hdf5 round trip");
+    assert_eq!(read_text_attr(&f, "config").unwrap(), info().config);
+    assert_eq!(read_text_attr(&f, "error").unwrap(), "");
     assert_eq!(
         f.attr("sample_rate_hz")
             .unwrap()
