@@ -3,7 +3,7 @@
 
 use selfsense_telemetry::Mode;
 
-use crate::input::{InputFormat, RawSample};
+use crate::input::{InputFormat, RawSample, Signals};
 use crate::ReplayError;
 
 /// What to do with missing samples (a gap of whole periods in the time column, or ticks
@@ -55,16 +55,7 @@ pub struct GridOptions {
 pub(crate) struct Sample {
     pub tick: u64,
     pub t_s: f64,
-    pub u_v: f64,
-    pub uo_v: f64,
-    pub y_ref_m: f64,
-    pub f_ref_n: f64,
-    pub y_ext_m: f64,
-    pub f_ext_n: f64,
-    pub resetting: bool,
-    pub events: u32,
-    pub mode: Mode,
-    pub recorded: Option<[f64; 3]>,
+    pub sig: Signals,
     /// False for a bridged missing tick (stepped, not written).
     pub output: bool,
 }
@@ -74,16 +65,7 @@ impl Sample {
         Sample {
             tick,
             t_s: r.t_s,
-            u_v: r.u_v,
-            uo_v: r.uo_v,
-            y_ref_m: r.y_ref_m,
-            f_ref_n: r.f_ref_n,
-            y_ext_m: r.y_ext_m,
-            f_ext_n: r.f_ext_n,
-            resetting: r.resetting,
-            events: r.events,
-            mode: r.mode,
-            recorded: r.recorded,
+            sig: r.sig,
             output: true,
         }
     }
@@ -274,7 +256,7 @@ impl Grid {
 
     fn timed(&mut self, mut s: Sample) -> Sample {
         if self.o.u_timing == UTiming::Written {
-            std::mem::swap(&mut s.u_v, &mut self.last_u_col);
+            std::mem::swap(&mut s.sig.u_v, &mut self.last_u_col);
         }
         s
     }
@@ -295,19 +277,22 @@ impl Grid {
                 1.0
             };
             let lerp = |x: f64, y: f64| if w == 1.0 { y } else { x + w * (y - x) };
+            let (a, b) = (a.sig, b.sig);
             let s = Sample {
                 tick: self.next_k,
                 t_s: tg,
-                u_v: lerp(a.u_v, b.u_v),
-                uo_v: lerp(a.uo_v, b.uo_v),
-                y_ref_m: lerp(a.y_ref_m, b.y_ref_m),
-                f_ref_n: lerp(a.f_ref_n, b.f_ref_n),
-                y_ext_m: lerp(a.y_ext_m, b.y_ext_m),
-                f_ext_n: lerp(a.f_ext_n, b.f_ext_n),
-                resetting: a.resetting || b.resetting,
-                events: b.events,
-                mode: b.mode,
-                recorded: None,
+                sig: Signals {
+                    u_v: lerp(a.u_v, b.u_v),
+                    uo_v: lerp(a.uo_v, b.uo_v),
+                    y_ref_m: lerp(a.y_ref_m, b.y_ref_m),
+                    f_ref_n: lerp(a.f_ref_n, b.f_ref_n),
+                    y_ext_m: lerp(a.y_ext_m, b.y_ext_m),
+                    f_ext_n: lerp(a.f_ext_n, b.f_ext_n),
+                    resetting: a.resetting || b.resetting,
+                    events: b.events,
+                    mode: b.mode,
+                    recorded: None,
+                },
                 output: true,
             };
             self.next_k += 1;
@@ -320,8 +305,8 @@ impl Grid {
             let p = self.prev_before_gap();
             let mut s = Sample::from_raw(&p, tick0 + n);
             s.t_s = t0 + n as f64 * ts;
-            s.resetting = true;
-            s.recorded = None;
+            s.sig.resetting = true;
+            s.sig.recorded = None;
             s.output = false;
             return Some(self.timed(s));
         }
@@ -336,16 +321,18 @@ impl Grid {
             line: 0,
             tick: None,
             t_s: 0.0,
-            u_v: 0.0,
-            uo_v: 0.0,
-            y_ref_m: f64::NAN,
-            f_ref_n: f64::NAN,
-            y_ext_m: f64::NAN,
-            f_ext_n: f64::NAN,
-            resetting: true,
-            events: 0,
-            mode: Mode::Observe,
-            recorded: None,
+            sig: Signals {
+                u_v: 0.0,
+                uo_v: 0.0,
+                y_ref_m: f64::NAN,
+                f_ref_n: f64::NAN,
+                y_ext_m: f64::NAN,
+                f_ext_n: f64::NAN,
+                resetting: true,
+                events: 0,
+                mode: Mode::Observe,
+                recorded: None,
+            },
         })
     }
 }

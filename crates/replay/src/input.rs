@@ -40,6 +40,14 @@ pub(crate) struct RawSample {
     pub tick: Option<u64>,
     /// Time, s.
     pub t_s: f64,
+    /// What the row gives the observer.
+    pub sig: Signals,
+}
+
+/// What a row gives one tick of the observer, SI units: everything but its time and its
+/// place in the file (the same in an input row and in a sample on the tick grid).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Signals {
     pub u_v: f64,
     pub uo_v: f64,
     pub y_ref_m: f64,
@@ -67,10 +75,10 @@ pub(crate) fn check_physical(
     header: impl Fn(Role) -> String,
 ) -> Result<(), (String, String)> {
     let checks = [
-        (Role::U, s.u_v, MAX_PHYSICAL_V, "V"),
-        (Role::Uo, s.uo_v, MAX_PHYSICAL_V, "V"),
-        (Role::YExt, s.y_ext_m, MAX_PHYSICAL_M, "m"),
-        (Role::FExt, s.f_ext_n, MAX_PHYSICAL_N, "N"),
+        (Role::U, s.sig.u_v, MAX_PHYSICAL_V, "V"),
+        (Role::Uo, s.sig.uo_v, MAX_PHYSICAL_V, "V"),
+        (Role::YExt, s.sig.y_ext_m, MAX_PHYSICAL_M, "m"),
+        (Role::FExt, s.sig.f_ext_n, MAX_PHYSICAL_N, "N"),
     ];
     for (role, x, max, unit) in checks {
         if !x.is_nan() && (x.is_infinite() || x.abs() > max) {
@@ -348,16 +356,18 @@ impl Source {
                         line: r.line(),
                         tick: Some(f.tick),
                         t_s: f.t_s,
-                        u_v: f.u_v,
-                        uo_v: f.uo_v,
-                        y_ref_m: f.y_ref_m,
-                        f_ref_n: f.f_ref_n,
-                        y_ext_m: f.y_true_m,
-                        f_ext_n: f.f_true_n,
-                        resetting: f.events & RESETTING_EVENTS != 0,
-                        events: f.events,
-                        mode: f.mode,
-                        recorded: Some([f.y_hat_m, f.f_hat_n, f.y_hat_qs_m]),
+                        sig: Signals {
+                            u_v: f.u_v,
+                            uo_v: f.uo_v,
+                            y_ref_m: f.y_ref_m,
+                            f_ref_n: f.f_ref_n,
+                            y_ext_m: f.y_true_m,
+                            f_ext_n: f.f_true_n,
+                            resetting: f.events & RESETTING_EVENTS != 0,
+                            events: f.events,
+                            mode: f.mode,
+                            recorded: Some([f.y_hat_m, f.f_hat_n, f.y_hat_qs_m]),
+                        },
                     }));
                 }
                 Kind::Generic {
@@ -407,16 +417,18 @@ impl Source {
                         line,
                         tick,
                         t_s,
-                        u_v: get(Role::U).unwrap_or(nan),
-                        uo_v: get(Role::Uo).unwrap_or(nan),
-                        y_ref_m: get(Role::YRef).unwrap_or(nan),
-                        f_ref_n: nan,
-                        y_ext_m: get(Role::YExt).unwrap_or(nan),
-                        f_ext_n: get(Role::FExt).unwrap_or(nan),
-                        resetting: get(Role::Reset).is_some_and(|r| r != 0.0),
-                        events: 0,
-                        mode: Mode::Observe,
-                        recorded: None,
+                        sig: Signals {
+                            u_v: get(Role::U).unwrap_or(nan),
+                            uo_v: get(Role::Uo).unwrap_or(nan),
+                            y_ref_m: get(Role::YRef).unwrap_or(nan),
+                            f_ref_n: nan,
+                            y_ext_m: get(Role::YExt).unwrap_or(nan),
+                            f_ext_n: get(Role::FExt).unwrap_or(nan),
+                            resetting: get(Role::Reset).is_some_and(|r| r != 0.0),
+                            events: 0,
+                            mode: Mode::Observe,
+                            recorded: None,
+                        },
                     }));
                 }
             }

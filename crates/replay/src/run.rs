@@ -256,19 +256,19 @@ pub fn replay_frames(
                 tick: s.tick,
                 t_s: s.t_s,
                 channel: opts.channel,
-                mode: s.mode,
-                y_ref_m: s.y_ref_m,
-                f_ref_n: s.f_ref_n,
-                u_v: s.u_v,
-                uo_v: s.uo_v,
-                y_ext_m: s.y_ext_m,
-                f_ext_n: s.f_ext_n,
-                resetting: s.resetting,
-                events: s.events,
+                mode: s.sig.mode,
+                y_ref_m: s.sig.y_ref_m,
+                f_ref_n: s.sig.f_ref_n,
+                u_v: s.sig.u_v,
+                uo_v: s.sig.uo_v,
+                y_ext_m: s.sig.y_ext_m,
+                f_ext_n: s.sig.f_ext_n,
+                resetting: s.sig.resetting,
+                events: s.sig.events,
             });
             stepped += 1;
             if s.output && s.t_s >= from {
-                acc.push(&f, s.recorded);
+                acc.push(&f, s.sig.recorded);
                 sink(&f)?;
             }
             if stepped & 0xFFFF == 0 {
