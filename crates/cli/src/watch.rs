@@ -43,9 +43,9 @@ pub fn plain_line(f: &WatchFrame) -> String {
         s.push_str(&format!(
             " | ch{} y_hat={:.4}um F_hat={:.4}mN U={:.3}V {}",
             c.channel,
-            c.y_hat_m * 1e6,
-            c.f_hat_n * 1e3,
-            c.u_v,
+            c.signals.y_hat_m * 1e6,
+            c.signals.f_hat_n * 1e3,
+            c.signals.u_v,
             match c.contact {
                 ContactState::Contact => "contact",
                 ContactState::Free => "free",
@@ -290,11 +290,11 @@ impl View {
                 .as_ref()
                 .map(|k| k.brief())
                 .unwrap_or_default();
-            v.y_ref_m = c.y_ref_m;
-            v.f_ref_n = c.f_ref_n;
-            v.y.push(c.y_hat_m);
-            v.f.push(c.f_hat_n);
-            v.u.push(c.u_v);
+            v.y_ref_m = c.signals.y_ref_m;
+            v.f_ref_n = c.signals.f_ref_n;
+            v.y.push(c.signals.y_hat_m);
+            v.f.push(c.signals.f_hat_n);
+            v.u.push(c.signals.u_v);
         }
     }
 

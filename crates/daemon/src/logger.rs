@@ -26,11 +26,13 @@ use std::time::Instant;
 
 use selfsense_engine::Garbage;
 use selfsense_proto::request::RecordFormat;
-use selfsense_proto::status::{ContactState, WatchCalibration, WatchChannel, WatchFrame};
+use selfsense_proto::status::{
+    ChannelSignals, ContactState, WatchCalibration, WatchChannel, WatchFrame,
+};
 use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo};
 use selfsense_rt::ring::{CommandReceiver, TelemetryConsumer};
 use selfsense_rt::stats::StatsReader;
-use selfsense_telemetry::{events, Frame, Mode};
+use selfsense_telemetry::{events, Frame};
 
 /// The latest telemetry, as the logger saw it.
 #[derive(Debug, Clone)]
@@ -268,12 +270,7 @@ fn watch_calibration(rt: &crate::task::RtShared, ch: usize) -> Option<WatchCalib
 fn watch_channel(f: &Frame, rt: Option<&crate::task::RtShared>) -> WatchChannel {
     WatchChannel {
         channel: f.channel,
-        y_ref_m: (f.mode == Mode::Control && f.y_ref_m.is_finite()).then_some(f.y_ref_m),
-        f_ref_n: (f.mode == Mode::Force && f.f_ref_n.is_finite()).then_some(f.f_ref_n),
-        y_hat_m: f.y_hat_m,
-        f_hat_n: f.f_hat_n,
-        u_v: f.u_v,
-        uo_v: f.uo_v,
+        signals: ChannelSignals::of(f),
         contact: if f.events & events::CONTACT != 0 {
             ContactState::Contact
         } else {

@@ -33,9 +33,9 @@ use selfsense_proto::request::{
     RecordFormat, Reference, Request, Signal, Waveform,
 };
 use selfsense_proto::status::{
-    CalibrationBrief, CalibrationParameter, CalibrationReport, ChannelCalibration, ChannelStatus,
-    ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant, RecordingInfo as ProtoRec,
-    StatusReport,
+    CalibrationBrief, CalibrationParameter, CalibrationReport, ChannelCalibration, ChannelSignals,
+    ChannelStatus, ContactState, LatencyHistograms, Limits, LoopState, RealtimeGrant,
+    RecordingInfo as ProtoRec, StatusReport,
 };
 use selfsense_proto::{ErrorBody, ErrorCode, Payload, ServerMessage, MAX_LINE_BYTES};
 use selfsense_record::RecordingInfo;
@@ -346,12 +346,7 @@ impl ServerCtx {
                         ContactState::Free
                     },
                     contact_weight: f64::NAN,
-                    y_ref_m: (f.mode == Mode::Control).then_some(f.y_ref_m),
-                    f_ref_n: (f.mode == Mode::Force && f.f_ref_n.is_finite()).then_some(f.f_ref_n),
-                    y_hat_m: f.y_hat_m,
-                    f_hat_n: f.f_hat_n,
-                    u_v: f.u_v,
-                    uo_v: f.uo_v,
+                    signals: ChannelSignals::of(&f),
                     fault: (f.mode == Mode::Fault).then(|| reason.clone()),
                     grasp: match GraspPhase::from_events(f.events) {
                         GraspPhase::Idle => None,

@@ -5,6 +5,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use selfsense_telemetry::{Frame, Mode as TelemetryMode};
+
 use crate::request::Mode;
 pub use selfsense_telemetry::nan_as_null;
 pub use selfsense_telemetry::timing::{LatencySummary, LoopTiming, RealtimeGrant};
@@ -40,21 +42,14 @@ pub enum ContactState {
     Contact,
 }
 
-/// One channel in a status report.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ChannelStatus {
-    /// Channel index.
-    pub channel: u8,
-    /// What the channel does.
-    pub mode: Mode,
-    /// The estimator's contact state.
-    pub contact: ContactState,
-    /// Contact weight c in [0, 1] (ramps during the blend).
-    #[serde(with = "nan_as_null")]
-    pub contact_weight: f64,
-    /// Displacement reference, m; `None` when not in control mode.
+/// What a channel's latest frame says of its references, estimates and voltages: the part a
+/// status report's channel and a watch frame's channel share (both carry these fields
+/// flattened, at the top level of the channel's object).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ChannelSignals {
+    /// Displacement reference, m; `None` when not in control mode (or not finite).
     pub y_ref_m: Option<f64>,
-    /// Force reference, N; `None` when not in force mode.
+    /// Force reference, N; `None` when not in force mode (or not finite).
     #[serde(default)]
     pub f_ref_n: Option<f64>,
     /// Estimated displacement, m.
@@ -69,6 +64,40 @@ pub struct ChannelStatus {
     /// Charge-amplifier output U_o, V.
     #[serde(with = "nan_as_null")]
     pub uo_v: f64,
+}
+
+impl ChannelSignals {
+    /// The signals of frame `f`: the displacement reference only in control, the force
+    /// reference only in force mode, each only when finite (a non-finite one would be sent
+    /// as `null` anyway).
+    pub fn of(f: &Frame) -> Self {
+        Self {
+            y_ref_m: (f.mode == TelemetryMode::Control && f.y_ref_m.is_finite())
+                .then_some(f.y_ref_m),
+            f_ref_n: (f.mode == TelemetryMode::Force && f.f_ref_n.is_finite()).then_some(f.f_ref_n),
+            y_hat_m: f.y_hat_m,
+            f_hat_n: f.f_hat_n,
+            u_v: f.u_v,
+            uo_v: f.uo_v,
+        }
+    }
+}
+
+/// One channel in a status report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelStatus {
+    /// Channel index.
+    pub channel: u8,
+    /// What the channel does.
+    pub mode: Mode,
+    /// The estimator's contact state.
+    pub contact: ContactState,
+    /// Contact weight c in [0, 1] (ramps during the blend).
+    #[serde(with = "nan_as_null")]
+    pub contact_weight: f64,
+    /// References, estimates, U and U_o (on the wire: fields of this object).
+    #[serde(flatten)]
+    pub signals: ChannelSignals,
     /// Why this channel is in fault (output ramped to 0 V and held), if it is.
     pub fault: Option<String>,
     /// Where this finger is in a grasp (`approach`, `touched`, `squeeze`, `held`,
@@ -297,23 +326,9 @@ impl WatchCalibration {
 pub struct WatchChannel {
     /// Channel index.
     pub channel: u8,
-    /// Displacement reference, m; `None` when not controlling.
-    pub y_ref_m: Option<f64>,
-    /// Force reference, N; `None` when not in force mode.
-    #[serde(default)]
-    pub f_ref_n: Option<f64>,
-    /// Estimated displacement, m.
-    #[serde(with = "nan_as_null")]
-    pub y_hat_m: f64,
-    /// Estimated force, N.
-    #[serde(with = "nan_as_null")]
-    pub f_hat_n: f64,
-    /// Voltage on the piezo, V.
-    #[serde(with = "nan_as_null")]
-    pub u_v: f64,
-    /// Charge-amplifier output, V.
-    #[serde(with = "nan_as_null")]
-    pub uo_v: f64,
+    /// References, estimates, U and U_o (on the wire: fields of this object).
+    #[serde(flatten)]
+    pub signals: ChannelSignals,
     /// Contact state.
     pub contact: ContactState,
     /// The channel's self-calibration (`None`: its model has none).

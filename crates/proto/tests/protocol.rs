@@ -10,9 +10,9 @@ use selfsense_proto::request::{
 };
 use selfsense_proto::response::{Payload, ServerMessage};
 use selfsense_proto::status::{
-    CalibrationBrief, ChannelStatus, ContactState, LatencyHistograms, LatencySummary, Limits,
-    LoopState, LoopTiming, RealtimeGrant, RecordingInfo, StatusReport, WatchCalibration,
-    WatchChannel, WatchFrame,
+    CalibrationBrief, ChannelSignals, ChannelStatus, ContactState, LatencyHistograms,
+    LatencySummary, Limits, LoopState, LoopTiming, RealtimeGrant, RecordingInfo, StatusReport,
+    WatchCalibration, WatchChannel, WatchFrame,
 };
 use selfsense_proto::table::WaveformTable;
 
@@ -453,12 +453,14 @@ fn sample_status() -> StatusReport {
             mode: Mode::Control,
             contact: ContactState::Contact,
             contact_weight: 0.25,
-            y_ref_m: Some(5e-6),
-            f_ref_n: None,
-            y_hat_m: 4.9e-6,
-            f_hat_n: f64::NAN,
-            u_v: 7.25,
-            uo_v: -1.375,
+            signals: ChannelSignals {
+                y_ref_m: Some(5e-6),
+                f_ref_n: None,
+                y_hat_m: 4.9e-6,
+                f_hat_n: f64::NAN,
+                u_v: 7.25,
+                uo_v: -1.375,
+            },
             fault: Some("U_o at the rail for 10 ms".into()),
             grasp: Some("held".into()),
         }],
@@ -552,12 +554,14 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
             t_s: 1.0,
             channels: vec![WatchChannel {
                 channel: 0,
-                y_ref_m: None,
-                f_ref_n: Some(2e-3),
-                y_hat_m: 1e-6,
-                f_hat_n: 2e-4,
-                u_v: 1.0,
-                uo_v: -0.2,
+                signals: ChannelSignals {
+                    y_ref_m: None,
+                    f_ref_n: Some(2e-3),
+                    y_hat_m: 1e-6,
+                    f_hat_n: 2e-4,
+                    u_v: 1.0,
+                    uo_v: -0.2,
+                },
                 contact: ContactState::Free,
                 calibration: Some(WatchCalibration {
                     enabled: true,
@@ -612,7 +616,7 @@ fn server_messages_round_trip_and_nan_travels_as_null() {
     else {
         panic!("not a status")
     };
-    assert!(s.channels[0].f_hat_n.is_nan());
+    assert!(s.channels[0].signals.f_hat_n.is_nan());
 }
 
 #[test]

@@ -94,8 +94,8 @@ fn follow(
                     "{:7.3} s  finger {f}: {:<22} F_hat {:6.3} mN  y_hat {:7.3} um",
                     start.elapsed().as_secs_f64(),
                     phases[i].as_deref().unwrap_or("idle"),
-                    c.f_hat_n * 1e3,
-                    c.y_hat_m * 1e6
+                    c.signals.f_hat_n * 1e3,
+                    c.signals.y_hat_m * 1e6
                 );
             }
         }
@@ -127,9 +127,9 @@ fn fingers_text(s: &StatusReport, fingers: &[usize]) -> String {
             let c = &s.channels[*f];
             format!(
                 "finger {f} {:.3} mN at {:.3} um, {:.2} V",
-                c.f_hat_n * 1e3,
-                c.y_hat_m * 1e6,
-                c.u_v
+                c.signals.f_hat_n * 1e3,
+                c.signals.y_hat_m * 1e6,
+                c.signals.u_v
             )
         })
         .collect::<Vec<_>>()

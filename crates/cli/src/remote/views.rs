@@ -106,11 +106,11 @@ pub fn status_text(r: &StatusReport) -> String {
                 ContactState::Contact => "contact",
                 ContactState::Free => "free",
             },
-            c.y_ref_m.map_or("-".into(), |v| num(v, 1e6, 3)),
-            num(c.y_hat_m, 1e6, 3),
-            num(c.f_hat_n, 1e3, 3),
-            num(c.u_v, 1.0, 2),
-            num(c.uo_v, 1.0, 3),
+            c.signals.y_ref_m.map_or("-".into(), |v| num(v, 1e6, 3)),
+            num(c.signals.y_hat_m, 1e6, 3),
+            num(c.signals.f_hat_n, 1e3, 3),
+            num(c.signals.u_v, 1.0, 2),
+            num(c.signals.uo_v, 1.0, 3),
             c.fault.as_deref().unwrap_or("-")
         ));
     }
