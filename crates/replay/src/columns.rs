@@ -271,12 +271,7 @@ pub fn resolve(
     header: &[String],
     map: &ColumnMap,
 ) -> Result<Vec<Resolved>, ReplayError> {
-    let err = |column: &str, message: String| ReplayError::Input {
-        path: path.to_owned(),
-        line: 1,
-        column: column.to_owned(),
-        message,
-    };
+    let err = |column: &str, message: String| ReplayError::input(path, 1, column, message);
     let mut out: Vec<Resolved> = Vec::new();
     let mut claimed: Vec<&str> = Vec::new();
     for (role, h, unit) in &map.entries {

@@ -123,12 +123,7 @@ impl Grid {
     }
 
     fn err(&self, line: u64, column: &str, message: String) -> ReplayError {
-        ReplayError::Input {
-            path: self.path.clone(),
-            line,
-            column: column.to_owned(),
-            message,
-        }
+        ReplayError::input(&self.path, line, column, message)
     }
 
     fn period_error(&self, r: &RawSample, t0: f64, off: f64) -> ReplayError {

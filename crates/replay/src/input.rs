@@ -203,23 +203,23 @@ impl Source {
             }
             if !has(Role::Time) {
                 if !has(Role::Tick) {
-                    return Err(ReplayError::Input {
-                        path: name,
-                        line: 1,
-                        column: "t_s".into(),
-                        message: format!(
+                    return Err(ReplayError::input(
+                        &name,
+                        1,
+                        "t_s",
+                        format!(
                             "missing time column: name it 't_s' (or 't [s]', 't_ms', ...), or give a 'tick' column and --tick-period-s (columns found: {})",
                             header.join(", ")
                         ),
-                    });
+                    ));
                 }
                 if !tick_period_s.is_some_and(|p| p.is_finite() && p > 0.0) {
-                    return Err(ReplayError::Input {
-                        path: name,
-                        line: 1,
-                        column: "tick".into(),
-                        message: "a 'tick' column without a time column needs the sample period: --tick-period-s".into(),
-                    });
+                    return Err(ReplayError::input(
+                        &name,
+                        1,
+                        "tick",
+                        "a 'tick' column without a time column needs the sample period: --tick-period-s",
+                    ));
                 }
             }
             let mut slot = [None; 9];
@@ -306,12 +306,7 @@ impl Source {
     }
 
     fn err(&self, line: u64, column: &str, message: String) -> ReplayError {
-        ReplayError::Input {
-            path: self.path.clone(),
-            line,
-            column: column.to_owned(),
-            message,
-        }
+        ReplayError::input(&self.path, line, column, message)
     }
 
     /// The next row of the selected channel; `Ok(None)` at the end. A row whose U, U_o or

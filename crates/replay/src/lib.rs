@@ -128,3 +128,15 @@ pub enum ReplayError {
     #[error("recording: {0}")]
     Record(#[from] selfsense_record::RecordError),
 }
+
+impl ReplayError {
+    /// An [`ReplayError::Input`]: what is wrong at `line` of `path`, in `column`.
+    pub(crate) fn input(path: &str, line: u64, column: &str, message: impl Into<String>) -> Self {
+        ReplayError::Input {
+            path: path.to_owned(),
+            line,
+            column: column.to_owned(),
+            message: message.into(),
+        }
+    }
+}
