@@ -97,6 +97,8 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
     let status = d.status();
     assert_eq!(status["telemetry_dropped"], 0, "{status}");
 
+    let first_rec = frames.first().expect("a recording").tick;
+    let end_rec = frames.last().expect("a recording").tick + 1;
     let mut compared = 0;
     let mut ringing = 0.0f64;
     let mut control = 0;
@@ -114,8 +116,12 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
                     .iter()
                     .filter(|f| usize::from(f.channel) == ch && f.tick >= t0 && f.tick < t0 + 20)
                     .collect();
-                if window.len() < 20 {
-                    continue; // before the recording's first tick
+                // Only buckets the recording covers from end to end. Within them a window
+                // may hold fewer than 20 frames: the periods an overrun skipped have no tick
+                // (a loaded machine skips some right after a command, where the step rings),
+                // and the bucket holds the extrema of the ticks there were.
+                if t0 < first_rec || t0 + 20 > end_rec || window.is_empty() {
+                    continue;
                 }
                 let check = |name: &str, m: &selfsense_proto::scope::MinMax, want: (f64, f64)| {
                     let got = (m.min[i], m.max[i]);
