@@ -375,6 +375,7 @@ impl ServerCtx {
             backend: self.backend.to_string(),
             ticks: self.control.heartbeat(),
             modes: modes.iter().map(|m| m.as_str().to_string()).collect(),
+            frames_tick: latest.frames.iter().flatten().map(|f| f.tick).max(),
             recording_error: rec.error,
             last_recording: rec.last.map(|p| p.display().to_string()),
             recording_hdf5: rec.hdf5.map(|p| p.display().to_string()),

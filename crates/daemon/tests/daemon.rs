@@ -64,6 +64,12 @@ fn scenario_observe_control_steps_contact_record_shutdown() {
         )),
         "{version}"
     );
+    // The channel rows are the logger's latest frame: on a loaded machine the logger can be
+    // a second of frames behind the loop (CI: still "control contact" 8,000 ticks after the
+    // switch), so wait until they show the switch.
+    d.wait_status("the channel row in observe", |s| {
+        s["channels"][0]["mode"] == "observe"
+    });
     let status = d.ok(&["status"]);
     assert!(
         status.contains("observe") && status.contains("scenario.csv"),

@@ -127,10 +127,15 @@ pub struct StatusReport {
     /// Ticks run so far (the loop's heartbeat).
     #[serde(default)]
     pub ticks: u64,
-    /// Each channel's mode as the loop has it, `fault` included (`channels[i].mode` says
-    /// `off` for a faulted channel).
+    /// Each channel's mode in the latest frame the logger read, `fault` included
+    /// (`channels[i].mode` says `off` for a faulted channel).
     #[serde(default)]
     pub modes: Vec<String>,
+    /// The tick of the latest frame the logger read, which the channel rows and `modes` come
+    /// from (`ticks` minus this: how far the logger is behind the loop; a loaded machine can
+    /// leave it a second of frames behind without losing one, the ring holds 3 s).
+    #[serde(default)]
+    pub frames_tick: Option<u64>,
     /// Why the recording stopped, when it did on an error (a full disk).
     #[serde(default)]
     pub recording_error: Option<String>,

@@ -502,6 +502,7 @@ fn sample_status() -> StatusReport {
         backend: "sim".into(),
         ticks: 1_000_000,
         modes: vec!["fault".into()],
+        frames_tick: Some(999_000),
         recording_error: None,
         last_recording: Some("/tmp/run0.csv".into()),
         recording_hdf5: None,

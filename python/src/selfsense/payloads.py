@@ -168,6 +168,9 @@ class Status:
     """The loop's heartbeat: ticks run."""
     modes: list[str] | None = None
     """Each channel's mode as recorded: ``off``, ``observe``, ``control`` or ``fault``."""
+    frames_tick: int | None = None
+    """The tick of the latest frame the channel rows come from (``ticks`` minus it: how far
+    the daemon's logger is behind its loop; on a loaded machine up to a second of frames)."""
     recording_error: str | None = None
     last_recording: str | None = None
     recording_hdf5: str | None = None

@@ -52,6 +52,13 @@ pub fn limits_text(l: &Limits) -> String {
 }
 
 /// The answer to `status`.
+/// How many ticks the channel rows lag the loop, when it is more than 0.1 s of ticks (a
+/// loaded machine; `None` otherwise).
+fn rows_behind(r: &StatusReport) -> Option<u64> {
+    let behind = r.ticks.saturating_sub(r.frames_tick?);
+    (behind as f64 > 0.1 * r.sample_rate_hz).then_some(behind)
+}
+
 pub fn status_text(r: &StatusReport) -> String {
     let mut out = String::new();
     let state = match &r.loop_state {
@@ -112,6 +119,13 @@ pub fn status_text(r: &StatusReport) -> String {
             num(c.u_v, 1.0, 2),
             num(c.uo_v, 1.0, 3),
             c.fault.as_deref().unwrap_or("-")
+        ));
+    }
+    if let Some(behind) = rows_behind(r) {
+        out.push_str(&format!(
+            "  (these rows are from tick {}, {behind} ticks behind the loop: the logger is \
+             catching up, nothing is lost)\n",
+            r.frames_tick.unwrap_or(0)
         ));
     }
     if let Some(t) = &r.timing {
@@ -183,4 +197,42 @@ pub fn status_text(r: &StatusReport) -> String {
         ));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(ticks: u64, frames_tick: Option<u64>) -> StatusReport {
+        serde_json::from_value(serde_json::json!({
+            "loop_state": {"state": "active"},
+            "sample_rate_hz": 20_000.0,
+            "channels": [],
+            "timing": null,
+            "realtime": null,
+            "recording": null,
+            "telemetry_dropped": 0,
+            "ticks": ticks,
+            "frames_tick": frames_tick,
+        }))
+        .expect("a status report")
+    }
+
+    /// CI: 8,000 ticks after `mode observe` the rows still said control (the logger a
+    /// second of frames behind on a loaded machine). The text says so past 0.1 s of ticks.
+    #[test]
+    fn rows_that_lag_the_loop_say_how_far() {
+        let lagging = status_text(&report(1_000_000, Some(990_000)));
+        assert!(
+            lagging.contains("these rows are from tick 990000, 10000 ticks behind the loop"),
+            "{lagging}"
+        );
+        for r in [
+            report(1_000_000, Some(999_000)),
+            report(1_000_000, None),
+            report(5, Some(10)),
+        ] {
+            assert!(!status_text(&r).contains("behind the loop"));
+        }
+    }
 }
