@@ -320,6 +320,9 @@ pub struct RawCalibration {
     pub apply_after_s: Option<f64>,
     /// ... or once the residual's RMS passes this, nC.
     pub apply_residual_nc: Option<f64>,
+    /// How far beyond the range learnt over the corrections still follow the voltage, % of
+    /// that range's span (then held: no extrapolation).
+    pub extrapolate_pct: Option<f64>,
 }
 
 fn default_charge_amp_input() -> String {
@@ -796,6 +799,16 @@ fn calibration(
         apply_residual_c: match rc.apply_residual_nc {
             None => d.apply_residual_c,
             Some(v) => c.positive("observer.calibration.apply_residual_nc", v)? * 1e-9,
+        },
+        extrapolate: match rc.extrapolate_pct {
+            None => d.extrapolate,
+            Some(v) if v.is_finite() && (0.0..=1000.0).contains(&v) => v * 1e-2,
+            Some(v) => {
+                return Err(c.invalid(
+                    "observer.calibration.extrapolate_pct",
+                    format!("must be 0 to 1000 % of the range learnt over, got {v}"),
+                ))
+            }
         },
         leakage_prior: match rc.leakage_prior_pct {
             None => d.leakage_prior,

@@ -291,3 +291,39 @@ fn a_lifted_object_stays_held_and_centred_through_the_automatic_resets() {
     }
     assert!(max_offset < 3e-6, "the object wandered {max_offset} m");
 }
+
+/// A gripper's free moves before the grasp (experiments/grasp-after-free-moves.toml: 30 s
+/// at 0-7 V, declared free, the self-calibration learning), then the grasp at 1 mN, where
+/// each finger holds about 12 V, beyond every voltage the free moves reached. The
+/// calibration's corrections are held within the range learnt over: the grasp holds the
+/// force within the targets. Extrapolated (before), the same run overshot to 2.1 mN, held
+/// 1.30 and 1.55 mN, and one finger slipped a minute later.
+#[test]
+fn a_grasp_after_free_moves_holds_its_force_beyond_the_voltages_learnt_over() {
+    let text = std::fs::read_to_string(repo("experiments/grasp-after-free-moves.toml")).unwrap();
+    let (fr, dropped) = run(&text);
+    assert!(!dropped);
+    let contact = first_touch(&fr[0]).max(first_touch(&fr[1]));
+    assert!(contact > 30.0, "touched at {contact} s, in the free moves");
+    for (ch, f) in fr.iter().enumerate() {
+        let held = f
+            .iter()
+            .position(|x| phase(x) == GraspPhase::Held)
+            .unwrap_or_else(|| panic!("finger {ch}: never held"));
+        assert!(f[held..]
+            .iter()
+            .filter(|x| x.t_s < 41.0)
+            .all(|x| phase(x) == GraspPhase::Held));
+        // U stays where a 1 mN grasp holds (about 12 V; the extrapolated corrections had
+        // driven a finger to 30.6 V).
+        let u_max = f.iter().map(|x| x.u_v).fold(0.0, f64::max);
+        assert!(u_max < 20.0, "finger {ch}: U up to {u_max} V");
+        let (os, settle_ms, err) = grasp_metrics(f, 1e-3, contact, 41.0);
+        eprintln!(
+            "after free moves, finger {ch}: overshoot {os:.2} %, settled {settle_ms:.1} ms, \
+             steady error {err:.2} %"
+        );
+        assert!(os <= 10.0, "finger {ch}: overshoot {os} %");
+        assert!(err.abs() <= 3.0, "finger {ch}: steady error {err} %");
+    }
+}

@@ -30,6 +30,14 @@
 //!   (a Kalman filter), and each variance is kept at or below its prior, so a direction
 //!   left unexcited for long cannot make the gain burst when it is excited again; the
 //!   innovation is clipped to 3 standard deviations.
+//! - No extrapolation: the corrections of the plays and the lags apply with each regressor
+//!   held within the range it had in the blocks learnt from, widened by
+//!   [`CalibrationParams::extrapolate`] of its span on each side (the leakage's, an integral
+//!   that grows by nature, is not held). Outside the voltages the free moves covered (a
+//!   gripper's fingers cannot reach the grasp's voltages in free motion: the object is in
+//!   the way), the correction stays what it was at the edge of that range instead of
+//!   growing with a fit made elsewhere; a saved `initial` applies unheld until the first
+//!   block is learnt.
 //! - Fixed-size state, no allocation after construction: `step` is RT-safe; its cost is
 //!   O(n) per tick and O(n^2) once per block (n <= [`MAX_PARAMS`]).
 
@@ -91,6 +99,12 @@ pub struct CalibrationParams {
     /// of several nC must be corrected at once: uncorrected, F_hat is mN off in free motion
     /// and the runaway guard faults).
     pub apply_residual_c: f64,
+    /// How far beyond the range learnt over the corrections of the plays and lags still
+    /// follow their regressors, as a fraction of that range's span (0.25: a quarter of it
+    /// on each side); beyond, they are held at that edge (no extrapolation of a fit made
+    /// elsewhere; `docs/self-calibration.md`, "No extrapolation"). `f64::INFINITY`: never
+    /// held.
+    pub extrapolate: f64,
 }
 
 /// The time constant of the residual's RMS that [`CalibrationParams::apply_residual_c`]
@@ -141,6 +155,7 @@ impl CalibrationParams {
             initial: Vec::new(),
             apply_after_s: 20.0,
             apply_residual_c: 0.5e-9,
+            extrapolate: 0.25,
         }
     }
 }
@@ -168,6 +183,12 @@ pub struct SelfCalibration {
     walk_next: usize,
     phi: [f64; MAX_PARAMS],
     acc_phi: [f64; MAX_PARAMS],
+    /// The range of each regressor over the blocks learnt from (`range_known` once one
+    /// was): the corrections hold the regressors within it (no extrapolation).
+    phi_lo: [f64; MAX_PARAMS],
+    phi_hi: [f64; MAX_PARAMS],
+    range_known: bool,
+    extrapolate: f64,
     acc_r: f64,
     acc_n: u32,
     block: u32,
@@ -354,6 +375,10 @@ impl SelfCalibration {
             walk_next: 0,
             phi: [0.0; MAX_PARAMS],
             acc_phi: [0.0; MAX_PARAMS],
+            phi_lo: [f64::INFINITY; MAX_PARAMS],
+            phi_hi: [f64::NEG_INFINITY; MAX_PARAMS],
+            range_known: false,
+            extrapolate: p.extrapolate,
             acc_r: 0.0,
             acc_n: 0,
             block: p.block_ticks,
@@ -478,7 +503,17 @@ impl SelfCalibration {
         self.phi[k] = l * s;
         let mut d = 0.0;
         for i in 0..self.n {
-            d += self.theta[i] * self.phi[i];
+            // The plays and lags held within the range learnt over; the leakage (index k,
+            // the last) as it is.
+            let x = if self.range_known && i < k && self.extrapolate.is_finite() {
+                let margin = self.extrapolate * (self.phi_hi[i] - self.phi_lo[i]);
+                self.phi[i]
+                    .max(self.phi_lo[i] - margin)
+                    .min(self.phi_hi[i] + margin)
+            } else {
+                self.phi[i]
+            };
+            d += self.theta[i] * x;
         }
         self.last_u = u;
         if self.gain < 1.0 && self.gate_open {
@@ -517,6 +552,13 @@ impl SelfCalibration {
             }
             let y = self.acc_r * inv;
             self.update(&x, y);
+            if x[..self.n].iter().all(|v| v.is_finite()) {
+                for i in 0..self.n {
+                    self.phi_lo[i] = self.phi_lo[i].min(x[i]);
+                    self.phi_hi[i] = self.phi_hi[i].max(x[i]);
+                }
+                self.range_known = true;
+            }
             // The excitation: this block's voltage away from its recent mean; or a residual
             // too large to leave uncorrected.
             let u = self.acc_u * inv;
@@ -703,6 +745,9 @@ impl SelfCalibration {
         self.delta = 0.0;
         self.delta_leak = 0.0;
         self.moving_blocks = 0;
+        self.phi_lo = [f64::INFINITY; MAX_PARAMS];
+        self.phi_hi = [f64::NEG_INFINITY; MAX_PARAMS];
+        self.range_known = false;
         self.r2_mean = 0.0;
         self.gate_open = self.apply_after_blocks == 0;
         self.gain = if self.gate_open { 1.0 } else { 0.0 };
@@ -855,6 +900,85 @@ mod tests {
         assert_eq!(cal.state().theta, s.theta);
         cal.reset();
         assert!(cal.state().theta.iter().all(|t| *t == 0.0));
+    }
+
+    /// No extrapolation (the gripper's case: free moves at 0-7 V, the grasp at 12 V). A lag
+    /// error learnt on moves between 0 and 7 V is corrected at 7 V; held at 12 V, where no
+    /// free move went, the correction stays what it is at 7 V instead of growing with U
+    /// (without the hold it would be 12/7 of it). The leakage's is not held.
+    #[test]
+    fn corrections_are_not_extrapolated_beyond_the_voltages_learnt_over() {
+        let ts = 50e-6;
+        let w = 1.5e-8;
+        let alpha_dp = 1.7e-8;
+        // Learns 88 s of moves between 0 and 7 V with the lag 5 % of alpha d_p off, then
+        // holds (not learning) 30 s at 7 V and 30 s at 12 V, each lag settled; returns the
+        // corrections at 7 V and at 12 V (the leakage's part apart), the parameters, and
+        // the calibration.
+        let run = |extrapolate: f64| {
+            let p = CalibrationParams {
+                lags_s: vec![2.0],
+                apply_after_s: 0.0,
+                extrapolate,
+                ..CalibrationParams::defaults(true)
+            };
+            let mut cal = SelfCalibration::new(&p, 1, alpha_dp, ts).unwrap();
+            let mut gamma = PrandtlIshlinskii::new(&[0.0], &[w]).unwrap();
+            let mut lag = FirstOrderLowpass::with_time_constant(2.0, ts);
+            for k in 0..(88.0 / ts) as usize {
+                // Trapezoids: 2 s up to 7 V, 20 s there (the lag settles to e^-10), 2 s
+                // down, 20 s at 0 V.
+                let t = (k as f64 * ts) % 44.0;
+                let u = 7.0 * (t / 2.0).min(1.0).min((24.0 - t) / 2.0).max(0.0);
+                gamma.step(u);
+                cal.regress(&gamma, u, 0.0);
+                cal.learn(0.05 * alpha_dp * lag.step(u), true);
+            }
+            let mut hold = |u: f64, l: f64| {
+                let mut d = (0.0, 0.0);
+                for _ in 0..(30.0 / ts) as usize {
+                    gamma.step(u);
+                    d = cal.regress(&gamma, u, l);
+                    cal.learn(0.0, false);
+                }
+                d
+            };
+            let (at7, _) = hold(7.0, 0.0);
+            let (at12, leak12) = hold(12.0, 1e-9);
+            (at7, at12 - leak12, leak12, cal.state().theta, cal)
+        };
+        let (at7, at12, leak12, theta, mut cal) = run(0.0);
+        assert!((theta[1] - 0.05).abs() < 0.01, "{theta:?}");
+        let lag7 = theta[1] * alpha_dp * 7.0;
+        assert!(
+            at7.abs() > 0.5 * lag7.abs(),
+            "at 7 V {at7}, lag part {lag7}"
+        );
+        // Held: the linear play's output and the lag's state at 7 V, so the whole correction
+        // is the 7 V one (to the lag's settling, e^-15).
+        assert!(
+            (at12 - at7).abs() < 1e-6 * at7.abs(),
+            "at 12 V {at12}, at 7 V {at7}"
+        );
+        // The leakage is not held: its correction follows the leakage charge.
+        let want = theta[2] * 1e-9;
+        assert!(
+            (leak12 - want).abs() <= 1e-12 * want.abs(),
+            "{leak12} != {want}"
+        );
+        // The shipped 25 %: followed to 7 + 0.25 x 7 = 8.75 V, then held (both regressors
+        // are proportional to U at rest); never held: 12 V.
+        for (extrapolate, volts) in [(0.25, 8.75), (f64::INFINITY, 12.0)] {
+            let (at7, at12, ..) = run(extrapolate);
+            let ratio = at12 / at7;
+            assert!(
+                (ratio - volts / 7.0).abs() < 1e-3,
+                "{extrapolate}: ratio {ratio}"
+            );
+        }
+        // Reset forgets the range with the corrections.
+        cal.reset();
+        assert!(!cal.range_known);
     }
 
     /// The excitation check. A residual the model's structure leaves (0.15 % of the linear
