@@ -30,10 +30,12 @@
 //!   (a Kalman filter), and each variance is kept at or below its prior, so a direction
 //!   left unexcited for long cannot make the gain burst when it is excited again; the
 //!   innovation is clipped to 3 standard deviations.
-//! - No extrapolation: the corrections of the plays and the lags apply with each regressor
-//!   held within the range it had in the blocks learnt from, widened by
-//!   [`CalibrationParams::extrapolate`] of its span on each side (the leakage's, an integral
-//!   that grows by nature, is not held). Outside the voltages the free moves covered (a
+//! - No extrapolation: the corrections apply with each regressor held within the range it
+//!   had in the blocks learnt from, widened by [`CalibrationParams::extrapolate`] of its span
+//!   on each side (the leakage's too: a leakage correction learnt over a short phase of
+//!   moves, extrapolated over the leakage charge of a long hold, moved a 1 mN grasp's true
+//!   force by 0.05 mN in 300 s; while free motion goes on, the range grows with the
+//!   leakage charge and the correction follows). Outside the voltages the free moves covered (a
 //!   gripper's fingers cannot reach the grasp's voltages in free motion: the object is in
 //!   the way), the correction stays what it was at the edge of that range instead of
 //!   growing with a fit made elsewhere; a saved `initial` applies unheld until the first
@@ -99,7 +101,7 @@ pub struct CalibrationParams {
     /// of several nC must be corrected at once: uncorrected, F_hat is mN off in free motion
     /// and the runaway guard faults).
     pub apply_residual_c: f64,
-    /// How far beyond the range learnt over the corrections of the plays and lags still
+    /// How far beyond the range learnt over the corrections (plays, lags, leakage) still
     /// follow their regressors, as a fraction of that range's span (0.25: a quarter of it
     /// on each side); beyond, they are held at that edge (no extrapolation of a fit made
     /// elsewhere; `docs/self-calibration.md`, "No extrapolation"). `f64::INFINITY`: never
@@ -501,11 +503,10 @@ impl SelfCalibration {
             k += 1;
         }
         self.phi[k] = l * s;
-        let mut d = 0.0;
+        let (mut d, mut leak) = (0.0, 0.0);
         for i in 0..self.n {
-            // The plays and lags held within the range learnt over; the leakage (index k,
-            // the last) as it is.
-            let x = if self.range_known && i < k && self.extrapolate.is_finite() {
+            // Every regressor held within the range learnt over (the leakage's too).
+            let x = if self.range_known && self.extrapolate.is_finite() {
                 let margin = self.extrapolate * (self.phi_hi[i] - self.phi_lo[i]);
                 self.phi[i]
                     .max(self.phi_lo[i] - margin)
@@ -514,12 +515,13 @@ impl SelfCalibration {
                 self.phi[i]
             };
             d += self.theta[i] * x;
+            leak = x;
         }
         self.last_u = u;
         if self.gain < 1.0 && self.gate_open {
             self.gain = (self.gain + self.gain_step).min(1.0);
         }
-        self.delta_leak = self.gain * self.theta[k] * self.phi[k] * self.sigma;
+        self.delta_leak = self.gain * self.theta[k] * leak * self.sigma;
         self.delta = self.gain * d * self.sigma;
         (self.delta, self.delta_leak)
     }
@@ -905,7 +907,8 @@ mod tests {
     /// No extrapolation (the gripper's case: free moves at 0-7 V, the grasp at 12 V). A lag
     /// error learnt on moves between 0 and 7 V is corrected at 7 V; held at 12 V, where no
     /// free move went, the correction stays what it is at 7 V instead of growing with U
-    /// (without the hold it would be 12/7 of it). The leakage's is not held.
+    /// (without the hold it would be 12/7 of it). The leakage's regressor is held the same
+    /// way: learnt up to 0.2 nC, its correction at 1 nC stays the 0.2 nC one.
     #[test]
     fn corrections_are_not_extrapolated_beyond_the_voltages_learnt_over() {
         let ts = 50e-6;
@@ -930,9 +933,11 @@ mod tests {
                 // down, 20 s at 0 V.
                 let t = (k as f64 * ts) % 44.0;
                 let u = 7.0 * (t / 2.0).min(1.0).min((24.0 - t) / 2.0).max(0.0);
+                // The leakage charge grows to 0.2 nC, the model's 20 % short of it.
+                let l = 0.2e-9 * k as f64 * ts / 88.0;
                 gamma.step(u);
-                cal.regress(&gamma, u, 0.0);
-                cal.learn(0.05 * alpha_dp * lag.step(u), true);
+                cal.regress(&gamma, u, l);
+                cal.learn(0.05 * alpha_dp * lag.step(u) + 0.2 * l, true);
             }
             let mut hold = |u: f64, l: f64| {
                 let mut d = (0.0, 0.0);
@@ -943,9 +948,9 @@ mod tests {
                 }
                 d
             };
-            let (at7, _) = hold(7.0, 0.0);
+            let (at7, leak7) = hold(7.0, 0.2e-9);
             let (at12, leak12) = hold(12.0, 1e-9);
-            (at7, at12 - leak12, leak12, cal.state().theta, cal)
+            (at7 - leak7, at12 - leak12, leak12, cal.state().theta, cal)
         };
         let (at7, at12, leak12, theta, mut cal) = run(0.0);
         assert!((theta[1] - 0.05).abs() < 0.01, "{theta:?}");
@@ -960,11 +965,20 @@ mod tests {
             (at12 - at7).abs() < 1e-6 * at7.abs(),
             "at 12 V {at12}, at 7 V {at7}"
         );
-        // The leakage is not held: its correction follows the leakage charge.
-        let want = theta[2] * 1e-9;
+        // The leakage's 20 % learnt; held at the range learnt over (0.2 nC), its correction
+        // at 1 nC is the 0.2 nC one, where unheld it follows the leakage charge.
+        assert!((theta[2] - 0.2).abs() < 0.02, "{theta:?}");
+        let held = theta[2] * 0.2e-9;
+        // (The range is over blocks' means: the last block's mean is 0.2 nC to 1e-5.)
         assert!(
-            (leak12 - want).abs() <= 1e-12 * want.abs(),
-            "{leak12} != {want}"
+            (leak12 - held).abs() <= 1e-4 * held.abs(),
+            "{leak12} != {held}"
+        );
+        let (.., leak12_unheld, theta_unheld, _) = run(f64::INFINITY);
+        let want = theta_unheld[2] * 1e-9;
+        assert!(
+            (leak12_unheld - want).abs() <= 1e-12 * want.abs(),
+            "{leak12_unheld} != {want}"
         );
         // The shipped 25 %: followed to 7 + 0.25 x 7 = 8.75 V, then held (both regressors
         // are proportional to U at rest); never held: 12 V.
