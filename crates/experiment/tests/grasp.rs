@@ -200,24 +200,29 @@ fn an_object_too_heavy_for_the_grip_is_reported_as_slipped() {
     }
 }
 
-/// The pick of experiments/pick-3mn.toml, shortened to 12 s with the amplifiers' automatic
-/// reset every 3 s instead of 30 s: the object is lifted at 2 s and held by the grip alone;
+/// The pick of experiments/pick-3mn.toml (30 s of free moves, then the grasp), shortened to
+/// 42 s with the amplifiers' automatic reset every 3 s instead of 30 s: the object is lifted
+/// at 32 s and held by the grip alone;
 /// the centring keeps it where it was grasped (two force loops alone let it wander until a
 /// finger runs out of travel: 23 um in 120 s, measured before the centring) and leaves the
 /// grip the grasp force (the references sum to twice it); the resets do not end the hold
-/// and move the true force by less than 0.05 mN. The 300 s file is measured in
-/// docs/gripper.md.
+/// and move the true force by less than 0.05 mN; every 1 s mean of the true force is within
+/// 3 % of the grasp force. The 300 s file is measured in docs/gripper.md.
 #[test]
 fn a_lifted_object_stays_held_and_centred_through_the_automatic_resets() {
     let text = std::fs::read_to_string(repo("experiments/pick-3mn.toml"))
         .unwrap()
-        .replace("duration_s = 306.0", "duration_s = 12.0")
+        .replace("duration_s = 336.0", "duration_s = 42.0")
         .replace(
             "auto_reset_interval_s = 30.0",
             "auto_reset_interval_s = 3.0",
         )
-        .replace("t_end_s = 300.0", "t_end_s = 11.0");
-    assert!(text.contains("auto_reset_interval_s = 3.0") && !text.contains("[[reset]]"));
+        .replace("t_end_s = 330.0", "t_end_s = 41.0");
+    assert!(
+        text.contains("auto_reset_interval_s = 3.0")
+            && text.contains("duration_s = 42.0")
+            && !text.contains("[[reset]]")
+    );
     let exp = Experiment::parse(&repo("experiments/pick-3mn.toml"), &text).unwrap();
     let mut frames: [Vec<Frame>; 2] = [Vec::new(), Vec::new()];
     let (mut held_lifted, mut dropped, mut max_offset) = (0_u64, false, 0.0_f64);
@@ -250,13 +255,14 @@ fn a_lifted_object_stays_held_and_centred_through_the_automatic_resets() {
         }
     }
     for f in &frames {
-        // The automatic resets, at 3, 6 and 9 s (each 3 s after the relay last opened).
+        // The automatic resets of the hold (each 3 s after the relay last opened).
         let starts: Vec<f64> = f
             .windows(2)
             .filter(|w| {
                 w[1].events & events::RESET_RELAY != 0 && w[0].events & events::RESET_RELAY == 0
             })
             .map(|w| w[1].t_s)
+            .filter(|&t| t > 31.0 && t < 41.0)
             .collect();
         assert_eq!(starts.len(), 3, "{starts:?}");
         for t in starts {
@@ -276,11 +282,27 @@ fn a_lifted_object_stays_held_and_centred_through_the_automatic_resets() {
             );
             assert!(jump.abs() < 0.05e-3, "{jump} N at the reset at {t} s");
         }
-        let hold: Vec<&Frame> = f.iter().filter(|x| x.t_s > 1.0 && x.t_s < 11.0).collect();
+        let hold: Vec<&Frame> = f.iter().filter(|x| x.t_s > 31.0 && x.t_s < 41.0).collect();
         assert!(
             hold.iter().all(|x| phase(x) == GraspPhase::Held),
             "the hold ended"
         );
+        // Each 1 s mean of the held, lifted object's true force within 3 % of the grasp
+        // force (the target; with the free moves first, docs/gripper.md).
+        for s in 33..41 {
+            let w: Vec<f64> = hold
+                .iter()
+                .filter(|x| x.t_s >= f64::from(s) && x.t_s < f64::from(s + 1))
+                .map(|x| x.f_true_n)
+                .collect();
+            let m = w.iter().sum::<f64>() / w.len() as f64;
+            assert!(
+                (m - 3e-3).abs() <= 0.03 * 3e-3,
+                "{} mN over {s}-{} s",
+                m * 1e3,
+                s + 1
+            );
+        }
         let mean = hold.iter().map(|x| x.f_true_n).sum::<f64>() / hold.len() as f64;
         eprintln!(
             "true force {:.4} mN, object moved {:.3} um",
