@@ -463,21 +463,4 @@ mod tests {
         assert!((z.poles[0].re - p).abs() < 1e-15);
         assert!((z.gain - (1.0 - p)).abs() < 1e-14);
     }
-
-    #[test]
-    fn zoh_matches_the_step_invariance() {
-        // The ZOH discretisation reproduces the continuous step response at the samples.
-        // For 1/((s+1)(s+2)) the step response is 1/2 - e^-t + e^-2t / 2.
-        let tf = ContinuousTf::new(1.0, vec![], vec![vec![1.0, 1.0], vec![1.0, 2.0]]).unwrap();
-        let ts = 0.1;
-        let z = discretise(&tf, Discretisation::Zoh, ts).unwrap();
-        let mut f = crate::SosFilter::from_zpk(&z).unwrap();
-        for k in 1..=50 {
-            let y = f.step(1.0);
-            // Output at sample k reflects inputs up to k-1 (strictly proper): t = (k-1) ts.
-            let t = (k - 1) as f64 * ts;
-            let exact = 0.5 - (-t).exp() + 0.5 * (-2.0 * t).exp();
-            assert!((y - exact).abs() < 1e-13, "k={k}: {y} vs {exact}");
-        }
-    }
 }

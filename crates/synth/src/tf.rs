@@ -371,4 +371,36 @@ mod tests {
             Err(SynthError::InvalidTf { .. })
         ));
     }
+
+    #[test]
+    fn zeros_of_strictly_proper_and_biproper() {
+        // (s + 2)(s + 5) / ((s + 1)(s + 3)(s + 4)): relative degree 1.
+        let g_tf = tf(
+            3.0,
+            vec![vec![1.0, 2.0], vec![1.0, 5.0]],
+            vec![vec![1.0, 1.0], vec![1.0, 3.0], vec![1.0, 4.0]],
+        );
+        let ss = g_tf.to_state_space().expect("ss");
+        let mut z: Vec<f64> = ss.zeros_siso().iter().map(|z| z.re).collect();
+        z.sort_by(f64::total_cmp);
+        assert_eq!(z.len(), 2);
+        assert!(
+            (z[0] + 5.0).abs() < 1e-9 && (z[1] + 2.0).abs() < 1e-9,
+            "{z:?}"
+        );
+        assert!((ss.relative_degree().1 - 3.0).abs() < 1e-12);
+        // Relative degree 2: 1 / ((s + 1)(s^2 + s + 1)) * (s - 7).
+        let g_tf2 = tf(
+            -2.0,
+            vec![vec![1.0, -7.0]],
+            vec![vec![1.0, 1.0], vec![1.0, 1.0, 1.0], vec![1.0, 10.0]],
+        );
+        let ss2 = g_tf2.to_state_space().expect("ss");
+        let z2 = ss2.zeros_siso();
+        assert_eq!(z2.len(), 1);
+        assert!((z2[0].re - 7.0).abs() < 1e-8, "{z2:?}");
+        let (r, lead) = ss2.relative_degree();
+        assert_eq!(r, 3);
+        assert!((lead + 2.0).abs() < 1e-12);
+    }
 }
