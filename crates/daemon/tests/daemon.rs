@@ -854,45 +854,13 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
     .into_iter()
     .enumerate()
     {
-        let mut d = Daemon::start(Opts::default());
-        let rec = d.record_start("sig.csv");
-        d.ok(&["ref", "25V"]);
-        d.run_ticks(4_000);
+        let (d, rec) = recording_at_25v("sig.csv");
         if i == 0 {
             d.signal(Signal::SIGTSTP);
             d.run_ticks(2_000);
             assert!(d.log().contains("SIGTSTP ignored"), "{}", d.log());
         }
-        // The status shows the logger's latest frame, which a loaded machine delays.
-        d.wait_status("U at 25 V", |st| {
-            (st["channels"][0]["u_v"].as_f64().unwrap() - 25.0).abs() < 0.5
-        });
-        d.signal(sig);
-        let st = d.wait_exit();
-        assert!(st.success(), "{sig}: exit {st}:\n{}", d.log());
-        assert!(
-            d.log()
-                .contains(&format!("{sig} received: ramping the outputs to 0 V")),
-            "{sig}: {}",
-            d.log()
-        );
-        assert!(!d.socket.exists(), "{sig}: the socket is left behind");
-        let meta =
-            selfsense_record::RecordingMeta::read(&d.dir.path().join("sig.meta.json")).unwrap();
-        assert!(meta.complete, "{sig}: the sidecar is incomplete");
-        let (frames, warnings) = read_recording(&rec);
-        assert!(warnings.is_empty(), "{sig}: {warnings:?}");
-        let last = frames.last().unwrap();
-        assert_eq!(last.mode, Mode::Off, "{sig}");
-        assert!(
-            last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
-            "{sig}: last U {} V",
-            last.u_v
-        );
-        assert!(
-            frames.iter().any(|f| f.events & events::RAMPING_DOWN != 0),
-            "{sig}: no ramp in the recording"
-        );
+        assert_safe_stop(d, &rec, &sig.to_string(), |d| d.signal(sig));
     }
 }
 
@@ -904,42 +872,53 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
 fn sigrtmin_3_and_sigrtmax_go_through_the_safe_stop() {
     let _machine = serial();
     for (name, shown) in [("RTMIN+3", "SIGRTMIN+3"), ("RTMAX", "SIGRTMAX")] {
-        let mut d = Daemon::start(Opts::default());
-        let rec = d.dir.path().join("rt.csv");
-        d.ok(&["record", "start", &d.rec_name(&rec)]);
-        d.ok(&["ref", "25V"]);
-        d.run_ticks(4_000);
-        // The status shows the logger's latest frame, which a loaded machine delays.
-        d.wait_status("U at 25 V", |st| {
-            (st["channels"][0]["u_v"].as_f64().unwrap() - 25.0).abs() < 0.5
-        });
-        d.signal_named(name);
-        let st = d.wait_exit();
-        assert!(st.success(), "{name}: exit {st}:\n{}", d.log());
-        assert!(
-            d.log()
-                .contains(&format!("{shown} received: ramping the outputs to 0 V")),
-            "{name}: {}",
-            d.log()
-        );
-        assert!(!d.socket.exists(), "{name}: the socket is left behind");
-        let meta =
-            selfsense_record::RecordingMeta::read(&d.dir.path().join("rt.meta.json")).unwrap();
-        assert!(meta.complete, "{name}: the sidecar is incomplete");
-        let (frames, warnings) = read_recording(&rec);
-        assert!(warnings.is_empty(), "{name}: {warnings:?}");
-        let last = frames.last().unwrap();
-        assert_eq!(last.mode, Mode::Off, "{name}");
-        assert!(
-            last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
-            "{name}: last U {} V",
-            last.u_v
-        );
-        assert!(
-            frames.iter().any(|f| f.events & events::RAMPING_DOWN != 0),
-            "{name}: no ramp in the recording"
-        );
+        let (d, rec) = recording_at_25v("rt.csv");
+        assert_safe_stop(d, &rec, shown, |d| d.signal_named(name));
     }
+}
+
+/// A daemon recording `name` (in its directory) with 25 V asked for, 4000 ticks in.
+fn recording_at_25v(name: &str) -> (Daemon, std::path::PathBuf) {
+    let d = Daemon::start(Opts::default());
+    let rec = d.record_start(name);
+    d.ok(&["ref", "25V"]);
+    d.run_ticks(4_000);
+    (d, rec)
+}
+
+/// Once U reads 25 V, `send` sends the signal the daemon's log calls `shown`; the daemon
+/// must go through the safe stop, as on SIGTERM: exit 0 after ramping to 0 V, the socket
+/// removed, the recording `rec` readable and complete, ending off near 0 V after a ramp.
+fn assert_safe_stop(mut d: Daemon, rec: &Path, shown: &str, send: impl FnOnce(&Daemon)) {
+    // The status shows the logger's latest frame, which a loaded machine delays.
+    d.wait_status("U at 25 V", |st| {
+        (st["channels"][0]["u_v"].as_f64().unwrap() - 25.0).abs() < 0.5
+    });
+    send(&d);
+    let st = d.wait_exit();
+    assert!(st.success(), "{shown}: exit {st}:\n{}", d.log());
+    assert!(
+        d.log()
+            .contains(&format!("{shown} received: ramping the outputs to 0 V")),
+        "{shown}: {}",
+        d.log()
+    );
+    assert!(!d.socket.exists(), "{shown}: the socket is left behind");
+    let meta = selfsense_record::RecordingMeta::read(&rec.with_extension("meta.json")).unwrap();
+    assert!(meta.complete, "{shown}: the sidecar is incomplete");
+    let (frames, warnings) = read_recording(rec);
+    assert!(warnings.is_empty(), "{shown}: {warnings:?}");
+    let last = frames.last().unwrap();
+    assert_eq!(last.mode, Mode::Off, "{shown}");
+    assert!(
+        last.u_v.abs() <= 2.0 * 2000.0 * TS + 1e-9,
+        "{shown}: last U {} V",
+        last.u_v
+    );
+    assert!(
+        frames.iter().any(|f| f.events & events::RAMPING_DOWN != 0),
+        "{shown}: no ramp in the recording"
+    );
 }
 
 /// `kill -9` during a recording: the file is readable, and everything older than about a

@@ -13,6 +13,16 @@ use selfsense_proto::scope::ScopeBatch;
 use selfsense_proto::{Payload, ServerMessage};
 use selfsense_telemetry::{Frame, Mode};
 
+/// A two-channel daemon recording `name` (in its directory).
+fn two_channels_recording(name: &str) -> (Daemon, std::path::PathBuf) {
+    let d = Daemon::start(Opts {
+        channels: 2,
+        ..Opts::default()
+    });
+    let rec = d.record_start(name);
+    (d, rec)
+}
+
 fn subscribe(d: &Daemon, bucket_ticks: u32) -> (UnixStream, BufReader<UnixStream>) {
     let mut s = UnixStream::connect(&d.socket).expect("connect");
     s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
@@ -66,11 +76,7 @@ fn extrema(frames: &[&Frame], get: impl Fn(&Frame) -> f64) -> (f64, f64) {
 #[test]
 fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
     let _g = serial();
-    let d = Daemon::start(Opts {
-        channels: 2,
-        ..Opts::default()
-    });
-    let rec = d.record_start("scope.csv");
+    let (d, rec) = two_channels_recording("scope.csv");
     let (_s, mut r) = subscribe(&d, 20);
     // A reader of its own, so that the stream is read while the commands run.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -235,11 +241,7 @@ fn scope_buckets_hold_every_ticks_extrema_as_the_recording_has_them() {
 #[test]
 fn a_scope_that_does_not_read_never_costs_the_telemetry_a_frame() {
     let _g = serial();
-    let d = Daemon::start(Opts {
-        channels: 2,
-        ..Opts::default()
-    });
-    let rec = d.record_start("slow.csv");
+    let (d, rec) = two_channels_recording("slow.csv");
     let (_s, mut r) = subscribe(&d, 10);
     // 2 s of loop time with nobody reading: the socket's buffer fills, then the queue.
     d.run_ticks(40_000);

@@ -37,6 +37,29 @@ fn in_control(faults: FaultInjection, plan_overrides: &[&str]) -> Sim {
     )
 }
 
+/// [`in_control`] with ADC read errors over `read`, DAC write errors over `write`.
+fn with_io_errors(read: Option<FaultWindow>, write: Option<FaultWindow>) -> Sim {
+    in_control(
+        FaultInjection {
+            adc_read_error: read,
+            dac_write_error: write,
+            ..Default::default()
+        },
+        &[],
+    )
+}
+
+/// [`in_control`] with U_o held at `rail` over `window`.
+fn with_uo_at_rail(window: FaultWindow, rail: Rail) -> Sim {
+    in_control(
+        FaultInjection {
+            uo_at_rail: Some(RailFault { window, rail }),
+            ..Default::default()
+        },
+        &[],
+    )
+}
+
 fn any(frames: &[Frame], bit: u32) -> bool {
     frames.iter().any(|f| f.events & bit != 0)
 }
@@ -60,6 +83,14 @@ fn assert_output_invariants(e: &Sim) {
     assert!(max_step(&w) <= SLEW_STEP_V + 1e-9, "{}", max_step(&w));
 }
 
+/// Control went on through the fault: every frame in control, |y_hat - y| below `tol` from
+/// frame `from` on, and the output invariants.
+fn assert_control_continues(e: &Sim, f: &[Frame], from: usize, tol: f64) {
+    assert!(f.iter().all(|x| x.mode == Mode::Control));
+    assert!(max_err(&f[from..]) < tol, "{}", max_err(&f[from..]));
+    assert_output_invariants(e);
+}
+
 /// Asserts the ramp to 0 V from `from` on: monotone, at most one ramp step per tick, and
 /// that it reached 0 V (written to the DAC) by `from + needed` ticks.
 fn assert_ramps_to_zero(e: &Sim, from: usize, needed: usize) {
@@ -79,50 +110,28 @@ fn assert_ramps_to_zero(e: &Sim, from: usize, needed: usize) {
 
 #[test]
 fn r1_adc_read_error_once_is_bridged_and_control_continues() {
-    let mut e = in_control(
-        FaultInjection {
-            adc_read_error: Some(FaultWindow::ticks(START as u64, 1)),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_io_errors(Some(FaultWindow::ticks(START as u64, 1)), None);
     let f = run(&mut e, 8000);
     assert_eq!(count(&f, events::IO_READ_ERROR), 1);
     assert!(f[START].events & events::IO_READ_ERROR != 0);
     assert!(f[START].events & events::BRIDGING != 0);
     // The previous sample is reused, not a zero.
     assert_eq!(f[START].uo_v, f[START - 1].uo_v);
-    assert!(f.iter().all(|x| x.mode == Mode::Control));
-    assert!(max_err(&f[2000..]) < 0.1e-6, "{}", max_err(&f[2000..]));
     assert!(max_step(&e.daq().written_v(0)[2000..]) < 0.1);
-    assert_output_invariants(&e);
+    assert_control_continues(&e, &f, 2000, 0.1e-6);
 }
 
 #[test]
 fn r2_adc_read_errors_up_to_the_limit_are_bridged() {
-    let mut e = in_control(
-        FaultInjection {
-            adc_read_error: Some(FaultWindow::ticks(START as u64, 10)),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_io_errors(Some(FaultWindow::ticks(START as u64, 10)), None);
     let f = run(&mut e, 8000);
     assert_eq!(count(&f, events::IO_READ_ERROR), 10);
-    assert!(f.iter().all(|x| x.mode == Mode::Control));
-    assert!(max_err(&f[2000..]) < 0.1e-6, "{}", max_err(&f[2000..]));
-    assert_output_invariants(&e);
+    assert_control_continues(&e, &f, 2000, 0.1e-6);
 }
 
 #[test]
 fn r3_adc_read_errors_beyond_the_limit_fault_ramp_to_zero_and_latch() {
-    let mut e = in_control(
-        FaultInjection {
-            adc_read_error: Some(FaultWindow::ticks(START as u64, 11)),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_io_errors(Some(FaultWindow::ticks(START as u64, 11)), None);
     let f = run(&mut e, 8000);
     // The 11th consecutive error (limit 10) is the fault, in the frame of that tick.
     assert_eq!(f[START + 9].mode, Mode::Control);
@@ -155,13 +164,7 @@ fn r3_adc_read_errors_beyond_the_limit_fault_ramp_to_zero_and_latch() {
 
 #[test]
 fn r4_persistent_adc_read_error_faults_again_after_a_clear() {
-    let mut e = in_control(
-        FaultInjection {
-            adc_read_error: Some(FaultWindow::persistent(START as u64)),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_io_errors(Some(FaultWindow::persistent(START as u64)), None);
     let f = run(&mut e, 6000);
     assert_eq!(f[START + 10].mode, Mode::Fault);
     assert_ramps_to_zero(&e, START + 10, 170);
@@ -177,30 +180,16 @@ fn r4_persistent_adc_read_error_faults_again_after_a_clear() {
 
 #[test]
 fn r5_dac_write_error_once_is_reported_and_control_continues() {
-    let mut e = in_control(
-        FaultInjection {
-            dac_write_error: Some(FaultWindow::ticks(START as u64, 1)),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_io_errors(None, Some(FaultWindow::ticks(START as u64, 1)));
     let f = run(&mut e, 8000);
     assert_eq!(count(&f, events::IO_WRITE_ERROR), 1);
     assert!(f[START].events & events::IO_WRITE_ERROR != 0);
-    assert!(f.iter().all(|x| x.mode == Mode::Control));
-    assert!(max_err(&f[2000..]) < 0.1e-6);
-    assert_output_invariants(&e);
+    assert_control_continues(&e, &f, 2000, 0.1e-6);
 }
 
 #[test]
 fn r6_persistent_dac_write_error_faults_and_reports_the_output_lost() {
-    let mut e = in_control(
-        FaultInjection {
-            dac_write_error: Some(FaultWindow::persistent(START as u64)),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_io_errors(None, Some(FaultWindow::persistent(START as u64)));
     let f = run(&mut e, START + 10);
     // Ten failed writes in a row are tolerated: no fault, the output not yet lost.
     assert_eq!(f[START + 9].mode, Mode::Control);
@@ -279,16 +268,7 @@ fn r7_stuck_uo_faults_one_window_after_u_moves_and_ramps_to_zero() {
 
 #[test]
 fn r8_uo_at_the_negative_rail_is_bridged_and_reset_without_losing_y() {
-    let mut e = in_control(
-        FaultInjection {
-            uo_at_rail: Some(RailFault {
-                window: FaultWindow::ticks(START as u64, 20),
-                rail: Rail::Negative,
-            }),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_uo_at_rail(FaultWindow::ticks(START as u64, 20), Rail::Negative);
     let f = run(&mut e, 8000);
     let during = &f[START..START + 20];
     assert!(during
@@ -296,23 +276,12 @@ fn r8_uo_at_the_negative_rail_is_bridged_and_reset_without_losing_y() {
         .all(|x| x.events & (events::UO_AT_RAIL | events::BRIDGING) != 0));
     // The automatic reset closes the relay (|U_o| > 0.9 rail).
     assert!(any(&f[START..START + 60], events::RESET_RELAY));
-    assert!(f.iter().all(|x| x.mode == Mode::Control));
-    assert!(max_err(&f[START..]) < 0.5e-6, "{}", max_err(&f[START..]));
-    assert_output_invariants(&e);
+    assert_control_continues(&e, &f, START, 0.5e-6);
 }
 
 #[test]
 fn r8b_fixed_uo_at_the_positive_rail_is_bridged_and_reset_without_losing_y() {
-    let mut e = in_control(
-        FaultInjection {
-            uo_at_rail: Some(RailFault {
-                window: FaultWindow::ticks(START as u64, 20),
-                rail: Rail::Positive,
-            }),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_uo_at_rail(FaultWindow::ticks(START as u64, 20), Rail::Positive);
     let f = run(&mut e, 8000);
     assert!(f[START].events & events::BRIDGING != 0);
     assert!(any(&f[START..START + 60], events::RESET_RELAY));
@@ -322,16 +291,7 @@ fn r8b_fixed_uo_at_the_positive_rail_is_bridged_and_reset_without_losing_y() {
 
 #[test]
 fn r9_persistent_rail_faults_after_100_ms_of_bridging() {
-    let mut e = in_control(
-        FaultInjection {
-            uo_at_rail: Some(RailFault {
-                window: FaultWindow::persistent(START as u64),
-                rail: Rail::Negative,
-            }),
-            ..Default::default()
-        },
-        &[],
-    );
+    let mut e = with_uo_at_rail(FaultWindow::persistent(START as u64), Rail::Negative);
     let f = run(&mut e, 8000);
     let after = &f[START..];
     assert!(after.iter().all(|x| x.events & events::BRIDGING != 0));

@@ -7,6 +7,20 @@ fn err(p: &ObserverParams) -> ObserverError {
     CompleteObserver::new(p).expect_err("must be refused")
 }
 
+/// `p` is refused as unstable, the filter `name` with a spectral radius above 1.
+fn assert_unstable(p: &ObserverParams, name: &str) {
+    match err(p) {
+        ObserverError::Unstable {
+            name: n,
+            spectral_radius,
+        } => {
+            assert_eq!(n, name);
+            assert!(spectral_radius > 1.0);
+        }
+        other => panic!("{other}"),
+    }
+}
+
 #[test]
 fn paper_defaults_build() {
     assert!(CompleteObserver::new(&ObserverParams::paper_defaults(50e-6)).is_ok());
@@ -53,16 +67,7 @@ fn unstable_filters_are_refused_with_their_name() {
     let mut p = ObserverParams::paper_defaults(50e-6);
     p.charge_amp.tf =
         ContinuousTf::new(-0.158, vec![vec![1.0, 236.0]], vec![vec![1.0, -224.0]]).unwrap();
-    match err(&p) {
-        ObserverError::Unstable {
-            name,
-            spectral_radius,
-        } => {
-            assert_eq!(name, "charge_amp");
-            assert!(spectral_radius > 1.0);
-        }
-        other => panic!("{other}"),
-    }
+    assert_unstable(&p, "charge_amp");
     // A D that is fine on its own but a prewarp above Nyquist.
     let mut p = ObserverParams::paper_defaults(50e-6);
     p.dynamics.method = selfsense_dsp::Discretisation::TustinPrewarp { prewarp_rad_s: 1e6 };
@@ -77,14 +82,5 @@ fn an_unstable_delta_is_refused() {
     // (C_r - 0.1 C = 3.5 nF > 0, 5 C_r - 10 C < 0): Delta = G1 / (G2 + G3) is unstable.
     let mut p = ObserverParams::paper_defaults(50e-6);
     p.charge_amp.tf = ContinuousTf::new(0.1, vec![vec![1.0, 100.0]], vec![vec![1.0, 5.0]]).unwrap();
-    match err(&p) {
-        ObserverError::Unstable {
-            name,
-            spectral_radius,
-        } => {
-            assert_eq!(name, "delta");
-            assert!(spectral_radius > 1.0);
-        }
-        other => panic!("{other}"),
-    }
+    assert_unstable(&p, "delta");
 }

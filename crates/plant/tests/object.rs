@@ -30,6 +30,15 @@ fn object() -> ObjectParams {
     }
 }
 
+/// [`object`] weighing `weight_n`, lifted at 1 s.
+fn lifted_at_1_s(weight_n: f64) -> ObjectParams {
+    ObjectParams {
+        lift_at_s: Some(1.0),
+        weight_n,
+        ..object()
+    }
+}
+
 /// Holds `u0`, `u1` for `ticks` exchanges.
 fn hold(p: &mut SimulatedPlant, u0: f64, u1: f64, ticks: usize) {
     let mut out = Outputs::default();
@@ -125,22 +134,12 @@ fn a_stiffening_object_follows_its_law() {
 #[test]
 fn a_lifted_object_is_held_by_a_firm_grip_and_dropped_by_a_weak_one() {
     // Held: 0.5 * (F0 + F1) against 1 mN of weight.
-    let firm = ObjectParams {
-        lift_at_s: Some(1.0),
-        weight_n: 1e-3,
-        ..object()
-    };
-    let mut p = gripper(firm);
+    let mut p = gripper(lifted_at_1_s(1e-3));
     hold(&mut p, 100.0, 100.0, 30_000);
     let o = *p.object_truth().unwrap();
     assert!(o.lifted && o.held && !o.dropped, "{o:?}");
     // Dropped: at 60 V the grip 0.5 (F0 + F1) is below a 50 mN weight.
-    let weak = ObjectParams {
-        lift_at_s: Some(1.0),
-        weight_n: 50e-3,
-        ..object()
-    };
-    let mut p = gripper(weak);
+    let mut p = gripper(lifted_at_1_s(50e-3));
     hold(&mut p, 60.0, 60.0, 20_002);
     let o = *p.object_truth().unwrap();
     assert!(o.lifted && !o.dropped, "not yet: {o:?}");

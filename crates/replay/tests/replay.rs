@@ -7,6 +7,7 @@ use selfsense_analysis::Window;
 use selfsense_experiment::Experiment;
 use selfsense_record::testing::ramp_recording;
 use selfsense_record::{CsvRecorder, RecorderOptions, RecordingInfo, RecordingReader};
+use selfsense_replay::summary::WindowErrors;
 use selfsense_replay::{
     replay_to_dir, ColumnMap, GapPolicy, ReplayError, ReplayOptions, ReplayOutcome,
 };
@@ -30,6 +31,15 @@ fn replay(input: &Path, config: &Path, out: &Path, opts: &ReplayOptions) -> Repl
 /// The rows of a replay's recording.
 fn replayed(input: &Path, config: &Path, out: &Path, opts: &ReplayOptions) -> Vec<Frame> {
     frames(&replay(input, config, out, opts).recording)
+}
+
+/// Channel 0's errors over the window `name` of a replay.
+fn errors_in<'a>(o: &'a ReplayOutcome, name: &str) -> &'a WindowErrors {
+    o.summary.channels[0]
+        .error_windows
+        .iter()
+        .find(|e| e.window.name == name)
+        .unwrap()
 }
 
 /// max |a - b| / max |b| over the rows.
@@ -293,11 +303,7 @@ fn independent_linear_actuator_matches_the_known_truth_at_steady_state() {
                 r.t_s
             );
         }
-        let stats = o.summary.channels[0]
-            .error_windows
-            .iter()
-            .find(|e| e.window.name == win.name)
-            .unwrap();
+        let stats = errors_in(&o, &win.name);
         assert_eq!(stats.y_error_m.samples, rows.len() as u64);
         eprintln!(
             "{}: max |y_hat - y| = {:e} m, max |F_hat - F| = {:e} N",
@@ -327,11 +333,7 @@ fn independent_linear_actuator_matches_the_known_truth_at_steady_state() {
     );
     assert_eq!(o.summary.replay.force_correction, "paper");
     for (win, _, f) in steady_windows() {
-        let e = o.summary.channels[0]
-            .error_windows
-            .iter()
-            .find(|e| e.window.name == win.name)
-            .unwrap();
+        let e = errors_in(&o, &win.name);
         let bias = BETA_OVER_ALPHA * f;
         let mean = e.y_error_m.mean.unwrap();
         assert!(
@@ -440,11 +442,7 @@ fn resampling_and_units_give_the_same_estimates() {
     let o = replay(&input, &config, &dir.path().join("d"), &slow(true));
     assert_eq!(o.summary.frames, 2001);
     for (win, _, _) in steady_windows() {
-        let e = o.summary.channels[0]
-            .error_windows
-            .iter()
-            .find(|e| e.window.name == win.name)
-            .unwrap();
+        let e = errors_in(&o, &win.name);
         assert!(
             e.y_error_m.max_abs.unwrap() < Y_TOL_M,
             "{}: {:?}",
