@@ -7,6 +7,7 @@ use selfsense_dsp::{
 
 use crate::error::{sample_period, ControlError};
 use crate::integrator::TrackingIntegrator;
+use crate::stability::{first_order, mul};
 use crate::{Controller, VoltageLimits};
 
 /// The paper's K(s) (Eq. 40, the zero at -3876 as printed), tracking error in metres to
@@ -280,6 +281,22 @@ impl Controller for HinfController {
         self.offset_v = 0.0;
     }
 
+    fn transfer_function(&self) -> (Vec<f64>, Vec<f64>) {
+        let sos = self.sections();
+        let mut num = vec![sos.input_gain()];
+        let mut den = vec![1.0];
+        for b in sos.sections() {
+            num = mul(&num, &b.b);
+            den = mul(&den, &[1.0, b.a[0], b.a[1]]);
+        }
+        if let Some(i) = self.integrator() {
+            let (n, d) = first_order(i);
+            num = mul(&num, &n);
+            den = mul(&den, &d);
+        }
+        (num, den)
+    }
+
     fn name(&self) -> &'static str {
         "hinf"
     }
@@ -398,5 +415,27 @@ mod tests {
         assert!(k.step(f64::MAX, 12.0, &l).is_nan());
         let u = k.step(0.0, 7.0, &l);
         assert!((u - 7.0).abs() < 1e-5, "{u}");
+    }
+
+    #[test]
+    fn the_transfer_function_matches_the_controller_it_describes() {
+        // K's (num, den) against its own eval at a few points of the unit circle.
+        let k = HinfController::new(&paper_k(), PREWARP, TS).unwrap();
+        let (n, d) = k.transfer_function();
+        for w in [10.0, 1000.0, 3688.0, 20000.0] {
+            let z = Complex::unit(w * TS);
+            let zi = z.recip();
+            let h = |c: &[f64]| {
+                c.iter()
+                    .rev()
+                    .fold(Complex::default(), |acc, v| acc * zi + Complex::real(*v))
+            };
+            let ours = h(&n) / h(&d);
+            let theirs = k.eval(z);
+            assert!(
+                (ours - theirs).abs() <= 1e-9 * theirs.abs(),
+                "{w}: {ours:?} {theirs:?}"
+            );
+        }
     }
 }

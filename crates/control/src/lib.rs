@@ -101,6 +101,10 @@ pub trait Controller: Send {
     fn reset(&mut self) {
         self.bumpless_start(0.0);
     }
+    /// The linear part of what [`step`](Controller::step) computes (no clamp, re-base or
+    /// overflow active), as `(num, den)` in increasing powers of z^-1: what the load-time
+    /// closed-loop check ([`stability`]) puts in the loop. RT-safe: no (allocates).
+    fn transfer_function(&self) -> (Vec<f64>, Vec<f64>);
     /// A short name for logs and telemetry ("hinf", "pid", "state-space").
     fn name(&self) -> &'static str;
 }

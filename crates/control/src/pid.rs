@@ -4,6 +4,7 @@ use selfsense_dsp::FirstOrderSection;
 
 use crate::error::{finite, positive, sample_period, ControlError};
 use crate::integrator::TrackingIntegrator;
+use crate::stability::{add, first_order, mul};
 use crate::{Controller, VoltageLimits};
 
 /// The gains of a [`PidController`], SI.
@@ -113,6 +114,18 @@ impl Controller for PidController {
         self.integral.preset(u_now_v);
         self.pd_prev = 0.0;
         self.last_out = u_now_v;
+    }
+
+    fn transfer_function(&self) -> (Vec<f64>, Vec<f64>) {
+        let (i, d) = self.sections();
+        let (ni, di) = first_order(&i);
+        let (nd, dd) = first_order(&d);
+        // kp + ni/di + nd/dd over di dd.
+        let num = add(
+            &add(&mul(&[self.kp], &mul(&di, &dd)), &mul(&ni, &dd)),
+            &mul(&nd, &di),
+        );
+        (num, mul(&di, &dd))
     }
 
     fn name(&self) -> &'static str {

@@ -13,17 +13,17 @@
 use selfsense_dsp::{discretise, Complex, ContinuousTf, Discretisation, Poly};
 
 use crate::error::ControlError;
-use crate::{ControllerSpec, HinfController, PidController, PidParams, StateSpaceController};
+use crate::ControllerSpec;
 
 /// A polynomial in z^-1, coefficients of increasing powers: `c[0] + c[1] z^-1 + ...`.
-type Delay = Vec<f64>;
+pub(crate) type Delay = Vec<f64>;
 
-fn mul(a: &[f64], b: &[f64]) -> Delay {
+pub(crate) fn mul(a: &[f64], b: &[f64]) -> Delay {
     Poly(a.to_vec()).mul(&Poly(b.to_vec())).0
 }
 
 /// `a + b` for polynomials in z^-1 (aligned at z^0, unlike [`Poly::add`]).
-fn add(a: &[f64], b: &[f64]) -> Delay {
+pub(crate) fn add(a: &[f64], b: &[f64]) -> Delay {
     let mut out = vec![0.0; a.len().max(b.len())];
     for (i, v) in a.iter().enumerate() {
         out[i] += v;
@@ -35,14 +35,14 @@ fn add(a: &[f64], b: &[f64]) -> Delay {
 }
 
 /// `(b0 + b1 z^-1) / (1 - (1 - leak) z^-1)` of a first-order section.
-fn first_order(s: &selfsense_dsp::FirstOrderSection) -> (Delay, Delay) {
+pub(crate) fn first_order(s: &selfsense_dsp::FirstOrderSection) -> (Delay, Delay) {
     (vec![s.b[0], s.b[1]], vec![1.0, s.leak - 1.0])
 }
 
 /// The characteristic polynomial `det(zI - A)` of an n x n row-major matrix, coefficients
 /// highest power first (= increasing powers of z^-1 of `det(I - A z^-1)`), by
 /// Faddeev-LeVerrier (n is a controller's order: a handful).
-fn charpoly(a: &[f64], n: usize) -> Delay {
+pub(crate) fn charpoly(a: &[f64], n: usize) -> Delay {
     let matmul = |x: &[f64], y: &[f64]| {
         let mut out = vec![0.0; n * n];
         for i in 0..n {
@@ -72,69 +72,10 @@ fn charpoly(a: &[f64], n: usize) -> Delay {
 }
 
 /// The controller `spec` realises at `ts_s`, as `(num, den)` in powers of z^-1: the linear
-/// part of what [`crate::build_controller`] builds (no clamp active). RT-safe: no.
+/// part of what [`crate::build_controller`] builds (no clamp active), each kind's
+/// [`Controller::transfer_function`](crate::Controller::transfer_function). RT-safe: no.
 pub fn controller_tf(spec: &ControllerSpec, ts_s: f64) -> Result<(Delay, Delay), ControlError> {
-    match spec {
-        ControllerSpec::Hinf { tf_v_per_m, method } => {
-            let k = HinfController::new(tf_v_per_m, *method, ts_s)?;
-            let sos = k.sections();
-            let mut num = vec![sos.input_gain()];
-            let mut den = vec![1.0];
-            for b in sos.sections() {
-                num = mul(&num, &b.b);
-                den = mul(&den, &[1.0, b.a[0], b.a[1]]);
-            }
-            if let Some(i) = k.integrator() {
-                let (n, d) = first_order(i);
-                num = mul(&num, &n);
-                den = mul(&den, &d);
-            }
-            Ok((num, den))
-        }
-        ControllerSpec::Pid {
-            kp_v_per_m,
-            ki_v_per_m_s,
-            kd_v_s_per_m,
-            derivative_filter_hz,
-        } => {
-            let p = PidParams {
-                kp_v_per_m: *kp_v_per_m,
-                ki_v_per_m_s: *ki_v_per_m_s,
-                kd_v_s_per_m: *kd_v_s_per_m,
-                derivative_filter_hz: *derivative_filter_hz,
-            };
-            let (i, d) = PidController::new(&p, ts_s)?.sections();
-            let (ni, di) = first_order(&i);
-            let (nd, dd) = first_order(&d);
-            // kp + ni/di + nd/dd over di dd.
-            let num = add(
-                &add(&mul(&[p.kp_v_per_m], &mul(&di, &dd)), &mul(&ni, &dd)),
-                &mul(&nd, &di),
-            );
-            Ok((num, mul(&di, &dd)))
-        }
-        ControllerSpec::StateSpace { a, b, c, d, method } => {
-            let k = StateSpaceController::new(a, b, c, *d, *method, ts_s)?;
-            let (ad, bd, cd, dd) = k.discrete();
-            let n = bd.len();
-            // C (zI - A)^-1 B = det(zI - A + B C) / det(zI - A) - 1.
-            let mut abc = ad.to_vec();
-            for i in 0..n {
-                for j in 0..n {
-                    abc[i * n + j] -= bd[i] * cd[j];
-                }
-            }
-            let den = charpoly(ad, n);
-            let num = add(
-                &add(
-                    &charpoly(&abc, n),
-                    &den.iter().map(|v| -v).collect::<Vec<_>>(),
-                ),
-                &den.iter().map(|v| v * dd).collect::<Vec<_>>(),
-            );
-            Ok((num, den))
-        }
-    }
+    Ok(crate::build_controller(spec, ts_s)?.transfer_function())
 }
 
 /// A closed-loop pole: where it is and what it means in continuous time.
@@ -243,37 +184,6 @@ mod tests {
         let bad = unstable_closed_loop_poles(&with_gain(-163e6), &plant(), TS).unwrap();
         assert!(!bad.is_empty());
         assert!(bad.iter().all(|p| p.modulus() >= 1.0));
-    }
-
-    #[test]
-    fn the_controller_tf_matches_the_controller_it_describes() {
-        // Hinf against its own eval at a few points of the unit circle.
-        let spec = ControllerSpec::paper_defaults();
-        let k = HinfController::new(
-            match &spec {
-                ControllerSpec::Hinf { tf_v_per_m, .. } => tf_v_per_m,
-                _ => unreachable!(),
-            },
-            crate::PAPER_K_METHOD,
-            TS,
-        )
-        .unwrap();
-        let (n, d) = controller_tf(&spec, TS).unwrap();
-        for w in [10.0, 1000.0, 3688.0, 20000.0] {
-            let z = Complex::unit(w * TS);
-            let zi = z.recip();
-            let h = |c: &[f64]| {
-                c.iter()
-                    .rev()
-                    .fold(Complex::default(), |acc, v| acc * zi + Complex::real(*v))
-            };
-            let ours = h(&n) / h(&d);
-            let theirs = k.eval(z);
-            assert!(
-                (ours - theirs).abs() <= 1e-9 * theirs.abs(),
-                "{w}: {ours:?} {theirs:?}"
-            );
-        }
     }
 
     #[test]

@@ -6,6 +6,7 @@ use crate::error::{finite, sample_period, ControlError};
 use nalgebra::{DMatrix, DVector};
 
 type Mat = DMatrix<f64>;
+use crate::stability::{add, charpoly};
 use crate::{Controller, VoltageLimits};
 
 /// `x' = A x + B e`, `u = C x + D e` (error in m, output in V), discretised once at
@@ -207,6 +208,27 @@ impl Controller for StateSpaceController {
         self.x.iter_mut().for_each(|v| *v = 0.0);
         self.offset_v = u_now_v;
         self.last_out = u_now_v;
+    }
+
+    fn transfer_function(&self) -> (Vec<f64>, Vec<f64>) {
+        let (ad, bd, cd, dd) = self.discrete();
+        let n = bd.len();
+        // C (zI - A)^-1 B = det(zI - A + B C) / det(zI - A) - 1.
+        let mut abc = ad.to_vec();
+        for i in 0..n {
+            for j in 0..n {
+                abc[i * n + j] -= bd[i] * cd[j];
+            }
+        }
+        let den = charpoly(ad, n);
+        let num = add(
+            &add(
+                &charpoly(&abc, n),
+                &den.iter().map(|v| -v).collect::<Vec<_>>(),
+            ),
+            &den.iter().map(|v| v * dd).collect::<Vec<_>>(),
+        );
+        (num, den)
     }
 
     fn name(&self) -> &'static str {

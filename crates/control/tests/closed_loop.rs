@@ -356,6 +356,9 @@ impl Controller for NaiveK {
     fn reset(&mut self) {
         self.0.reset();
     }
+    fn transfer_function(&self) -> (Vec<f64>, Vec<f64>) {
+        unreachable!("the naive cascade is driven directly, never checked at load")
+    }
     fn name(&self) -> &'static str {
         "naive"
     }
