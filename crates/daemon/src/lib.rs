@@ -210,6 +210,11 @@ fn error(msg: impl AsRef<str>) {
     tracing::error!(target: LOG_TARGET, "{}", msg.as_ref());
 }
 
+// Each backend's place in this file: its `Backend` impl here (real hardware simulates
+// nothing: the trait's defaults; the simulated plant's impl is in `task.rs`), its arm in
+// `initial_sim_faults`, in `--safe-outputs`, where `run` opens it and in the non-RT warning.
+impl Backend for selfsense_comedi::ComediDaq {}
+
 /// What `status` shows of the simulated plant's fault tables at start: `{"source":"config"}`
 /// for a channel whose `[backend.sim.plant] faults` is set, `null` otherwise.
 fn initial_sim_faults(plan: &config::DaemonPlan) -> Vec<serde_json::Value> {

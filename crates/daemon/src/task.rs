@@ -107,8 +107,6 @@ impl Backend for selfsense_plant::SimulatedPlant {
     }
 }
 
-impl Backend for selfsense_comedi::ComediDaq {}
-
 /// What the non-RT side sends to the loop.
 #[derive(Debug)]
 pub enum RtCommand {
