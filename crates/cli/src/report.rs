@@ -95,6 +95,14 @@ pub fn utc_seconds(s: &str) -> Option<f64> {
     Some((days * 86_400 + hh * 3600 + mm * 60) as f64 + ss)
 }
 
+/// The array at `key` of `v` (empty where there is none).
+fn list(v: &Value, key: &str) -> Vec<Value> {
+    v.get(key)
+        .and_then(Value::as_array)
+        .cloned()
+        .unwrap_or_default()
+}
+
 fn num(v: &Value, key: &str) -> Option<f64> {
     v.get(key).and_then(Value::as_f64)
 }
@@ -145,22 +153,14 @@ pub fn summary_table(summary: &Value) -> String {
         let diff = num(summary, "grasp_force_difference_pct");
         out.push_str(&selfsense_analysis::grasp_text(&g, diff));
     }
-    let channels = summary
-        .get("channels")
-        .and_then(Value::as_array)
-        .cloned()
-        .unwrap_or_default();
+    let channels = list(summary, "channels");
     for ch in &channels {
         out.push_str(&format!(
             "-- channel {}: peak |U| {} V\n",
             fmt_opt(num(ch, "channel"), 1.0, 0),
             fmt_opt(num(ch, "peak_abs_u_v"), 1.0, 1)
         ));
-        let steps = ch
-            .get("steps")
-            .and_then(Value::as_array)
-            .cloned()
-            .unwrap_or_default();
+        let steps = list(ch, "steps");
         if !steps.is_empty() {
             out.push_str(&format!(
                 "   {:<22} {:>10} {:>12} {:>14} {:>9}\n",
@@ -187,11 +187,7 @@ pub fn summary_table(summary: &Value) -> String {
                 ));
             }
         }
-        let windows = ch
-            .get("error_windows")
-            .and_then(Value::as_array)
-            .cloned()
-            .unwrap_or_default();
+        let windows = list(ch, "error_windows");
         if !windows.is_empty() {
             out.push_str(&format!(
                 "   {:<26} {:>20} {:>22}\n",

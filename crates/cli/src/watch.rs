@@ -406,10 +406,17 @@ mod tests {
         .expect("a watch frame")
     }
 
-    fn text(buf: &Buffer) -> Vec<String> {
-        let a = buf.area;
-        (0..a.height)
-            .map(|y| (0..a.width).map(|x| buf[(x, y)].symbol()).collect())
+    /// The lines of a view of `frames` frames drawn into `width` x 16 cells.
+    fn rendered(frames: u64, width: u16) -> Vec<String> {
+        let mut v = View::new(20.0);
+        for k in 0..frames {
+            v.push(&frame(k));
+        }
+        let area = Rect::new(0, 0, width, 16);
+        let mut buf = Buffer::empty(area);
+        v.render(area, &mut buf);
+        (0..area.height)
+            .map(|y| (0..area.width).map(|x| buf[(x, y)].symbol()).collect())
             .collect()
     }
 
@@ -417,14 +424,7 @@ mod tests {
     /// fits (the buffer is the terminal) and still shows each value with its unit.
     #[test]
     fn issue14_the_view_fits_a_40_column_terminal() {
-        let mut v = View::new(20.0);
-        for k in 0..100 {
-            v.push(&frame(k));
-        }
-        let area = Rect::new(0, 0, 40, 16);
-        let mut buf = Buffer::empty(area);
-        v.render(area, &mut buf);
-        let lines = text(&buf);
+        let lines = rendered(100, 40);
         let all = lines.join("\n");
         assert!(all.contains("channel 0  free  y_ref 5.000 um"), "{all}");
         assert!(
@@ -441,14 +441,7 @@ mod tests {
     /// A wide terminal gets the range of what the chart shows.
     #[test]
     fn a_wide_terminal_shows_the_ranges() {
-        let mut v = View::new(20.0);
-        for k in 0..10 {
-            v.push(&frame(k));
-        }
-        let area = Rect::new(0, 0, 120, 16);
-        let mut buf = Buffer::empty(area);
-        v.render(area, &mut buf);
-        let all = text(&buf).join("\n");
+        let all = rendered(10, 120).join("\n");
         assert!(all.contains("[0.000 .. 9.000]"), "{all}");
         assert!(all.contains("[0.00 .. 4.50]"), "{all}");
     }

@@ -215,6 +215,19 @@ fn slow_plant(mut params: PlantParams) -> SimulatedPlant {
     SimulatedPlant::new(SLOW_FS, &[params]).unwrap()
 }
 
+/// The truth of a [`slow_plant`] holding [`U50`] from 0 s, one tick after each of `times_s`.
+fn held_at_u50(params: PlantParams, times_s: &[f64]) -> Vec<(f64, ChannelTruth)> {
+    let mut p = slow_plant(params);
+    let mut done = 0usize;
+    let mut out = Vec::with_capacity(times_s.len());
+    for &t_s in times_s {
+        let target = (t_s * SLOW_FS) as usize + 1;
+        out.push((t_s, hold(&mut p, U50, target - done)));
+        done = target;
+    }
+    out
+}
+
 /// 50 V as the DAC really produces it (exactly representable: 8192 codes above 0 V).
 const U50: f64 = 50.0;
 
@@ -229,12 +242,7 @@ fn creep_adds_its_fractions_with_their_time_constants() {
     );
     assert!(rel(f.iter().sum::<f64>(), 0.02) < 1e-12);
     assert_eq!(dac_volts_at_piezo(U50), U50);
-    let mut p = slow_plant(params);
-    let mut done = 0usize;
-    for t_s in [1.0, 2.0, 25.0, 60.0] {
-        let target = (t_s * SLOW_FS) as usize + 1;
-        let t = hold(&mut p, U50, target - done);
-        done = target;
+    for (t_s, t) in held_at_u50(params, &[1.0, 2.0, 25.0, 60.0]) {
         let expected: f64 = f
             .iter()
             .zip(&tau)
@@ -415,12 +423,7 @@ fn dielectric_absorption_is_a_first_order_lag_of_tau_da() {
     let (k_da, tau, c) = (-6.94e-10, 60.0, 47e-9);
     let h = &params.charge_amp.transfer;
     let h0 = h.gain * at_zero(&h.num) / at_zero(&h.den);
-    let mut p = slow_plant(params);
-    let mut done = 0usize;
-    for t_s in [5.0, 30.0, 60.0, 180.0] {
-        let target = (t_s * SLOW_FS) as usize + 1;
-        let t = hold(&mut p, U50, target - done);
-        done = target;
+    for (t_s, t) in held_at_u50(params, &[5.0, 30.0, 60.0, 180.0]) {
         let q_da = k_da * U50 * lag_after_ramp(tau, SLOW_RAMP_S, t.t_s);
         assert!(
             rel(t.q_da_c, q_da) < 1e-9,
