@@ -1486,13 +1486,7 @@ mod tests {
     #[test]
     fn the_shipped_controller_is_the_papers_k() {
         let plan = parse_actuator(p(), PAPER, &[]).unwrap();
-        assert_eq!(
-            plan.controller,
-            ControllerSpec::Hinf {
-                tf_v_per_m: selfsense_control::paper_k(),
-                method: selfsense_control::PAPER_K_METHOD,
-            }
-        );
+        assert_eq!(plan.controller, ControllerSpec::paper_defaults());
     }
 
     /// Issue 13, defect 4: `ramp_down_v_per_s = 1e-6` was accepted, and SIGTERM then never

@@ -215,19 +215,8 @@ impl ControllerSpec {
     /// printed, docs/model.md section 4).
     pub fn paper_defaults() -> Self {
         Self::Hinf {
-            tf_v_per_m: ContinuousTf {
-                gain: 163.0e6,
-                num: vec![vec![1.0, 8.0e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
-                den: vec![
-                    vec![1.0, 5.0e4],
-                    vec![1.0, 4137.0],
-                    vec![1.0, 0.001],
-                    vec![1.0, 519.0, 1.4e7],
-                ],
-            },
-            method: Discretisation::TustinPrewarp {
-                prewarp_rad_s: 3688.0,
-            },
+            tf_v_per_m: paper_k(),
+            method: PAPER_K_METHOD,
         }
     }
 }

@@ -1,18 +1,12 @@
 //! What the control crate's tests and benchmark share: one controller of each kind.
 
-use selfsense_control::{paper_k, ControllerSpec, Discretisation, PAPER_K_METHOD};
+use selfsense_control::{ControllerSpec, Discretisation};
 
 /// The paper's H-infinity K, a PID, and a second-order state-space controller, each with
 /// its name: the set the allocation test and the tick benchmark run.
 pub fn one_of_each() -> Vec<(&'static str, ControllerSpec)> {
     vec![
-        (
-            "hinf",
-            ControllerSpec::Hinf {
-                tf_v_per_m: paper_k(),
-                method: PAPER_K_METHOD,
-            },
-        ),
+        ("hinf", ControllerSpec::paper_defaults()),
         (
             "pid",
             ControllerSpec::Pid {
