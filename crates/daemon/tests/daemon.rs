@@ -860,7 +860,7 @@ fn sighup_sigquit_sigusr_sigalrm_sigpipe_go_through_the_safe_stop() {
             d.run_ticks(2_000);
             assert!(d.log().contains("SIGTSTP ignored"), "{}", d.log());
         }
-        assert_safe_stop(d, &rec, &sig.to_string(), |d| d.signal(sig));
+        assert_safe_stop(d, &rec, sig.as_str(), |d| d.signal(sig));
     }
 }
 
