@@ -142,6 +142,21 @@ pub struct CompleteObserver {
     last_x: f64,
 }
 
+/// The duration `value` (s, the parameter `name`) in whole ticks of `ts`: finite, >= 0 and
+/// at most `u32::MAX / 2` ticks.
+fn duration_ticks(name: &'static str, value: f64, ts: f64) -> Result<u32, ObserverError> {
+    let value = non_negative(name, value)?;
+    let ticks = (value / ts).round();
+    if ticks > f64::from(u32::MAX / 2) {
+        return Err(ObserverError::InvalidParameter {
+            name,
+            value,
+            reason: "is too many ticks",
+        });
+    }
+    Ok(ticks as u32)
+}
+
 impl CompleteObserver {
     /// Builds the observer; validates every parameter (finiteness, signs) and the stability
     /// of every discretised filter, Delta included. The error names the parameter.
@@ -149,24 +164,8 @@ impl CompleteObserver {
         let ts = positive("ts_s", p.ts_s)?;
         let s_p = non_negative("s_p_m_per_n", p.s_p_m_per_n)?;
         let rail_v = positive("rail_v", p.rail_v)?;
-        let settle = non_negative("reset_settle_s", p.reset_settle_s)?;
-        let settle_ticks = (settle / ts).round();
-        if settle_ticks > f64::from(u32::MAX / 2) {
-            return Err(ObserverError::InvalidParameter {
-                name: "reset_settle_s",
-                value: settle,
-                reason: "is too many ticks",
-            });
-        }
-        let average = non_negative("reset_average_s", p.reset_average_s)?;
-        let average_ticks = (average / ts).round();
-        if average_ticks > f64::from(u32::MAX / 2) {
-            return Err(ObserverError::InvalidParameter {
-                name: "reset_average_s",
-                value: average,
-                reason: "is too many ticks",
-            });
-        }
+        let settle_ticks = duration_ticks("reset_settle_s", p.reset_settle_s, ts)?;
+        let average_ticks = duration_ticks("reset_average_s", p.reset_average_s, ts)?;
         let hold_tau = non_negative("reset_hold_tau_s", p.reset_hold_tau_s)?;
         let statics = StaticObserver::new(p)?;
         let dynamics = DynamicsObserver::new(p)?;
@@ -193,9 +192,9 @@ impl CompleteObserver {
             s_p,
             force_filter,
             rail_v,
-            settle_ticks: settle_ticks as u32,
+            settle_ticks,
             settle_left: 0,
-            average_ticks: average_ticks as u32,
+            average_ticks,
             average_left: 0,
             hold_a: if hold_tau > 0.0 {
                 1.0 - (-ts / hold_tau).exp()
