@@ -97,4 +97,16 @@ impl DecodeError {
             error: ErrorBody::new(code, message),
         }
     }
+
+    /// `line` as text; a `bad-json` error naming the first invalid byte otherwise (`what`:
+    /// "request" or "message").
+    pub(crate) fn utf8<'a>(line: &'a [u8], what: &str) -> Result<&'a str, DecodeError> {
+        std::str::from_utf8(line).map_err(|e| {
+            DecodeError::new(
+                None,
+                ErrorCode::BadJson,
+                format!("{what} is not UTF-8 (invalid byte at {})", e.valid_up_to()),
+            )
+        })
+    }
 }

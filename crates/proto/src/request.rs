@@ -939,13 +939,7 @@ impl Request {
     /// Decode one line (without its `\n`). Never panics; every error says which field, which
     /// value and what is allowed.
     pub fn decode(line: &[u8]) -> Result<Request, DecodeError> {
-        let text = std::str::from_utf8(line).map_err(|e| {
-            DecodeError::new(
-                None,
-                ErrorCode::BadJson,
-                format!("request is not UTF-8 (invalid byte at {})", e.valid_up_to()),
-            )
-        })?;
+        let text = DecodeError::utf8(line, "request")?;
         // Strict: `{"cmd":"status","cmd":"shutdown"}` is an error, not the last key's command.
         let value: Value = crate::strict::from_str(text).map_err(|e| {
             DecodeError::new(None, ErrorCode::BadJson, format!("malformed JSON: {e}"))

@@ -118,13 +118,7 @@ impl ServerMessage {
 
     /// Decode one line from the daemon (the client side).
     pub fn decode(line: &[u8]) -> Result<ServerMessage, DecodeError> {
-        let text = std::str::from_utf8(line).map_err(|e| {
-            DecodeError::new(
-                None,
-                ErrorCode::BadJson,
-                format!("message is not UTF-8 (invalid byte at {})", e.valid_up_to()),
-            )
-        })?;
+        let text = DecodeError::utf8(line, "message")?;
         serde_json::from_str(text).map_err(|e| {
             let code = if e.to_string().contains("protocol version") {
                 ErrorCode::BadVersion
