@@ -251,6 +251,43 @@ pub fn build_controller(
     })
 }
 
+/// What the controllers' unit tests share.
+#[cfg(test)]
+pub(crate) mod testing {
+    use crate::{Controller, OutputLimits, OutputStage};
+
+    /// The paper's output stage brought to 40 V and `c` started bumplessly there; `c` is
+    /// checked to hold exactly 40 V at zero error for `ticks` ticks.
+    pub(crate) fn at_40_v(c: &mut dyn Controller, ts_s: f64, ticks: usize) -> OutputStage {
+        let mut stage = OutputStage::new(&OutputLimits::paper_defaults(), ts_s).unwrap();
+        let l = stage.limits();
+        while stage.last_v() != 40.0 {
+            stage.apply(40.0);
+        }
+        c.bumpless_start(40.0);
+        for _ in 0..ticks {
+            assert_eq!(c.step(0.0, 40.0, &l), 40.0);
+        }
+        stage
+    }
+
+    /// `ticks` ticks of a constant `error_m` from 40 V applied, each output through `stage`;
+    /// returns the last voltage applied.
+    pub(crate) fn drive(
+        c: &mut dyn Controller,
+        stage: &mut OutputStage,
+        error_m: f64,
+        ticks: usize,
+    ) -> f64 {
+        let l = stage.limits();
+        let mut applied = 40.0;
+        for _ in 0..ticks {
+            applied = stage.apply(c.step(error_m, applied, &l));
+        }
+        applied
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

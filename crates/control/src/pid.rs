@@ -175,22 +175,11 @@ mod tests {
             derivative_filter_hz: 0.0,
         };
         let mut c = PidController::new(&p, TS).unwrap();
-        let mut stage =
-            crate::OutputStage::new(&crate::OutputLimits::paper_defaults(), TS).unwrap();
+        let mut stage = crate::testing::at_40_v(&mut c, TS, 100);
         let l = stage.limits();
-        while stage.last_v() != 40.0 {
-            stage.apply(40.0);
-        }
-        c.bumpless_start(40.0);
-        for _ in 0..100 {
-            assert_eq!(c.step(0.0, 40.0, &l), 40.0);
-        }
         // 1 mm of error for 50 ms: P = 100 V, the integral would reach 40 + 5000 V; the
         // stage slews at 10 V per tick and clamps at 150 V.
-        let mut applied = 40.0;
-        for _ in 0..1000 {
-            applied = stage.apply(c.step(1e-3, applied, &l));
-        }
+        let applied = crate::testing::drive(&mut c, &mut stage, 1e-3, 1000);
         assert_eq!(applied, 150.0);
         assert!(stage.events().clamped && stage.events().slew_limited);
         // The integral was re-based to 150 - 100 = 50 V. Error reversed to -10 um: P = -1 V,

@@ -362,21 +362,10 @@ mod tests {
             TS,
         )
         .unwrap();
-        let mut stage =
-            crate::OutputStage::new(&crate::OutputLimits::paper_defaults(), TS).unwrap();
+        let mut stage = crate::testing::at_40_v(&mut ss, TS, 10);
         let l = stage.limits();
-        while stage.last_v() != 40.0 {
-            stage.apply(40.0);
-        }
-        ss.bumpless_start(40.0);
-        for _ in 0..10 {
-            assert_eq!(ss.step(0.0, 40.0, &l), 40.0);
-        }
         // Saturate for 1 s (the state would reach 5000 V).
-        let mut applied = 40.0;
-        for _ in 0..20_000 {
-            applied = stage.apply(ss.step(50e-6, applied, &l));
-        }
+        let applied = crate::testing::drive(&mut ss, &mut stage, 50e-6, 20_000);
         assert_eq!(applied, 150.0);
         // Reverse: the output leaves the clamp at once (Tustin: the average of +50 and
         // -50 um is 0, then -0.25 V per tick; a wound-up state would hold 150 V for 0.5 s).
