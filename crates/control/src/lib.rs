@@ -101,6 +101,10 @@ pub trait Controller: Send {
     fn reset(&mut self) {
         self.bumpless_start(0.0);
     }
+    /// The linear part of what [`step`](Controller::step) computes (no clamp, re-base or
+    /// overflow active), as `(num, den)` in increasing powers of z^-1: what the load-time
+    /// closed-loop check ([`stability`]) puts in the loop. RT-safe: no (allocates).
+    fn transfer_function(&self) -> (Vec<f64>, Vec<f64>);
     /// A short name for logs and telemetry ("hinf", "pid", "state-space").
     fn name(&self) -> &'static str;
 }
@@ -211,19 +215,8 @@ impl ControllerSpec {
     /// printed, docs/model.md section 4).
     pub fn paper_defaults() -> Self {
         Self::Hinf {
-            tf_v_per_m: ContinuousTf {
-                gain: 163.0e6,
-                num: vec![vec![1.0, 8.0e4], vec![1.0, 3876.0], vec![1.0, 54.0, 1.36e7]],
-                den: vec![
-                    vec![1.0, 5.0e4],
-                    vec![1.0, 4137.0],
-                    vec![1.0, 0.001],
-                    vec![1.0, 519.0, 1.4e7],
-                ],
-            },
-            method: Discretisation::TustinPrewarp {
-                prewarp_rad_s: 3688.0,
-            },
+            tf_v_per_m: paper_k(),
+            method: PAPER_K_METHOD,
         }
     }
 }
@@ -256,6 +249,43 @@ pub fn build_controller(
             Box::new(StateSpaceController::new(a, b, c, *d, *method, ts_s)?)
         }
     })
+}
+
+/// What the controllers' unit tests share.
+#[cfg(test)]
+pub(crate) mod testing {
+    use crate::{Controller, OutputLimits, OutputStage};
+
+    /// The paper's output stage brought to 40 V and `c` started bumplessly there; `c` is
+    /// checked to hold exactly 40 V at zero error for `ticks` ticks.
+    pub(crate) fn at_40_v(c: &mut dyn Controller, ts_s: f64, ticks: usize) -> OutputStage {
+        let mut stage = OutputStage::new(&OutputLimits::paper_defaults(), ts_s).unwrap();
+        let l = stage.limits();
+        while stage.last_v() != 40.0 {
+            stage.apply(40.0);
+        }
+        c.bumpless_start(40.0);
+        for _ in 0..ticks {
+            assert_eq!(c.step(0.0, 40.0, &l), 40.0);
+        }
+        stage
+    }
+
+    /// `ticks` ticks of a constant `error_m` from 40 V applied, each output through `stage`;
+    /// returns the last voltage applied.
+    pub(crate) fn drive(
+        c: &mut dyn Controller,
+        stage: &mut OutputStage,
+        error_m: f64,
+        ticks: usize,
+    ) -> f64 {
+        let l = stage.limits();
+        let mut applied = 40.0;
+        for _ in 0..ticks {
+            applied = stage.apply(c.step(error_m, applied, &l));
+        }
+        applied
+    }
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@ use crate::error::{finite, sample_period, ControlError};
 use nalgebra::{DMatrix, DVector};
 
 type Mat = DMatrix<f64>;
+use crate::stability::{add, charpoly};
 use crate::{Controller, VoltageLimits};
 
 /// `x' = A x + B e`, `u = C x + D e` (error in m, output in V), discretised once at
@@ -209,6 +210,27 @@ impl Controller for StateSpaceController {
         self.last_out = u_now_v;
     }
 
+    fn transfer_function(&self) -> (Vec<f64>, Vec<f64>) {
+        let (ad, bd, cd, dd) = self.discrete();
+        let n = bd.len();
+        // C (zI - A)^-1 B = det(zI - A + B C) / det(zI - A) - 1.
+        let mut abc = ad.to_vec();
+        for i in 0..n {
+            for j in 0..n {
+                abc[i * n + j] -= bd[i] * cd[j];
+            }
+        }
+        let den = charpoly(ad, n);
+        let num = add(
+            &add(
+                &charpoly(&abc, n),
+                &den.iter().map(|v| -v).collect::<Vec<_>>(),
+            ),
+            &den.iter().map(|v| v * dd).collect::<Vec<_>>(),
+        );
+        (num, den)
+    }
+
     fn name(&self) -> &'static str {
         "state-space"
     }
@@ -340,21 +362,10 @@ mod tests {
             TS,
         )
         .unwrap();
-        let mut stage =
-            crate::OutputStage::new(&crate::OutputLimits::paper_defaults(), TS).unwrap();
+        let mut stage = crate::testing::at_40_v(&mut ss, TS, 10);
         let l = stage.limits();
-        while stage.last_v() != 40.0 {
-            stage.apply(40.0);
-        }
-        ss.bumpless_start(40.0);
-        for _ in 0..10 {
-            assert_eq!(ss.step(0.0, 40.0, &l), 40.0);
-        }
         // Saturate for 1 s (the state would reach 5000 V).
-        let mut applied = 40.0;
-        for _ in 0..20_000 {
-            applied = stage.apply(ss.step(50e-6, applied, &l));
-        }
+        let applied = crate::testing::drive(&mut ss, &mut stage, 50e-6, 20_000);
         assert_eq!(applied, 150.0);
         // Reverse: the output leaves the clamp at once (Tustin: the average of +50 and
         // -50 um is 0, then -0.25 V per tick; a wound-up state would hold 150 V for 0.5 s).
