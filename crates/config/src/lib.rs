@@ -20,8 +20,8 @@ use std::path::{Path, PathBuf};
 use selfsense_control::{ControllerSpec, OutputLimits};
 use selfsense_dsp::{ContinuousTf, Discretisation};
 use selfsense_observer::{
-    ChargeAmpInput, ContactMode, ContactParams, DynamicsForm, FilterSpec, ForceCorrection,
-    ObserverParams,
+    ChargeAmpInput, ContactMode, ContactParams, DynamicsForm, FastContactParams, FilterSpec,
+    ForceCorrection, ObserverParams,
 };
 use serde::Deserialize;
 
@@ -256,6 +256,63 @@ pub struct RawContact {
     pub blend_ms: f64,
     /// Low-pass on the force term of y_hat in contact, Hz (absent: unfiltered).
     pub force_filter_hz: Option<f64>,
+    /// `[observer.contact.fast]`: the fast contact detector (absent: off).
+    #[serde(default)]
+    pub fast: Option<RawFastContact>,
+}
+
+/// `[observer.contact.fast]`: a second contact detector on the fast part of F_s (F_s
+/// low-passed minus a slow baseline that follows it in free motion and freezes when the
+/// detector arms), beside the absolute one: slowly varying model error (creep, hysteresis
+/// at high voltage) does not trigger it, a touch does. Every key is optional.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFastContact {
+    /// Off without removing the table (default true).
+    #[serde(default = "default_true")]
+    pub enabled: bool,
+    /// Low-pass on F_s of the fast detector, Hz (default 300).
+    #[serde(default = "default_fast_lowpass_hz")]
+    pub lowpass_hz: f64,
+    /// Time constant of the baseline, ms (default 100).
+    #[serde(default = "default_fast_baseline_tau_ms")]
+    pub baseline_tau_ms: f64,
+    /// On threshold on |F_fast - baseline|, mN (default 0.08).
+    #[serde(default = "default_fast_on_threshold_mn")]
+    pub on_threshold_mn: f64,
+    /// How long the condition must hold, ms (default 0.5).
+    #[serde(default = "default_fast_debounce_ms")]
+    pub debounce_ms: f64,
+    /// The detector waits while |dU/dt| (low-passed at lowpass_hz) exceeds this, V/s
+    /// (default 200): during a fast move the model's error in F_s changes as fast as a
+    /// touch would.
+    #[serde(default = "default_fast_slew_gate_v_per_s")]
+    pub slew_gate_v_per_s: f64,
+    /// ... and for this long after, ms (default 30).
+    #[serde(default = "default_fast_holdoff_ms")]
+    pub holdoff_ms: f64,
+}
+
+fn default_true() -> bool {
+    true
+}
+fn default_fast_lowpass_hz() -> f64 {
+    300.0
+}
+fn default_fast_baseline_tau_ms() -> f64 {
+    100.0
+}
+fn default_fast_on_threshold_mn() -> f64 {
+    0.08
+}
+fn default_fast_debounce_ms() -> f64 {
+    0.5
+}
+fn default_fast_slew_gate_v_per_s() -> f64 {
+    200.0
+}
+fn default_fast_holdoff_ms() -> f64 {
+    30.0
 }
 
 /// `[observer]`.
@@ -1030,6 +1087,37 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
                     Some(hz)
                 }
                 None => None,
+            },
+            fast: match &ct.fast {
+                Some(f) if f.enabled => {
+                    let hz = c.positive("observer.contact.fast.lowpass_hz", f.lowpass_hz)?;
+                    if hz >= 0.5 * rate {
+                        return Err(c.invalid(
+                            "observer.contact.fast.lowpass_hz",
+                            format!("{hz} Hz must be below the Nyquist frequency"),
+                        ));
+                    }
+                    Some(FastContactParams {
+                        lowpass_hz: hz,
+                        baseline_tau_s: c
+                            .positive("observer.contact.fast.baseline_tau_ms", f.baseline_tau_ms)?
+                            * 1e-3,
+                        on_threshold_n: c
+                            .positive("observer.contact.fast.on_threshold_mn", f.on_threshold_mn)?
+                            * 1e-3,
+                        debounce_s: c
+                            .non_negative("observer.contact.fast.debounce_ms", f.debounce_ms)?
+                            * 1e-3,
+                        slew_gate_v_per_s: c.positive(
+                            "observer.contact.fast.slew_gate_v_per_s",
+                            f.slew_gate_v_per_s,
+                        )?,
+                        holdoff_s: c
+                            .non_negative("observer.contact.fast.holdoff_ms", f.holdoff_ms)?
+                            * 1e-3,
+                    })
+                }
+                _ => None,
             },
         },
         reset_settle_s: c.positive("observer.reset_settle_ms", o.reset_settle_ms)? * 1e-3,

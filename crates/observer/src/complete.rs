@@ -257,7 +257,7 @@ impl CompleteObserver {
         self.was_bridging = bridging && !rebaselined;
         self.last_static = s;
 
-        let (c, in_contact) = self.contact.step(s.f_s_n);
+        let (c, in_contact) = self.contact.step(s.f_s_n, u_v);
         // Free motion, trusted sample: the force channel's residual is the free-charge
         // model's error, which the calibration (if any) learns from: in declared free motion
         // or, if configured, while automatic detection sees no contact and the force the

@@ -68,7 +68,7 @@ pub use contact::ContactEstimator;
 pub use dynamics::{continuous_delta, DynamicsObserver};
 pub use error::ObserverError;
 pub use params::{
-    ChargeAmpInput, ContactMode, ContactParams, DynamicsForm, FilterSpec, ForceCorrection,
-    ObserverParams,
+    ChargeAmpInput, ContactMode, ContactParams, DynamicsForm, FastContactParams, FilterSpec,
+    ForceCorrection, ObserverParams,
 };
 pub use static_observer::{QuasiStaticObserver, StaticEstimate, StaticObserver};

@@ -69,6 +69,37 @@ pub struct ContactParams {
     /// Hz (None: unfiltered). Trades the ADC noise that `s_p F_s` carries into `y_hat`
     /// (rms falls as the square root of the corner) against the lag of the force term.
     pub force_filter_hz: Option<f64>,
+    /// A second, fast detector on the fast part of `F_s` (None: off); see
+    /// [`FastContactParams`].
+    pub fast: Option<FastContactParams>,
+}
+
+/// The fast contact detector: it watches `F_s` low-passed at `lowpass_hz` minus a slow
+/// baseline (a first-order lag of that signal with time constant `baseline_tau_s`,
+/// followed in free motion only and frozen from the first tick over the threshold), so
+/// that a slowly varying free-charge model error (creep, hysteresis at high voltage) does
+/// not look like a touch while a real touch, a fast change of `F_s`, does. It turns the
+/// contact on after `|F_fast - baseline| > on_threshold_n` held for `debounce_s` (the
+/// weight then ramps over the contact's `blend_s`), unless the voltage moves fast (the slew
+/// gate). It runs beside the absolute detector: either turns contact on. A contact it turned on ends when `|F_s_lp - baseline|` (the absolute
+/// detector's low-pass, the frozen baseline) stays below the off threshold for the
+/// debounce.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FastContactParams {
+    /// Corner of the first-order low-pass on `F_s` of the fast detector, Hz.
+    pub lowpass_hz: f64,
+    /// Time constant of the baseline, s.
+    pub baseline_tau_s: f64,
+    /// On threshold on `|F_fast - baseline|`, N.
+    pub on_threshold_n: f64,
+    /// How long the condition must hold, s.
+    pub debounce_s: f64,
+    /// The detector is disarmed (its baseline follows the signal) while `|dU/dt|`,
+    /// low-passed at `lowpass_hz`, exceeds this, V/s: during a fast move the model's error
+    /// in `F_s` changes as fast as a touch would.
+    pub slew_gate_v_per_s: f64,
+    /// ... and for this long after, s.
+    pub holdoff_s: f64,
 }
 
 /// Everything the complete observer needs, in SI units.
@@ -178,6 +209,7 @@ impl ObserverParams {
                 detect_lowpass_hz: 50.0,
                 blend_s: 20e-3,
                 force_filter_hz: None,
+                fast: None,
             },
             reset_settle_s: 1e-3,
             reset_average_s: 5e-3,
