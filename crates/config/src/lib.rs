@@ -1801,6 +1801,69 @@ mod tests {
     }
 
     #[test]
+    fn the_fast_contact_detector_is_read_checked_and_can_be_turned_off() {
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        let f = plan.observer.contact.fast.expect("shipped on");
+        assert_eq!(f.lowpass_hz, 300.0);
+        assert!((f.baseline_tau_s - 0.1).abs() < 1e-15);
+        assert!((f.on_threshold_n - 0.08e-3).abs() < 1e-15);
+        assert!((f.debounce_s - 0.5e-3).abs() < 1e-15);
+        assert_eq!(f.slew_gate_v_per_s, 200.0);
+        assert!((f.holdoff_s - 30e-3).abs() < 1e-15);
+        let off = ["observer.contact.fast.enabled=false".to_string()];
+        let plan = parse_actuator(p(), PAPER, &off).unwrap();
+        assert!(plan.observer.contact.fast.is_none());
+        for (o, key) in [
+            ("observer.contact.fast.lowpass_hz=12000", "fast.lowpass_hz"),
+            (
+                "observer.contact.fast.on_threshold_mn=0",
+                "fast.on_threshold_mn",
+            ),
+            (
+                "observer.contact.fast.baseline_tau_ms=-1",
+                "fast.baseline_tau_ms",
+            ),
+            ("observer.contact.fast.holdoff_ms=-1", "fast.holdoff_ms"),
+        ] {
+            let e = parse_actuator(p(), PAPER, &[o.to_string()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{o}: {e}");
+        }
+        // Without the table: off; with it, every key but the table's presence is optional.
+        let text = PAPER.replace("[observer.contact.fast]", "[observer.contact.fast_unused]");
+        assert!(parse_actuator(p(), &text, &[]).is_err());
+        let start = PAPER.find("[observer.contact.fast]").unwrap();
+        let end = start + PAPER[start..].find("\n\n").unwrap();
+        let without = format!("{}{}", &PAPER[..start], &PAPER[end..]);
+        let plan = parse_actuator(p(), &without, &[]).unwrap();
+        assert!(plan.observer.contact.fast.is_none());
+        let minimal = format!(
+            "{}[observer.contact.fast]{}",
+            &PAPER[..start],
+            &PAPER[end..]
+        );
+        let f = parse_actuator(p(), &minimal, &[])
+            .unwrap()
+            .observer
+            .contact
+            .fast;
+        assert_eq!(f, Some(plan_fast_defaults()));
+    }
+
+    /// The documented defaults of `[observer.contact.fast]`.
+    fn plan_fast_defaults() -> FastContactParams {
+        FastContactParams {
+            lowpass_hz: 300.0,
+            baseline_tau_s: 100.0 * 1e-3,
+            on_threshold_n: 0.08 * 1e-3,
+            debounce_s: 0.5 * 1e-3,
+            slew_gate_v_per_s: 200.0,
+            holdoff_s: 30.0 * 1e-3,
+        }
+    }
+
+    #[test]
     fn overrides_apply_and_are_checked() {
         let plan = parse_actuator(p(), PAPER, &["piezo.s_p_um_per_mn=1.30".into()]).unwrap();
         assert!((plan.observer.s_p_m_per_n - 1.30e-3).abs() < 1e-15);

@@ -1,7 +1,9 @@
 //! The tick does not allocate: a counting global allocator around 100 000 ticks of the
 //! complete observer (its own test binary, so no other test allocates meanwhile).
 
-use selfsense_observer::{CompleteObserver, ContactMode, DynamicsForm, ObserverParams};
+use selfsense_observer::{
+    CompleteObserver, ContactMode, DynamicsForm, FastContactParams, ObserverParams,
+};
 use stats_alloc::{Region, StatsAlloc, INSTRUMENTED_SYSTEM};
 use std::alloc::System;
 
@@ -17,6 +19,15 @@ fn one_hundred_thousand_ticks_allocate_nothing() {
     for form in [DynamicsForm::Loop, DynamicsForm::Rational] {
         let mut p = ObserverParams::paper_defaults(50e-6);
         p.dynamics_form = form;
+        // The fast contact detector of the shipped model too.
+        p.contact.fast = Some(FastContactParams {
+            lowpass_hz: 300.0,
+            baseline_tau_s: 0.1,
+            on_threshold_n: 0.08e-3,
+            debounce_s: 0.5e-3,
+            slew_gate_v_per_s: 200.0,
+            holdoff_s: 30e-3,
+        });
         let mut obs = CompleteObserver::new(&p).unwrap();
         let mut acc = 0.0;
         let region = Region::new(GLOBAL);
