@@ -12,15 +12,15 @@ use crate::{ContactMode, ContactParams, ObserverError};
 /// In [`ContactMode::Auto`] the state follows `|F_s|` low-passed at `detect_lowpass_hz`
 /// (first-order, zero-order hold, for detection only): it turns on after `|F_s_lp| >
 /// on_threshold_n` held for `debounce_s` (consecutive ticks), off after `|F_s_lp| <
-/// off_threshold_n` held as long. With a fast detector ([`FastContactParams`]) contact also
-/// turns on after `|F_fast - baseline| > fast.on_threshold_n` held for `fast.debounce_s`
-/// while the voltage's slew has stayed under the gate for the hold-off; such a contact
-/// turns off after `|F_s_lp - baseline| < off_threshold_n` held for `debounce_s`, the
-/// baseline frozen since the detector armed. [`ContactMode::Free`] and [`ContactMode::Contact`] declare the state. The
+/// off_threshold_n` held as long. With a fast detector
+/// ([`FastContactParams`](crate::FastContactParams)) contact also turns on after `|F_fast -
+/// baseline| > fast.on_threshold_n` held for `fast.debounce_s` while the voltage's slew has
+/// stayed under the gate for the hold-off; such a contact turns off after `|F_s_lp -
+/// baseline| < off_threshold_n` held for `debounce_s`, the baseline frozen since the
+/// detector armed. [`ContactMode::Free`] and [`ContactMode::Contact`] declare the state. The
 /// estimator starts in the initial mode's state with `c` already there (0 for auto and
 /// free, 1 for contact). The weight moves by `1 / round(blend_s / Ts)` per tick, so it is
-/// exactly 0 or 1 at the ends. Construction allocates nothing; every method is
-/// RT-safe.
+/// exactly 0 or 1 at the ends. Construction allocates nothing; every method is RT-safe.
 #[derive(Debug, Clone)]
 pub struct ContactEstimator {
     params: ContactParams,
