@@ -20,8 +20,8 @@ use std::path::{Path, PathBuf};
 use selfsense_control::{ControllerSpec, OutputLimits};
 use selfsense_dsp::{ContinuousTf, Discretisation};
 use selfsense_observer::{
-    ChargeAmpInput, ContactMode, ContactParams, DynamicsForm, FilterSpec, ForceCorrection,
-    ObserverParams,
+    ChargeAmpInput, ContactMode, ContactParams, DynamicsForm, FastContactParams, FilterSpec,
+    ForceCorrection, ObserverParams,
 };
 use serde::Deserialize;
 
@@ -256,6 +256,63 @@ pub struct RawContact {
     pub blend_ms: f64,
     /// Low-pass on the force term of y_hat in contact, Hz (absent: unfiltered).
     pub force_filter_hz: Option<f64>,
+    /// `[observer.contact.fast]`: the fast contact detector (absent: off).
+    #[serde(default)]
+    pub fast: Option<RawFastContact>,
+}
+
+/// `[observer.contact.fast]`: a second contact detector on the fast part of F_s (F_s
+/// low-passed minus a slow baseline that follows it in free motion and freezes when the
+/// detector arms), beside the absolute one: slowly varying model error (creep, hysteresis
+/// at high voltage) does not trigger it, a touch does. Every key is optional.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFastContact {
+    /// Off without removing the table (default true).
+    #[serde(default = "default_true")]
+    pub enabled: bool,
+    /// Low-pass on F_s of the fast detector, Hz (default 300).
+    #[serde(default = "default_fast_lowpass_hz")]
+    pub lowpass_hz: f64,
+    /// Time constant of the baseline, ms (default 100).
+    #[serde(default = "default_fast_baseline_tau_ms")]
+    pub baseline_tau_ms: f64,
+    /// On threshold on |F_fast - baseline|, mN (default 0.08).
+    #[serde(default = "default_fast_on_threshold_mn")]
+    pub on_threshold_mn: f64,
+    /// How long the condition must hold, ms (default 0.5).
+    #[serde(default = "default_fast_debounce_ms")]
+    pub debounce_ms: f64,
+    /// The detector waits while |dU/dt| (low-passed at lowpass_hz) exceeds this, V/s
+    /// (default 200): during a fast move the model's error in F_s changes as fast as a
+    /// touch would.
+    #[serde(default = "default_fast_slew_gate_v_per_s")]
+    pub slew_gate_v_per_s: f64,
+    /// ... and for this long after, ms (default 30).
+    #[serde(default = "default_fast_holdoff_ms")]
+    pub holdoff_ms: f64,
+}
+
+fn default_true() -> bool {
+    true
+}
+fn default_fast_lowpass_hz() -> f64 {
+    300.0
+}
+fn default_fast_baseline_tau_ms() -> f64 {
+    100.0
+}
+fn default_fast_on_threshold_mn() -> f64 {
+    0.08
+}
+fn default_fast_debounce_ms() -> f64 {
+    0.5
+}
+fn default_fast_slew_gate_v_per_s() -> f64 {
+    200.0
+}
+fn default_fast_holdoff_ms() -> f64 {
+    30.0
 }
 
 /// `[observer]`.
@@ -1031,6 +1088,37 @@ fn validate(path: &Path, raw: &RawActuator, text: String) -> Result<ActuatorPlan
                 }
                 None => None,
             },
+            fast: match &ct.fast {
+                Some(f) if f.enabled => {
+                    let hz = c.positive("observer.contact.fast.lowpass_hz", f.lowpass_hz)?;
+                    if hz >= 0.5 * rate {
+                        return Err(c.invalid(
+                            "observer.contact.fast.lowpass_hz",
+                            format!("{hz} Hz must be below the Nyquist frequency"),
+                        ));
+                    }
+                    Some(FastContactParams {
+                        lowpass_hz: hz,
+                        baseline_tau_s: c
+                            .positive("observer.contact.fast.baseline_tau_ms", f.baseline_tau_ms)?
+                            * 1e-3,
+                        on_threshold_n: c
+                            .positive("observer.contact.fast.on_threshold_mn", f.on_threshold_mn)?
+                            * 1e-3,
+                        debounce_s: c
+                            .non_negative("observer.contact.fast.debounce_ms", f.debounce_ms)?
+                            * 1e-3,
+                        slew_gate_v_per_s: c.positive(
+                            "observer.contact.fast.slew_gate_v_per_s",
+                            f.slew_gate_v_per_s,
+                        )?,
+                        holdoff_s: c
+                            .non_negative("observer.contact.fast.holdoff_ms", f.holdoff_ms)?
+                            * 1e-3,
+                    })
+                }
+                _ => None,
+            },
         },
         reset_settle_s: c.positive("observer.reset_settle_ms", o.reset_settle_ms)? * 1e-3,
         reset_average_s: c.non_negative("observer.reset_average_ms", o.reset_average_ms)? * 1e-3,
@@ -1704,6 +1792,69 @@ mod tests {
         let bad = PAPER.replace("[1.0, 54.37, 1.36e7]", "[1.0, -54.37, 1.36e7]");
         let e = parse_actuator(p(), &bad, &[]).unwrap_err().to_string();
         assert!(e.contains("observer model"), "{e}");
+    }
+
+    #[test]
+    fn the_fast_contact_detector_is_read_checked_and_can_be_turned_off() {
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        let f = plan.observer.contact.fast.expect("shipped on");
+        assert_eq!(f.lowpass_hz, 300.0);
+        assert!((f.baseline_tau_s - 0.1).abs() < 1e-15);
+        assert!((f.on_threshold_n - 0.08e-3).abs() < 1e-15);
+        assert!((f.debounce_s - 0.5e-3).abs() < 1e-15);
+        assert_eq!(f.slew_gate_v_per_s, 200.0);
+        assert!((f.holdoff_s - 30e-3).abs() < 1e-15);
+        let off = ["observer.contact.fast.enabled=false".to_string()];
+        let plan = parse_actuator(p(), PAPER, &off).unwrap();
+        assert!(plan.observer.contact.fast.is_none());
+        for (o, key) in [
+            ("observer.contact.fast.lowpass_hz=12000", "fast.lowpass_hz"),
+            (
+                "observer.contact.fast.on_threshold_mn=0",
+                "fast.on_threshold_mn",
+            ),
+            (
+                "observer.contact.fast.baseline_tau_ms=-1",
+                "fast.baseline_tau_ms",
+            ),
+            ("observer.contact.fast.holdoff_ms=-1", "fast.holdoff_ms"),
+        ] {
+            let e = parse_actuator(p(), PAPER, &[o.to_string()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{o}: {e}");
+        }
+        // Without the table: off; with it, every key but the table's presence is optional.
+        let text = PAPER.replace("[observer.contact.fast]", "[observer.contact.fast_unused]");
+        assert!(parse_actuator(p(), &text, &[]).is_err());
+        let start = PAPER.find("[observer.contact.fast]").unwrap();
+        let end = start + PAPER[start..].find("\n\n").unwrap();
+        let without = format!("{}{}", &PAPER[..start], &PAPER[end..]);
+        let plan = parse_actuator(p(), &without, &[]).unwrap();
+        assert!(plan.observer.contact.fast.is_none());
+        let minimal = format!(
+            "{}[observer.contact.fast]{}",
+            &PAPER[..start],
+            &PAPER[end..]
+        );
+        let f = parse_actuator(p(), &minimal, &[])
+            .unwrap()
+            .observer
+            .contact
+            .fast;
+        assert_eq!(f, Some(plan_fast_defaults()));
+    }
+
+    /// The documented defaults of `[observer.contact.fast]`.
+    fn plan_fast_defaults() -> FastContactParams {
+        FastContactParams {
+            lowpass_hz: 300.0,
+            baseline_tau_s: 100.0 * 1e-3,
+            on_threshold_n: 0.08 * 1e-3,
+            debounce_s: 0.5 * 1e-3,
+            slew_gate_v_per_s: 200.0,
+            holdoff_s: 30.0 * 1e-3,
+        }
     }
 
     #[test]
