@@ -35,7 +35,10 @@ pub enum EditError {
 
 /// `model` with each top-level table of `fragment` in place of the same table (appended when
 /// the model has none), the fragment's comments with it; every other line of `model` kept.
-/// Returns the new text and the names of the tables written.
+/// A fragment table that only holds sub-tables (`[charge_amp.transfer]` alone makes
+/// `charge_amp` implicit) replaces those sub-tables, not the model's whole table: the
+/// model's `[charge_amp]` keys stay. Returns the new text and the names of the tables
+/// written (dotted for sub-tables).
 pub fn replace_tables(model: &str, fragment: &str) -> Result<(String, Vec<String>), EditError> {
     let mut doc: DocumentMut =
         model
@@ -51,42 +54,65 @@ pub fn replace_tables(model: &str, fragment: &str) -> Result<(String, Vec<String
                 what: "the fragment",
                 message: e.to_string(),
             })?;
+    // Where a new table goes when the model has none: after every table there is.
+    let last = doc
+        .iter()
+        .filter_map(|(_, i)| i.as_table()?.position())
+        .max()
+        .map_or(0, |p| p + 1);
     let mut written = Vec::new();
     for (key, item) in frag.iter() {
         let Item::Table(table) = item else {
             return Err(EditError::NotATable(key.to_string()));
         };
-        let mut table = table.clone();
-        // Where the old table stood (toml_edit orders tables by position); a new one last.
-        let old = doc.get(key).and_then(Item::as_table);
-        // A blank line before the table stays a blank line before its replacement.
-        if let (Some(old), Some(prefix)) = (old, table.decor().prefix().and_then(|p| p.as_str())) {
-            let blank = old
-                .decor()
-                .prefix()
-                .and_then(|p| p.as_str())
-                .is_some_and(|p| p.starts_with('\n'));
-            if blank && !prefix.starts_with('\n') {
-                let p = format!("\n{prefix}");
-                table.decor_mut().set_prefix(p);
-            }
-        }
-        let position = match old {
-            Some(old) => old.position(),
-            None => Some(
-                doc.iter()
-                    .filter_map(|(_, i)| i.as_table()?.position())
-                    .max()
-                    .map_or(0, |p| p + 1),
-            ),
-        };
-        if let Some(p) = position {
-            table.set_position(p);
-        }
-        doc.insert(key, Item::Table(table));
-        written.push(key.to_string());
+        put_table(doc.as_table_mut(), key, table, last, key, &mut written);
     }
     Ok((doc.to_string(), written))
+}
+
+/// Puts `table` under `key` of `into` (see [`replace_tables`]); `name` is its dotted name.
+fn put_table(
+    into: &mut toml_edit::Table,
+    key: &str,
+    table: &toml_edit::Table,
+    last: usize,
+    name: &str,
+    written: &mut Vec<String>,
+) {
+    if table.is_implicit() {
+        if let Some(old) = into.get_mut(key).and_then(Item::as_table_mut) {
+            for (k, sub) in table.iter() {
+                if let Item::Table(sub) = sub {
+                    put_table(old, k, sub, last, &format!("{name}.{k}"), written);
+                }
+            }
+            return;
+        }
+    }
+    let mut table = table.clone();
+    // Where the old table stood (toml_edit orders tables by position); a new one last.
+    let old = into.get(key).and_then(Item::as_table);
+    // A blank line before the table stays a blank line before its replacement.
+    if let (Some(old), Some(prefix)) = (old, table.decor().prefix().and_then(|p| p.as_str())) {
+        let blank = old
+            .decor()
+            .prefix()
+            .and_then(|p| p.as_str())
+            .is_some_and(|p| p.starts_with('\n'));
+        if blank && !prefix.starts_with('\n') {
+            let p = format!("\n{prefix}");
+            table.decor_mut().set_prefix(p);
+        }
+    }
+    let position = match old {
+        Some(old) => old.position(),
+        None => Some(last),
+    };
+    if let Some(p) = position {
+        table.set_position(p);
+    }
+    into.insert(key, Item::Table(table));
+    written.push(name.to_string());
 }
 
 /// Replaces `path` with `text`: a temporary file in the same directory, fsynced, renamed
@@ -145,6 +171,31 @@ mod tests {
         let v: toml::Table = toml::from_str(&out).unwrap();
         assert_eq!(v["controller"]["gain_v_per_um"].as_float(), Some(2.0));
         assert_eq!(v["piezo"]["d_p_um_per_v"].as_float(), Some(0.25));
+    }
+
+    /// identify's fragment with the charge amplifier's transfer but not its values (no
+    /// hold record): `[charge_amp.transfer]` alone. The model's `[charge_amp]` values stay
+    /// (before, the whole table was replaced and the model no longer loaded: "missing field
+    /// `c_feedback_f`").
+    #[test]
+    fn a_sub_table_alone_replaces_the_sub_table_only() {
+        let model = "[charge_amp]\nc_feedback_f = 47e-9 # the card's\n\n\
+                     [charge_amp.transfer]\ngain = 1.0\n\n[hysteresis]\nw = 1\n";
+        let frag = "[charge_amp.transfer]\n# fitted\ngain = 2.0\n";
+        let (new, tables) = replace_tables(model, frag).unwrap();
+        assert_eq!(tables, ["charge_amp.transfer"]);
+        let v: toml::Table = new.parse().unwrap();
+        assert_eq!(v["charge_amp"]["c_feedback_f"].as_float(), Some(47e-9));
+        assert_eq!(v["charge_amp"]["transfer"]["gain"].as_float(), Some(2.0));
+        assert!(new.contains("# the card's") && new.contains("# fitted"), "{new}");
+        // A sub-table the model lacks is added; a table with values of its own replaces.
+        let (new, _) = replace_tables(model, "[charge_amp.extra]\nx = 1\n").unwrap();
+        let v: toml::Table = new.parse().unwrap();
+        assert_eq!(v["charge_amp"]["c_feedback_f"].as_float(), Some(47e-9));
+        assert_eq!(v["charge_amp"]["extra"]["x"].as_integer(), Some(1));
+        let (new, _) = replace_tables(model, "[charge_amp]\nrail_v = 10.0\n").unwrap();
+        let v: toml::Table = new.parse().unwrap();
+        assert!(v["charge_amp"].get("c_feedback_f").is_none(), "{new}");
     }
 
     #[test]
