@@ -316,8 +316,8 @@ impl Experiment {
     }
 
     /// Loads an experiment with another actuator model than the one it names (`simulate
-    /// --model`: the same experiment on your own model file); the file's `model_overrides`
-    /// still apply.
+    /// --model`: the same experiment on your own model file): channel 0's and every other
+    /// channel's that names no model of its own; the file's `model_overrides` still apply.
     pub fn load_with_model(path: &Path, model: Option<&Path>) -> Result<Self, ExperimentError> {
         let text = FileError::read(path)?;
         Self::parse_with_model(path, &text, model)
@@ -374,9 +374,11 @@ impl Experiment {
         }
         let mut channels = Vec::with_capacity(texts.len());
         for (i, c) in texts.iter().enumerate() {
-            // `--model` replaces channel 0's model (the one a single-channel file names).
+            // `--model` replaces channel 0's model (the one a single-channel file names) and
+            // that of every channel that names none of its own (a gripper's fingers alike).
+            let inherits = raw.channel.get(i).is_none_or(|c| c.model.is_none());
             let model_path = match model {
-                Some(m) if i == 0 => m.to_path_buf(),
+                Some(m) if i == 0 || inherits => m.to_path_buf(),
                 _ => dir.join(c.model),
             };
             channels.push(channel(path, dir, &model_path, c, raw.seed)?);

@@ -64,3 +64,42 @@ fn a_channel_s_errors_name_it() {
     let e = Experiment::parse(&repo("experiments/gripper-squeeze.toml"), &bad).unwrap_err();
     assert!(e.to_string().contains("object.fingers"), "{e}");
 }
+
+/// `simulate --model` on a gripper: both fingers, which name no model of their own, take
+/// the given model; a channel that names its own keeps it.
+#[test]
+fn another_model_replaces_every_channel_that_names_none_of_its_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo("config/paper-actuator.toml")).unwrap();
+    assert!(text.contains("beta_nc_per_mn = 1.03\n"));
+    let mine = dir.path().join("mine.toml");
+    std::fs::write(
+        &mine,
+        text.replace("beta_nc_per_mn = 1.03\n", "beta_nc_per_mn = 1.05\n"),
+    )
+    .unwrap();
+    let beta = |exp: &Experiment| -> Vec<f64> {
+        std::iter::once(exp.plan.observer.beta_c_per_n)
+            .chain(exp.others.iter().map(|(p, _)| p.observer.beta_c_per_n))
+            .collect()
+    };
+    let grasp = repo("experiments/grasp-2mn.toml");
+    let exp = Experiment::load_with_model(&grasp, Some(&mine)).unwrap();
+    assert_eq!(exp.channels(), 2);
+    for b in beta(&exp) {
+        assert!((b - 1.05e-6).abs() < 1e-15, "{b}");
+    }
+    // Channel 1 names the shipped model itself: it keeps it.
+    let named = std::fs::read_to_string(&grasp).unwrap().replacen(
+        "[[channel]]\n\n[[channel]]\n",
+        "[[channel]]\n\n[[channel]]\nmodel = \"../config/paper-actuator.toml\"\n",
+        1,
+    );
+    assert!(named.contains("model = \"../config/paper-actuator.toml\"\n\n[object]"));
+    let exp = Experiment::parse_with_model(&grasp, &named, Some(&mine)).unwrap();
+    let b = beta(&exp);
+    assert!(
+        (b[0] - 1.05e-6).abs() < 1e-15 && (b[1] - 1.03e-6).abs() < 1e-15,
+        "{b:?}"
+    );
+}
