@@ -187,7 +187,10 @@ mod tests {
         let v: toml::Table = new.parse().unwrap();
         assert_eq!(v["charge_amp"]["c_feedback_f"].as_float(), Some(47e-9));
         assert_eq!(v["charge_amp"]["transfer"]["gain"].as_float(), Some(2.0));
-        assert!(new.contains("# the card's") && new.contains("# fitted"), "{new}");
+        assert!(
+            new.contains("# the card's") && new.contains("# fitted"),
+            "{new}"
+        );
         // A sub-table the model lacks is added; a table with values of its own replaces.
         let (new, _) = replace_tables(model, "[charge_amp.extra]\nx = 1\n").unwrap();
         let v: toml::Table = new.parse().unwrap();
