@@ -4,7 +4,8 @@
 //! force), the move of the true force at each of the charge amplifier's resets inside it
 //! (its mean over the 100 ms before the relay closes against the 100 ms from 100 ms after),
 //! and whether the object was ever dropped. `cargo run --release -p selfsense-experiment
-//! --example pick_hold -- EXPERIMENT.toml`.
+//! --example pick_hold -- EXPERIMENT.toml`. With `PICK_HOLD_CAL=1` it also prints each
+//! channel's self-calibration parameters and standard deviations every 10 s (on stderr).
 
 use std::path::PathBuf;
 
