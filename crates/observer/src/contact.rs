@@ -375,14 +375,7 @@ mod tests {
     /// The shipped fast detector (config/paper-actuator.toml) on the paper's contact.
     fn with_fast() -> ContactParams {
         ContactParams {
-            fast: Some(crate::FastContactParams {
-                lowpass_hz: 300.0,
-                baseline_tau_s: 0.1,
-                on_threshold_n: 0.08e-3,
-                debounce_s: 0.5e-3,
-                slew_gate_v_per_s: 200.0,
-                holdoff_s: 30e-3,
-            }),
+            fast: Some(crate::FastContactParams::shipped()),
             ..params(ContactMode::Auto)
         }
     }

@@ -102,6 +102,22 @@ pub struct FastContactParams {
     pub holdoff_s: f64,
 }
 
+impl FastContactParams {
+    /// The shipped setting (`[observer.contact.fast]` of config/paper-actuator.toml): a 300
+    /// Hz low-pass, a 100 ms baseline, 0.08 mN for 0.5 ms, disarmed above 200 V/s and for 30
+    /// ms after (docs/self-calibration.md, "Contact onset and noise").
+    pub fn shipped() -> Self {
+        Self {
+            lowpass_hz: 300.0,
+            baseline_tau_s: 0.1,
+            on_threshold_n: 0.08e-3,
+            debounce_s: 0.5e-3,
+            slew_gate_v_per_s: 200.0,
+            holdoff_s: 30e-3,
+        }
+    }
+}
+
 /// Everything the complete observer needs, in SI units.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ObserverParams {

@@ -20,14 +20,7 @@ fn one_hundred_thousand_ticks_allocate_nothing() {
         let mut p = ObserverParams::paper_defaults(50e-6);
         p.dynamics_form = form;
         // The fast contact detector of the shipped model too.
-        p.contact.fast = Some(FastContactParams {
-            lowpass_hz: 300.0,
-            baseline_tau_s: 0.1,
-            on_threshold_n: 0.08e-3,
-            debounce_s: 0.5e-3,
-            slew_gate_v_per_s: 200.0,
-            holdoff_s: 30e-3,
-        });
+        p.contact.fast = Some(FastContactParams::shipped());
         let mut obs = CompleteObserver::new(&p).unwrap();
         let mut acc = 0.0;
         let region = Region::new(GLOBAL);
