@@ -1,19 +1,22 @@
 //! One tick of the complete observer.
 use criterion::{black_box, criterion_main, Criterion};
 use selfsense_observer::{
-    CalibrationParams, CompleteObserver, ContactMode, DynamicsForm, ObserverParams,
+    CalibrationParams, CompleteObserver, ContactMode, DynamicsForm, FastContactParams,
+    ObserverParams,
 };
 
 fn tick(c: &mut Criterion) {
     for (name, form, calibrated) in [
         ("loop", DynamicsForm::Loop, false),
         ("rational", DynamicsForm::Rational, false),
-        // The shipped self-calibration (15 plays, 4 lags, leakage) learning in declared free
+        // The shipped self-calibration (15 plays, 6 lags, leakage) learning in declared free
         // motion: the per-tick regressors and one Kalman update per 20 ticks, averaged.
         ("loop_calibrating", DynamicsForm::Loop, true),
     ] {
         let mut p = ObserverParams::paper_defaults(50e-6);
         p.dynamics_form = form;
+        // The shipped fast contact detector runs every tick (in automatic detection).
+        p.contact.fast = Some(FastContactParams::shipped());
         if calibrated {
             p.calibration = Some(CalibrationParams::defaults(true));
             p.contact.mode = ContactMode::Free;
