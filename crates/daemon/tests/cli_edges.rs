@@ -172,7 +172,11 @@ fn issue14_watch_on_a_40_column_terminal_fits_and_quits_on_q() {
     }
     assert!(s.lines().all(|l| l.chars().count() <= 40), "{s}");
     tmux(&["send-keys", "q"]);
-    wait("the exit", &|| done.exists());
+    // The shell creates the file, then writes the code: wait for the line, not the file
+    // (CI once read it empty in between).
+    wait("the exit", &|| {
+        std::fs::read_to_string(&done).is_ok_and(|s| s.ends_with('\n'))
+    });
     let code = std::fs::read_to_string(&done).unwrap();
     let after = screen();
     tmux(&["kill-server"]);
