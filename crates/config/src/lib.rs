@@ -359,6 +359,14 @@ pub struct RawCalibration {
     pub linear_bound_pct: Option<f64>,
     /// Bound of each lag's coefficient, % of alpha d_p.
     pub lag_bound_pct: Option<f64>,
+    /// Spacing of the hysteresis correction's grid plays, V (0: no correction).
+    pub correction_step_v: Option<f64>,
+    /// The highest grid play's threshold, V.
+    pub correction_max_v: Option<f64>,
+    /// Hat functions of the correction (its parameters).
+    pub correction_basis: Option<usize>,
+    /// Bound of each hat's weight, % of alpha d_p per grid play.
+    pub correction_bound_pct: Option<f64>,
     /// Bounds of the leakage correction, % of the model's leakage: `[low, high]`.
     pub leakage_bounds_pct: Option<[f64; 2]>,
     /// Memory of the forgetting, s.
@@ -802,6 +810,37 @@ fn calibration(
             ))
         }
     };
+    let (correction_step_v, correction_max_v) = match (rc.correction_step_v, rc.correction_max_v) {
+        (None, None) => (d.correction_step_v, d.correction_max_v),
+        (Some(0.0), max) => (0.0, max.unwrap_or(0.0)),
+        (Some(step), Some(max)) => {
+            let step = c.positive("observer.calibration.correction_step_v", step)?;
+            let max = c.positive("observer.calibration.correction_max_v", max)?;
+            let n = (max / step + 1e-9).floor();
+            if !(1.0..=selfsense_observer::MAX_CORRECTION_PLAYS as f64).contains(&n) {
+                return Err(c.invalid(
+                    "observer.calibration.correction_max_v",
+                    format!(
+                        "{max} V at {step} V spacing is {n} grid plays: use 1 to {}",
+                        selfsense_observer::MAX_CORRECTION_PLAYS
+                    ),
+                ));
+            }
+            (step, max)
+        }
+        (Some(_), None) => {
+            return Err(c.invalid(
+                "observer.calibration.correction_max_v",
+                "missing: correction_step_v needs the highest threshold too".to_string(),
+            ))
+        }
+        (None, Some(_)) => {
+            return Err(c.invalid(
+                "observer.calibration.correction_step_v",
+                "missing: correction_max_v needs the spacing too".to_string(),
+            ))
+        }
+    };
     let block_ticks = match rc.block_ms {
         None => d.block_ticks,
         Some(ms) => {
@@ -832,6 +871,32 @@ fn calibration(
             "observer.calibration.lag_bound_pct",
             rc.lag_bound_pct,
             d.lag_bound,
+        )?,
+        correction_step_v,
+        correction_max_v,
+        correction_basis: match rc.correction_basis {
+            None if correction_step_v > 0.0 => {
+                return Err(c.invalid(
+                    "observer.calibration.correction_basis",
+                    "missing: a correction grid needs its number of hat functions".to_string(),
+                ))
+            }
+            None => d.correction_basis,
+            Some(b) if (2..=selfsense_observer::MAX_CORRECTION_BASIS).contains(&b) => b,
+            Some(b) => {
+                return Err(c.invalid(
+                    "observer.calibration.correction_basis",
+                    format!(
+                        "{b} hat functions: use 2 to {}",
+                        selfsense_observer::MAX_CORRECTION_BASIS
+                    ),
+                ))
+            }
+        },
+        correction_bound: pct(
+            "observer.calibration.correction_bound_pct",
+            rc.correction_bound_pct,
+            d.correction_bound,
         )?,
         leakage_bounds,
         memory_s: match rc.memory_s {
@@ -1843,6 +1908,44 @@ mod tests {
             .contact
             .fast;
         assert_eq!(f, Some(plan_fast_defaults()));
+    }
+
+    #[test]
+    fn the_hysteresis_correction_is_read_in_si_and_its_errors_name_the_key() {
+        // Shipped off, one override from on.
+        let plan = parse_actuator(p(), PAPER, &[]).unwrap();
+        let c = plan.observer.calibration.expect("shipped on");
+        assert_eq!((c.n_correction_plays(), c.n_corrections()), (0, 0));
+        let on = ["observer.calibration.correction_step_v=1.5".to_string()];
+        let c = parse_actuator(p(), PAPER, &on)
+            .unwrap()
+            .observer
+            .calibration;
+        let c = c.unwrap();
+        assert_eq!((c.correction_step_v, c.correction_max_v), (1.5, 24.0));
+        assert_eq!((c.n_correction_plays(), c.n_corrections()), (16, 4));
+        assert!((c.correction_spacing_v() - 8.0).abs() < 1e-12);
+        assert!((c.correction_bound - 0.01).abs() < 1e-15);
+        for (o, key, what) in [
+            ("correction_step_v=-1", "correction_step_v", "positive"),
+            ("correction_max_v=60", "correction_max_v", "40 grid plays"),
+            ("correction_max_v=1", "correction_max_v", "0 grid plays"),
+            ("correction_basis=9", "correction_basis", "9 hat functions"),
+            ("correction_bound_pct=200", "correction_bound_pct", "200"),
+        ] {
+            let o = format!("observer.calibration.{o}");
+            let e = parse_actuator(p(), PAPER, &[on[0].clone(), o.clone()])
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key) && e.contains(what), "{o}: {e}");
+        }
+        let no_basis = PAPER.replace("correction_basis = 4\n", "");
+        assert_ne!(no_basis, PAPER);
+        let e = parse_actuator(p(), &no_basis, &on).unwrap_err().to_string();
+        assert!(
+            e.contains("correction_basis") && e.contains("missing"),
+            "{e}"
+        );
     }
 
     /// The documented defaults of `[observer.contact.fast]`.

@@ -34,11 +34,18 @@ struct File {
     channel: Vec<SavedChannel>,
 }
 
-/// The parameters' names of a calibration with `n_plays` plays and lags `lags_s`: the names
-/// `calibration show` and the saved state use.
-pub fn parameter_names(n_plays: usize, lags_s: &[f64]) -> Vec<String> {
+/// The parameters' names of a calibration with `n_plays` plays, `n_corr` hysteresis
+/// corrections (hat functions centred `spacing_v` apart from 0 V) and lags `lags_s`: the
+/// names `calibration show` and the saved state use.
+pub fn parameter_names(
+    n_plays: usize,
+    n_corr: usize,
+    spacing_v: f64,
+    lags_s: &[f64],
+) -> Vec<String> {
     (0..n_plays)
         .map(|i| format!("play[{i}]"))
+        .chain((0..n_corr).map(|c| format!("hyst {} V", spacing_v * c as f64)))
         .chain(lags_s.iter().map(|t| format!("lag {t} s")))
         .chain(std::iter::once("leakage".to_string()))
         .collect()
@@ -46,7 +53,12 @@ pub fn parameter_names(n_plays: usize, lags_s: &[f64]) -> Vec<String> {
 
 /// The names of a published state's parameters.
 pub fn state_names(s: &CalibrationState) -> Vec<String> {
-    parameter_names(s.n_plays, &s.lags_s[..s.n_lags])
+    parameter_names(
+        s.n_plays,
+        s.n_corr,
+        s.correction_spacing_v,
+        &s.lags_s[..s.n_lags],
+    )
 }
 
 /// The names the calibration of `plan` has, or `None` when it has none.
@@ -54,6 +66,8 @@ fn plan_names(plan: &ActuatorPlan) -> Option<Vec<String>> {
     let c = plan.observer.calibration.as_ref()?;
     Some(parameter_names(
         plan.observer.hysteresis_weights_c_per_v.len(),
+        c.n_corrections(),
+        c.correction_spacing_v(),
         &c.lags_s,
     ))
 }
@@ -163,6 +177,59 @@ mod tests {
             "/../../config/paper-actuator.toml"
         ));
         vec![selfsense_config::load_actuator(p, &[]).unwrap()]
+    }
+
+    /// The hysteresis hats are named by their centres, between the plays and the lags; a
+    /// state saved without them is not restored onto a model with them (its values would
+    /// land on the wrong parameters).
+    #[test]
+    fn the_hysteresis_hats_are_named_and_change_the_parameters() {
+        let names = parameter_names(2, 4, 8.0, &[0.3, 60.0]);
+        assert_eq!(
+            names,
+            [
+                "play[0]",
+                "play[1]",
+                "hyst 0 V",
+                "hyst 8 V",
+                "hyst 16 V",
+                "hyst 24 V",
+                "lag 0.3 s",
+                "lag 60 s",
+                "leakage"
+            ]
+        );
+        let p = std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../config/paper-actuator.toml"
+        ));
+        let on = ["observer.calibration.correction_step_v=1.5".to_string()];
+        let with = selfsense_config::load_actuator(p, &on).unwrap();
+        let with_names = plan_names(&with).unwrap();
+        assert_eq!(with_names.len(), plan_names(&plans()[0]).unwrap().len() + 4);
+        assert_eq!(with_names[15], "hyst 0 V");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cal.toml");
+        let file = File {
+            channel: vec![SavedChannel {
+                channel: 0,
+                updates: 77,
+                parameters: plan_names(&plans()[0]).unwrap(),
+                values: vec![0.001; 22],
+            }],
+        };
+        std::fs::write(&path, toml::to_string(&file).unwrap()).unwrap();
+        let mut p = vec![with];
+        let said = restore(&path, &mut p);
+        assert!(
+            p[0].observer
+                .calibration
+                .as_ref()
+                .unwrap()
+                .initial
+                .is_empty(),
+            "{said:?}"
+        );
     }
 
     #[test]

@@ -179,8 +179,8 @@ pub const CALIBRATION_EVERY: u64 = 2000;
 
 /// Words of one channel on the board: configured, enabled, learns, updates, n, n_plays,
 /// n_lags, the lags, the parameters, their deviations, the excitation (excited, needed,
-/// applied).
-const CAL_WORDS: usize = 7 + MAX_LAGS + 2 * MAX_PARAMS + 3;
+/// applied), the hysteresis corrections (how many, their spacing).
+const CAL_WORDS: usize = 7 + MAX_LAGS + 2 * MAX_PARAMS + 5;
 /// Where the excitation's three words start.
 const CAL_EXCITATION: usize = 7 + MAX_LAGS + 2 * MAX_PARAMS;
 
@@ -247,6 +247,8 @@ impl CalibrationBoard {
                 put(CAL_EXCITATION, f(s.excited_s));
                 put(CAL_EXCITATION + 1, f(s.apply_after_s));
                 put(CAL_EXCITATION + 2, f(s.applied));
+                put(CAL_EXCITATION + 3, s.n_corr as u64);
+                put(CAL_EXCITATION + 4, f(s.correction_spacing_v));
             }
         }
         self.seq.fetch_add(1, Ordering::AcqRel);
@@ -272,6 +274,8 @@ impl CalibrationBoard {
                 updates: get(3),
                 n: (get(4) as usize).min(MAX_PARAMS),
                 n_plays: (get(5) as usize).min(MAX_PARAMS),
+                n_corr: (get(CAL_EXCITATION + 3) as usize).min(MAX_PARAMS),
+                correction_spacing_v: g(CAL_EXCITATION + 4),
                 n_lags: (get(6) as usize).min(MAX_LAGS),
                 theta: [0.0; MAX_PARAMS],
                 sd: [0.0; MAX_PARAMS],

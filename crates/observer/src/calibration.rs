@@ -47,12 +47,17 @@
 // index loops say it as the equations do.
 #![allow(clippy::needless_range_loop)]
 
-use selfsense_dsp::{FirstOrderLowpass, PrandtlIshlinskii};
+use selfsense_dsp::{FirstOrderLowpass, PlayOperator, PrandtlIshlinskii};
 
 use crate::ObserverError;
 
-/// The most parameters a calibration carries (plays + lags + leakage).
-pub const MAX_PARAMS: usize = 24;
+/// The most parameters a calibration carries (plays + hysteresis corrections + lags +
+/// leakage).
+pub const MAX_PARAMS: usize = 32;
+/// The most plays of the correction grid.
+pub const MAX_CORRECTION_PLAYS: usize = 16;
+/// The most hat functions of the hysteresis correction (its parameters).
+pub const MAX_CORRECTION_BASIS: usize = 8;
 /// The most creep lags.
 pub const MAX_LAGS: usize = 6;
 /// The most parameters projected along the filter's correlations per update (each O(n^2));
@@ -72,6 +77,22 @@ pub struct CalibrationParams {
     pub linear_bound: f64,
     /// Bound of each lag's coefficient, fraction of alpha d_p.
     pub lag_bound: f64,
+    /// The hysteresis correction's grid, V: plays of the calibration's own at
+    /// `correction_step_v`, 2 x, ... up to `correction_max_v` (at most
+    /// [`MAX_CORRECTION_PLAYS`]), whose weights (a correction of the hysteresis density,
+    /// fractions of alpha d_p per play) are `correction_basis` hat functions of the
+    /// threshold, centred at 0, `correction_max_v / (basis - 1)`, ... `correction_max_v`:
+    /// the fit gets break points between the model's plays (2-7 V apart at low voltage)
+    /// with few, smooth parameters. One free weight per grid play was measured and
+    /// rejected: its fit extrapolated to the contact's branch erratically with the grid
+    /// (`docs/self-calibration.md`). 0: none.
+    pub correction_step_v: f64,
+    /// The highest grid play's threshold, V (the last hat's centre).
+    pub correction_max_v: f64,
+    /// Hat functions (parameters) of the correction, 2 to [`MAX_CORRECTION_BASIS`].
+    pub correction_basis: usize,
+    /// Bound of each hat's weight, fraction of alpha d_p per grid play.
+    pub correction_bound: f64,
     /// Bounds of the leakage's relative correction (low, high): -0.5..1 is R_fp between
     /// 2/3 and 2 times the file's.
     pub leakage_bounds: (f64, f64),
@@ -138,6 +159,35 @@ pub enum LearnWhen {
 }
 
 impl CalibrationParams {
+    /// The plays of the correction grid (0 when the spacing is 0 or not a positive finite
+    /// number: [`SelfCalibration::new`] rejects those).
+    pub fn n_correction_plays(&self) -> usize {
+        let step = self.correction_step_v;
+        if step.is_finite() && step > 0.0 && self.correction_max_v.is_finite() {
+            (self.correction_max_v / step + 1e-9).floor().max(0.0) as usize
+        } else {
+            0
+        }
+    }
+
+    /// The hysteresis correction's parameters (its hat functions; 0 without a grid).
+    pub fn n_corrections(&self) -> usize {
+        if self.n_correction_plays() == 0 {
+            0
+        } else {
+            self.correction_basis
+        }
+    }
+
+    /// The spacing of the hat functions' centres, V (the first is at 0).
+    pub fn correction_spacing_v(&self) -> f64 {
+        if self.correction_basis < 2 {
+            0.0
+        } else {
+            self.correction_max_v / (self.correction_basis - 1) as f64
+        }
+    }
+
     /// The shipped defaults: lags at 0.3, 1, 3, 8, 20 and 60 s, plays +/-30 % (linear
     /// +/-10 %), lags +/-12 % of alpha d_p each, leakage -50..+100 %, 10^6 s memory,
     /// 0.2 nC, 1 ms blocks at 20 kHz, learning in declared free motion.
@@ -148,6 +198,10 @@ impl CalibrationParams {
             play_bound: 0.3,
             linear_bound: 0.1,
             lag_bound: 0.12,
+            correction_step_v: 0.0,
+            correction_max_v: 0.0,
+            correction_basis: 0,
+            correction_bound: 0.0,
             leakage_bounds: (-0.5, 1.0),
             memory_s: 1e6,
             residual_sd_c: 0.2e-9,
@@ -169,6 +223,13 @@ pub struct SelfCalibration {
     learn: LearnWhen,
     n: usize,
     n_plays: usize,
+    /// The hysteresis correction: its hat functions (parameters), grid plays, each hat's
+    /// value at each grid play's threshold, the plays, the hats' spacing.
+    n_corr: usize,
+    n_grid: usize,
+    basis: [[f64; MAX_CORRECTION_PLAYS]; MAX_CORRECTION_BASIS],
+    corr: [PlayOperator; MAX_CORRECTION_PLAYS],
+    corr_spacing_v: f64,
     n_lags: usize,
     theta: [f64; MAX_PARAMS],
     lo: [f64; MAX_PARAMS],
@@ -191,6 +252,18 @@ pub struct SelfCalibration {
     phi_hi: [f64; MAX_PARAMS],
     range_known: bool,
     extrapolate: f64,
+    /// The hysteresis correction's grid plays: this tick's outputs, their block sums and
+    /// their ranges over the blocks learnt from. The correction holds each grid play
+    /// within its own range (a play the free moves never moved stays out of it), finer
+    /// than holding each hat's sum.
+    corr_out: [f64; MAX_CORRECTION_PLAYS],
+    acc_corr: [f64; MAX_CORRECTION_PLAYS],
+    corr_lo: [f64; MAX_CORRECTION_PLAYS],
+    corr_hi: [f64; MAX_CORRECTION_PLAYS],
+    /// The voltage range of the blocks learnt from, V: the hysteresis correction fades out
+    /// beyond it.
+    u_lo: f64,
+    u_hi: f64,
     acc_r: f64,
     acc_n: u32,
     block: u32,
@@ -235,6 +308,10 @@ pub struct CalibrationState {
     pub n: usize,
     /// Number of plays.
     pub n_plays: usize,
+    /// Number of hysteresis corrections, hat functions of the threshold (after the plays).
+    pub n_corr: usize,
+    /// The spacing of their centres, V (the first at 0 V).
+    pub correction_spacing_v: f64,
     /// Number of lags.
     pub n_lags: usize,
     /// The committed parameters, those the estimates use (first `n`).
@@ -275,12 +352,47 @@ impl SelfCalibration {
         if n_lags > MAX_LAGS {
             return bad("calibration.lags_s", n_lags as f64, "at most 6 lags");
         }
-        let n = n_plays + n_lags + 1;
+        let step = p.correction_step_v;
+        let n_grid = if step == 0.0 {
+            0
+        } else if step.is_finite() && step > 0.0 && p.correction_max_v.is_finite() {
+            p.n_correction_plays()
+        } else {
+            return bad(
+                "calibration.correction_step_v",
+                step,
+                "must be 0 or finite and > 0, with a finite correction_max_v",
+            );
+        };
+        if n_grid > MAX_CORRECTION_PLAYS {
+            return bad(
+                "calibration (correction_max_v / correction_step_v)",
+                n_grid as f64,
+                "at most 16 grid plays",
+            );
+        }
+        if n_grid > 0 && !(2..=MAX_CORRECTION_BASIS).contains(&p.correction_basis) {
+            return bad(
+                "calibration.correction_basis",
+                p.correction_basis as f64,
+                "2 to 8 hat functions",
+            );
+        }
+        let n_corr = p.n_corrections();
+        let mut basis = [[0.0; MAX_CORRECTION_PLAYS]; MAX_CORRECTION_BASIS];
+        let spacing = p.correction_spacing_v();
+        for (b, row) in basis.iter_mut().enumerate().take(n_corr) {
+            for (c, h) in row.iter_mut().enumerate().take(n_grid) {
+                let r = step * (c + 1) as f64;
+                *h = (1.0 - ((r - b as f64 * spacing) / spacing).abs()).max(0.0);
+            }
+        }
+        let n = n_plays + n_corr + n_lags + 1;
         if n > MAX_PARAMS {
             return bad(
-                "calibration (plays + lags + 1)",
+                "calibration (plays + correction plays + lags + 1)",
                 n as f64,
-                "at most 24 parameters",
+                "at most 32 parameters",
             );
         }
         for &t in &p.lags_s {
@@ -292,6 +404,7 @@ impl SelfCalibration {
             ("calibration.play_bound", p.play_bound),
             ("calibration.linear_bound", p.linear_bound),
             ("calibration.lag_bound", p.lag_bound),
+            ("calibration.correction_bound", p.correction_bound),
         ] {
             if !(v.is_finite() && (0.0..=1.0).contains(&v)) {
                 return bad(name, v, "must be between 0 and 1");
@@ -330,7 +443,9 @@ impl SelfCalibration {
                 p.linear_bound
             } else if i < n_plays {
                 p.play_bound
-            } else if i < n_plays + n_lags {
+            } else if i < n_plays + n_corr {
+                p.correction_bound
+            } else if i < n_plays + n_corr + n_lags {
                 p.lag_bound
             } else {
                 lo[i] = l_lo;
@@ -366,6 +481,11 @@ impl SelfCalibration {
             learn: p.learn,
             n,
             n_plays,
+            n_corr,
+            n_grid,
+            basis,
+            corr: core::array::from_fn(|c| PlayOperator::new(step * (c + 1) as f64, 0.0)),
+            corr_spacing_v: spacing,
             n_lags,
             theta: [0.0; MAX_PARAMS],
             lo,
@@ -381,6 +501,12 @@ impl SelfCalibration {
             phi_hi: [f64::NEG_INFINITY; MAX_PARAMS],
             range_known: false,
             extrapolate: p.extrapolate,
+            corr_out: [0.0; MAX_CORRECTION_PLAYS],
+            acc_corr: [0.0; MAX_CORRECTION_PLAYS],
+            corr_lo: [f64::INFINITY; MAX_CORRECTION_PLAYS],
+            corr_hi: [f64::NEG_INFINITY; MAX_CORRECTION_PLAYS],
+            u_lo: f64::INFINITY,
+            u_hi: f64::NEG_INFINITY,
             acc_r: 0.0,
             acc_n: 0,
             block: p.block_ticks,
@@ -407,11 +533,14 @@ impl SelfCalibration {
             gate_open: false,
         };
         me.reset_covariance();
-        if p.initial.len() > n {
+        if !p.initial.is_empty() && p.initial.len() != n {
+            // A fragment saved from another structure would put its values on the wrong
+            // parameters (a lag's on a hysteresis hat): refused, never guessed.
             return bad(
                 "calibration.initial",
                 p.initial.len() as f64,
-                "more values than parameters (plays + lags + 1)",
+                "one value per parameter (plays + hysteresis hats + lags + 1), in the order \
+                 `selfsense calibration save` writes them",
             );
         }
         me.set_theta(&p.initial);
@@ -498,6 +627,48 @@ impl SelfCalibration {
             self.phi[k] = w * out * s;
             k += 1;
         }
+        // The grid plays, and each held within its range learnt over for the correction.
+        let hold = self.range_known && self.extrapolate.is_finite();
+        let mut held = [0.0; MAX_CORRECTION_PLAYS];
+        for c in 0..self.n_grid {
+            let o = self.corr[c].step(u);
+            self.corr_out[c] = o;
+            held[c] = if hold {
+                let margin = self.extrapolate * (self.corr_hi[c] - self.corr_lo[c]);
+                o.max(self.corr_lo[c] - margin)
+                    .min(self.corr_hi[c] + margin)
+            } else {
+                o
+            };
+        }
+        let first_hat = k;
+        // Beyond the voltages learnt over, widened by `extrapolate` of their span, the
+        // hysteresis correction fades out linearly over that much again: a hysteresis
+        // density fitted on 0-7 V, held at its edge, moved a 1 mN grasp at 12 V by 5 %.
+        let fade = if hold && self.n_corr > 0 {
+            let m = self.extrapolate * (self.u_hi - self.u_lo);
+            let out = (self.u_lo - m - u).max(u - self.u_hi - m).max(0.0);
+            if m > 0.0 {
+                (1.0 - out / m).max(0.0)
+            } else if out > 0.0 {
+                0.0
+            } else {
+                1.0
+            }
+        } else {
+            1.0
+        };
+        let mut hats_held = [0.0; MAX_CORRECTION_BASIS];
+        for b in 0..self.n_corr {
+            let (mut v, mut vh) = (0.0, 0.0);
+            for c in 0..self.n_grid {
+                v += self.basis[b][c] * self.corr_out[c];
+                vh += self.basis[b][c] * held[c];
+            }
+            self.phi[k] = self.alpha_dp * v * s;
+            hats_held[b] = self.alpha_dp * vh * s * fade;
+            k += 1;
+        }
         for j in 0..self.n_lags {
             self.phi[k] = self.alpha_dp * self.lags[j].step(u) * s;
             k += 1;
@@ -505,8 +676,11 @@ impl SelfCalibration {
         self.phi[k] = l * s;
         let (mut d, mut leak) = (0.0, 0.0);
         for i in 0..self.n {
-            // Every regressor held within the range learnt over (the leakage's too).
-            let x = if self.range_known && self.extrapolate.is_finite() {
+            // Every regressor held within the range learnt over (the leakage's too; the
+            // hats by their grid plays').
+            let x = if (first_hat..first_hat + self.n_corr).contains(&i) {
+                hats_held[i - first_hat]
+            } else if hold {
                 let margin = self.extrapolate * (self.phi_hi[i] - self.phi_lo[i]);
                 self.phi[i]
                     .max(self.phi_lo[i] - margin)
@@ -538,10 +712,14 @@ impl SelfCalibration {
         }
         if self.acc_n == 0 {
             self.acc_phi[..self.n].fill(0.0);
+            self.acc_corr[..self.n_grid].fill(0.0);
             self.acc_u = 0.0;
         }
         for i in 0..self.n {
             self.acc_phi[i] += self.phi[i];
+        }
+        for c in 0..self.n_grid {
+            self.acc_corr[c] += self.corr_out[c];
         }
         self.acc_r += r * self.inv_sigma;
         self.acc_u += self.last_u;
@@ -558,6 +736,16 @@ impl SelfCalibration {
                 for i in 0..self.n {
                     self.phi_lo[i] = self.phi_lo[i].min(x[i]);
                     self.phi_hi[i] = self.phi_hi[i].max(x[i]);
+                }
+                for c in 0..self.n_grid {
+                    let m = self.acc_corr[c] * inv;
+                    self.corr_lo[c] = self.corr_lo[c].min(m);
+                    self.corr_hi[c] = self.corr_hi[c].max(m);
+                }
+                let u = self.acc_u * inv;
+                if u.is_finite() {
+                    self.u_lo = self.u_lo.min(u);
+                    self.u_hi = self.u_hi.max(u);
                 }
                 self.range_known = true;
             }
@@ -749,6 +937,10 @@ impl SelfCalibration {
         self.moving_blocks = 0;
         self.phi_lo = [f64::INFINITY; MAX_PARAMS];
         self.phi_hi = [f64::NEG_INFINITY; MAX_PARAMS];
+        self.corr_lo = [f64::INFINITY; MAX_CORRECTION_PLAYS];
+        self.corr_hi = [f64::NEG_INFINITY; MAX_CORRECTION_PLAYS];
+        self.u_lo = f64::INFINITY;
+        self.u_hi = f64::NEG_INFINITY;
         self.range_known = false;
         self.r2_mean = 0.0;
         self.gate_open = self.apply_after_blocks == 0;
@@ -765,6 +957,9 @@ impl SelfCalibration {
     pub fn reset_signals(&mut self) {
         for l in &mut self.lags {
             l.set(0.0);
+        }
+        for c in &mut self.corr {
+            c.set_output(0.0);
         }
         self.acc_n = 0;
         self.acc_r = 0.0;
@@ -793,6 +988,8 @@ impl SelfCalibration {
             updates: self.updates,
             n: self.n,
             n_plays: self.n_plays,
+            n_corr: self.n_corr,
+            correction_spacing_v: self.corr_spacing_v,
             n_lags: self.n_lags,
             theta: self.theta,
             sd,
@@ -868,6 +1065,76 @@ mod tests {
         for (i, (got, w)) in s.theta.iter().zip(&want).enumerate() {
             let tol = if i == 4 { 0.05 } else { 0.01 };
             assert!((got - w).abs() < tol, "theta[{i}] = {got}, want {w}");
+        }
+    }
+
+    /// A hysteresis between the model's thresholds (plays 1.5 V apart up to 12 V, whose
+    /// density is three hats of the threshold) is learnt by the correction to its values,
+    /// and the model's own plays are left as they are.
+    #[test]
+    fn a_hysteresis_between_the_models_thresholds_is_learnt_by_the_correction() {
+        let ts = 50e-6;
+        let thresholds = [0.0, 10.0, 20.0];
+        let weights = [1.5e-8, 2e-10, 2e-10];
+        let mut gamma = PrandtlIshlinskii::new(&thresholds, &weights).unwrap();
+        let p = CalibrationParams {
+            lags_s: vec![],
+            correction_step_v: 1.5,
+            correction_max_v: 12.0,
+            correction_basis: 3,
+            correction_bound: 0.02,
+            ..CalibrationParams::defaults(true)
+        };
+        let alpha_dp = 1.7e-8;
+        let mut cal = SelfCalibration::new(&p, 3, alpha_dp, ts).unwrap();
+        // The truth, built apart: the hats centred at 0, 6 and 12 V.
+        let want = [0.004, -0.003, 0.002];
+        let mut truth: Vec<(PlayOperator, f64)> = (1..=8)
+            .map(|c| {
+                let r = 1.5 * c as f64;
+                let density: f64 = want
+                    .iter()
+                    .enumerate()
+                    .map(|(b, a)| a * (1.0 - (r - 6.0 * b as f64).abs() / 6.0).max(0.0))
+                    .sum();
+                (PlayOperator::new(r, 0.0), alpha_dp * density)
+            })
+            .collect();
+        for k in 0..(40.0 / ts) as usize {
+            let t = k as f64 * ts;
+            // Triangles to 30 V and to 14 V, with holds.
+            let ph = (t / 3.0).fract();
+            let top = if ((t / 3.0) as usize).is_multiple_of(2) {
+                30.0
+            } else {
+                14.0
+            };
+            let u = if ph < 0.4 {
+                top * ph / 0.4
+            } else if ph < 0.5 {
+                top
+            } else if ph < 0.9 {
+                top * (0.9 - ph) / 0.4
+            } else {
+                0.0
+            };
+            gamma.step(u);
+            let truth_err: f64 = truth.iter_mut().map(|(play, w)| *w * play.step(u)).sum();
+            cal.regress(&gamma, u, 0.0);
+            cal.learn(truth_err, true);
+        }
+        let s = cal.state();
+        assert_eq!((s.n, s.n_plays, s.n_corr), (7, 3, 3));
+        assert!((s.correction_spacing_v - 6.0).abs() < 1e-12);
+        for (b, want) in want.iter().enumerate() {
+            let got = s.theta[3 + b];
+            assert!(
+                (got - want).abs() < 0.1 * want.abs(),
+                "hat {b} = {got}, want {want}"
+            );
+        }
+        for i in 0..3 {
+            assert!(s.theta[i].abs() < 1e-3, "play {i} moved to {}", s.theta[i]);
         }
     }
 
@@ -1058,8 +1325,16 @@ mod tests {
         wrong.reset();
         assert_eq!(wrong.state().applied, 0.0);
 
-        let saved = CalibrationParams {
+        let n = held.state().n;
+        let mut initial = vec![0.0; n];
+        initial[0] = 0.01;
+        let short = CalibrationParams {
             initial: vec![0.01],
+            ..p.clone()
+        };
+        assert!(SelfCalibration::new(&short, 1, 1.7e-8, ts).is_err());
+        let saved = CalibrationParams {
+            initial,
             ..p.clone()
         };
         let s = SelfCalibration::new(&saved, 1, 1.7e-8, ts).unwrap().state();
