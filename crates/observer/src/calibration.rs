@@ -158,6 +158,44 @@ pub enum LearnWhen {
     AutoFree,
 }
 
+/// The range a signal had over the blocks learnt from (empty until one is), and the hold
+/// within it widened by a fraction of its span: what "no extrapolation" applies to each
+/// regressor, grid play and the voltage.
+#[derive(Debug, Clone, Copy)]
+struct Learnt {
+    lo: f64,
+    hi: f64,
+}
+
+impl Learnt {
+    /// Nothing learnt yet.
+    const NONE: Self = Self {
+        lo: f64::INFINITY,
+        hi: f64::NEG_INFINITY,
+    };
+
+    /// Widens the range to `x`.
+    #[inline]
+    fn include(&mut self, x: f64) {
+        self.lo = self.lo.min(x);
+        self.hi = self.hi.max(x);
+    }
+
+    /// `extrapolate` of the span (infinite, or NaN before anything is learnt: callers hold
+    /// only once a range is known and `extrapolate` is finite).
+    #[inline]
+    fn margin(&self, extrapolate: f64) -> f64 {
+        extrapolate * (self.hi - self.lo)
+    }
+
+    /// `x` held within the range widened by `extrapolate` of its span on each side.
+    #[inline]
+    fn hold(&self, x: f64, extrapolate: f64) -> f64 {
+        let m = self.margin(extrapolate);
+        x.max(self.lo - m).min(self.hi + m)
+    }
+}
+
 impl CalibrationParams {
     /// The plays of the correction grid (0 when the spacing is 0 or not a positive finite
     /// number: [`SelfCalibration::new`] rejects those).
@@ -248,8 +286,7 @@ pub struct SelfCalibration {
     acc_phi: [f64; MAX_PARAMS],
     /// The range of each regressor over the blocks learnt from (`range_known` once one
     /// was): the corrections hold the regressors within it (no extrapolation).
-    phi_lo: [f64; MAX_PARAMS],
-    phi_hi: [f64; MAX_PARAMS],
+    phi_range: [Learnt; MAX_PARAMS],
     range_known: bool,
     extrapolate: f64,
     /// The hysteresis correction's grid plays: this tick's outputs, their block sums and
@@ -258,12 +295,10 @@ pub struct SelfCalibration {
     /// than holding each hat's sum.
     corr_out: [f64; MAX_CORRECTION_PLAYS],
     acc_corr: [f64; MAX_CORRECTION_PLAYS],
-    corr_lo: [f64; MAX_CORRECTION_PLAYS],
-    corr_hi: [f64; MAX_CORRECTION_PLAYS],
+    corr_range: [Learnt; MAX_CORRECTION_PLAYS],
     /// The voltage range of the blocks learnt from, V: the hysteresis correction fades out
     /// beyond it.
-    u_lo: f64,
-    u_hi: f64,
+    u_range: Learnt,
     acc_r: f64,
     acc_n: u32,
     block: u32,
@@ -497,16 +532,13 @@ impl SelfCalibration {
             walk_next: 0,
             phi: [0.0; MAX_PARAMS],
             acc_phi: [0.0; MAX_PARAMS],
-            phi_lo: [f64::INFINITY; MAX_PARAMS],
-            phi_hi: [f64::NEG_INFINITY; MAX_PARAMS],
+            phi_range: [Learnt::NONE; MAX_PARAMS],
             range_known: false,
             extrapolate: p.extrapolate,
             corr_out: [0.0; MAX_CORRECTION_PLAYS],
             acc_corr: [0.0; MAX_CORRECTION_PLAYS],
-            corr_lo: [f64::INFINITY; MAX_CORRECTION_PLAYS],
-            corr_hi: [f64::NEG_INFINITY; MAX_CORRECTION_PLAYS],
-            u_lo: f64::INFINITY,
-            u_hi: f64::NEG_INFINITY,
+            corr_range: [Learnt::NONE; MAX_CORRECTION_PLAYS],
+            u_range: Learnt::NONE,
             acc_r: 0.0,
             acc_n: 0,
             block: p.block_ticks,
@@ -634,9 +666,7 @@ impl SelfCalibration {
             let o = self.corr[c].step(u);
             self.corr_out[c] = o;
             held[c] = if hold {
-                let margin = self.extrapolate * (self.corr_hi[c] - self.corr_lo[c]);
-                o.max(self.corr_lo[c] - margin)
-                    .min(self.corr_hi[c] + margin)
+                self.corr_range[c].hold(o, self.extrapolate)
             } else {
                 o
             };
@@ -646,8 +676,9 @@ impl SelfCalibration {
         // hysteresis correction fades out linearly over that much again: a hysteresis
         // density fitted on 0-7 V, held at its edge, moved a 1 mN grasp at 12 V by 5 %.
         let fade = if hold && self.n_corr > 0 {
-            let m = self.extrapolate * (self.u_hi - self.u_lo);
-            let out = (self.u_lo - m - u).max(u - self.u_hi - m).max(0.0);
+            let m = self.u_range.margin(self.extrapolate);
+            let held_u = self.u_range.hold(u, self.extrapolate);
+            let out = (u - held_u).abs();
             if m > 0.0 {
                 (1.0 - out / m).max(0.0)
             } else if out > 0.0 {
@@ -681,10 +712,7 @@ impl SelfCalibration {
             let x = if (first_hat..first_hat + self.n_corr).contains(&i) {
                 hats_held[i - first_hat]
             } else if hold {
-                let margin = self.extrapolate * (self.phi_hi[i] - self.phi_lo[i]);
-                self.phi[i]
-                    .max(self.phi_lo[i] - margin)
-                    .min(self.phi_hi[i] + margin)
+                self.phi_range[i].hold(self.phi[i], self.extrapolate)
             } else {
                 self.phi[i]
             };
@@ -734,18 +762,15 @@ impl SelfCalibration {
             self.update(&x, y);
             if x[..self.n].iter().all(|v| v.is_finite()) {
                 for i in 0..self.n {
-                    self.phi_lo[i] = self.phi_lo[i].min(x[i]);
-                    self.phi_hi[i] = self.phi_hi[i].max(x[i]);
+                    self.phi_range[i].include(x[i]);
                 }
                 for c in 0..self.n_grid {
                     let m = self.acc_corr[c] * inv;
-                    self.corr_lo[c] = self.corr_lo[c].min(m);
-                    self.corr_hi[c] = self.corr_hi[c].max(m);
+                    self.corr_range[c].include(m);
                 }
                 let u = self.acc_u * inv;
                 if u.is_finite() {
-                    self.u_lo = self.u_lo.min(u);
-                    self.u_hi = self.u_hi.max(u);
+                    self.u_range.include(u);
                 }
                 self.range_known = true;
             }
@@ -935,12 +960,9 @@ impl SelfCalibration {
         self.delta = 0.0;
         self.delta_leak = 0.0;
         self.moving_blocks = 0;
-        self.phi_lo = [f64::INFINITY; MAX_PARAMS];
-        self.phi_hi = [f64::NEG_INFINITY; MAX_PARAMS];
-        self.corr_lo = [f64::INFINITY; MAX_CORRECTION_PLAYS];
-        self.corr_hi = [f64::NEG_INFINITY; MAX_CORRECTION_PLAYS];
-        self.u_lo = f64::INFINITY;
-        self.u_hi = f64::NEG_INFINITY;
+        self.phi_range = [Learnt::NONE; MAX_PARAMS];
+        self.corr_range = [Learnt::NONE; MAX_CORRECTION_PLAYS];
+        self.u_range = Learnt::NONE;
         self.range_known = false;
         self.r2_mean = 0.0;
         self.gate_open = self.apply_after_blocks == 0;
@@ -1136,6 +1158,77 @@ mod tests {
         for i in 0..3 {
             assert!(s.theta[i].abs() < 1e-3, "play {i} moved to {}", s.theta[i]);
         }
+    }
+
+    /// Learnt on moves at 0-7 V, the hysteresis correction is whole within the voltages
+    /// learnt over widened by 25 % of their span (8.75 V), half at 9.6 V and gone from
+    /// 10.5 V: compared with the same calibration whose hats are zeroed, which differs from
+    /// it by exactly the hats' part.
+    #[test]
+    fn the_hysteresis_correction_fades_out_beyond_the_voltages_learnt_over() {
+        let ts = 50e-6;
+        let alpha_dp = 1.7e-8;
+        let p = CalibrationParams {
+            lags_s: vec![],
+            apply_after_s: 0.0,
+            correction_step_v: 1.5,
+            correction_max_v: 12.0,
+            correction_basis: 3,
+            correction_bound: 0.02,
+            ..CalibrationParams::defaults(true)
+        };
+        let mut gamma = PrandtlIshlinskii::new(&[0.0], &[1.5e-8]).unwrap();
+        let mut cal = SelfCalibration::new(&p, 1, alpha_dp, ts).unwrap();
+        // The truth: the grid plays at 1.5 and 3 V (the only ones 0-7 V moves), 0.5 % each.
+        let mut truth = [PlayOperator::new(1.5, 0.0), PlayOperator::new(3.0, 0.0)];
+        for k in 0..(60.0 / ts) as usize {
+            let t = (k as f64 * ts) % 4.0;
+            let u = 7.0 * (t / 2.0).min((4.0 - t) / 2.0);
+            gamma.step(u);
+            let e: f64 = truth.iter_mut().map(|q| 0.005 * alpha_dp * q.step(u)).sum();
+            cal.regress(&gamma, u, 0.0);
+            cal.learn(e, true);
+        }
+        let s = cal.state();
+        assert!(
+            s.theta[1..4].iter().any(|t| t.abs() > 1e-3),
+            "{:?}",
+            s.theta
+        );
+        let mut zeroed = cal.clone();
+        let mut theta = s.theta;
+        theta[1..4].fill(0.0);
+        zeroed.set_theta(&theta[..s.n]);
+        // A slow ramp from 0 to 12 V, not learning: the hats' part at each voltage.
+        let mut g2 = gamma.clone();
+        let mut hats = Vec::new();
+        for k in 0..=12_000 {
+            let u = 12.0 * k as f64 / 12_000.0;
+            gamma.step(u);
+            g2.step(u);
+            let (d, _) = cal.regress(&gamma, u, 0.0);
+            let (d0, _) = zeroed.regress(&g2, u, 0.0);
+            cal.learn(0.0, false);
+            zeroed.learn(0.0, false);
+            hats.push((u, d - d0));
+        }
+        let at = |v: f64| {
+            hats.iter()
+                .min_by(|a, b| (a.0 - v).abs().total_cmp(&(b.0 - v).abs()))
+                .unwrap()
+                .1
+        };
+        // The blocks' mean voltages reach about 7 V: the range's widened edge is near 8.75 V.
+        let whole = at(8.5);
+        assert!(whole.abs() > 1e-11, "the hats' part at 8.5 V: {whole}");
+        let half = at(9.6) / whole;
+        assert!((half - 0.5).abs() < 0.1, "at 9.6 V: {half} of it");
+        assert!(
+            at(10.6) == 0.0 && at(12.0) == 0.0,
+            "{} {}",
+            at(10.6),
+            at(12.0)
+        );
     }
 
     #[test]
