@@ -233,6 +233,28 @@ impl Campaign {
         raw.model_overrides.extend(extra.iter().cloned());
         let dir = path.parent().unwrap_or(Path::new("."));
         let mut experiment = Experiment::load(&dir.join(&raw.experiment))?;
+        // Every channel runs the drawn plant and the campaign's overrides, through the top
+        // level's `[plant]` and `model_overrides`: a channel with its own would silently
+        // run the file's (a two-finger grasp drew finger 0 only, and its draw files, which
+        // `simulate` runs with both drawn, did not reproduce the campaign's runs).
+        for (i, c) in experiment.raw.channel.iter().enumerate() {
+            for (key, own) in [
+                ("plant", c.plant.is_some()),
+                ("model_overrides", c.model_overrides.is_some()),
+            ] {
+                if own {
+                    return Err(campaign_err(
+                        &experiment.path,
+                        &format!("channel[{i}].{key}"),
+                        format!(
+                            "a campaign draws the top level's [plant] and adds its overrides \
+                             to the top level's model_overrides for every channel: move \
+                             channel {i}'s {key} to the top level"
+                        ),
+                    ));
+                }
+            }
+        }
         if !raw.model_overrides.is_empty() {
             let edir = experiment.path.parent().unwrap_or(Path::new("."));
             let mut all = experiment.raw.model_overrides.clone();
@@ -341,9 +363,10 @@ impl Campaign {
         plant
             .validate()
             .map_err(|e| campaign_err(&self.path, "plant", format!("draw {}: {e}", d.index)))?;
-        let mut exp = self.experiment.clone();
-        exp.plant = plant;
-        Ok(exp)
+        // The draw's own experiment file, parsed as `simulate` parses it: the run is the
+        // one its file reproduces, every channel with the drawn plant.
+        let text = self.experiment_file(d)?;
+        Experiment::parse(&self.experiment.path, &text)
     }
 
     /// The experiment file of draw `d`, self-contained (absolute model and table paths),

@@ -182,3 +182,43 @@ fn every_shipped_experiment_and_campaign_loads_with_the_closed_loop_check() {
     }
     assert!(n >= 16, "{n} files");
 }
+
+/// Every channel of a two-channel experiment runs the drawn plant and the campaign's
+/// overrides, as its draw file does under `simulate`; a channel with its own `[plant]` or
+/// `model_overrides` is refused by name (the draw would not reach it). Before, a two-finger
+/// grasp drew finger 0 only: the campaign's run and its draw file disagreed (peak U 73 V
+/// and a fault against 12.8 V and none).
+#[test]
+fn every_channel_runs_the_drawn_plant_and_the_overrides() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper-actuator.toml");
+    let two =
+        EXPERIMENT.replace("MODEL", &model.display().to_string()) + "[[channel]]\n[[channel]]\n";
+    std::fs::write(dir.path().join("two.toml"), &two).unwrap();
+    let path = dir.path().join("c.toml");
+    std::fs::write(
+        &path,
+        "name = \"c\"\nexperiment = \"two.toml\"\nplants = 2\n[[vary]]\nkey = \"charge_amp.r_leak_ohm\"\nlow = -0.3\nhigh = 0.3\nrelative = true\n",
+    )
+    .unwrap();
+    let c = Campaign::load_with(&path, &["limits.y_ref_max_um=50".into()]).unwrap();
+    let d = c.draw(1);
+    let exp = c.experiment_of(&d).unwrap();
+    assert_eq!(exp.channels(), 2);
+    let r = get(&d.table, "charge_amp.r_leak_ohm").as_float().unwrap();
+    assert!((r / 4.35e11 - 1.0).abs() > 1e-6, "{r}");
+    for (plan, plant) in
+        std::iter::once((&exp.plan, &exp.plant)).chain(exp.others.iter().map(|(p, pl)| (p, pl)))
+    {
+        assert_eq!(plant.charge_amp.r_leak_ohm, r);
+        assert_eq!(plant.seed, d.seed);
+        assert!((plan.y_ref_max_m - 50e-6).abs() < 1e-15);
+    }
+    let own = two.replace(
+        "[[channel]]\n[[channel]]\n",
+        "[[channel]]\n[[channel]]\n[channel.plant]\nsubsteps_per_tick = 2\n",
+    );
+    std::fs::write(dir.path().join("two.toml"), own).unwrap();
+    let e = Campaign::load(&path).unwrap_err().to_string();
+    assert!(e.contains("channel[1].plant"), "{e}");
+}
