@@ -68,7 +68,7 @@ impl FaultReason {
             4 => Some(FaultReason::WriteErrors),
             5 => Some(FaultReason::UoStuck { channel }),
             6 => Some(FaultReason::BridgingTimeout { channel }),
-            k @ 7..=9 => match RunawayCause::from_index(k - 6) {
+            k @ 7..=10 => match RunawayCause::from_index(k - 6) {
                 Some(cause) => Some(FaultReason::Runaway { channel, cause }),
                 None => None,
             },

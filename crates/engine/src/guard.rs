@@ -19,6 +19,17 @@
 //!    seconds: the check trips after `persist` consecutive windows.
 //! 3. **Force.** `|F_hat|` past `force_factor x F_max` (the force limit holds the voltage at
 //!    F_max; a force that goes on rising while it holds is the model drifting).
+//! 4. **Force against the voltage, in force control.** In contact `dF/dU = k d_p / (1 + s_p
+//!    k) > 0`, and free `F = 0` whatever U. `F_hat` rising by more than `dy_min_m / s_p` (the
+//!    force of check 2's tip move) over a window while U falls by more than `du_min_v` (or
+//!    the mirror) is a negative stiffness, and in force control exactly the positive
+//!    feedback of a wrong model: the loop lowers U to lower F_hat, which rises. Measured on
+//!    drifted actuators holding a grasp (`experiments/campaign-grasp-drift-no-dp.toml`): a
+//!    finger that lost its object drove U to the -150 V limit with F_hat at 2-3 mN and no
+//!    force on it, in three 50 ms windows, then held there. A window at the voltage
+//!    limit continues a streak already started (the loop pushing into the limit after a
+//!    negative stiffness is the same runaway, stopped by the clamp only); same windows and
+//!    persistence as check 2.
 //!
 //! Each trips after being true for `persist_ticks` in a row; the engine then faults the
 //! channels (ramp to 0 V) with [`RunawayCause`] as the reason. RT-safe: O(1) per tick, no
@@ -35,15 +46,18 @@ pub enum RunawayCause {
     AgainstVoltage,
     /// `|F_hat|` past the plausible force.
     Force,
+    /// `F_hat` moving against U in contact, in force control (a negative stiffness).
+    ForceAgainstVoltage,
 }
 
 impl RunawayCause {
-    /// A small number for fault codes (1 to 3).
+    /// A small number for fault codes (1 to 4).
     pub const fn index(self) -> u16 {
         match self {
             RunawayCause::Deflection => 1,
             RunawayCause::AgainstVoltage => 2,
             RunawayCause::Force => 3,
+            RunawayCause::ForceAgainstVoltage => 4,
         }
     }
 
@@ -53,6 +67,7 @@ impl RunawayCause {
             1 => Some(RunawayCause::Deflection),
             2 => Some(RunawayCause::AgainstVoltage),
             3 => Some(RunawayCause::Force),
+            4 => Some(RunawayCause::ForceAgainstVoltage),
             _ => None,
         }
     }
@@ -68,6 +83,10 @@ impl RunawayCause {
                 "y_hat moved against U in contact (an implied negative stiffness)"
             }
             RunawayCause::Force => "|F_hat| went past the plausible force",
+            RunawayCause::ForceAgainstVoltage => {
+                "F_hat moved against U in contact in force control (an implied negative \
+                 stiffness)"
+            }
         }
     }
 }
@@ -97,6 +116,25 @@ pub struct GuardParams {
     pub ts_s: f64,
 }
 
+/// One tick's inputs of the guard.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GuardSample {
+    /// The voltage held, V.
+    pub u_v: f64,
+    /// The voltage model's free displacement, m.
+    pub y_u_m: f64,
+    /// The estimate, m.
+    pub y_hat_m: f64,
+    /// The force estimate, N.
+    pub f_hat_n: f64,
+    /// The contact weight is above 0.
+    pub contact: bool,
+    /// The loop is on F_hat (check 4).
+    pub force_control: bool,
+    /// U is at its voltage limit.
+    pub at_limit: bool,
+}
+
 /// The guard of one channel.
 #[derive(Debug, Clone, Copy)]
 pub struct RunawayGuard {
@@ -107,7 +145,9 @@ pub struct RunawayGuard {
     window_age: u32,
     window_u: f64,
     window_y: f64,
+    window_f: f64,
     windows_against: u32,
+    windows_force_against: u32,
 }
 
 impl RunawayGuard {
@@ -121,7 +161,9 @@ impl RunawayGuard {
             window_age: 0,
             window_u: 0.0,
             window_y: 0.0,
+            window_f: 0.0,
             windows_against: 0,
+            windows_force_against: 0,
         }
     }
 
@@ -133,28 +175,31 @@ impl RunawayGuard {
     }
 
     /// Back to rest (on entering control), from the present values.
-    pub fn restart(&mut self, u_v: f64, y_u_m: f64, y_hat_m: f64) {
+    pub fn restart(&mut self, u_v: f64, y_u_m: f64, y_hat_m: f64, f_hat_n: f64) {
         self.deflection.set(y_u_m - y_hat_m);
         self.deflection_ticks = 0;
         self.force_ticks = 0;
         self.window_age = 0;
         self.window_u = u_v;
         self.window_y = y_hat_m;
+        self.window_f = f_hat_n;
         self.windows_against = 0;
+        self.windows_force_against = 0;
     }
 
-    /// One tick in control: `u_v` the voltage held, `y_u_m` the voltage model's free
-    /// displacement, `y_hat_m`, `f_hat_n`, `contact` the contact weight is above 0. Returns
-    /// the cause once a check has held for long enough. RT-safe: yes.
+    /// One tick in control. Returns the cause once a check has held for long enough.
+    /// RT-safe: yes.
     #[inline]
-    pub fn step(
-        &mut self,
-        u_v: f64,
-        y_u_m: f64,
-        y_hat_m: f64,
-        f_hat_n: f64,
-        contact: bool,
-    ) -> Option<RunawayCause> {
+    pub fn step(&mut self, s: &GuardSample) -> Option<RunawayCause> {
+        let GuardSample {
+            u_v,
+            y_u_m,
+            y_hat_m,
+            f_hat_n,
+            contact,
+            force_control,
+            at_limit,
+        } = *s;
         let d = self.deflection.step(y_u_m - y_hat_m);
         let persist = self.p.persist_ticks;
         if d.abs() > self.deflection_bound_m(y_u_m) {
@@ -177,16 +222,31 @@ impl RunawayGuard {
         if self.window_age >= self.p.window_ticks {
             let du = u_v - self.window_u;
             let dy = y_hat_m - self.window_y;
-            let against =
-                contact && du.abs() > self.p.du_min_v && dy * du.signum() < -self.p.dy_min_m;
+            let df = f_hat_n - self.window_f;
+            let moved = contact && du.abs() > self.p.du_min_v;
+            let against = moved && dy * du.signum() < -self.p.dy_min_m;
+            let df_min = self.p.dy_min_m / self.p.s_p_m_per_n;
+            let force_against = force_control
+                && ((moved && df * du.signum() < -df_min)
+                    || (at_limit && self.windows_force_against > 0));
             self.windows_against = if against { self.windows_against + 1 } else { 0 };
+            self.windows_force_against = if force_against {
+                self.windows_force_against + 1
+            } else {
+                0
+            };
             self.window_age = 0;
             self.window_u = u_v;
             self.window_y = y_hat_m;
-            if u64::from(self.windows_against) * u64::from(self.p.window_ticks)
-                >= u64::from(persist)
-            {
+            self.window_f = f_hat_n;
+            let long = |windows: u32| {
+                u64::from(windows) * u64::from(self.p.window_ticks) >= u64::from(persist)
+            };
+            if long(self.windows_against) {
                 return Some(RunawayCause::AgainstVoltage);
+            }
+            if long(self.windows_force_against) {
+                return Some(RunawayCause::ForceAgainstVoltage);
             }
         }
         None
@@ -196,6 +256,26 @@ impl RunawayGuard {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn sample(
+        u_v: f64,
+        y_u_m: f64,
+        y_hat_m: f64,
+        f_hat_n: f64,
+        contact: bool,
+        force_control: bool,
+        at_limit: bool,
+    ) -> GuardSample {
+        GuardSample {
+            u_v,
+            y_u_m,
+            y_hat_m,
+            f_hat_n,
+            contact,
+            force_control,
+            at_limit,
+        }
+    }
 
     fn params() -> GuardParams {
         GuardParams {
@@ -221,9 +301,9 @@ mod tests {
         let y = (yf + s_p * k * yc) / (1.0 + s_p * k);
         let f = k * (y - yc);
         assert!(f < 5e-3);
-        g.restart(29.0, yf, y);
+        g.restart(29.0, yf, y, 0.0);
         for _ in 0..200_000 {
-            assert_eq!(g.step(29.0, yf, y, f, true), None);
+            assert_eq!(g.step(&sample(29.0, yf, y, f, true, false, false)), None);
         }
     }
 
@@ -233,10 +313,10 @@ mod tests {
         // y_U 60 um, y_hat 8 um: 52 um, the bound 6.4 + 15 + 1 = 22.4 um.
         let bound = g.deflection_bound_m(60e-6);
         assert!((bound - 22.43e-6).abs() < 0.01e-6, "{bound}");
-        g.restart(90.0, 60e-6, 8e-6);
+        g.restart(90.0, 60e-6, 8e-6, 0.0);
         let mut tripped = None;
         for k in 0..10_000 {
-            if let Some(c) = g.step(90.0, 60e-6, 8e-6, 1e-3, true) {
+            if let Some(c) = g.step(&sample(90.0, 60e-6, 8e-6, 1e-3, true, false, false)) {
                 tripped = Some((k, c));
                 break;
             }
@@ -249,11 +329,19 @@ mod tests {
         let p = params();
         // Runaway: U +1 V and y_hat -0.1 um per 50 ms window, for ever.
         let mut g = RunawayGuard::new(p);
-        g.restart(10.0, 10e-6, 8e-6);
+        g.restart(10.0, 10e-6, 8e-6, 0.0);
         let mut at = None;
         for k in 1..20_000u32 {
             let t = f64::from(k) / 1000.0;
-            if let Some(c) = g.step(10.0 + t, 10e-6, 8e-6 - t * 0.1e-6, 1e-3, true) {
+            if let Some(c) = g.step(&sample(
+                10.0 + t,
+                10e-6,
+                8e-6 - t * 0.1e-6,
+                1e-3,
+                true,
+                false,
+                false,
+            )) {
                 at = Some((k, c));
                 break;
             }
@@ -261,34 +349,90 @@ mod tests {
         assert_eq!(at, Some((4000, RunawayCause::AgainstVoltage)));
         // The object pushed into the tip for 100 ms, then the controller recovers.
         let mut g = RunawayGuard::new(p);
-        g.restart(10.0, 10e-6, 8e-6);
+        g.restart(10.0, 10e-6, 8e-6, 0.0);
         for k in 1..20_000u32 {
             let t = f64::from(k.min(2000)) / 1000.0;
             let y = if k < 2000 { 8e-6 - t * 0.1e-6 } else { 8e-6 };
-            assert_eq!(g.step(10.0 + t, 10e-6, y, 1e-3, true), None, "tick {k}");
+            assert_eq!(
+                g.step(&sample(10.0 + t, 10e-6, y, 1e-3, true, false, false)),
+                None,
+                "tick {k}"
+            );
         }
         // Free motion: not checked.
         let mut g = RunawayGuard::new(p);
-        g.restart(10.0, 10e-6, 8e-6);
+        g.restart(10.0, 10e-6, 8e-6, 0.0);
         for k in 1..20_000u32 {
             let t = f64::from(k) / 1000.0;
-            assert_eq!(g.step(10.0 + t, 10e-6, 8e-6 - t * 0.1e-6, 0.0, false), None);
+            assert_eq!(
+                g.step(&sample(
+                    10.0 + t,
+                    10e-6,
+                    8e-6 - t * 0.1e-6,
+                    0.0,
+                    false,
+                    false,
+                    false
+                )),
+                None
+            );
         }
+    }
+
+    /// Check 4: in force control, F_hat rising while U falls (the finger that lost its
+    /// object, the loop lowering U to lower F_hat) trips after the persistence; a true
+    /// contact (F rising with U) never does, nor the same signature in displacement control.
+    #[test]
+    fn f_hat_rising_while_u_falls_in_force_control_trips() {
+        let p = params();
+        let df_min = p.dy_min_m / p.s_p_m_per_n;
+        // U -1 V and F_hat +0.1 mN per 50 ms window (2.6 x df_min), y_hat following U.
+        let run = |sign: f64, force_control: bool| {
+            let mut g = RunawayGuard::new(p);
+            g.restart(-10.0, -7e-6, -7e-6, 2e-3);
+            for k in 1..20_000u32 {
+                let t = f64::from(k) / 1000.0;
+                let u = -10.0 - t;
+                let y = u * 0.7e-6;
+                let f = 2e-3 + sign * t * 0.1e-3;
+                if let Some(c) = g.step(&sample(u, y, y, f, true, force_control, false)) {
+                    return Some((k, c));
+                }
+            }
+            None
+        };
+        assert!(0.1e-3 > 2.0 * df_min);
+        assert_eq!(
+            run(1.0, true),
+            Some((4000, RunawayCause::ForceAgainstVoltage))
+        );
+        assert_eq!(run(-1.0, true), None, "F falling with U is a true contact");
+        assert_eq!(
+            run(1.0, false),
+            None,
+            "displacement control: check 2's business"
+        );
     }
 
     #[test]
     fn a_force_past_the_plausible_one_trips() {
         let mut g = RunawayGuard::new(params());
-        g.restart(10.0, 10e-6, 8e-6);
+        g.restart(10.0, 10e-6, 8e-6, 0.0);
         let mut n = 0;
-        while g.step(10.0, 10e-6, 8e-6, 7.6e-3, true).is_none() {
+        while g
+            .step(&sample(10.0, 10e-6, 8e-6, 7.6e-3, true, false, false))
+            .is_none()
+        {
             n += 1;
             assert!(n < 10_000);
         }
         assert_eq!(n, 3999);
         let mut g = RunawayGuard::new(params());
         for _ in 0..10_000 {
-            assert_eq!(g.step(10.0, 10e-6, 8e-6, 7.4e-3, true), None);
+            assert_eq!(
+                g.step(&sample(10.0, 10e-6, 8e-6, 7.4e-3, true, false, false)),
+                None
+            );
         }
     }
 }

@@ -43,7 +43,7 @@ pub use command::{CalibrationControl, Command};
 pub use fault::FaultReason;
 use fault::StuckCheck;
 pub use grasp::{GraspPhase, GraspSpec};
-pub use guard::{GuardParams, RunawayCause, RunawayGuard};
+pub use guard::{GuardParams, GuardSample, RunawayCause, RunawayGuard};
 pub use waveform::{Table, Waveform, WaveformError};
 
 use selfsense_config::ActuatorPlan;
@@ -901,12 +901,16 @@ mod tests {
                 channel: 1,
                 cause: RunawayCause::Force,
             },
+            FaultReason::Runaway {
+                channel: 1,
+                cause: RunawayCause::ForceAgainstVoltage,
+            },
         ] {
             assert_ne!(r.code(), 0);
             assert_eq!(FaultReason::from_code(r.code()), Some(r));
         }
         assert_eq!(FaultReason::from_code(0), None);
-        assert_eq!(FaultReason::from_code(0xa00), None);
+        assert_eq!(FaultReason::from_code(0xb00), None);
     }
 
     #[test]

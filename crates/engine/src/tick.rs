@@ -5,7 +5,7 @@ use selfsense_hal::{Daq, Error as _, MAX_CHANNELS};
 use selfsense_observer::FrameIo;
 use selfsense_telemetry::{events, Frame, Mode};
 
-use crate::{Engine, FaultReason};
+use crate::{Engine, FaultReason, GuardSample};
 
 impl<D: Daq> Engine<D> {
     /// One tick. Returns one frame per channel. RT-safe: yes.
@@ -155,11 +155,18 @@ impl<D: Daq> Engine<D> {
                         let s = c.observer.last_static();
                         let y_u = (s.q_hys_c + s.q_cr_c - s.q_da_c) * c.inv_alpha;
                         if c.guard_restart {
-                            g.restart(c.u_held_v, y_u, est.y_hat_m);
+                            g.restart(c.u_held_v, y_u, est.y_hat_m, f);
                             c.guard_restart = false;
-                        } else if let Some(cause) =
-                            g.step(c.u_held_v, y_u, est.y_hat_m, f, est.contact_weight > 0.0)
-                        {
+                        } else if let Some(cause) = g.step(&GuardSample {
+                            u_v: c.u_held_v,
+                            y_u_m: y_u,
+                            y_hat_m: est.y_hat_m,
+                            f_hat_n: f,
+                            contact: est.contact_weight > 0.0,
+                            force_control: c.mode == Mode::Force,
+                            at_limit: c.u_held_v <= c.limits.u_min_v
+                                || c.u_held_v >= c.limits.u_max_v,
+                        }) {
                             ev |= events::RUNAWAY_GUARD;
                             any_fault.get_or_insert(FaultReason::Runaway {
                                 channel: i as u8,

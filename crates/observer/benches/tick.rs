@@ -6,19 +6,33 @@ use selfsense_observer::{
 };
 
 fn tick(c: &mut Criterion) {
-    for (name, form, calibrated) in [
-        ("loop", DynamicsForm::Loop, false),
-        ("rational", DynamicsForm::Rational, false),
+    for (name, form, calibrated, hats) in [
+        ("loop", DynamicsForm::Loop, false, false),
+        ("rational", DynamicsForm::Rational, false, false),
         // The shipped self-calibration (15 plays, 6 lags, leakage) learning in declared free
         // motion: the per-tick regressors and one Kalman update per 20 ticks, averaged.
-        ("loop_calibrating", DynamicsForm::Loop, true),
+        ("loop_calibrating", DynamicsForm::Loop, true, false),
+        // With the opt-in hysteresis correction (16 grid plays, 4 hats: 26 parameters).
+        (
+            "loop_calibrating_hysteresis",
+            DynamicsForm::Loop,
+            true,
+            true,
+        ),
     ] {
         let mut p = ObserverParams::paper_defaults(50e-6);
         p.dynamics_form = form;
         // The shipped fast contact detector runs every tick (in automatic detection).
         p.contact.fast = Some(FastContactParams::shipped());
         if calibrated {
-            p.calibration = Some(CalibrationParams::defaults(true));
+            let mut cal = CalibrationParams::defaults(true);
+            if hats {
+                cal.correction_step_v = 1.5;
+                cal.correction_max_v = 24.0;
+                cal.correction_basis = 4;
+                cal.correction_bound = 0.01;
+            }
+            p.calibration = Some(cal);
             p.contact.mode = ContactMode::Free;
         }
         let mut obs = CompleteObserver::new(&p).expect("paper defaults are valid");
