@@ -816,8 +816,8 @@ fn calibration(
         (Some(step), Some(max)) => {
             let step = c.positive("observer.calibration.correction_step_v", step)?;
             let max = c.positive("observer.calibration.correction_max_v", max)?;
-            let n = (max / step + 1e-9).floor();
-            if !(1.0..=selfsense_observer::MAX_CORRECTION_PLAYS as f64).contains(&n) {
+            let n = selfsense_observer::correction_grid_plays(step, max);
+            if !(1..=selfsense_observer::MAX_CORRECTION_PLAYS).contains(&n) {
                 return Err(c.invalid(
                     "observer.calibration.correction_max_v",
                     format!(

@@ -196,16 +196,23 @@ impl Learnt {
     }
 }
 
+/// The plays of a correction grid every `step_v` up to `max_v` (thresholds `step_v`, 2 x,
+/// ...: a `max_v` within rounding of a multiple counts it); 0 when the spacing is 0 or not a
+/// positive finite number, or `max_v` not finite. The one definition the observer and the
+/// config's validation share.
+pub fn correction_grid_plays(step_v: f64, max_v: f64) -> usize {
+    if step_v.is_finite() && step_v > 0.0 && max_v.is_finite() {
+        (max_v / step_v + 1e-9).floor().max(0.0) as usize
+    } else {
+        0
+    }
+}
+
 impl CalibrationParams {
-    /// The plays of the correction grid (0 when the spacing is 0 or not a positive finite
-    /// number: [`SelfCalibration::new`] rejects those).
+    /// The plays of the correction grid ([`correction_grid_plays`]; [`SelfCalibration::new`]
+    /// rejects a spacing that is not 0 or a positive finite number).
     pub fn n_correction_plays(&self) -> usize {
-        let step = self.correction_step_v;
-        if step.is_finite() && step > 0.0 && self.correction_max_v.is_finite() {
-            (self.correction_max_v / step + 1e-9).floor().max(0.0) as usize
-        } else {
-            0
-        }
+        correction_grid_plays(self.correction_step_v, self.correction_max_v)
     }
 
     /// The hysteresis correction's parameters (its hat functions; 0 without a grid).

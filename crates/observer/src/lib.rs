@@ -60,9 +60,9 @@ mod params;
 mod static_observer;
 
 pub use calibration::{
-    CalibrationParams, CalibrationState, LearnWhen, SelfCalibration, APPLY_RAMP_S,
-    MAX_CORRECTION_BASIS, MAX_CORRECTION_PLAYS, MAX_LAGS, MAX_PARAMS, MOVING_MEAN_S, MOVING_V,
-    PROJECTIONS_PER_UPDATE, RESIDUAL_RMS_S,
+    correction_grid_plays, CalibrationParams, CalibrationState, LearnWhen, SelfCalibration,
+    APPLY_RAMP_S, MAX_CORRECTION_BASIS, MAX_CORRECTION_PLAYS, MAX_LAGS, MAX_PARAMS, MOVING_MEAN_S,
+    MOVING_V, PROJECTIONS_PER_UPDATE, RESIDUAL_RMS_S,
 };
 pub use complete::{CompleteObserver, Estimate, FrameIo};
 pub use contact::ContactEstimator;
