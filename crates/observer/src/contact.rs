@@ -17,7 +17,9 @@ use crate::{ContactMode, ContactParams, ObserverError};
 /// baseline| > fast.on_threshold_n` held for `fast.debounce_s` while the voltage's slew has
 /// stayed under the gate for the hold-off; such a contact turns off after `|F_s_lp -
 /// baseline| < off_threshold_n` held for `debounce_s`, the baseline frozen since the
-/// detector armed. [`ContactMode::Free`] and [`ContactMode::Contact`] declare the state. The
+/// detector armed, or after `|F_s_lp| < off_threshold_n` held as long (whichever comes
+/// first: the baseline froze the free-motion error of the touch's moment, which a long
+/// contact outlasts). [`ContactMode::Free`] and [`ContactMode::Contact`] declare the state. The
 /// estimator starts in the initial mode's state with `c` already there (0 for auto and
 /// free, 1 for contact). The weight moves by `1 / round(blend_s / Ts)` per tick, so it is
 /// exactly 0 or 1 at the ends. Construction allocates nothing; every method is RT-safe.
@@ -176,11 +178,18 @@ impl ContactEstimator {
             }
         }
         if self.detected {
-            let off = match &self.fast {
-                Some(fd) if self.by_fast => (lp_signed - fd.baseline).abs(),
-                _ => lp,
+            // A contact the fast detector turned on ends on its frozen baseline, or on the
+            // absolute threshold: over a long contact the free-motion error the baseline
+            // froze can move by more than the off threshold (creep, hysteresis, a
+            // calibration fading in), and a force that is gone by either measure is gone.
+            let gone = match &self.fast {
+                Some(fd) if self.by_fast => {
+                    (lp_signed - fd.baseline).abs() < self.params.off_threshold_n
+                        || lp < self.params.off_threshold_n
+                }
+                _ => lp < self.params.off_threshold_n,
             };
-            if off < self.params.off_threshold_n {
+            if gone {
                 self.count += 1;
             } else {
                 self.count = 0;
@@ -433,6 +442,25 @@ mod tests {
         let off = (0..4000).position(|_| !c.step(0.15e-3, 10.0).1);
         assert!(off.is_some());
         assert!((0..4000).all(|_| !c.step(0.15e-3, 10.0).1));
+    }
+
+    #[test]
+    fn a_fast_contact_ends_on_the_absolute_threshold_when_its_baseline_went_stale() {
+        // The touch finds -0.08 mN of free-motion error (the baseline freezes there); over
+        // the contact that error drifts to +0.05 mN, so once the object is gone F_s sits
+        // 0.13 mN from the baseline, above the off threshold for ever. Below the absolute
+        // off threshold (0.1 mN), the contact ends after the low-pass and the debounce.
+        let mut c = ContactEstimator::new(&with_fast(), TS).unwrap();
+        assert_eq!(first_on(&mut c, 20_000, |_| (-0.08e-3, 10.0)), None);
+        assert!(first_on(&mut c, 400, |_| (4e-3, 10.0)).is_some());
+        assert!((0..20_000).all(|_| c.step(4e-3, 10.0).1));
+        let off = (0..4000).position(|_| !c.step(0.05e-3, 10.0).1);
+        // From 4 mN towards 0.05 mN through the 50 Hz low-pass, under 0.1 mN after
+        // ln(3.95 / 0.05) / (2 pi 50 Hz) = 13.9 ms, then 5 ms of debounce.
+        let ms = off.expect("the contact ended") as f64 * TS * 1e3;
+        assert!((18.5..19.5).contains(&ms), "{ms} ms");
+        // And it stays ended: the baseline restarts from the force channel.
+        assert!((0..4000).all(|_| !c.step(0.05e-3, 10.0).1));
     }
 
     #[test]
