@@ -17,7 +17,7 @@ use crate::{ContactMode, ContactParams, ObserverError};
 /// baseline| > fast.on_threshold_n` held for `fast.debounce_s` while the voltage's slew has
 /// stayed under the gate for the hold-off; such a contact turns off after `|F_s_lp -
 /// baseline| < off_threshold_n` held for `debounce_s`, the baseline frozen since the
-/// detector armed, or after `|F_s_lp| < off_threshold_n` held as long (whichever comes
+/// detector armed, or after `|F_s_lp| < off_threshold_n / 2` held as long (whichever comes
 /// first: the baseline froze the free-motion error of the touch's moment, which a long
 /// contact outlasts). [`ContactMode::Free`] and [`ContactMode::Contact`] declare the state. The
 /// estimator starts in the initial mode's state with `c` already there (0 for auto and
@@ -178,14 +178,16 @@ impl ContactEstimator {
             }
         }
         if self.detected {
-            // A contact the fast detector turned on ends on its frozen baseline, or on the
-            // absolute threshold: over a long contact the free-motion error the baseline
+            // A contact the fast detector turned on ends on its frozen baseline, or on half
+            // the absolute threshold: over a long contact the free-motion error the baseline
             // froze can move by more than the off threshold (creep, hysteresis, a
             // calibration fading in), and a force that is gone by either measure is gone.
+            // Half: a grasp's touch holds F_hat at about the off threshold (0.1 mN), which
+            // must not flicker the state.
             let gone = match &self.fast {
                 Some(fd) if self.by_fast => {
                     (lp_signed - fd.baseline).abs() < self.params.off_threshold_n
-                        || lp < self.params.off_threshold_n
+                        || lp < 0.5 * self.params.off_threshold_n
                 }
                 _ => lp < self.params.off_threshold_n,
             };
@@ -447,20 +449,23 @@ mod tests {
     #[test]
     fn a_fast_contact_ends_on_the_absolute_threshold_when_its_baseline_went_stale() {
         // The touch finds -0.08 mN of free-motion error (the baseline freezes there); over
-        // the contact that error drifts to +0.05 mN, so once the object is gone F_s sits
-        // 0.13 mN from the baseline, above the off threshold for ever. Below the absolute
-        // off threshold (0.1 mN), the contact ends after the low-pass and the debounce.
+        // the contact that error drifts to +0.03 mN, so once the object is gone F_s sits
+        // 0.11 mN from the baseline, above the off threshold for ever. Below half the
+        // absolute off threshold (0.05 mN), the contact ends after the low-pass and the
+        // debounce.
         let mut c = ContactEstimator::new(&with_fast(), TS).unwrap();
         assert_eq!(first_on(&mut c, 20_000, |_| (-0.08e-3, 10.0)), None);
         assert!(first_on(&mut c, 400, |_| (4e-3, 10.0)).is_some());
         assert!((0..20_000).all(|_| c.step(4e-3, 10.0).1));
-        let off = (0..4000).position(|_| !c.step(0.05e-3, 10.0).1);
-        // From 4 mN towards 0.05 mN through the 50 Hz low-pass, under 0.1 mN after
-        // ln(3.95 / 0.05) / (2 pi 50 Hz) = 13.9 ms, then 5 ms of debounce.
+        // A grasp's touch holds F_hat at the off threshold: still contact.
+        assert!((0..20_000).all(|_| c.step(0.1e-3, 10.0).1));
+        let off = (0..4000).position(|_| !c.step(0.03e-3, 10.0).1);
+        // From 0.1 mN towards 0.03 mN through the 50 Hz low-pass, under 0.05 mN after
+        // ln(0.07 / 0.02) / (2 pi 50 Hz) = 4.0 ms, then 5 ms of debounce.
         let ms = off.expect("the contact ended") as f64 * TS * 1e3;
-        assert!((18.5..19.5).contains(&ms), "{ms} ms");
+        assert!((8.5..9.5).contains(&ms), "{ms} ms");
         // And it stays ended: the baseline restarts from the force channel.
-        assert!((0..4000).all(|_| !c.step(0.05e-3, 10.0).1));
+        assert!((0..4000).all(|_| !c.step(0.03e-3, 10.0).1));
     }
 
     #[test]
