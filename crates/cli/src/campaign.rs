@@ -268,9 +268,11 @@ fn table(c: &Campaign, runs: &[RunMetrics]) -> String {
     );
     let guarded = runs.iter().filter(|m| m.guard_ticks > 0).count();
     let faults = runs.iter().filter(|m| m.faults > 0).count();
+    let slips = runs.iter().filter(|m| m.slips > 0).count();
     let _ = writeln!(
         s,
-        "runs where a guard acted: {guarded}, runs that faulted: {faults}"
+        "runs where a guard acted: {guarded}, runs that faulted: {faults}, runs where a grasp \
+         slipped: {slips}"
     );
     if let Some(fl) = c.experiment.plan.force_limit {
         let over = runs

@@ -10,8 +10,8 @@
 //! | approach | control | its reference ramps from where it was at `speed` | the low-passed F_hat rises by `touch` above its mean over the first 10 ms (the tare; to touched), or the reference reaches `max_travel` (to no-object) |
 //! | touched | force | holds the touch force, waiting | every finger of the grasp has touched (to squeeze) |
 //! | squeeze | force | the force reference goes to `force` | the low-passed F_hat stays within 5 % of it for `settle` (to held) |
-//! | held | force | holds the force, less [`CENTRING_N_PER_M`] times how far it went on since held beyond the mean of the held fingers' moves (the object stays centred, the grip stays the force) | F_hat below half the force for 5 ms, or y_hat past `max_travel` (to slipped) |
-//! | slipped | control | holds the position where it noticed | a release |
+//! | held | force | holds the force, less [`CENTRING_N_PER_M`] times how far it went on since held beyond the mean of the held fingers' moves (the object stays centred, the grip stays the force) | F_hat below half the force for 5 ms, y_hat past `max_travel`, or the grip opened (to slipped): the sum of the held fingers' free displacements by the voltage model fell since held by more than the runaway guard's model accuracy on it (`guard_model_margin_pct` of the sum's magnitude plus `guard_margin_um`) for 50 ms, with the guard on |
+//! | slipped | observe | holds the voltage where it noticed (no loop on an estimate that may be what drifted) | a release |
 //! | no-object | observe | the voltage back to where it was at the start, at the voltage rate of `speed` (`speed / d_p`), then its mode before the grasp | (latched until the next grasp or release) |
 //! | releasing | observe | the same | arrived: the mode it had before the grasp |
 //!
@@ -143,6 +143,9 @@ const SLIP_S: f64 = 5e-3;
 /// then moves it by b / (2 x 50 N/m): 1 um for 0.1 mN.
 pub const CENTRING_N_PER_M: f64 = 50.0;
 
+/// How long the grip must stay open beyond its bound to count as a slip, s.
+const GRIP_PERSIST_S: f64 = 50e-3;
+
 /// The tare at the start of the approach (F_hat's mean over it is the zero of the touch), s.
 const TARE_S: f64 = 10e-3;
 
@@ -173,6 +176,11 @@ pub(crate) struct Grasp {
     count: u32,
     /// y_hat when the grasp was held, m (the centring's zero).
     held_y_m: f64,
+    /// The voltage model's free displacement when the grasp was held, m (the grip check's
+    /// zero), and the ticks the grip has been open beyond its bound.
+    held_y_u_m: f64,
+    grip_count: u32,
+    grip_ticks: u32,
     step_m: f64,
     settle_ticks: u32,
     slip_ticks: u32,
@@ -210,6 +218,9 @@ impl Grasp {
             lp_a: 1.0 - (-2.0 * core::f64::consts::PI * FORCE_LP_HZ * ts_s).exp(),
             count: 0,
             held_y_m: f64::NAN,
+            held_y_u_m: f64::NAN,
+            grip_count: 0,
+            grip_ticks: (GRIP_PERSIST_S / ts_s).round().max(1.0) as u32,
             step_m: spec.speed_m_per_s * ts_s,
             settle_ticks: (spec.settle_s / ts_s).round().max(1.0) as u32,
             slip_ticks: (SLIP_S / ts_s).round().max(1.0) as u32,
@@ -248,6 +259,16 @@ impl Grasp {
             .then_some(y_hat_m - self.held_y_m)
     }
 
+    /// How far the voltage model's free displacement `y_u_m` went on since the grasp was
+    /// held, and its magnitude then, m (`(0, 0)` before).
+    pub(crate) fn grip_since_held_m(&self, y_u_m: f64) -> (f64, f64) {
+        if self.held_y_u_m.is_finite() && y_u_m.is_finite() {
+            (y_u_m - self.held_y_u_m, self.held_y_u_m.abs())
+        } else {
+            (0.0, 0.0)
+        }
+    }
+
     /// Moves `target_m` one step towards `to`; true on arrival.
     fn walk(&mut self, to: f64) -> bool {
         let d = to - self.target_m;
@@ -267,14 +288,17 @@ impl Channel {
     /// (computed by the engine over the group); `bridging`: the observer bridges this
     /// sample (a charge-amplifier reset), so no decision is taken on it; `centring_m`: how
     /// far this finger went on since held beyond the mean of the group's held fingers (the
-    /// engine's, from the last tick's y_hat; 0 until held). RT-safe: yes.
+    /// engine's, from the last tick's y_hat; 0 until held); `grip_opened`: the group's grip
+    /// by the voltage model opened beyond its bound since held (the engine's, from the last
+    /// tick). `est` is this tick's F_hat, y_hat and the voltage model's free displacement.
+    /// RT-safe: yes.
     pub(crate) fn grasp_step(
         &mut self,
-        f_hat_n: f64,
-        y_hat_m: f64,
+        (f_hat_n, y_hat_m, y_u_m): (f64, f64, f64),
         all_touched: bool,
         bridging: bool,
         centring_m: f64,
+        grip_opened: bool,
     ) {
         let Some(spec) = self.grasp.spec else {
             return;
@@ -334,7 +358,8 @@ impl Channel {
                     } else {
                         0
                     };
-                    if g.count >= g.slip_ticks {
+                    g.grip_count = if grip_opened { g.grip_count + 1 } else { 0 };
+                    if g.count >= g.slip_ticks || g.grip_count >= g.grip_ticks {
                         g.phase = GraspPhase::Slipped;
                     }
                 } else {
@@ -347,10 +372,14 @@ impl Channel {
                         g.phase = GraspPhase::Held;
                         g.count = 0;
                         g.held_y_m = y_hat_m;
+                        g.held_y_u_m = y_u_m;
                     }
                 }
                 if self.grasp.phase == GraspPhase::Slipped {
-                    self.switch_mode(Mode::Control, LeaveControl::Hold);
+                    // Open loop at the voltage it has: no estimate to chase (a control loop
+                    // on y_hat holds the estimate, which a drifted model carries away).
+                    self.switch_mode(Mode::Observe, LeaveControl::Hold);
+                    self.grasp.volt_v = self.u_now_v;
                 } else if self.grasp.phase == GraspPhase::Held && centring_m.is_finite() {
                     if let Some(f) = self.force.as_mut() {
                         f.hold = Some(spec.force_n - CENTRING_N_PER_M * centring_m);

@@ -174,6 +174,15 @@ impl RunawayGuard {
             + self.p.margin_m
     }
 
+    /// How far a grasp's grip (the sum of its held fingers' voltage-model free
+    /// displacements, `sum_abs_y_u_m` of them in magnitude when it was held) may open while
+    /// it holds its force before the estimate cannot be true: the deflection check's model
+    /// accuracy on it, `model_margin x sum_abs_y_u_m + margin_m` (the grasp sequencer's
+    /// check, [`crate::GraspPhase::Slipped`]).
+    pub fn grip_bound_m(&self, sum_abs_y_u_m: f64) -> f64 {
+        self.p.model_margin * sum_abs_y_u_m + self.p.margin_m
+    }
+
     /// Back to rest (on entering control), from the present values.
     pub fn restart(&mut self, u_v: f64, y_u_m: f64, y_hat_m: f64, f_hat_n: f64) {
         self.deflection.set(y_u_m - y_hat_m);

@@ -201,6 +201,8 @@ pub(crate) struct Channel {
     since_reset_ticks: u64,
     mode_changed: bool,
     last_y_hat_m: f64,
+    /// The voltage model's free displacement at the last tick, m (the grasp's grip check).
+    last_y_u_m: f64,
     /// The force limit is acting (control only).
     force_limited: bool,
     /// The stuck-U_o check (None: off).
@@ -322,6 +324,7 @@ impl<D: Daq> Engine<D> {
                 since_reset_ticks: 0,
                 mode_changed: false,
                 last_y_hat_m: 0.0,
+                last_y_u_m: 0.0,
                 force_limited: false,
                 stuck: p.uo_stuck.and_then(|s| {
                     StuckCheck::new(

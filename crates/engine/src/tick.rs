@@ -52,8 +52,10 @@ impl<D: Daq> Engine<D> {
         let mut any_fault: Option<FaultReason> = None;
         // The grasp groups as of the last tick: who has touched, who found nothing.
         let (mut touched, mut no_object, mut held) = (0_u32, 0_u32, 0_u32);
-        // How far each held finger went on since held (the centring's common part), m.
+        // How far each held finger went on since held (the centring's common part), m; and
+        // its voltage model's free displacement now and when held, m (the grip check).
         let mut held_moved_m = [0.0_f64; MAX_CHANNELS];
+        let mut held_grip_m = [(0.0_f64, 0.0_f64); MAX_CHANNELS];
         for (i, c) in self.channels.iter().enumerate() {
             if c.grasp.touched() {
                 touched |= 1 << i;
@@ -61,6 +63,7 @@ impl<D: Daq> Engine<D> {
             if let Some(d) = c.grasp.moved_since_held_m(c.last_y_hat_m) {
                 held |= 1 << i;
                 held_moved_m[i] = d;
+                held_grip_m[i] = c.grasp.grip_since_held_m(c.last_y_u_m);
             }
             if matches!(c.grasp.phase, crate::GraspPhase::NoObject { .. }) {
                 no_object |= 1 << i;
@@ -87,6 +90,12 @@ impl<D: Daq> Engine<D> {
             let est = c
                 .observer
                 .step(c.u_held_v, uo, resetting || auto_reset || io_events != 0);
+            // The voltage model's free displacement: what the guard and the grip check
+            // compare the estimate with (it does not depend on U_o).
+            let y_u = {
+                let s = c.observer.last_static();
+                (s.q_hys_c + s.q_cr_c - s.q_da_c) * c.inv_alpha
+            };
             if auto_reset {
                 c.reset_ticks_left = self.reset_ticks;
             }
@@ -101,24 +110,37 @@ impl<D: Daq> Engine<D> {
             // the group's held fingers (as of the last tick, for all alike): a common move
             // (the grip compressing, the estimates drifting together) is no drift of the
             // object, and the offsets of the group sum to zero.
+            // The grip check: the group's held fingers' free displacements by the voltage
+            // model (not the estimate), summed, against their sum when held. Holding a force
+            // on a passive object, the grip closes (the object creeps) or stays; it opens
+            // only if the force estimate drifts and the true force goes (a translation of
+            // the object moves the fingers alike and leaves the sum).
             let (mut sum_m, mut n) = (0.0, 0_u32);
-            for (j, d) in held_moved_m.iter().enumerate() {
+            let (mut grip_m, mut grip_abs_m) = (0.0, 0.0);
+            for j in 0..MAX_CHANNELS {
                 if (group & held) & (1 << j) != 0 {
-                    sum_m += d;
+                    sum_m += held_moved_m[j];
                     n += 1;
+                    grip_m += held_grip_m[j].0;
+                    grip_abs_m += held_grip_m[j].1;
                 }
             }
-            let centring_m = if held & (1 << i) != 0 {
+            let held_here = held & (1 << i) != 0;
+            let centring_m = if held_here {
                 held_moved_m[i] - sum_m / f64::from(n.max(1))
             } else {
                 0.0
             };
+            let grip_opened = held_here
+                && c.guard
+                    .as_ref()
+                    .is_some_and(|g| grip_m < -g.grip_bound_m(grip_abs_m));
             c.grasp_step(
-                est.f_hat_n,
-                est.y_hat_m,
+                (est.f_hat_n, est.y_hat_m, y_u),
                 group != 0 && group & touched == group,
                 est.bridging,
                 centring_m,
+                grip_opened,
             );
             let mut ev = io_events | c.grasp.phase.events();
             let mut y_ref = f64::NAN;
@@ -152,8 +174,6 @@ impl<D: Daq> Engine<D> {
                     });
                     c.force_limited = limit.is_some();
                     if let Some(g) = c.guard.as_mut() {
-                        let s = c.observer.last_static();
-                        let y_u = (s.q_hys_c + s.q_cr_c - s.q_da_c) * c.inv_alpha;
                         if c.guard_restart {
                             g.restart(c.u_held_v, y_u, est.y_hat_m, f);
                             c.guard_restart = false;
@@ -273,6 +293,9 @@ impl<D: Daq> Engine<D> {
             }
             if est.f_hat_n.is_finite() {
                 c.last_f_hat_n = est.f_hat_n;
+            }
+            if y_u.is_finite() {
+                c.last_y_u_m = y_u;
             }
             c.u_held_v = c.u_now_v;
             c.u_now_v = next;

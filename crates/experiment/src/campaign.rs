@@ -38,6 +38,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use selfsense_config::FileError;
+use selfsense_hal::MAX_CHANNELS;
 use selfsense_plant::{PlantParams, Rng};
 use selfsense_telemetry::{events, Frame, Mode};
 use serde::{Deserialize, Serialize};
@@ -177,6 +178,15 @@ pub struct RunMetrics {
     pub false_contacts: u32,
     /// 1 if the run entered the fault state.
     pub faults: u32,
+    /// 1 if a finger of a grasp went to `slipped` (the force lost while held, or the grip
+    /// opened: `docs/gripper.md`).
+    #[serde(default)]
+    pub slips: u32,
+    /// The largest true force of a finger on the tick it went to `slipped`, percent of its
+    /// last force reference (0 without a slip): how much force a slip declared was still
+    /// there (near 0: the force was truly lost; near 100: a false alarm).
+    #[serde(default)]
+    pub slip_f_true_pct: f64,
     /// Ticks on which a guard (force limit, runaway guard) acted.
     pub guard_ticks: u64,
     /// Longest stretch in control with |y_true - y_ref| past the runaway threshold and no
@@ -199,7 +209,7 @@ pub struct RunMetrics {
 pub type MetricColumn = (&'static str, &'static str, fn(&RunMetrics) -> f64);
 
 /// Every ranked metric; larger is worse for each.
-pub const METRICS: [MetricColumn; 13] = [
+pub const METRICS: [MetricColumn; 15] = [
     ("y_track_err_pct", "%", |m| m.y_track_err_pct),
     ("y_track_err_um", "um", |m| m.y_track_err_um),
     ("y_hat_err_pct", "%", |m| m.y_hat_err_pct),
@@ -208,6 +218,8 @@ pub const METRICS: [MetricColumn; 13] = [
     ("overshoot_pct", "%", |m| m.overshoot_pct),
     ("false_contacts", "", |m| f64::from(m.false_contacts)),
     ("faults", "", |m| f64::from(m.faults)),
+    ("slips", "", |m| f64::from(m.slips)),
+    ("slip_f_true_pct", "%", |m| m.slip_f_true_pct),
     ("runaway_ms", "ms", |m| m.runaway_ms),
     ("max_f_true_mn", "mN", |m| m.max_f_true_mn),
     ("contact_delay_ms", "ms", |m| m.contact_delay_ms),
@@ -644,6 +656,12 @@ struct RunAccumulator {
     was_contact: bool,
     false_contacts: u32,
     fault: bool,
+    slipped: bool,
+    /// Per channel: the last force reference, N, and whether it has slipped; the largest
+    /// true force at a slip, percent of it.
+    last_f_ref: [f64; MAX_CHANNELS],
+    channel_slipped: [bool; MAX_CHANNELS],
+    slip_f_pct: f64,
     guard_ticks: u64,
     /// Time of the first touch, of the flag after it, and the onset's largest error.
     touch_s: Option<f64>,
@@ -683,6 +701,10 @@ impl RunAccumulator {
             was_contact: false,
             false_contacts: 0,
             fault: false,
+            slipped: false,
+            last_f_ref: [f64::NAN; MAX_CHANNELS],
+            channel_slipped: [false; MAX_CHANNELS],
+            slip_f_pct: 0.0,
             guard_ticks: 0,
             touch_s: None,
             flagged_s: None,
@@ -711,6 +733,21 @@ impl RunAccumulator {
             self.onset_err = self.onset_err.max((f.y_hat_m - f.y_true_m).abs());
         }
         self.fault |= f.mode == Mode::Fault;
+        let slip = f.events & events::GRASP_SLIPPED != 0;
+        self.slipped |= slip;
+        let ch = usize::from(f.channel).min(MAX_CHANNELS - 1);
+        if f.f_ref_n.is_finite() && f.f_ref_n != 0.0 {
+            self.last_f_ref[ch] = f.f_ref_n;
+        }
+        if slip && !self.channel_slipped[ch] {
+            self.channel_slipped[ch] = true;
+            let pct = 100.0 * f.f_true_n.abs() / self.last_f_ref[ch].abs();
+            if pct.is_finite() {
+                self.slip_f_pct = self.slip_f_pct.max(pct);
+            }
+        } else if !slip {
+            self.channel_slipped[ch] = false;
+        }
         let guard =
             f.events & (events::FORCE_LIMIT | events::RUNAWAY_GUARD) != 0 || f.mode == Mode::Fault;
         if guard {
@@ -776,6 +813,8 @@ impl RunAccumulator {
         m.max_f_true_mn = self.max_f * 1e3;
         m.false_contacts = self.false_contacts;
         m.faults = u32::from(self.fault);
+        m.slips = u32::from(self.slipped);
+        m.slip_f_true_pct = self.slip_f_pct;
         m.guard_ticks = self.guard_ticks;
         m.runaway_ms = self.longest as f64 * self.ts_s * 1e3;
         if let Some(t0) = self.touch_s {

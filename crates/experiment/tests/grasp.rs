@@ -178,25 +178,22 @@ fn an_object_too_heavy_for_the_grip_is_reported_as_slipped() {
             "{:?}",
             f[slipped]
         );
-        // Holding its position in control from there, not chasing the lost force (which
-        // would run the voltage up by tens of volts): the voltage stays within 2 V of where
-        // the slip was noticed (1.05 V measured: y_hat blends from its contact form to its
-        // free form over 20 ms, and control holds the estimate).
-        let u = f[slipped].u_v;
-        let worst = f[slipped..]
-            .iter()
-            .filter(|x| x.t_s < 2.5)
-            .map(|x| (x.u_v - u).abs())
-            .fold(0.0, f64::max);
-        eprintln!(
-            "slipped at {:.4} s, {u:.3} V; the voltage moved {worst:.3} V after",
-            f[slipped].t_s
+        // Holding its voltage open loop from there, not chasing the lost force (which would
+        // run the voltage up by tens of volts) nor an estimate (a loop on y_hat, when the
+        // model drifted, is a loop on what just failed): observe, the voltage written on the
+        // tick the slip was noticed (a frame's u_v is the voltage held up to its sample, so
+        // the next frame's), to the last digit, until the release at 2.5 s.
+        let after: Vec<_> = f[slipped + 1..].iter().filter(|x| x.t_s < 2.5).collect();
+        assert!(after.len() > 1000);
+        let u = after[0].u_v;
+        eprintln!("slipped at {:.4} s, {u:.3} V", f[slipped].t_s);
+        assert!(
+            after.iter().all(|x| x.mode == Mode::Observe),
+            "{:?}",
+            after[0]
         );
-        assert!(f[slipped..]
-            .iter()
-            .filter(|x| x.t_s < 2.5)
-            .all(|x| x.mode == Mode::Control));
-        assert!(worst < 2.0, "{worst} V");
+        let worst = after.iter().map(|x| (x.u_v - u).abs()).fold(0.0, f64::max);
+        assert!(worst < 1e-9, "{worst} V");
     }
 }
 
@@ -347,5 +344,59 @@ fn a_grasp_after_free_moves_holds_its_force_beyond_the_voltages_learnt_over() {
         );
         assert!(os <= 10.0, "finger {ch}: overshoot {os} %");
         assert!(err.abs() <= 3.0, "finger {ch}: steady error {err} %");
+    }
+}
+
+/// Each channel's frames of an experiment file, with `overrides` of its model.
+fn run_file(path: &str, overrides: &[&str]) -> [Vec<Frame>; 2] {
+    let mut text = std::fs::read_to_string(repo(path)).unwrap();
+    let list: Vec<String> = overrides.iter().map(|o| format!("{o:?}")).collect();
+    text = text.replace(
+        "model_overrides = []",
+        &format!("model_overrides = [{}]", list.join(", ")),
+    );
+    let exp = Experiment::parse(&repo(path), &text).unwrap();
+    let mut frames: [Vec<Frame>; 2] = [Vec::new(), Vec::new()];
+    exp.run_inspect(&mut |f, _| {
+        frames[f.channel as usize].push(*f);
+        Ok(())
+    })
+    .unwrap();
+    frames
+}
+
+#[test]
+fn a_grip_that_opens_while_it_holds_the_force_is_a_slip_and_the_voltage_holds() {
+    // A drifted plant (draw 4 of campaign-grasp-drift-no-dp): F_hat drifts up by about 1 mN
+    // within 3 s of the hold and both force loops retreat to hold it.
+    let file = "experiments/grasp-drift-grip-opens.toml";
+    for f in &run_file(file, &[]) {
+        let slipped = f
+            .iter()
+            .position(|x| phase(x) == GraspPhase::Slipped)
+            .expect("the grip check declares the slip");
+        let at = &f[slipped];
+        // Declared within the hold, when most of the force was gone (the bound: 25 % of the
+        // grip's 13 um plus 1 um of opening, about 4 um of a 1000 N/m object).
+        assert!((31.0..36.0).contains(&at.t_s), "{at:?}");
+        assert!(at.f_true_n < 0.3e-3, "{at:?}");
+        // Then the voltage written at the slip, open loop, until the release at 41 s; the
+        // voltage never left the grasp's range (three plants of the campaign ran to the
+        // 150 V limit before the check).
+        let after: Vec<_> = f[slipped + 1..].iter().filter(|x| x.t_s < 41.0).collect();
+        assert!(after.len() > 10_000);
+        assert!(after
+            .iter()
+            .all(|x| x.mode == Mode::Observe && x.u_v == after[0].u_v));
+        let peak = f.iter().map(|x| x.u_v.abs()).fold(0.0, f64::max);
+        assert!(peak < 15.0, "{peak} V");
+    }
+    // The same run with the runaway guard off (and with it the grip check): the loops hold
+    // F_hat at 1 mN to the release with a fraction of it on the object, and no slip is seen.
+    for f in &run_file(file, &["limits.runaway_guard=false"]) {
+        assert!(f.iter().all(|x| phase(x) != GraspPhase::Slipped));
+        let end = f.iter().rfind(|x| x.t_s < 41.0).unwrap();
+        assert!((end.f_hat_n - 1e-3).abs() < 0.1e-3, "{end:?}");
+        assert!(end.f_true_n < 0.3e-3, "{end:?}");
     }
 }
