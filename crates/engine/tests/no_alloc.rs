@@ -1,8 +1,9 @@
 //! The whole tick allocates nothing: 100 000 ticks of the engine over the simulated plant
 //! (plant exchange, observer, controller, output stage, frames), with mode switches, a new
 //! reference and a charge-amplifier reset applied through commands in between, free motion
-//! declared so that the self-calibration learns (one Kalman update per block). A counting
-//! global allocator in its own test binary.
+//! declared so that the self-calibration learns (one Kalman update per block), with the
+//! shipped calibration and with the opt-in hysteresis correction on. A counting global
+//! allocator in its own test binary.
 
 use selfsense_config::load_actuator;
 use selfsense_engine::{Command, Engine, EngineOptions, GraspSpec, Table, Waveform};
@@ -16,7 +17,10 @@ use std::path::Path;
 #[global_allocator]
 static GLOBAL: &StatsAlloc<System> = &INSTRUMENTED_SYSTEM;
 
-fn one_hundred_thousand_engine_ticks_allocate_nothing() {
+/// `overrides`: `--set`-style overrides of the shipped model.
+fn one_hundred_thousand_engine_ticks_allocate_nothing(
+    overrides: &[String],
+) -> selfsense_observer::CalibrationState {
     let probe = Region::new(GLOBAL);
     let v = std::hint::black_box(vec![1_u8; 10]);
     assert_eq!(probe.change().allocations, 1, "the counter must count");
@@ -26,7 +30,7 @@ fn one_hundred_thousand_engine_ticks_allocate_nothing() {
         env!("CARGO_MANIFEST_DIR"),
         "/../../config/paper-actuator.toml"
     ));
-    let plan = load_actuator(cfg, &[]).unwrap();
+    let plan = load_actuator(cfg, overrides).unwrap();
     let plant = SimulatedPlant::new(1.0 / plan.ts_s, &[PlantParams::default()]).unwrap();
     let mut engine = Engine::new(plant, &[plan], EngineOptions::default()).unwrap();
     // Prepared off the "RT" region, as the daemon does.
@@ -100,7 +104,7 @@ fn one_hundred_thousand_engine_ticks_allocate_nothing() {
     assert_eq!(
         (stats.allocations, stats.reallocations, stats.deallocations),
         (0, 0, 0),
-        "{stats:?}"
+        "{stats:?} with {overrides:?}"
     );
     // It really controlled: the reference's last level, 10 um, was held.
     assert!(
@@ -111,6 +115,7 @@ fn one_hundred_thousand_engine_ticks_allocate_nothing() {
     // The calibration learnt on the way (the update path ran inside the region).
     let cal = engine.observer(0).and_then(|o| o.calibration()).unwrap();
     assert!(cal.state().updates > 1000, "{}", cal.state().updates);
+    cal.state()
 }
 
 /// Two fingers and an object between them: a whole grasp (approach, touch, force control,
@@ -204,7 +209,13 @@ fn a_two_finger_grasp_allocates_nothing() {
 /// Own test binary without the test runner (`harness = false`): no runner thread allocates
 /// while the counter is armed (a loaded machine once showed 4 such allocations).
 fn main() {
-    one_hundred_thousand_engine_ticks_allocate_nothing();
+    let shipped = one_hundred_thousand_engine_ticks_allocate_nothing(&[]);
+    assert_eq!(shipped.n_corr, 0, "the correction ships off");
+    // The opt-in hysteresis correction (16 plays on a 1.5 V grid, 4 hats): its path ran.
+    let on = one_hundred_thousand_engine_ticks_allocate_nothing(&[
+        "observer.calibration.correction_step_v=1.5".to_string(),
+    ]);
+    assert!(on.n_corr > 0 && on.n > shipped.n, "{} {}", on.n_corr, on.n);
     a_two_finger_grasp_allocates_nothing();
     println!("no_alloc: ok");
 }
