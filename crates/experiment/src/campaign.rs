@@ -461,12 +461,24 @@ impl Campaign {
                 }
             }
         };
-        let mut acc = RunAccumulator::new(&exp, self.raw.runaway);
+        // One accumulator per channel: a contact edge, a window's mean or a runaway stretch
+        // is one finger's, and the run's metric is the worst finger's (false contacts and
+        // guard ticks add up).
+        let template = RunAccumulator::new(&exp, self.raw.runaway);
+        let mut accs: Vec<RunAccumulator> = Vec::new();
         match exp.run(&mut |f| {
-            acc.push(f);
+            let ch = usize::from(f.channel);
+            while accs.len() <= ch {
+                accs.push(template.clone());
+            }
+            accs[ch].push(f);
             Ok(())
         }) {
-            Ok(_) => acc.finish(base),
+            Ok(_) => accs
+                .into_iter()
+                .map(|a| a.finish(base.clone()))
+                .reduce(worst_of)
+                .unwrap_or(base),
             Err(e) => RunMetrics {
                 error: e.to_string(),
                 ..base
@@ -822,6 +834,30 @@ impl RunAccumulator {
             m.onset_err_nm = self.onset_err * 1e9;
         }
         m
+    }
+}
+
+/// The worse of two channels' metrics, metric by metric (false contacts and guard ticks
+/// summed).
+fn worst_of(a: RunMetrics, b: RunMetrics) -> RunMetrics {
+    RunMetrics {
+        y_track_err_pct: a.y_track_err_pct.max(b.y_track_err_pct),
+        y_track_err_um: a.y_track_err_um.max(b.y_track_err_um),
+        y_hat_err_pct: a.y_hat_err_pct.max(b.y_hat_err_pct),
+        f_hat_err_pct: a.f_hat_err_pct.max(b.f_hat_err_pct),
+        peak_u_v: a.peak_u_v.max(b.peak_u_v),
+        overshoot_pct: a.overshoot_pct.max(b.overshoot_pct),
+        false_contacts: a.false_contacts + b.false_contacts,
+        faults: a.faults.max(b.faults),
+        slips: a.slips.max(b.slips),
+        slip_f_true_pct: a.slip_f_true_pct.max(b.slip_f_true_pct),
+        guard_ticks: a.guard_ticks + b.guard_ticks,
+        runaway_ms: a.runaway_ms.max(b.runaway_ms),
+        max_f_true_mn: a.max_f_true_mn.max(b.max_f_true_mn),
+        contact_delay_ms: a.contact_delay_ms.max(b.contact_delay_ms),
+        onset_err_nm: a.onset_err_nm.max(b.onset_err_nm),
+        y_hat_sd_nm: a.y_hat_sd_nm.max(b.y_hat_sd_nm),
+        ..a
     }
 }
 

@@ -222,3 +222,26 @@ fn every_channel_runs_the_drawn_plant_and_the_overrides() {
     let e = Campaign::load(&path).unwrap_err().to_string();
     assert!(e.contains("channel[1].plant"), "{e}");
 }
+
+#[test]
+fn a_two_channel_run_counts_each_channels_contact_edges_not_their_interleaving() {
+    // Channel 0 declares contact with nothing at its tip (one false contact, from its first
+    // tick); channel 1 stays free. Pooled, the two channels' frames alternate and every one
+    // of channel 0's 6000 frames would be a rising edge after channel 1's.
+    let dir = tempfile::tempdir().unwrap();
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/paper-actuator.toml");
+    let two = EXPERIMENT.replace("MODEL", &model.display().to_string())
+        + "[[channel]]\n[[channel.mode]]\nat_s = 0.0\nmode = \"observe\"\ncontact = \"contact\"\n[[channel]]\n";
+    std::fs::write(dir.path().join("two.toml"), &two).unwrap();
+    let path = dir.path().join("c.toml");
+    std::fs::write(
+        &path,
+        "name = \"c\"\nexperiment = \"two.toml\"\nplants = 1\n[[vary]]\nkey = \"charge_amp.r_leak_ohm\"\nlow = -0.1\nhigh = 0.1\nrelative = true\n",
+    )
+    .unwrap();
+    let r = Campaign::load(&path).unwrap().run_one(0);
+    assert_eq!(r.error, "");
+    assert_eq!(r.false_contacts, 1, "{r:?}");
+    // Both channels ran the voltage step to 20 V.
+    assert!(r.peak_u_v > 19.9 && r.peak_u_v < 20.1, "{r:?}");
+}
