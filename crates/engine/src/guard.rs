@@ -169,9 +169,13 @@ impl RunawayGuard {
 
     /// The largest `|y_U - y_hat|` the deflection check accepts at free displacement `y_u_m`.
     pub fn deflection_bound_m(&self, y_u_m: f64) -> f64 {
-        self.p.s_p_m_per_n * self.p.max_force_n
-            + self.p.model_margin * y_u_m.abs()
-            + self.p.margin_m
+        self.p.s_p_m_per_n * self.p.max_force_n + self.model_accuracy_m(y_u_m.abs())
+    }
+
+    /// The voltage model's accuracy on a free displacement of magnitude `y_abs_m`:
+    /// `model_margin x y_abs_m + margin_m`.
+    fn model_accuracy_m(&self, y_abs_m: f64) -> f64 {
+        self.p.model_margin * y_abs_m + self.p.margin_m
     }
 
     /// How far a grasp's grip (the sum of its held fingers' voltage-model free
@@ -180,7 +184,7 @@ impl RunawayGuard {
     /// accuracy on it, `model_margin x sum_abs_y_u_m + margin_m` (the grasp sequencer's
     /// check, [`crate::GraspPhase::Slipped`]).
     pub fn grip_bound_m(&self, sum_abs_y_u_m: f64) -> f64 {
-        self.p.model_margin * sum_abs_y_u_m + self.p.margin_m
+        self.model_accuracy_m(sum_abs_y_u_m)
     }
 
     /// Back to rest (on entering control), from the present values.

@@ -38,7 +38,6 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use selfsense_config::FileError;
-use selfsense_hal::MAX_CHANNELS;
 use selfsense_plant::{PlantParams, Rng};
 use selfsense_telemetry::{events, Frame, Mode};
 use serde::{Deserialize, Serialize};
@@ -668,11 +667,11 @@ struct RunAccumulator {
     was_contact: bool,
     false_contacts: u32,
     fault: bool,
+    /// A slip seen; the last frame slipped; the last force reference, N; the largest true
+    /// force at a slip, percent of it.
     slipped: bool,
-    /// Per channel: the last force reference, N, and whether it has slipped; the largest
-    /// true force at a slip, percent of it.
-    last_f_ref: [f64; MAX_CHANNELS],
-    channel_slipped: [bool; MAX_CHANNELS],
+    was_slipped: bool,
+    last_f_ref: f64,
     slip_f_pct: f64,
     guard_ticks: u64,
     /// Time of the first touch, of the flag after it, and the onset's largest error.
@@ -714,8 +713,8 @@ impl RunAccumulator {
             false_contacts: 0,
             fault: false,
             slipped: false,
-            last_f_ref: [f64::NAN; MAX_CHANNELS],
-            channel_slipped: [false; MAX_CHANNELS],
+            was_slipped: false,
+            last_f_ref: f64::NAN,
             slip_f_pct: 0.0,
             guard_ticks: 0,
             touch_s: None,
@@ -746,20 +745,17 @@ impl RunAccumulator {
         }
         self.fault |= f.mode == Mode::Fault;
         let slip = f.events & events::GRASP_SLIPPED != 0;
-        self.slipped |= slip;
-        let ch = usize::from(f.channel).min(MAX_CHANNELS - 1);
         if f.f_ref_n.is_finite() && f.f_ref_n != 0.0 {
-            self.last_f_ref[ch] = f.f_ref_n;
+            self.last_f_ref = f.f_ref_n;
         }
-        if slip && !self.channel_slipped[ch] {
-            self.channel_slipped[ch] = true;
-            let pct = 100.0 * f.f_true_n.abs() / self.last_f_ref[ch].abs();
+        if slip && !self.was_slipped {
+            let pct = 100.0 * f.f_true_n.abs() / self.last_f_ref.abs();
             if pct.is_finite() {
                 self.slip_f_pct = self.slip_f_pct.max(pct);
             }
-        } else if !slip {
-            self.channel_slipped[ch] = false;
         }
+        self.slipped |= slip;
+        self.was_slipped = slip;
         let guard =
             f.events & (events::FORCE_LIMIT | events::RUNAWAY_GUARD) != 0 || f.mode == Mode::Fault;
         if guard {
