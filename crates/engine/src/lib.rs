@@ -115,8 +115,10 @@ pub enum ForceLimitAction {
 
 /// The optional force limit, protecting the manipulated object: in control, while
 /// |F_hat| exceeds `max_abs_n` (and until it falls below `release_fraction` of it), the
-/// controller's output is replaced by the action, the controller is preset to the voltage
-/// applied (no windup, bumpless release), and each frame carries `events::FORCE_LIMIT`.
+/// voltage moves only away from the force: the controller's output where it goes further
+/// away than the action (a reference that needs less force), else the action, with the
+/// controller preset to the voltage applied (no windup, bumpless release). Each frame
+/// carries `events::FORCE_LIMIT`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForceLimit {
     /// Largest |F_hat| allowed, newtons (positive).

@@ -202,10 +202,19 @@ impl<D: Daq> Engine<D> {
                         Some((_, back_off_step_v)) => {
                             ev |= events::FORCE_LIMIT;
                             // Away from the force: a positive F_hat (the tip pressing along
-                            // +y) is relieved by a lower voltage.
-                            let v = c.stage.last_v() - back_off_step_v.copysign(f);
-                            controller.bumpless_start(v);
-                            v
+                            // +y) is relieved by a lower voltage. The loop may go further
+                            // away (to a reference that needs less force), never towards it:
+                            // a limit that only held would keep the tip pressed, the loop
+                            // unable to retreat, for as long as the force stays above the
+                            // release threshold.
+                            let away = c.stage.last_v() - back_off_step_v.copysign(f);
+                            let v = controller.step(error, c.stage.last_v(), &c.limits);
+                            if (v - away) * f.signum() < 0.0 {
+                                v
+                            } else {
+                                controller.bumpless_start(away);
+                                away
+                            }
                         }
                         // The force loop holds its voltage while the observer bridges a
                         // reset: F_hat is then a prediction, not a measurement.

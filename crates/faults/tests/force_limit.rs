@@ -10,6 +10,10 @@ use selfsense_plant::{Contact, PlantParams};
 use selfsense_telemetry::{events, Frame, Mode};
 
 fn pressing(limit: Option<ForceLimit>) -> Vec<Frame> {
+    pressing_to(limit, Waveform::Constant(10e-6), 10_000)
+}
+
+fn pressing_to(limit: Option<ForceLimit>, reference: Waveform, ticks: usize) -> Vec<Frame> {
     let params = PlantParams {
         contact: Some(Contact::new(4e-6, 1000.0)),
         ..PlantParams::default()
@@ -27,9 +31,9 @@ fn pressing(limit: Option<ForceLimit>) -> Vec<Frame> {
             force_limit: limit,
             ..EngineOptions::default()
         },
-        Waveform::Constant(10e-6),
+        reference,
     );
-    run(&mut e, 10_000)
+    run(&mut e, ticks)
 }
 
 fn peak_force(f: &[Frame]) -> f64 {
@@ -79,6 +83,37 @@ fn back_off_relieves_the_force() {
     assert!(f.iter().any(|x| x.events & events::FORCE_LIMIT != 0));
     let peak = peak_force(&f[2000..]);
     assert!(peak < 1.5e-3, "peak {peak}");
+}
+
+/// A limited loop can still retreat: the reference falls from 10 um (6 mN wanted, limited to
+/// 1 mN) to 4.5 um (0.5 mN on the object), and the tip follows it although F_hat is above
+/// the release threshold (0.9 mN) until the tip has moved. Holding alone kept U where the
+/// limit caught it: the force stayed at the limit for good.
+#[test]
+fn a_limited_loop_retreats_to_a_reference_that_needs_less_force() {
+    let reference =
+        Waveform::Steps(selfsense_engine::Table::new(vec![(0.0, 10e-6), (0.5, 4.5e-6)]).unwrap());
+    let f = pressing_to(
+        Some(ForceLimit {
+            max_abs_n: 1e-3,
+            release_fraction: 0.9,
+            action: ForceLimitAction::Hold,
+        }),
+        reference,
+        30_000,
+    );
+    let on = |x: &Frame| x.events & events::FORCE_LIMIT != 0;
+    // Limited before the step (the first 0.5 s = 10 000 ticks) ...
+    assert!(f[5_000..10_000].iter().any(on));
+    let before = f[9_000..10_000].iter().map(|x| x.f_true_n).sum::<f64>() / 1000.0;
+    assert!(before > 0.8e-3, "pressed at the limit: {before}");
+    // ... and at the new reference's force 0.5 s after the step (1000 N/m x 0.5 um).
+    let after = &f[25_000..];
+    let force = after.iter().map(|x| x.f_true_n).sum::<f64>() / after.len() as f64;
+    assert!((force - 0.5e-3).abs() < 0.15e-3, "retreated to {force}");
+    let y = after.iter().map(|x| x.y_true_m).sum::<f64>() / after.len() as f64;
+    assert!((y - 4.5e-6).abs() < 0.15e-6, "tip at {y}");
+    assert!(!after.iter().any(on));
 }
 
 /// The limit as the model file sets it (`[limits] force_limit_mn`), with the engine's
