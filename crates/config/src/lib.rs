@@ -388,6 +388,9 @@ pub struct RawCalibration {
     /// How far beyond the range learnt over the corrections still follow the voltage, % of
     /// that range's span (then held: no extrapolation).
     pub extrapolate_pct: Option<f64>,
+    /// ... unless the filter is sure of the extrapolation: how many of its standard
+    /// deviations weigh against it (`inf`: always held).
+    pub extrapolate_sd: Option<f64>,
 }
 
 fn default_charge_amp_input() -> String {
@@ -929,6 +932,19 @@ fn calibration(
                 return Err(c.invalid(
                     "observer.calibration.extrapolate_pct",
                     format!("must be 0 to 1000 % of the range learnt over, got {v}"),
+                ))
+            }
+        },
+        extrapolate_sd: match rc.extrapolate_sd {
+            None => d.extrapolate_sd,
+            Some(v) if v == f64::INFINITY || (v.is_finite() && v > 0.0 && v <= 100.0) => v,
+            Some(v) => {
+                return Err(c.invalid(
+                    "observer.calibration.extrapolate_sd",
+                    format!(
+                        "must be above 0 and at most 100 standard deviations, or inf (always \
+                         held), got {v}"
+                    ),
                 ))
             }
         },

@@ -350,11 +350,22 @@ fn a_grasp_after_free_moves_holds_its_force_beyond_the_voltages_learnt_over() {
 /// Each channel's frames of an experiment file, with `overrides` of its model.
 fn run_file(path: &str, overrides: &[&str]) -> [Vec<Frame>; 2] {
     let mut text = std::fs::read_to_string(repo(path)).unwrap();
-    let list: Vec<String> = overrides.iter().map(|o| format!("{o:?}")).collect();
-    text = text.replace(
-        "model_overrides = []",
-        &format!("model_overrides = [{}]", list.join(", ")),
+    // The file's own overrides stay, these after them (a later one wins).
+    let key = "model_overrides = [";
+    assert_eq!(
+        text.matches(key).count(),
+        1,
+        "{path}: one model_overrides list"
     );
+    let start = text.find(key).unwrap() + key.len();
+    let end = start + text[start..].find(']').unwrap();
+    let mut items: Vec<String> = Some(text[start..end].trim())
+        .filter(|e| !e.is_empty())
+        .map(str::to_string)
+        .into_iter()
+        .collect();
+    items.extend(overrides.iter().map(|o| format!("{o:?}")));
+    text.replace_range(start..end, &items.join(", "));
     let exp = Experiment::parse(&repo(path), &text).unwrap();
     let mut frames: [Vec<Frame>; 2] = [Vec::new(), Vec::new()];
     exp.run_inspect(&mut |f, _| {
@@ -398,5 +409,16 @@ fn a_grip_that_opens_while_it_holds_the_force_is_a_slip_and_the_voltage_holds() 
         let end = f.iter().rfind(|x| x.t_s < 41.0).unwrap();
         assert!((end.f_hat_n - 1e-3).abs() < 0.1e-3, "{end:?}");
         assert!(end.f_true_n < 0.3e-3, "{end:?}");
+    }
+    // With the shipped extrapolation of what the filter is sure of, this actuator's creep
+    // learnt over the free moves is extrapolated to the grasp's voltage: the grasp holds, the
+    // true force +15 % (measured: 1.154 mN; the campaign's 200 plants 7.7 / 20.9 % of F_hat
+    // error, p50 / p95), where held at the edge it fell under 0.3 mN.
+    for f in &run_file(file, &["observer.calibration.extrapolate_sd=3.0"]) {
+        assert!(f.iter().all(|x| phase(x) != GraspPhase::Slipped));
+        let hold: Vec<_> = f.iter().filter(|x| (33.0..41.0).contains(&x.t_s)).collect();
+        let mean = hold.iter().map(|x| x.f_true_n).sum::<f64>() / hold.len() as f64;
+        eprintln!("extrapolated: true force {mean} N over 33-41 s");
+        assert!((mean - 1e-3).abs() < 0.2e-3, "true force {mean}");
     }
 }

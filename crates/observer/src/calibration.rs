@@ -39,7 +39,10 @@
 //!   gripper's fingers cannot reach the grasp's voltages in free motion: the object is in
 //!   the way), the correction stays what it was at the edge of that range instead of
 //!   growing with a fit made elsewhere; a saved `initial` applies unheld until the first
-//!   block is learnt.
+//!   block is learnt. Except as far as the filter is sure of the extrapolation
+//!   ([`CalibrationParams::extrapolate_sd`]): each group (plays, lags, leakage) adds what it
+//!   would extrapolate weighted by its signal-to-noise ratio under the filter's covariance,
+//!   so a drifted actuator's creep, a sure and large lag error, extrapolates to the grasp.
 //! - Fixed-size state, no allocation after construction: `step` is RT-safe; its cost is
 //!   O(n) per tick and O(n^2) once per block (n <= [`MAX_PARAMS`]).
 
@@ -128,6 +131,15 @@ pub struct CalibrationParams {
     /// elsewhere; `docs/self-calibration.md`, "No extrapolation"). `f64::INFINITY`: never
     /// held.
     pub extrapolate: f64,
+    /// ... unless the filter is sure of what extrapolating would add: beyond the edge, each
+    /// group of regressors (the plays, the lags, the leakage) adds what its correction
+    /// extrapolates, `Delta`, times `Delta^2 / (Delta^2 + (k sd)^2)`, with `sd` the filter's
+    /// own standard deviation of `Delta` and `k` this factor. A drifted actuator's creep
+    /// learnt over the free moves is a real lag error, sure and large, and extrapolates;
+    /// the nominal model's fit of its own structural error, or a slow lag that 30 s of
+    /// moves hardly observe, is small against its uncertainty and stays held.
+    /// `f64::INFINITY`: always held.
+    pub extrapolate_sd: f64,
 }
 
 /// The time constant of the residual's RMS that [`CalibrationParams::apply_residual_c`]
@@ -235,7 +247,8 @@ impl CalibrationParams {
 
     /// The shipped defaults: lags at 0.3, 1, 3, 8, 20 and 60 s, plays +/-30 % (linear
     /// +/-10 %), lags +/-12 % of alpha d_p each, leakage -50..+100 %, 10^6 s memory,
-    /// 0.2 nC, 1 ms blocks at 20 kHz, learning in declared free motion.
+    /// 0.2 nC, 1 ms blocks at 20 kHz, learning in declared free motion, held 25 % beyond
+    /// the range learnt over except 3 standard deviations' worth of sure extrapolation.
     pub fn defaults(enabled: bool) -> Self {
         Self {
             enabled,
@@ -257,6 +270,7 @@ impl CalibrationParams {
             apply_after_s: 20.0,
             apply_residual_c: 0.5e-9,
             extrapolate: 0.25,
+            extrapolate_sd: 3.0,
         }
     }
 }
@@ -296,6 +310,12 @@ pub struct SelfCalibration {
     phi_range: [Learnt; MAX_PARAMS],
     range_known: bool,
     extrapolate: f64,
+    extrapolate_sd: f64,
+    /// This tick's excess of each regressor over its held value, and the weight each group
+    /// (plays, lags, leakage) extrapolates with, recomputed once per block.
+    excess: [f64; MAX_PARAMS],
+    extrapolate_w: [f64; 3],
+    extrapolate_tick: u32,
     /// The hysteresis correction's grid plays: this tick's outputs, their block sums and
     /// their ranges over the blocks learnt from. The correction holds each grid play
     /// within its own range (a play the free moves never moved stays out of it), finer
@@ -542,6 +562,10 @@ impl SelfCalibration {
             phi_range: [Learnt::NONE; MAX_PARAMS],
             range_known: false,
             extrapolate: p.extrapolate,
+            extrapolate_sd: p.extrapolate_sd,
+            excess: [0.0; MAX_PARAMS],
+            extrapolate_w: [0.0; 3],
+            extrapolate_tick: 0,
             corr_out: [0.0; MAX_CORRECTION_PLAYS],
             acc_corr: [0.0; MAX_CORRECTION_PLAYS],
             corr_range: [Learnt::NONE; MAX_CORRECTION_PLAYS],
@@ -652,6 +676,31 @@ impl SelfCalibration {
         p
     }
 
+    /// The weight regressors `a..b` extrapolate with: `Delta^2 / (Delta^2 + (k sd)^2)`,
+    /// `Delta = sum theta_i excess_i` and `sd^2 = excess' P excess` (on the factors:
+    /// `sum_k d_k (sum_i u_ik excess_i)^2`, `u_kk = 1`). O(n (b - a)).
+    fn extrapolation_weight(&self, a: usize, b: usize) -> f64 {
+        let mut delta = 0.0;
+        for i in a..b {
+            delta += self.theta[i] * self.excess[i];
+        }
+        let mut var = 0.0;
+        for kk in a..self.n {
+            let mut s = if kk < b { self.excess[kk] } else { 0.0 };
+            for i in a..b.min(kk) {
+                s += self.u[i][kk] * self.excess[i];
+            }
+            var += self.d[kk] * s * s;
+        }
+        let noise = self.extrapolate_sd * self.extrapolate_sd * var;
+        let signal = delta * delta;
+        if signal + noise > 0.0 {
+            signal / (signal + noise)
+        } else {
+            0.0
+        }
+    }
+
     /// This tick's regressors and correction, from the plays of `gamma` (already stepped
     /// with `u`), `u` and the leakage charge `l`. Returns `(delta, delta_leak)`, C: the
     /// charge the corrections add to the model, and the leakage part of it. RT-safe: yes.
@@ -723,8 +772,35 @@ impl SelfCalibration {
             } else {
                 self.phi[i]
             };
+            self.excess[i] = if (first_hat..first_hat + self.n_corr).contains(&i) {
+                0.0
+            } else {
+                self.phi[i] - x
+            };
             d += self.theta[i] * x;
             leak = x;
+        }
+        // Beyond the edge, each group adds its extrapolation as far as the filter is sure
+        // of it (the weights, once per block: O(n^2)).
+        if hold && self.extrapolate_sd.is_finite() {
+            let groups = [(0, self.n_plays), (first_hat + self.n_corr, k), (k, k + 1)];
+            self.extrapolate_tick += 1;
+            if self.extrapolate_tick >= self.block {
+                self.extrapolate_tick = 0;
+                for (g, &(a, b)) in groups.iter().enumerate() {
+                    self.extrapolate_w[g] = self.extrapolation_weight(a, b);
+                }
+            }
+            for (g, &(a, b)) in groups.iter().enumerate() {
+                let mut e = 0.0;
+                for i in a..b {
+                    e += self.theta[i] * self.excess[i];
+                }
+                d += self.extrapolate_w[g] * e;
+                if g == 2 {
+                    leak += self.extrapolate_w[g] * self.excess[k];
+                }
+            }
         }
         self.last_u = u;
         if self.gain < 1.0 && self.gate_open {
@@ -1290,6 +1366,7 @@ mod tests {
                 lags_s: vec![2.0],
                 apply_after_s: 0.0,
                 extrapolate,
+                extrapolate_sd: f64::INFINITY,
                 ..CalibrationParams::defaults(true)
             };
             let mut cal = SelfCalibration::new(&p, 1, alpha_dp, ts).unwrap();
@@ -1360,6 +1437,84 @@ mod tests {
         // Reset forgets the range with the corrections.
         cal.reset();
         assert!(!cal.range_known);
+    }
+
+    /// ... unless the filter is sure of it (`extrapolate_sd`): a 5 % lag error learnt over
+    /// the same moves is a sure one and extrapolates to 12 V in full; a correction set to a
+    /// tenth of its standard deviation stays held, by the weight `Delta^2 / (Delta^2 + (3
+    /// sd)^2)` with `sd^2 = excess' P excess` taken here on the reassembled covariance (two
+    /// lags: the cross terms count).
+    #[test]
+    fn a_correction_the_filter_is_sure_of_extrapolates_beyond_the_voltages_learnt_over() {
+        let ts = 50e-6;
+        let w = 1.5e-8;
+        let alpha_dp = 1.7e-8;
+        let p = CalibrationParams {
+            lags_s: vec![2.0, 8.0],
+            apply_after_s: 0.0,
+            extrapolate_sd: 3.0,
+            ..CalibrationParams::defaults(true)
+        };
+        let mut cal = SelfCalibration::new(&p, 1, alpha_dp, ts).unwrap();
+        let mut gamma = PrandtlIshlinskii::new(&[0.0], &[w]).unwrap();
+        let mut lag = FirstOrderLowpass::with_time_constant(2.0, ts);
+        for k in 0..(88.0 / ts) as usize {
+            let t = (k as f64 * ts) % 44.0;
+            let u = 7.0 * (t / 2.0).min(1.0).min((24.0 - t) / 2.0).max(0.0);
+            gamma.step(u);
+            cal.regress(&gamma, u, 0.0);
+            cal.learn(0.05 * alpha_dp * lag.step(u), true);
+        }
+        let mut hold = |cal: &mut SelfCalibration, u: f64| {
+            let mut d = (0.0, 0.0);
+            for _ in 0..(60.0 / ts) as usize {
+                gamma.step(u);
+                d = cal.regress(&gamma, u, 0.0);
+                cal.learn(0.0, false);
+            }
+            d.0
+        };
+        let at7 = hold(&mut cal, 7.0);
+        let at12 = hold(&mut cal, 12.0);
+        let ratio = at12 / at7;
+        assert!((ratio - 12.0 / 7.0).abs() < 2e-3, "sure: ratio {ratio}");
+        // The same filter, the lags set to a tenth of their standard deviations.
+        let mut theta = cal.state().theta;
+        let pm = cal.covariance();
+        for i in 1..3 {
+            theta[i] = 0.1 * pm[i][i].sqrt();
+        }
+        cal.set_theta(&theta);
+        let at12 = hold(&mut cal, 12.0);
+        // Independently: the held correction plus each group's excess (the linear play; the
+        // two lags; the leakage, none here) times its weight.
+        let held: f64 = (0..cal.n)
+            .map(|i| cal.theta[i] * (cal.phi[i] - cal.excess[i]))
+            .sum();
+        let weighted = |a: usize, b: usize| {
+            let (mut delta, mut var) = (0.0, 0.0);
+            for i in a..b {
+                delta += cal.theta[i] * cal.excess[i];
+                for j in a..b {
+                    var += pm[i][j] * cal.excess[i] * cal.excess[j];
+                }
+            }
+            (delta, delta * delta / (delta * delta + 9.0 * var))
+        };
+        let (delta, wgt) = weighted(1, 3);
+        assert!(
+            wgt < 0.01 && delta.abs() > 0.0,
+            "weight {wgt}, delta {delta}"
+        );
+        let (d_play, w_play) = weighted(0, 1);
+        let extra = wgt * delta + w_play * d_play;
+        let want = (held + extra) * cal.sigma;
+        assert!(
+            (at12 - want).abs() <= 1e-9 * want.abs(),
+            "{at12} != {want} (held {}, unheld {})",
+            held * cal.sigma,
+            (held + delta) * cal.sigma
+        );
     }
 
     /// The excitation check. A residual the model's structure leaves (0.15 % of the linear
