@@ -1347,6 +1347,30 @@ mod tests {
         assert!(cal.state().theta.iter().all(|t| *t == 0.0));
     }
 
+    /// 88 s of trapezoids between 0 and 7 V (2 s up, 20 s there: a 2 s lag settles to
+    /// e^-10; 2 s down, 20 s at 0 V) learnt at 20 kHz with one linear play (`w` 1.5e-8 m/V,
+    /// alpha d_p 1.7e-8 C/V), the plant's 2 s lag 5 % of alpha d_p more than the model's and
+    /// the leakage charge growing to `leak_c`, the model's 20 % short of it. Returns the
+    /// calibration and the model's hysteresis, stepped to the last voltage.
+    fn learn_trapezoids(
+        p: &CalibrationParams,
+        leak_c: f64,
+    ) -> (SelfCalibration, PrandtlIshlinskii) {
+        let (ts, alpha_dp) = (50e-6, 1.7e-8);
+        let mut cal = SelfCalibration::new(p, 1, alpha_dp, ts).unwrap();
+        let mut gamma = PrandtlIshlinskii::new(&[0.0], &[1.5e-8]).unwrap();
+        let mut lag = FirstOrderLowpass::with_time_constant(2.0, ts);
+        for k in 0..(88.0 / ts) as usize {
+            let t = (k as f64 * ts) % 44.0;
+            let u = 7.0 * (t / 2.0).min(1.0).min((24.0 - t) / 2.0).max(0.0);
+            let l = leak_c * k as f64 * ts / 88.0;
+            gamma.step(u);
+            cal.regress(&gamma, u, l);
+            cal.learn(0.05 * alpha_dp * lag.step(u) + 0.2 * l, true);
+        }
+        (cal, gamma)
+    }
+
     /// No extrapolation (the gripper's case: free moves at 0-7 V, the grasp at 12 V). A lag
     /// error learnt on moves between 0 and 7 V is corrected at 7 V; held at 12 V, where no
     /// free move went, the correction stays what it is at 7 V instead of growing with U
@@ -1355,7 +1379,6 @@ mod tests {
     #[test]
     fn corrections_are_not_extrapolated_beyond_the_voltages_learnt_over() {
         let ts = 50e-6;
-        let w = 1.5e-8;
         let alpha_dp = 1.7e-8;
         // Learns 88 s of moves between 0 and 7 V with the lag 5 % of alpha d_p off, then
         // holds (not learning) 30 s at 7 V and 30 s at 12 V, each lag settled; returns the
@@ -1369,20 +1392,7 @@ mod tests {
                 extrapolate_sd: f64::INFINITY,
                 ..CalibrationParams::defaults(true)
             };
-            let mut cal = SelfCalibration::new(&p, 1, alpha_dp, ts).unwrap();
-            let mut gamma = PrandtlIshlinskii::new(&[0.0], &[w]).unwrap();
-            let mut lag = FirstOrderLowpass::with_time_constant(2.0, ts);
-            for k in 0..(88.0 / ts) as usize {
-                // Trapezoids: 2 s up to 7 V, 20 s there (the lag settles to e^-10), 2 s
-                // down, 20 s at 0 V.
-                let t = (k as f64 * ts) % 44.0;
-                let u = 7.0 * (t / 2.0).min(1.0).min((24.0 - t) / 2.0).max(0.0);
-                // The leakage charge grows to 0.2 nC, the model's 20 % short of it.
-                let l = 0.2e-9 * k as f64 * ts / 88.0;
-                gamma.step(u);
-                cal.regress(&gamma, u, l);
-                cal.learn(0.05 * alpha_dp * lag.step(u) + 0.2 * l, true);
-            }
+            let (mut cal, mut gamma) = learn_trapezoids(&p, 0.2e-9);
             let mut hold = |u: f64, l: f64| {
                 let mut d = (0.0, 0.0);
                 for _ in 0..(30.0 / ts) as usize {
@@ -1447,24 +1457,13 @@ mod tests {
     #[test]
     fn a_correction_the_filter_is_sure_of_extrapolates_beyond_the_voltages_learnt_over() {
         let ts = 50e-6;
-        let w = 1.5e-8;
-        let alpha_dp = 1.7e-8;
         let p = CalibrationParams {
             lags_s: vec![2.0, 8.0],
             apply_after_s: 0.0,
             extrapolate_sd: 3.0,
             ..CalibrationParams::defaults(true)
         };
-        let mut cal = SelfCalibration::new(&p, 1, alpha_dp, ts).unwrap();
-        let mut gamma = PrandtlIshlinskii::new(&[0.0], &[w]).unwrap();
-        let mut lag = FirstOrderLowpass::with_time_constant(2.0, ts);
-        for k in 0..(88.0 / ts) as usize {
-            let t = (k as f64 * ts) % 44.0;
-            let u = 7.0 * (t / 2.0).min(1.0).min((24.0 - t) / 2.0).max(0.0);
-            gamma.step(u);
-            cal.regress(&gamma, u, 0.0);
-            cal.learn(0.05 * alpha_dp * lag.step(u), true);
-        }
+        let (mut cal, mut gamma) = learn_trapezoids(&p, 0.0);
         let mut hold = |cal: &mut SelfCalibration, u: f64| {
             let mut d = (0.0, 0.0);
             for _ in 0..(60.0 / ts) as usize {
