@@ -30,8 +30,19 @@ trap cleanup EXIT
 export SELFSENSE_SOCKET=$tmp/selfsensed.sock
 rm -f "$OUT/demo.csv" "$OUT/demo.meta.json" "$OUT/demo.timing.json"
 
-echo "== starting selfsensed on the simulated plant (config/selfsensed.toml)"
-"$bin/selfsensed" --config config/selfsensed.toml --socket "$SELFSENSE_SOCKET" --recording-dir "$OUT" 2>"$OUT/selfsensed.log" &
+conf=config/selfsensed.toml
+if [ "$(cat /sys/kernel/realtime 2>/dev/null || true)" != 1 ]; then
+	# Not a PREEMPT_RT kernel: the 50 us loop wakes late every few ticks (the daemon's
+	# latency report says how late), and a 1 ms hiccup of the machine is 20 overruns in a row,
+	# the bench config's fault. The simulated plant steps per tick, so a late tick harms
+	# nothing here: the demo counts overruns (in that report) instead of faulting on them.
+	conf=$tmp/selfsensed.toml
+	sed -e 's/^overrun_limit = [0-9]*/overrun_limit = 0/' \
+		-e "s#^model = \"paper-actuator.toml\"#model = \"$PWD/config/paper-actuator.toml\"#" \
+		config/selfsensed.toml >"$conf"
+fi
+echo "== starting selfsensed on the simulated plant (config/selfsensed.toml$([ "$conf" = config/selfsensed.toml ] || echo ', overruns not faulted: not a PREEMPT_RT kernel'))"
+"$bin/selfsensed" --config "$conf" --socket "$SELFSENSE_SOCKET" --recording-dir "$OUT" 2>"$OUT/selfsensed.log" &
 dpid=$!
 for _ in $(seq 200); do
 	"$bin/selfsense" status >/dev/null 2>&1 && break
